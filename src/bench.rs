@@ -1,0 +1,93 @@
+//! Batch-1 inference speed, the figure that decides what runs on the car.
+//! Medians, not means: the machines are shared and a single preempted
+//! iteration should not move the number.
+
+use std::time::{Duration, Instant};
+
+use burn::module::Module;
+use burn::tensor::{Device, Distribution, Tensor};
+use serde::Serialize;
+
+use crate::models::{CHANNELS, FRAMES, FrfcnStream, HEIGHT, ModelConfig, ModelKind, Net, WIDTH};
+
+#[derive(Clone, Debug, Serialize)]
+pub struct BenchResult {
+    pub model: String,
+    pub device: String,
+    pub threads: usize,
+    pub iters: usize,
+    /// Windowed forward passes per second (one full 6-frame window each).
+    pub fps: f64,
+    pub median_ms: f64,
+    /// F-RFCN only: control steps per second with the streaming predictor
+    /// (one new stereo frame per step, five cached embeddings).
+    pub streaming_fps: Option<f64>,
+    pub streaming_median_ms: Option<f64>,
+}
+
+pub struct BenchOptions {
+    pub iters: usize,
+    pub warmup: usize,
+    pub device: Device,
+    pub device_name: String,
+}
+
+pub fn median(samples: &mut [Duration]) -> Duration {
+    assert!(!samples.is_empty(), "median of no samples");
+    samples.sort();
+    let n = samples.len();
+    if n % 2 == 1 { samples[n / 2] } else { (samples[n / 2 - 1] + samples[n / 2]) / 2 }
+}
+
+fn time<F: FnMut()>(iters: usize, warmup: usize, mut f: F) -> Duration {
+    for _ in 0..warmup {
+        f();
+    }
+    let mut samples: Vec<Duration> = (0..iters.max(1))
+        .map(|_| {
+            let t = Instant::now();
+            f();
+            t.elapsed()
+        })
+        .collect();
+    median(&mut samples)
+}
+
+/// Random pixels in the nets' input range, `u8 / 255 - 0.5`.
+pub fn random_window(batch: usize, device: &Device) -> Tensor<4> {
+    Tensor::random([batch, CHANNELS, HEIGHT, WIDTH], Distribution::Uniform(-0.5, 0.5), device)
+}
+
+pub fn run(kind: ModelKind, opts: &BenchOptions) -> BenchResult {
+    let net: Net = ModelConfig::new(kind).init(&opts.device).valid();
+    let x = random_window(1, &opts.device);
+    // Reading the result back forces the work to finish on lazy backends.
+    let windowed = time(opts.iters, opts.warmup, || {
+        let _ = net.forward(x.clone()).into_data();
+    });
+    let streaming = match &net {
+        Net::Frfcn(m) => {
+            let mut stream = FrfcnStream::new(m);
+            let frame = Tensor::<4>::random([1, 6, HEIGHT, WIDTH], Distribution::Uniform(-0.5, 0.5), &opts.device);
+            for _ in 0..FRAMES - 1 {
+                let _ = stream.push(frame.clone());
+            }
+            Some(time(opts.iters, opts.warmup, || {
+                let y = stream.push(frame.clone()).expect("six frames were pushed");
+                let _ = y.into_data();
+            }))
+        }
+        _ => None,
+    };
+    let ms = |d: Duration| d.as_secs_f64() * 1e3;
+    BenchResult {
+        model: kind.name().to_string(),
+        device: opts.device_name.clone(),
+        threads: rayon::current_num_threads(),
+        iters: opts.iters,
+        fps: 1.0 / windowed.as_secs_f64(),
+        median_ms: ms(windowed),
+        streaming_fps: streaming.map(|d| 1.0 / d.as_secs_f64()),
+        streaming_median_ms: streaming.map(ms),
+    }
+}

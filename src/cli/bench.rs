@@ -1,0 +1,68 @@
+use std::io::Write;
+
+use anyhow::Result;
+use drive::bench::{self, BenchOptions};
+use drive::device::DeviceKind;
+use drive::models::ModelKind;
+
+#[derive(clap::Args, Debug)]
+pub struct Args {
+    /// Net to measure; repeat or comma-separate for several (default: all four).
+    #[arg(long, value_enum, value_delimiter = ',')]
+    model: Vec<ModelKind>,
+    /// Timed iterations; the figure is their median.
+    #[arg(long, default_value_t = 30)]
+    iters: usize,
+    /// Untimed iterations first (allocator, caches, thread pool start-up).
+    #[arg(long, default_value_t = 5)]
+    warmup: usize,
+    /// Print JSON (one object for one net, an array for several).
+    #[arg(long)]
+    json: bool,
+    /// Also write the results as a JSON array to FILE (the table still prints).
+    #[arg(long, value_name = "FILE")]
+    json_out: Option<std::path::PathBuf>,
+}
+
+pub fn run(args: Args, device: DeviceKind, threads: usize) -> Result<()> {
+    let kinds = if args.model.is_empty() { ModelKind::ALL.to_vec() } else { args.model };
+    let opts = BenchOptions {
+        iters: args.iters,
+        warmup: args.warmup,
+        device: device.device(),
+        device_name: device.name().to_string(),
+    };
+    let mut out = std::io::stdout().lock();
+    if !args.json {
+        writeln!(out, "batch-1 inference, device {}, {threads} threads, median of {} iterations", device.name(), args.iters)?;
+        writeln!(out, "{:<11} {:>10} {:>10} {:>14} {:>14}", "model", "fps", "ms", "streaming fps", "streaming ms")?;
+    }
+    let mut results = Vec::new();
+    for kind in kinds {
+        let r = bench::run(kind, &opts);
+        if !args.json {
+            let opt = |v: Option<f64>, p: usize| v.map_or("-".to_string(), |x| format!("{x:.p$}"));
+            writeln!(
+                out,
+                "{:<11} {:>10.1} {:>10.2} {:>14} {:>14}",
+                r.model,
+                r.fps,
+                r.median_ms,
+                opt(r.streaming_fps, 1),
+                opt(r.streaming_median_ms, 2)
+            )?;
+        }
+        results.push(r);
+    }
+    if let Some(path) = &args.json_out {
+        drive::fsutil::write_atomic(path, (serde_json::to_string_pretty(&results)? + "\n").as_bytes())?;
+    }
+    if args.json {
+        let text = match results.as_slice() {
+            [one] => serde_json::to_string_pretty(one)?,
+            many => serde_json::to_string_pretty(many)?,
+        };
+        writeln!(out, "{text}")?;
+    }
+    Ok(())
+}

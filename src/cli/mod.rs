@@ -1,0 +1,64 @@
+//! Command-line definition: every flag once, with its help text beside it.
+
+mod bench;
+mod models;
+mod pending;
+
+use anyhow::Result;
+use clap::{Parser, Subcommand};
+use drive::device::{DeviceKind, init_threads};
+
+#[derive(Parser, Debug)]
+#[command(
+    name = "drive",
+    version,
+    about = "Train, compare and deploy end-to-end driving nets for RC cars",
+    long_about = "Train, compare and deploy end-to-end driving nets for RC cars.\n\n\
+        Recorded runs (MCAP: ROS 2 CDR or Foxglove JSON) in, steering and motor commands out. \
+        Implements FCN, SqueezeFCN and the recurrent F-RFCN of Hou, Hornauer and Zipser, \
+        against an Nvidia PilotNet baseline."
+)]
+pub struct Cli {
+    /// CPU threads for tensor kernels (default: all cores).
+    #[arg(long, global = true, value_name = "N")]
+    pub threads: Option<usize>,
+
+    /// Compute backend.
+    #[arg(long, global = true, value_enum, default_value_t = DeviceKind::Flex)]
+    pub device: DeviceKind,
+
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+#[derive(Subcommand, Debug)]
+pub enum Command {
+    /// List the four nets: trainable parameters, multiply-adds, input and output shapes.
+    Models(models::Args),
+    /// Measure batch-1 inference speed (frames per second) of a net.
+    Bench(bench::Args),
+    /// Record runs on the built-in simulated track as MCAP files.
+    Synth(pending::Args),
+    /// Report what an MCAP run holds: topics, rates, cameras, controls, usable windows.
+    Inspect(pending::Args),
+    /// Train a net on recorded runs (or on the built-in default data).
+    Train(pending::Args),
+    /// Compare nets as the paper's Tables 1 and 2, or score one checkpoint offline.
+    Eval(pending::Args),
+    /// Let a trained net drive the built-in track in closed loop (the paper's Table 3).
+    Sim(pending::Args),
+}
+
+pub fn run(cli: Cli) -> Result<()> {
+    let threads = init_threads(cli.threads);
+    let device = cli.device;
+    match cli.command {
+        Command::Models(a) => models::run(a, device),
+        Command::Bench(a) => bench::run(a, device, threads),
+        Command::Synth(_) => pending::run("synth", 3),
+        Command::Inspect(_) => pending::run("inspect", 4),
+        Command::Train(_) => pending::run("train", 5),
+        Command::Eval(_) => pending::run("eval", 6),
+        Command::Sim(_) => pending::run("sim", 6),
+    }
+}

@@ -1,0 +1,45 @@
+//! The compute device is a run-time choice so that later backends (GPU) slot
+//! in without touching the nets. Both CPU backends must agree to 1e-4 on the
+//! same weights; `tests/models.rs` checks it.
+
+use burn::tensor::Device;
+use serde::{Deserialize, Serialize};
+
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum DeviceKind {
+    /// burn's pure-Rust CPU backend with SIMD kernels: the fast default.
+    #[default]
+    Flex,
+    /// burn's ndarray CPU backend (deprecated upstream; kept as a cross-check).
+    Ndarray,
+}
+
+impl DeviceKind {
+    /// The inference device (no autodiff).
+    pub fn device(self) -> Device {
+        match self {
+            DeviceKind::Flex => Device::flex(),
+            #[allow(deprecated)]
+            DeviceKind::Ndarray => Device::ndarray(),
+        }
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            DeviceKind::Flex => "flex",
+            DeviceKind::Ndarray => "ndarray",
+        }
+    }
+}
+
+/// Sizes rayon's global pool, which both CPU backends run their kernels on.
+/// Must run before the first tensor operation; later calls are ignored
+/// (rayon's global pool can be built once per process), which is why the
+/// function returns the count actually in force.
+pub fn init_threads(threads: Option<usize>) -> usize {
+    if let Some(n) = threads {
+        let _ = rayon::ThreadPoolBuilder::new().num_threads(n.max(1)).build_global();
+    }
+    rayon::current_num_threads()
+}

@@ -1,0 +1,11 @@
+//! drive: end-to-end driving nets for RC cars, after Hou, Hornauer and
+//! Zipser's "Fast Recurrent Fully Convolutional Networks for Direct
+//! Perception in Autonomous Driving". The data flow is the module list:
+//! recorded runs -> windows -> [`models`] -> training -> evaluation.
+
+pub mod bench;
+pub mod checkpoint;
+pub mod device;
+pub mod fsutil;
+pub mod models;
+pub mod ros;

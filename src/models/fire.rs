@@ -1,0 +1,46 @@
+//! SqueezeNet's Fire module as the spec defines it: squeeze 1x1, then a 1x1
+//! and a 3x3 expand side by side, ELU after each conv and one BatchNorm over
+//! the concatenation (not one per branch, which would change the count).
+
+use burn::module::Module;
+use burn::nn::conv::{Conv2d, Conv2dConfig};
+use burn::nn::{BatchNorm, BatchNormConfig, PaddingConfig2d};
+use burn::tensor::{Device, Tensor};
+
+use super::blocks::elu;
+use super::trace::Trace;
+
+#[derive(Module, Debug)]
+pub struct Fire {
+    squeeze: Conv2d,
+    expand1: Conv2d,
+    expand3: Conv2d,
+    bn: BatchNorm,
+}
+
+impl Fire {
+    /// `Fire(in, s, e1, e3)`.
+    pub fn new(cin: usize, s: usize, e1: usize, e3: usize, device: &Device) -> Self {
+        Self {
+            squeeze: Conv2dConfig::new([cin, s], [1, 1]).init(device),
+            expand1: Conv2dConfig::new([s, e1], [1, 1]).init(device),
+            expand3: Conv2dConfig::new([s, e3], [3, 3])
+                .with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1))
+                .init(device),
+            bn: BatchNormConfig::new(e1 + e3).init(device),
+        }
+    }
+
+    pub fn forward(&self, x: Tensor<4>, t: &mut Trace, name: &str) -> Tensor<4> {
+        let [b, cin, h, w] = x.dims();
+        let s = elu(self.squeeze.forward(x));
+        let [_, cs, _, _] = s.dims();
+        let a = elu(self.expand1.forward(s.clone()));
+        let c = elu(self.expand3.forward(s));
+        let [_, e1, _, _] = a.dims();
+        let [_, e3, _, _] = c.dims();
+        let y = self.bn.forward(Tensor::cat(vec![a, c], 1));
+        t.record(name, &[e1 + e3, h, w], (b * h * w * (cin * cs + cs * e1 + cs * e3 * 9)) as u64);
+        y
+    }
+}
