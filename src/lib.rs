@@ -9,3 +9,5 @@ pub mod device;
 pub mod fsutil;
 pub mod models;
 pub mod ros;
+pub mod sim;
+pub mod topics;

@@ -3,6 +3,7 @@
 mod bench;
 mod models;
 mod pending;
+mod synth;
 
 use anyhow::Result;
 use clap::{Parser, Subcommand};
@@ -38,7 +39,7 @@ pub enum Command {
     /// Measure batch-1 inference speed (frames per second) of a net.
     Bench(bench::Args),
     /// Record runs on the built-in simulated track as MCAP files.
-    Synth(pending::Args),
+    Synth(synth::Args),
     /// Report what an MCAP run holds: topics, rates, cameras, controls, usable windows.
     Inspect(pending::Args),
     /// Train a net on recorded runs (or on the built-in default data).
@@ -55,7 +56,7 @@ pub fn run(cli: Cli) -> Result<()> {
     match cli.command {
         Command::Models(a) => models::run(a, device),
         Command::Bench(a) => bench::run(a, device, threads),
-        Command::Synth(_) => pending::run("synth", 3),
+        Command::Synth(a) => synth::run(a),
         Command::Inspect(_) => pending::run("inspect", 4),
         Command::Train(_) => pending::run("train", 5),
         Command::Eval(_) => pending::run("eval", 6),

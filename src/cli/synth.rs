@@ -1,0 +1,87 @@
+use std::path::PathBuf;
+use std::time::Instant;
+
+use anyhow::{Result, bail};
+use drive::sim::{self, Condition, SynthOptions};
+
+#[derive(clap::Args, Debug)]
+#[command(after_help = "Each run is one MCAP file (ROS 2 profile, CDR): stereo JPEG cameras on \
+/camera/{left,right}/image_raw/compressed, steering and motor (0..99) on /car/steering and \
+/car/motor, driving mode on /car/mode, IMU on /imu/data, wheel speed on /car/wheel_speed. \
+See configs/topics.toml. Same options, same bytes.")]
+pub struct Args {
+    /// Folder to write the runs into (created if missing).
+    #[arg(long, value_name = "DIR", required_unless_present = "preview")]
+    out: Option<PathBuf>,
+    /// Number of runs (tracks); directions alternate, conditions cycle.
+    #[arg(long, default_value_t = 4)]
+    runs: usize,
+    /// Length of each run in seconds (30 frames per second).
+    #[arg(long, default_value_t = 60.0)]
+    seconds: f32,
+    /// Seed for tracks, looks and the driver.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Lighting conditions to cycle through [default: day,dusk,night; with --preview also flashlight].
+    #[arg(long, value_enum, value_delimiter = ',')]
+    conditions: Vec<Condition>,
+    /// Camera width in pixels (the nets use 168).
+    #[arg(long, default_value_t = 168)]
+    width: usize,
+    /// Camera height in pixels (the nets use 94).
+    #[arg(long, default_value_t = 94)]
+    height: usize,
+    /// JPEG quality, 1-100.
+    #[arg(long, default_value_t = 85)]
+    quality: u8,
+    /// Instead of recording, write a PNG contact sheet of left/right frames, one row per condition.
+    #[arg(long, value_name = "PNG")]
+    preview: Option<PathBuf>,
+}
+
+pub fn run(a: Args) -> Result<()> {
+    if !(1..=100).contains(&a.quality) {
+        bail!("--quality must be in 1..100, got {}", a.quality);
+    }
+    if let Some(png) = &a.preview {
+        let conditions = if a.conditions.is_empty() {
+            vec![Condition::Day, Condition::Dusk, Condition::Night, Condition::Flashlight]
+        } else {
+            a.conditions.clone()
+        };
+        let sheet = sim::preview(&conditions, a.seed, a.width, a.height, 3);
+        let mut bytes = Vec::new();
+        sheet.write_to(&mut std::io::Cursor::new(&mut bytes), image::ImageFormat::Png)?;
+        drive::fsutil::write_atomic(png, &bytes)?;
+        eprintln!("wrote {} ({} rows: {})", png.display(), conditions.len(), conditions.iter().map(|c| c.name()).collect::<Vec<_>>().join(", "));
+        return Ok(());
+    }
+    let out = a.out.expect("clap requires --out without --preview");
+    let opts = SynthOptions {
+        runs: a.runs,
+        seconds: a.seconds,
+        seed: a.seed,
+        conditions: if a.conditions.is_empty() { SynthOptions::default().conditions } else { a.conditions },
+        width: a.width,
+        height: a.height,
+        jpeg_quality: a.quality,
+    };
+    let t = Instant::now();
+    let files = sim::synth(&opts, &out, true)?;
+    let secs = t.elapsed().as_secs_f64();
+    let bytes: u64 = files.iter().filter_map(|f| std::fs::metadata(f).ok()).map(|m| m.len()).sum();
+    let frames = (opts.seconds * 30.0).round() as f64 * files.len() as f64;
+    for f in &files {
+        println!("{}", f.display());
+    }
+    eprintln!(
+        "{} runs, {:.0} stereo frames in {:.1} s ({:.0} frames/s), {:.1} MB ({:.1} MB per minute of recording)",
+        files.len(),
+        frames,
+        secs,
+        frames / secs,
+        bytes as f64 / 1e6,
+        bytes as f64 / 1e6 / (frames / 30.0 / 60.0)
+    );
+    Ok(())
+}

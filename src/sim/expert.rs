@@ -1,0 +1,123 @@
+//! The driver who records the runs: pure pursuit on the centre line, slower
+//! in curves, with smooth steering noise and episodes of drifting towards
+//! the edge followed by a recovery, so that the data shows the net how to
+//! come back from off-centre states (the paper got these from a second
+//! round of data collection with interventions).
+
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+use super::car::{Car, DT, MAX_STEER_RAD, WHEELBASE, motor_for_speed, steer_command};
+use super::track::Track;
+
+#[derive(Clone, Copy, Debug)]
+enum Drift {
+    /// Driving the centre line; counts down to the next episode.
+    Centre { next_in: f32 },
+    /// Easing to `offset` metres (positive = left), then holding it.
+    Away { offset: f32, ramp: f32, hold: f32, t: f32 },
+    /// Returning to the centre line.
+    Back { from: f32, ramp: f32, t: f32 },
+}
+
+pub struct Expert {
+    rng: ChaCha8Rng,
+    cruise: f32,
+    /// Ornstein-Uhlenbeck steering noise, in command units.
+    noise: f32,
+    drift: Drift,
+    /// Nearest centre-line index, tracked from tick to tick.
+    pub progress: Option<usize>,
+}
+
+/// What the expert wants this tick, and where it thinks it is.
+#[derive(Clone, Copy, Debug)]
+pub struct Command {
+    pub steering: f32,
+    pub motor: f32,
+    /// Target lateral offset of the current drift episode (0 on the centre line).
+    pub target_offset: f32,
+}
+
+impl Expert {
+    pub fn new(seed: u64) -> Self {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x6578_7065);
+        let cruise = rng.random_range(0.9..1.6);
+        let next_in = rng.random_range(2.0..6.0);
+        Self { rng, cruise, noise: 0.0, drift: Drift::Centre { next_in }, progress: None }
+    }
+
+    pub fn cruise_speed(&self) -> f32 {
+        self.cruise
+    }
+
+    fn target_offset(&mut self, width: f32) -> f32 {
+        let max_off = width / 2.0 - 0.08;
+        match &mut self.drift {
+            Drift::Centre { next_in } => {
+                *next_in -= DT;
+                if *next_in <= 0.0 {
+                    let side = if self.rng.random_bool(0.5) { 1.0 } else { -1.0 };
+                    let offset = side * self.rng.random_range(0.45..1.0) * max_off;
+                    self.drift = Drift::Away {
+                        offset,
+                        ramp: self.rng.random_range(0.8..2.0),
+                        hold: self.rng.random_range(0.3..1.5),
+                        t: 0.0,
+                    };
+                }
+                0.0
+            }
+            Drift::Away { offset, ramp, hold, t } => {
+                *t += DT;
+                let o = *offset * smooth(*t / *ramp);
+                if *t >= *ramp + *hold {
+                    self.drift = Drift::Back { from: *offset, ramp: self.rng.random_range(0.6..1.5), t: 0.0 };
+                }
+                o
+            }
+            Drift::Back { from, ramp, t } => {
+                *t += DT;
+                let o = *from * (1.0 - smooth(*t / *ramp));
+                if *t >= *ramp {
+                    self.drift = Drift::Centre { next_in: self.rng.random_range(3.0..9.0) };
+                }
+                o
+            }
+        }
+    }
+
+    pub fn command(&mut self, car: &Car, track: &Track) -> Command {
+        let i = track.nearest(car.x, car.y, self.progress, 40);
+        self.progress = Some(i);
+        let offset = self.target_offset(track.width);
+
+        // Pure pursuit on the (offset) centre line, looking further ahead when faster.
+        let look = 0.7 + 0.45 * car.v;
+        let j = track.wrap(i, (look * track.points_per_metre()) as isize);
+        let (p, t) = (track.pts[j], track.tangent[j]);
+        let goal = [p[0] - t[1] * offset, p[1] + t[0] * offset];
+        let (dx, dy) = (goal[0] - car.x, goal[1] - car.y);
+        let (c, s) = (car.yaw.cos(), car.yaw.sin());
+        let (lx, ly) = (c * dx + s * dy, -s * dx + c * dy);
+        let ld2 = (lx * lx + ly * ly).max(1e-4);
+        let angle = (2.0 * WHEELBASE * ly / ld2).atan().clamp(-MAX_STEER_RAD, MAX_STEER_RAD);
+
+        // Smooth human-like wobble: an OU process with a ~0.5 s time constant.
+        let gauss = self.rng.random_range(-1.0f32..1.0) + self.rng.random_range(-1.0f32..1.0);
+        self.noise += -self.noise * DT / 0.5 + gauss * 2.2 * (DT / 0.5).sqrt();
+        let steering = (steer_command(angle) + self.noise).clamp(0.0, 99.0);
+
+        // Slow down for the sharpest curve within the next 2 m.
+        let ahead = (2.0 * track.points_per_metre()) as isize;
+        let kmax = (0..ahead).step_by(4).map(|k| track.curvature[track.wrap(i, k)].abs()).fold(0.0, f32::max);
+        let v = self.cruise / (1.0 + 1.2 * kmax);
+        let motor = motor_for_speed(v) + self.rng.random_range(-0.4..0.4);
+        Command { steering, motor, target_offset: offset }
+    }
+}
+
+fn smooth(x: f32) -> f32 {
+    let x = x.clamp(0.0, 1.0);
+    x * x * (3.0 - 2.0 * x)
+}

@@ -1,0 +1,117 @@
+//! Writes a run as a rosbag2-style MCAP file: profile `ros2`, CDR messages,
+//! `ros2msg` schemas, zstd chunks with indexes and a summary, so `drive
+//! inspect`, Foxglove and the Python `mcap-ros2-support` reader all read it
+//! like a bag recorded on a car.
+
+use std::collections::BTreeMap;
+use std::fs::File;
+use std::io::BufWriter;
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result};
+use mcap::records::{MessageHeader, Metadata};
+use mcap::{Compression, WriteOptions, Writer};
+
+use crate::ros::msgs::{self, CompressedImage, Header, Imu, Time};
+use crate::topics::TopicMap;
+
+const QOS: &str = "- history: 3\n  depth: 0\n  reliability: 1\n  durability: 2\n  deadline:\n    sec: 9223372036\n    nsec: 854775807\n  lifespan:\n    sec: 9223372036\n    nsec: 854775807\n  liveliness: 1\n  liveliness_lease_duration:\n    sec: 9223372036\n    nsec: 854775807\n  avoid_ros_namespace_conventions: false";
+
+/// Driving-mode values on the state topic.
+pub const MODE_IDLE: u8 = 0;
+pub const MODE_HUMAN: u8 = 1;
+pub const MODE_AUTONOMOUS: u8 = 2;
+
+struct Channels {
+    left: u16,
+    right: u16,
+    steering: u16,
+    motor: u16,
+    mode: u16,
+    imu: u16,
+    wheel: u16,
+}
+
+/// One tick's worth of messages.
+pub struct TickMessages<'a> {
+    pub stamp_ns: u64,
+    pub left_jpeg: &'a [u8],
+    pub right_jpeg: &'a [u8],
+    pub steering: f32,
+    pub motor: f32,
+    pub mode: u8,
+    pub imu: Imu,
+    pub wheel_speed: f32,
+}
+
+pub struct RunWriter {
+    writer: Writer<BufWriter<File>>,
+    ch: Channels,
+    seq: u32,
+    tmp: PathBuf,
+    path: PathBuf,
+}
+
+impl RunWriter {
+    /// Starts writing to a temporary sibling of `path`; [`RunWriter::finish`] renames it.
+    pub fn create(path: &Path, topics: &TopicMap, metadata: BTreeMap<String, String>) -> Result<Self> {
+        let name = path.file_name().context("output has no file name")?.to_string_lossy().to_string();
+        let tmp = path.with_file_name(format!(".{name}.tmp-{}", std::process::id()));
+        let file = File::create(&tmp).with_context(|| format!("creating {}", tmp.display()))?;
+        // Chunks of 256 KiB: a cut-off recording loses at most the last few hundred milliseconds.
+        let opts = WriteOptions::new()
+            .profile("ros2")
+            .library(concat!("drive ", env!("CARGO_PKG_VERSION")))
+            .compression(Some(Compression::Zstd))
+            .chunk_size(Some(256 << 10));
+        let mut w = opts.create(BufWriter::new(file)).context("starting the MCAP writer")?;
+        let image = w.add_schema(msgs::COMPRESSED_IMAGE, "ros2msg", msgs::COMPRESSED_IMAGE_SCHEMA.as_bytes())?;
+        let float = w.add_schema(msgs::FLOAT32, "ros2msg", msgs::FLOAT32_SCHEMA.as_bytes())?;
+        let uint8 = w.add_schema(msgs::UINT8, "ros2msg", msgs::UINT8_SCHEMA.as_bytes())?;
+        let imu = w.add_schema(msgs::IMU, "ros2msg", msgs::IMU_SCHEMA.as_bytes())?;
+        let meta = BTreeMap::from([("offered_qos_profiles".to_string(), QOS.to_string())]);
+        let mut chan = |schema, topic: &str| w.add_channel(schema, topic, "cdr", &meta);
+        let ch = Channels {
+            left: chan(image, &topics.left.topic)?,
+            right: chan(image, &topics.right.topic)?,
+            steering: chan(float, &topics.steering.topic)?,
+            motor: chan(float, &topics.motor.topic)?,
+            mode: chan(uint8, topics.state.as_ref().map_or("/car/mode", |s| &s.topic))?,
+            imu: chan(imu, topics.imu.as_ref().map_or("/imu/data", |s| &s.topic))?,
+            wheel: chan(float, topics.wheel_speed.as_ref().map_or("/car/wheel_speed", |s| &s.topic))?,
+        };
+        w.write_metadata(&Metadata { name: "drive.synth".into(), metadata })?;
+        Ok(Self { writer: w, ch, seq: 0, tmp, path: path.to_path_buf() })
+    }
+
+    fn put(&mut self, channel_id: u16, t: u64, data: &[u8]) -> Result<()> {
+        self.seq += 1;
+        let h = MessageHeader { channel_id, sequence: self.seq, log_time: t, publish_time: t };
+        self.writer.write_to_known_channel(&h, data)?;
+        Ok(())
+    }
+
+    pub fn write_tick(&mut self, m: &TickMessages) -> Result<()> {
+        let t = m.stamp_ns;
+        let stamp = Time::from_nanos(t);
+        for (ch, frame, data) in [(self.ch.left, "camera_left_optical", m.left_jpeg), (self.ch.right, "camera_right_optical", m.right_jpeg)] {
+            let img = CompressedImage { header: Header { stamp, frame_id: frame.into() }, format: "jpeg".into(), data };
+            self.put(ch, t, &img.encode())?;
+        }
+        self.put(self.ch.steering, t, &msgs::encode_f32(m.steering))?;
+        self.put(self.ch.motor, t, &msgs::encode_f32(m.motor))?;
+        self.put(self.ch.mode, t, &msgs::encode_u8(m.mode))?;
+        self.put(self.ch.imu, t, &m.imu.encode())?;
+        self.put(self.ch.wheel, t, &msgs::encode_f32(m.wheel_speed))?;
+        Ok(())
+    }
+
+    pub fn finish(mut self) -> Result<PathBuf> {
+        self.writer.finish().with_context(|| format!("finishing {}", self.tmp.display()))?;
+        let file = self.writer.into_inner().into_inner().map_err(|e| e.into_error());
+        file.and_then(|f| f.sync_all()).with_context(|| format!("writing {}", self.tmp.display()))?;
+        std::fs::rename(&self.tmp, &self.path)
+            .with_context(|| format!("renaming {} to {}", self.tmp.display(), self.path.display()))?;
+        Ok(self.path)
+    }
+}

@@ -1,0 +1,386 @@
+//! `drive synth`: runs of the expert on random tracks, rendered, JPEG-encoded
+//! and written as MCAP. Deterministic: the same options give the same bytes
+//! (no wall-clock time, fixed stamps, seeded everything).
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, bail};
+use image::codecs::jpeg::JpegEncoder;
+use image::{ExtendedColorType, RgbImage};
+use indicatif::{ProgressBar, ProgressStyle};
+use rayon::prelude::*;
+use serde::Serialize;
+
+use super::car::{Car, DT, HZ, MOTOR_STOP, STEER_CENTRE};
+use super::expert::Expert;
+use super::record::{MODE_HUMAN, MODE_IDLE, RunWriter, TickMessages};
+use super::render::{Condition, Look, Rays, Rig, Scene};
+use super::track::{Shape, Track};
+use crate::ros::msgs::{Header, Imu, Time};
+use crate::topics::TopicMap;
+
+/// 2026-01-01T00:00:00Z: recordings start here (plus one hour per run index).
+const EPOCH_NS: u64 = 1_767_225_600 * 1_000_000_000;
+/// The car waits this long, idle, before the driver sets off.
+const IDLE_S: f32 = 1.0;
+
+#[derive(Clone, Debug, Serialize)]
+pub struct RunSpec {
+    pub index: usize,
+    pub seed: u64,
+    pub seconds: f32,
+    pub condition: Condition,
+    pub shape: Shape,
+    pub reverse: bool,
+    pub rig: Rig,
+    pub jpeg_quality: u8,
+}
+
+impl RunSpec {
+    pub fn file_name(&self) -> String {
+        let dir = if self.reverse { "cw" } else { "ccw" };
+        format!("run-{:03}-{}-{dir}.mcap", self.index, self.condition.name())
+    }
+
+    pub fn scene(&self) -> Scene {
+        let track = Track::generate(self.seed, self.shape, self.reverse);
+        Scene::new(track, Look::random(self.seed, self.condition), self.seed)
+    }
+
+    fn start_ns(&self) -> u64 {
+        EPOCH_NS + self.index as u64 * 3_600_000_000_000
+    }
+}
+
+#[derive(Clone, Debug)]
+pub struct SynthOptions {
+    pub runs: usize,
+    pub seconds: f32,
+    pub seed: u64,
+    pub conditions: Vec<Condition>,
+    pub width: usize,
+    pub height: usize,
+    pub jpeg_quality: u8,
+}
+
+impl Default for SynthOptions {
+    fn default() -> Self {
+        Self {
+            runs: 4,
+            seconds: 60.0,
+            seed: 1,
+            conditions: vec![Condition::Day, Condition::Dusk, Condition::Night],
+            width: 168,
+            height: 94,
+            jpeg_quality: 85,
+        }
+    }
+}
+
+impl SynthOptions {
+    /// Run `i`: conditions cycle, direction alternates, every fourth track is an oval.
+    pub fn run(&self, i: usize) -> RunSpec {
+        RunSpec {
+            index: i,
+            seed: splitmix(self.seed.wrapping_add(i as u64)),
+            seconds: self.seconds,
+            condition: self.conditions[i % self.conditions.len()],
+            shape: if i % 4 == 3 { Shape::Oval } else { Shape::Random },
+            reverse: i % 2 == 1,
+            rig: Rig::new(self.width, self.height),
+            jpeg_quality: self.jpeg_quality,
+        }
+    }
+
+    fn check(&self) -> Result<()> {
+        if self.conditions.is_empty() {
+            bail!("--conditions names no condition");
+        }
+        if self.width < 16 || self.height < 16 || self.width > 4096 || self.height > 4096 {
+            bail!("camera size {}x{} is outside 16..4096", self.width, self.height);
+        }
+        if !(self.seconds > 0.0) {
+            bail!("--seconds must be positive");
+        }
+        Ok(())
+    }
+}
+
+pub fn splitmix(mut x: u64) -> u64 {
+    x = x.wrapping_add(0x9e37_79b9_7f4a_7c15);
+    x = (x ^ (x >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+    x = (x ^ (x >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+    x ^ (x >> 31)
+}
+
+/// One 30 Hz tick: the car as the cameras see it, and the expert's command for it.
+#[derive(Clone, Copy, Debug)]
+pub struct Tick {
+    pub t: f32,
+    pub car: Car,
+    pub steering: f32,
+    pub motor: f32,
+    pub mode: u8,
+    pub on_path: bool,
+}
+
+/// Drives the expert through the run (no rendering): cheap, sequential.
+pub fn simulate(spec: &RunSpec, track: &Track) -> Vec<Tick> {
+    let n = (spec.seconds * HZ).round() as usize;
+    let mut expert = Expert::new(spec.seed);
+    let p = track.pts[0];
+    let tan = track.tangent[0];
+    let mut car = Car { x: p[0] - tan[0] * 0.2, y: p[1] - tan[1] * 0.2, yaw: tan[1].atan2(tan[0]), ..Car::default() };
+    let mut ticks = Vec::with_capacity(n);
+    for k in 0..n {
+        let t = k as f32 * DT;
+        let cmd = expert.command(&car, track);
+        let (steering, motor, mode) =
+            if t < IDLE_S { (STEER_CENTRE, MOTOR_STOP, MODE_IDLE) } else { (cmd.steering, cmd.motor, MODE_HUMAN) };
+        let on_path = car.front_wheels().iter().any(|w| track.on_path(w[0], w[1]));
+        ticks.push(Tick { t, car, steering, motor, mode, on_path });
+        car.step(steering, motor);
+    }
+    ticks
+}
+
+pub fn encode_jpeg(rgb: &[u8], width: usize, height: usize, quality: u8) -> Vec<u8> {
+    let mut out = Vec::with_capacity(width * height / 2);
+    JpegEncoder::new_with_quality(&mut out, quality)
+        .encode(rgb, width as u32, height as u32, ExtendedColorType::Rgb8)
+        .expect("encoding an in-memory RGB buffer of the declared size");
+    out
+}
+
+/// The stereo pair for one tick, JPEG-encoded.
+pub struct StereoRenderer {
+    rig: Rig,
+    left: Rays,
+    right: Rays,
+}
+
+impl StereoRenderer {
+    pub fn new(rig: Rig) -> Self {
+        Self { rig, left: Rays::new(&rig, 1.0), right: Rays::new(&rig, -1.0) }
+    }
+
+    /// Raw RGB8 of both cameras.
+    pub fn render(&self, scene: &Scene, car: &Car, t: f32, frame: u64) -> [Vec<u8>; 2] {
+        let n = self.rig.width * self.rig.height * 3;
+        let mut l = vec![0u8; n];
+        let mut r = vec![0u8; n];
+        scene.render(&self.left, car, t, frame * 2, &mut l);
+        scene.render(&self.right, car, t, frame * 2 + 1, &mut r);
+        [l, r]
+    }
+
+    pub fn render_jpeg(&self, scene: &Scene, car: &Car, t: f32, frame: u64, quality: u8) -> [Vec<u8>; 2] {
+        self.render(scene, car, t, frame).map(|rgb| encode_jpeg(&rgb, self.rig.width, self.rig.height, quality))
+    }
+}
+
+fn imu_for(tick: &Tick, stamp: Time) -> Imu {
+    let car = &tick.car;
+    let (s, c) = (car.yaw / 2.0).sin_cos();
+    let lateral = car.v * car.yaw_rate();
+    Imu {
+        header: Header { stamp, frame_id: "imu_link".into() },
+        orientation: [0.0, 0.0, s as f64, c as f64],
+        angular_velocity: [0.0, 0.0, car.yaw_rate() as f64],
+        linear_acceleration: [car.accel as f64, lateral as f64, 9.81],
+        ..Imu::default()
+    }
+}
+
+/// Metadata stored in the MCAP file, so a run says how it was made.
+fn metadata(spec: &RunSpec, scene: &Scene, expert_cruise: f32) -> BTreeMap<String, String> {
+    BTreeMap::from([
+        ("drive_version".into(), env!("CARGO_PKG_VERSION").into()),
+        ("spec".into(), serde_json::to_string(spec).expect("spec serialises")),
+        ("track_length_m".into(), format!("{:.2}", scene.track.length)),
+        ("track_width_m".into(), format!("{:.3}", scene.track.width)),
+        ("look".into(), serde_json::to_string(&scene.look).expect("look serialises")),
+        ("expert_cruise_mps".into(), format!("{expert_cruise:.3}")),
+        ("steering_scale".into(), "BDD 0..99, 49 straight, above 49 turns left".into()),
+        ("motor_scale".into(), "BDD 0..99, 49 stop, above 49 forward".into()),
+        ("mode_values".into(), "0 idle, 1 human, 2 autonomous".into()),
+    ])
+}
+
+/// Records one run to `dir`. `progress` advances by one per frame.
+pub fn synth_run(spec: &RunSpec, dir: &Path, topics: &TopicMap, progress: &ProgressBar) -> Result<PathBuf> {
+    let scene = spec.scene();
+    let ticks = simulate(spec, &scene.track);
+    let renderer = StereoRenderer::new(spec.rig);
+    let cruise = Expert::new(spec.seed).cruise_speed();
+    let mut w = RunWriter::create(&dir.join(spec.file_name()), topics, metadata(spec, &scene, cruise))?;
+    let start = spec.start_ns();
+    // Render in parallel a batch at a time, write in order: memory stays bounded for long runs.
+    for (b, batch) in ticks.chunks(64).enumerate() {
+        let frames: Vec<[Vec<u8>; 2]> = batch
+            .par_iter()
+            .enumerate()
+            .map(|(i, tick)| renderer.render_jpeg(&scene, &tick.car, tick.t, (b * 64 + i) as u64, spec.jpeg_quality))
+            .collect();
+        for (i, (tick, [l, r])) in batch.iter().zip(&frames).enumerate() {
+            let k = (b * 64 + i) as u64;
+            let stamp_ns = start + k * 1_000_000_000 / HZ as u64;
+            w.write_tick(&TickMessages {
+                stamp_ns,
+                left_jpeg: l,
+                right_jpeg: r,
+                steering: tick.steering,
+                motor: tick.motor,
+                mode: tick.mode,
+                imu: imu_for(tick, Time::from_nanos(stamp_ns)),
+                wheel_speed: tick.car.v,
+            })?;
+        }
+        progress.inc(batch.len() as u64);
+    }
+    w.finish()
+}
+
+/// Records `opts.runs` runs into `dir` (created if missing), one MCAP file each.
+pub fn synth(opts: &SynthOptions, dir: &Path, show_progress: bool) -> Result<Vec<PathBuf>> {
+    opts.check()?;
+    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    let topics = TopicMap::default();
+    let frames_per_run = (opts.seconds * HZ).round() as u64;
+    let pb = if show_progress { ProgressBar::new(frames_per_run * opts.runs as u64) } else { ProgressBar::hidden() };
+    pb.set_style(
+        ProgressStyle::with_template("{msg} [{bar:30}] {pos}/{len} frames {per_sec} eta {eta}")
+            .expect("valid template")
+            .progress_chars("=> "),
+    );
+    let mut out = Vec::new();
+    for i in 0..opts.runs {
+        let spec = opts.run(i);
+        pb.set_message(format!("run {}/{} ({})", i + 1, opts.runs, spec.condition.name()));
+        out.push(synth_run(&spec, dir, &topics, &pb)?);
+    }
+    pb.finish_and_clear();
+    Ok(out)
+}
+
+/// A contact sheet: one row per condition, left and right camera at two
+/// moments of a run, scaled up `zoom` times so a person can judge it.
+pub fn preview(conditions: &[Condition], seed: u64, width: usize, height: usize, zoom: u32) -> RgbImage {
+    let cols = 4u32;
+    let (w, h) = (width as u32, height as u32);
+    let gap = 4;
+    let mut sheet = RgbImage::from_pixel(cols * (w * zoom + gap), conditions.len() as u32 * (h * zoom + gap), image::Rgb([30, 30, 30]));
+    let opts = SynthOptions { conditions: conditions.to_vec(), seed, width, height, seconds: 10.0, ..SynthOptions::default() };
+    for (row, _) in conditions.iter().enumerate() {
+        let spec = opts.run(row);
+        let scene = spec.scene();
+        let ticks = simulate(&spec, &scene.track);
+        let renderer = StereoRenderer::new(spec.rig);
+        for (m, k) in [(0u32, 4 * 30), (1, 9 * 30)] {
+            let tick = &ticks[k.min(ticks.len() - 1)];
+            let [l, r] = renderer.render(&scene, &tick.car, tick.t, k as u64);
+            for (c, rgb) in [(2 * m, l), (2 * m + 1, r)] {
+                let img = RgbImage::from_raw(w, h, rgb).expect("buffer of the rig's size");
+                let x0 = c * (w * zoom + gap);
+                let y0 = row as u32 * (h * zoom + gap);
+                for (x, y, p) in img.enumerate_pixels() {
+                    for dy in 0..zoom {
+                        for dx in 0..zoom {
+                            sheet.put_pixel(x0 + x * zoom + dx, y0 + y * zoom + dy, *p);
+                        }
+                    }
+                }
+            }
+        }
+    }
+    sheet
+}
+
+/// The data set `drive train` uses when given no `--data`.
+pub fn default_options() -> SynthOptions {
+    SynthOptions {
+        runs: 16,
+        seconds: 60.0,
+        seed: 2026,
+        conditions: vec![Condition::Day, Condition::Day, Condition::Dusk, Condition::Night],
+        ..SynthOptions::default()
+    }
+}
+
+/// Where the default data set lives: `$DRIVE_CACHE`, else `$XDG_CACHE_HOME/drive`, else `~/.cache/drive`.
+pub fn cache_dir() -> PathBuf {
+    if let Some(d) = std::env::var_os("DRIVE_CACHE") {
+        return PathBuf::from(d);
+    }
+    if let Some(d) = std::env::var_os("XDG_CACHE_HOME") {
+        return PathBuf::from(d).join("drive");
+    }
+    std::env::var_os("HOME").map(PathBuf::from).unwrap_or_else(std::env::temp_dir).join(".cache").join("drive")
+}
+
+/// Synthesizes `opts` into `cache/<name>` once and returns that folder; later
+/// calls find it complete and return at once. Built in a temporary folder
+/// and renamed, so an interrupted build is never mistaken for a finished one.
+pub fn default_dataset(cache: &Path, name: &str, opts: &SynthOptions, show_progress: bool) -> Result<PathBuf> {
+    let dir = cache.join(name);
+    let stamp = dir.join("COMPLETE");
+    if stamp.is_file() {
+        return Ok(dir);
+    }
+    if show_progress {
+        eprintln!(
+            "drive: synthesizing the default data set into {} ({} runs x {} s, once)",
+            dir.display(),
+            opts.runs,
+            opts.seconds
+        );
+    }
+    let tmp = cache.join(format!(".{name}.tmp-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&tmp);
+    let files = synth(opts, &tmp, show_progress)?;
+    std::fs::write(tmp.join("COMPLETE"), format!("{} runs\n", files.len()))?;
+    if dir.exists() {
+        std::fs::remove_dir_all(&dir).with_context(|| format!("removing the incomplete {}", dir.display()))?;
+    }
+    std::fs::rename(&tmp, &dir).with_context(|| format!("renaming {} to {}", tmp.display(), dir.display()))?;
+    Ok(dir)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn expert_stays_on_the_path_and_covers_off_centre_states() {
+        let opts = SynthOptions { runs: 8, seconds: 60.0, ..SynthOptions::default() };
+        for i in 0..opts.runs {
+            let spec = opts.run(i);
+            let scene = spec.scene();
+            let ticks = simulate(&spec, &scene.track);
+            let off = ticks.iter().filter(|t| !t.on_path).count();
+            assert_eq!(off, 0, "run {i}: the expert left the path on {off} ticks");
+            let mut hint = None;
+            let mut max_lat = 0f32;
+            for t in &ticks {
+                let j = scene.track.nearest(t.car.x, t.car.y, hint, 40);
+                hint = Some(j);
+                max_lat = max_lat.max(scene.track.lateral(j, t.car.x, t.car.y).abs());
+            }
+            assert!(max_lat > 0.15, "run {i}: never drifted off centre (max {max_lat:.2} m)");
+            let moving: Vec<&Tick> = ticks.iter().filter(|t| t.mode == MODE_HUMAN).collect();
+            let (lo, hi) = moving.iter().fold((99f32, 0f32), |(lo, hi), t| (lo.min(t.steering), hi.max(t.steering)));
+            assert!(hi - lo > 15.0, "run {i}: steering spans only {lo:.0}..{hi:.0}");
+            let dist: f32 = ticks.iter().map(|t| t.car.v * DT).sum();
+            assert!(dist > 30.0, "run {i}: drove only {dist:.1} m in a minute");
+        }
+    }
+
+    #[test]
+    fn idle_start_then_human_driving() {
+        let spec = SynthOptions::default().run(0);
+        let ticks = simulate(&spec, &spec.scene().track);
+        assert!(ticks[..30].iter().all(|t| t.mode == MODE_IDLE && t.motor == MOTOR_STOP));
+        assert!(ticks[30..].iter().all(|t| t.mode == MODE_HUMAN && t.motor > MOTOR_STOP));
+    }
+}

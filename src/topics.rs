@@ -1,0 +1,101 @@
+//! The topic map: which recorded topic feeds which input, and how each
+//! control is scaled into [0, 1]. `configs/topics.toml` is the default and
+//! is compiled in, so what `drive synth` writes and what the loader reads
+//! by default come from one file.
+
+use std::path::Path;
+
+use anyhow::{Context, Result, bail};
+use serde::{Deserialize, Serialize};
+
+pub const DEFAULT_TOML: &str = include_str!("../configs/topics.toml");
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Topic {
+    pub topic: String,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ControlTopic {
+    pub topic: String,
+    /// Field of the message holding the value (`data` for std_msgs).
+    #[serde(default = "default_field")]
+    pub field: String,
+    /// Recorded value that maps to 0.
+    pub min: f64,
+    /// Recorded value that maps to 1.
+    pub max: f64,
+}
+
+fn default_field() -> String {
+    "data".into()
+}
+
+impl ControlTopic {
+    /// Recorded value -> [0, 1] (not clamped: out-of-range values are reported, not hidden).
+    pub fn scale(&self, v: f64) -> f64 {
+        (v - self.min) / (self.max - self.min)
+    }
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct StateTopic {
+    pub topic: String,
+    /// Mode values that count as driving.
+    pub driving: Vec<i64>,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TopicMap {
+    pub left: Topic,
+    pub right: Topic,
+    pub steering: ControlTopic,
+    pub motor: ControlTopic,
+    pub state: Option<StateTopic>,
+    pub imu: Option<Topic>,
+    pub wheel_speed: Option<Topic>,
+}
+
+impl Default for TopicMap {
+    fn default() -> Self {
+        Self::parse(DEFAULT_TOML, "configs/topics.toml (built in)").expect("the built-in topic map parses")
+    }
+}
+
+impl TopicMap {
+    pub fn parse(text: &str, origin: &str) -> Result<Self> {
+        let map: TopicMap = toml::from_str(text).with_context(|| format!("parsing topic map {origin}"))?;
+        for (name, c) in [("steering", &map.steering), ("motor", &map.motor)] {
+            if !(c.max - c.min).is_normal() {
+                bail!("topic map {origin}: [{name}] min ({}) and max ({}) must differ", c.min, c.max);
+            }
+        }
+        Ok(map)
+    }
+
+    pub fn load(path: &Path) -> Result<Self> {
+        let text = std::fs::read_to_string(path).with_context(|| format!("reading topic map {}", path.display()))?;
+        Self::parse(&text, &path.display().to_string())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn default_map_parses_and_scales_bdd_units() {
+        let m = TopicMap::default();
+        assert_eq!(m.left.topic, "/camera/left/image_raw/compressed");
+        assert_eq!(m.steering.scale(99.0), 1.0);
+        assert!((m.steering.scale(49.0) - 49.0 / 99.0).abs() < 1e-12);
+        assert_eq!(m.state.unwrap().driving, vec![1]);
+    }
+
+    #[test]
+    fn degenerate_scaling_is_rejected() {
+        let bad = DEFAULT_TOML.replace("max = 99.0", "max = 0.0");
+        let err = TopicMap::parse(&bad, "bad.toml").unwrap_err().to_string();
+        assert!(err.contains("bad.toml") && err.contains("must differ"), "{err}");
+    }
+}

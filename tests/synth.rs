@@ -1,0 +1,114 @@
+//! `drive synth` as a user runs it, and its files as other tools read them.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use drive::sim::{self, Condition, SynthOptions};
+
+fn drive(args: &[&str]) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_drive")).args(args).output().expect("running drive")
+}
+
+fn small(seed: u64) -> SynthOptions {
+    SynthOptions { runs: 2, seconds: 4.0, seed, conditions: vec![Condition::Day, Condition::Night], ..SynthOptions::default() }
+}
+
+#[test]
+fn same_seed_same_bytes_other_seed_other_bytes() {
+    let (a, b, c) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+    let fa = sim::synth(&small(3), a.path(), false).unwrap();
+    let fb = sim::synth(&small(3), b.path(), false).unwrap();
+    let fc = sim::synth(&small(4), c.path(), false).unwrap();
+    assert_eq!(fa.len(), 2);
+    for ((x, y), z) in fa.iter().zip(&fb).zip(&fc) {
+        let (x, y, z) = (std::fs::read(x).unwrap(), std::fs::read(y).unwrap(), std::fs::read(z).unwrap());
+        assert!(x == y, "same options gave different bytes");
+        assert!(x != z, "another seed gave the same bytes");
+    }
+}
+
+/// The interpreter for the independent check: $DRIVE_PYTHON (CI points it at
+/// a venv with `mcap` and `mcap-ros2-support`), else python3.
+fn python() -> PathBuf {
+    std::env::var_os("DRIVE_PYTHON").map(PathBuf::from).unwrap_or_else(|| "python3".into())
+}
+
+#[test]
+fn an_independent_reader_decodes_every_message() {
+    let dir = tempfile::tempdir().unwrap();
+    let files = sim::synth(&small(5), dir.path(), false).unwrap();
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/mcap_independent.py");
+    let out = match Command::new(python()).arg(&script).args(&files).output() {
+        Ok(o) => o,
+        Err(e) => {
+            eprintln!("SKIPPED: no Python interpreter ({}: {e}); install python3 with `pip install mcap mcap-ros2-support`", python().display());
+            return;
+        }
+    };
+    let text = String::from_utf8_lossy(&out.stdout).to_string() + &String::from_utf8_lossy(&out.stderr);
+    if out.status.code() == Some(77) {
+        eprintln!("SKIPPED: {}", text.trim());
+        return;
+    }
+    assert!(out.status.success(), "independent decode failed:\n{text}");
+    assert!(text.contains("OK: 1680 messages"), "{text}");
+}
+
+#[test]
+fn cli_writes_runs_and_a_preview() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("runs");
+    let o = drive(&["synth", "--out", out.to_str().unwrap(), "--runs", "2", "--seconds", "2", "--seed", "9"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let listed: Vec<String> = String::from_utf8_lossy(&o.stdout).lines().map(String::from).collect();
+    assert_eq!(listed.len(), 2);
+    assert!(listed[0].ends_with("run-000-day-ccw.mcap") && listed[1].ends_with("run-001-dusk-cw.mcap"), "{listed:?}");
+    assert!(String::from_utf8_lossy(&o.stderr).contains("MB per minute"));
+    let png = dir.path().join("sheet.png");
+    let o = drive(&["synth", "--preview", png.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let img = image::open(&png).unwrap();
+    // 4 conditions x (168 * 3 + gap) wide... 4 columns of 3x-zoomed frames, 4 rows.
+    assert_eq!((img.width(), img.height()), (4 * (168 * 3 + 4), 4 * (94 * 3 + 4)));
+    let no_out = drive(&["synth"]);
+    assert!(!no_out.status.success());
+    let bad = drive(&["synth", "--out", out.to_str().unwrap(), "--conditions", "fog"]);
+    assert!(!bad.status.success() && String::from_utf8_lossy(&bad.stderr).contains("fog"));
+}
+
+#[test]
+fn default_dataset_is_built_once_and_reused() {
+    let cache = tempfile::tempdir().unwrap();
+    let opts = SynthOptions { runs: 1, seconds: 2.0, ..SynthOptions::default() };
+    let dir = sim::default_dataset(cache.path(), "tiny", &opts, false).unwrap();
+    let run = dir.join("run-000-day-ccw.mcap");
+    let first = std::fs::metadata(&run).unwrap().modified().unwrap();
+    std::thread::sleep(std::time::Duration::from_millis(20));
+    let again = sim::default_dataset(cache.path(), "tiny", &opts, false).unwrap();
+    assert_eq!(dir, again);
+    assert_eq!(std::fs::metadata(&run).unwrap().modified().unwrap(), first, "rebuilt instead of reused");
+    let names: Vec<_> = std::fs::read_dir(cache.path()).unwrap().map(|e| e.unwrap().file_name()).collect();
+    assert_eq!(names, vec![std::ffi::OsString::from("tiny")], "temporary folders left behind");
+}
+
+#[test]
+fn fixtures_regenerate_byte_for_byte() {
+    // data-fixtures/README.md's command: if this fails, the recorder's output
+    // changed and the fixtures (and their README hashes) must be regenerated.
+    let dir = tempfile::tempdir().unwrap();
+    let opts = SynthOptions {
+        runs: 2,
+        seconds: 6.0,
+        seed: 7,
+        conditions: vec![Condition::Day, Condition::Night],
+        jpeg_quality: 75,
+        ..SynthOptions::default()
+    };
+    let files = sim::synth(&opts, dir.path(), false).unwrap();
+    let fixtures = Path::new(env!("CARGO_MANIFEST_DIR")).join("data-fixtures");
+    for f in files {
+        let name = f.file_name().unwrap();
+        let want = std::fs::read(fixtures.join(name)).unwrap();
+        assert!(std::fs::read(&f).unwrap() == want, "{} differs from the fixture", name.to_string_lossy());
+    }
+}
