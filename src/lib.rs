@@ -9,5 +9,6 @@ pub mod device;
 pub mod fsutil;
 pub mod models;
 pub mod ros;
+pub mod runs;
 pub mod sim;
 pub mod topics;

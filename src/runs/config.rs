@@ -1,0 +1,91 @@
+//! How runs become windows and windows become epochs. Defaults are the
+//! paper's (shared/spec/protocol.md); every threshold can be set in the
+//! `[data]` table of an experiment config (configs/paper.toml).
+
+use serde::{Deserialize, Serialize};
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct DataConfig {
+    /// Input frames per window (oldest first).
+    pub frames_in: usize,
+    /// Target steps per window; step 0 is the command at the newest frame.
+    pub steps_out: usize,
+    /// Frame stride inside a window: 3 at 30 Hz recording = 10 FPS.
+    pub stride: usize,
+    /// Segments must be longer than this many frames.
+    pub min_segment_frames: usize,
+    /// A gap between consecutive camera frames longer than this ends a segment.
+    pub max_gap_s: f64,
+    /// Frames with the scaled motor at or below this are "not moving".
+    pub min_motor: f64,
+    /// Right frame must be within this fraction of a frame period of the left one.
+    pub max_stereo_offset: f64,
+    /// Scaled controls may stray this far outside [0, 1] before the frame is rejected.
+    pub control_tolerance: f64,
+    /// Mirror twin of every window (mirror images, swap cameras, steering s -> 1 - s).
+    pub flip: bool,
+    /// Number of whole runs held out for validation (at least one when there are two or more runs).
+    pub val_runs: Option<usize>,
+    /// Share of runs held out when `val_runs` is not set.
+    pub val_run_fraction: f64,
+    /// Share of the validation runs' windows in the fixed validation sample.
+    pub val_fraction: f64,
+    /// At least this many validation windows (small data sets), if there are that many.
+    pub val_min: usize,
+    /// Balance the validation sample over a 16x16 steering x motor grid (the authors' code).
+    pub val_balanced: bool,
+    /// Per-epoch subsample of the training pool (the paper: 0.1%).
+    pub epoch_fraction: f64,
+    /// Fixed samples per epoch instead of `epoch_fraction` (for small data sets).
+    pub samples_per_epoch: Option<usize>,
+    /// Sparse sampling: only this fixed share of training windows may ever be drawn.
+    pub sparse: Option<f64>,
+    /// Decoded frames kept in memory by the loader.
+    pub cache_frames: usize,
+    /// Batches prepared ahead of the one training.
+    pub prefetch: usize,
+}
+
+impl Default for DataConfig {
+    fn default() -> Self {
+        Self {
+            frames_in: 6,
+            steps_out: 12,
+            stride: 3,
+            min_segment_frames: 110,
+            max_gap_s: 0.3,
+            min_motor: 0.53,
+            max_stereo_offset: 0.5,
+            control_tolerance: 0.01,
+            flip: true,
+            val_runs: None,
+            val_run_fraction: 0.2,
+            val_fraction: 0.01,
+            val_min: 64,
+            val_balanced: false,
+            epoch_fraction: 0.001,
+            samples_per_epoch: None,
+            sparse: None,
+            cache_frames: 4096,
+            prefetch: 2,
+        }
+    }
+}
+
+impl DataConfig {
+    /// Frame offsets of the inputs relative to the window's newest frame.
+    pub fn input_offsets(&self) -> impl Iterator<Item = isize> + '_ {
+        (0..self.frames_in).map(move |i| -(((self.frames_in - 1 - i) * self.stride) as isize))
+    }
+
+    /// Frame offsets of the targets.
+    pub fn target_offsets(&self) -> impl Iterator<Item = isize> + '_ {
+        (0..self.steps_out).map(move |i| (i * self.stride) as isize)
+    }
+
+    /// Frames a window reaches back / ahead of its newest frame.
+    pub fn reach(&self) -> (usize, usize) {
+        ((self.frames_in - 1) * self.stride, (self.steps_out - 1) * self.stride)
+    }
+}

@@ -1,0 +1,110 @@
+//! A set of indexed runs and the samples they offer. A sample is a window
+//! (run, newest frame) and whether it is the mirrored twin.
+
+use std::path::{Path, PathBuf};
+use std::sync::Mutex;
+
+use anyhow::{Context, Result, bail};
+use rayon::prelude::*;
+
+use super::config::DataConfig;
+use super::index::RunIndex;
+use super::mcap_read::ChunkReader;
+use crate::topics::TopicMap;
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub struct Sample {
+    pub run: u32,
+    /// Index (in the run's frames) of the window's newest frame.
+    pub end: u32,
+    pub flip: bool,
+}
+
+pub struct Run {
+    pub index: RunIndex,
+    pub reader: Mutex<ChunkReader>,
+}
+
+pub struct Dataset {
+    pub runs: Vec<Run>,
+    pub cfg: DataConfig,
+    /// Files that could not be used, with the reason.
+    pub rejected: Vec<(PathBuf, String)>,
+}
+
+/// The `.mcap` files at `path`: the file itself, or every one below a folder
+/// (sorted, hidden names skipped), so the run order is stable.
+pub fn find_runs(path: &Path) -> Result<Vec<PathBuf>> {
+    if path.is_file() {
+        return Ok(vec![path.to_path_buf()]);
+    }
+    if !path.is_dir() {
+        bail!("{}: no such file or folder", path.display());
+    }
+    let mut out = Vec::new();
+    let mut stack = vec![path.to_path_buf()];
+    while let Some(dir) = stack.pop() {
+        for e in std::fs::read_dir(&dir).with_context(|| format!("listing {}", dir.display()))? {
+            let p = e?.path();
+            if p.file_name().is_some_and(|n| n.to_string_lossy().starts_with('.')) {
+                continue;
+            }
+            if p.is_dir() {
+                stack.push(p);
+            } else if p.extension().is_some_and(|x| x == "mcap") {
+                out.push(p);
+            }
+        }
+    }
+    out.sort();
+    Ok(out)
+}
+
+impl Dataset {
+    /// Indexes every run (in parallel). Runs that cannot be read are kept in
+    /// `rejected` with the reason; it is an error only if none is usable.
+    pub fn open(paths: &[PathBuf], map: &TopicMap, cfg: &DataConfig) -> Result<Self> {
+        let built: Vec<(PathBuf, Result<RunIndex>)> =
+            paths.par_iter().map(|p| (p.clone(), RunIndex::build(p, map, cfg))).collect();
+        let mut runs = Vec::new();
+        let mut rejected = Vec::new();
+        for (p, r) in built {
+            match r.and_then(|index| {
+                let reader = ChunkReader::open(&index.scan, 4)?;
+                Ok(Run { index, reader: Mutex::new(reader) })
+            }) {
+                Ok(run) => runs.push(run),
+                Err(e) => rejected.push((p, format!("{e:#}"))),
+            }
+        }
+        if runs.is_empty() {
+            let why: Vec<String> = rejected.iter().map(|(p, e)| format!("  {}: {e}", p.display())).collect();
+            bail!("no usable run among {} file(s):\n{}", paths.len(), why.join("\n"));
+        }
+        Ok(Self { runs, cfg: cfg.clone(), rejected })
+    }
+
+    /// Every sample of the given runs (with mirrored twins when `flip` is on).
+    pub fn samples_of(&self, runs: &[u32]) -> Vec<Sample> {
+        let flips: &[bool] = if self.cfg.flip { &[false, true] } else { &[false] };
+        let mut out = Vec::new();
+        for &r in runs {
+            for &end in &self.runs[r as usize].index.windows {
+                for &flip in flips {
+                    out.push(Sample { run: r, end, flip });
+                }
+            }
+        }
+        out
+    }
+
+    pub fn windows(&self) -> usize {
+        self.runs.iter().map(|r| r.index.windows.len()).sum()
+    }
+
+    /// Step-0 (steering, motor) of a sample, flip applied.
+    pub fn step0(&self, s: Sample) -> (f32, f32) {
+        let f = &self.runs[s.run as usize].index.frames[s.end as usize];
+        (if s.flip { 1.0 - f.steering } else { f.steering }, f.motor)
+    }
+}

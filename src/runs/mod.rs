@@ -1,0 +1,10 @@
+//! Recorded runs -> training windows: MCAP reading, message decoding,
+//! frame alignment, segments and windows, splits, and the batch loader.
+
+pub mod decode;
+pub mod mcap_read;
+pub mod config;
+pub mod index;
+pub mod dataset;
+pub mod loader;
+pub mod split;
