@@ -63,3 +63,51 @@ fn subcommands_still_to_come_fail_clearly() {
     assert!(!ok);
     assert!(err.contains("not yet implemented") && err.contains("#6"), "{err}");
 }
+
+fn real(name: &str) -> String {
+    format!("{}/../shared/data/real/{name}", env!("CARGO_MANIFEST_DIR"))
+}
+
+#[test]
+fn inspect_reports_the_real_rosbag2_file() {
+    let (ok, out, err) = drive(&["inspect", &real("rosbag2_humble_sensors.mcap")]);
+    assert!(ok, "{err}");
+    assert!(out.contains("194 messages on 32 channels"), "{out}");
+    let line = |topic: &str| out.lines().find(|l| l.trim_start().starts_with(topic)).unwrap_or_else(|| panic!("no {topic}:\n{out}")).to_string();
+    assert!(line("/compressed_image").contains("640x480 jpeg (361069 bytes)"));
+    assert!(line("/image ").contains("640x480 raw rgb8 step 1920"));
+    assert!(out.contains("training: not usable") && out.contains("no left camera topic"));
+}
+
+#[test]
+fn inspect_json_covers_every_shared_file_and_the_fixtures() {
+    for path in [format!("{}/../shared/data/real", env!("CARGO_MANIFEST_DIR")), format!("{}/data-fixtures", env!("CARGO_MANIFEST_DIR"))] {
+        let (ok, out, err) = drive(&["inspect", &path, "--json"]);
+        assert!(ok, "{err}");
+        let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+        let files = v.as_array().unwrap();
+        assert!(files.len() >= 3, "{out}");
+        for f in files {
+            assert!(f["channels"].as_u64().unwrap() > 0, "{f}");
+        }
+        if path.ends_with("data-fixtures") {
+            let day = files.iter().find(|f| f["path"].as_str().unwrap().ends_with("run-000-day-ccw.mcap")).unwrap();
+            assert_eq!(day["training"]["Ok"]["windows"], 102);
+            let cut = files.iter().find(|f| f["path"].as_str().unwrap().contains("truncated")).unwrap();
+            assert_eq!(cut["complete"], false);
+            assert!(cut["problems"][0].as_str().unwrap().contains("truncated"));
+        }
+    }
+}
+
+#[test]
+fn inspect_of_a_non_mcap_file_fails_clearly() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = dir.path().join("x.mcap");
+    std::fs::write(&p, "not mcap").unwrap();
+    let (ok, out, err) = drive(&["inspect", p.to_str().unwrap()]);
+    assert!(!ok);
+    assert!(out.contains("not an MCAP file") && err.contains("1 of 1 file(s) could not be read"), "{out}\n{err}");
+    let (ok, _, err) = drive(&["inspect", "/nonexistent/place"]);
+    assert!(!ok && err.contains("no such file or folder"), "{err}");
+}

@@ -1,6 +1,7 @@
 //! Command-line definition: every flag once, with its help text beside it.
 
 mod bench;
+mod inspect;
 mod models;
 mod pending;
 mod synth;
@@ -41,7 +42,7 @@ pub enum Command {
     /// Record runs on the built-in simulated track as MCAP files.
     Synth(synth::Args),
     /// Report what an MCAP run holds: topics, rates, cameras, controls, usable windows.
-    Inspect(pending::Args),
+    Inspect(inspect::Args),
     /// Train a net on recorded runs (or on the built-in default data).
     Train(pending::Args),
     /// Compare nets as the paper's Tables 1 and 2, or score one checkpoint offline.
@@ -57,7 +58,7 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Models(a) => models::run(a, device),
         Command::Bench(a) => bench::run(a, device, threads),
         Command::Synth(a) => synth::run(a),
-        Command::Inspect(_) => pending::run("inspect", 4),
+        Command::Inspect(a) => inspect::run(a),
         Command::Train(_) => pending::run("train", 5),
         Command::Eval(_) => pending::run("eval", 6),
         Command::Sim(_) => pending::run("sim", 6),

@@ -89,3 +89,15 @@ impl DataConfig {
         ((self.frames_in - 1) * self.stride, (self.steps_out - 1) * self.stride)
     }
 }
+
+/// Reads the `[data]` table of an experiment config (other tables are for
+/// other commands); a missing table means the defaults.
+pub fn load_data_config(path: &std::path::Path) -> anyhow::Result<DataConfig> {
+    use anyhow::Context;
+    let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let table: toml::Table = toml::from_str(&text).with_context(|| format!("parsing {}", path.display()))?;
+    match table.get("data") {
+        Some(v) => v.clone().try_into().with_context(|| format!("{}: [data]", path.display())),
+        None => Ok(DataConfig::default()),
+    }
+}

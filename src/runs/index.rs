@@ -235,8 +235,9 @@ impl RunIndex {
                 t_ns: t,
                 left: loc,
                 right: right[j].1,
-                steering: st.clamp(0.0, 1.0) as f32,
-                motor: mo.clamp(0.0, 1.0) as f32,
+                // Unusable frames keep finite placeholders; `usable` says they are not to be trained on.
+                steering: if st.is_finite() { st.clamp(0.0, 1.0) as f32 } else { 0.5 },
+                motor: if mo.is_finite() { mo.clamp(0.0, 1.0) as f32 } else { 0.0 },
             });
             usable.push(ok);
         }

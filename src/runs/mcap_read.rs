@@ -176,6 +176,9 @@ pub fn scan(path: &Path, mut on_message: impl FnMut(&ScannedMessage)) -> Result<
     let mut schemas: HashMap<u16, Arc<SchemaInfo>> = HashMap::new();
     let mut undeclared: HashMap<u16, usize> = HashMap::new();
     let mut pending: Vec<(u16, u16, String, String)> = Vec::new();
+    // Channels declared in the summary are known up front, so a damaged
+    // chunk that held their first declaration costs only its own messages.
+    preread_summary(&f, file_len, &mut schemas, &mut pending);
     let mut offset = 8u64;
     let mut in_summary = false;
     let mut head = [0u8; 9];
@@ -299,6 +302,36 @@ pub fn scan(path: &Path, mut on_message: impl FnMut(&ScannedMessage)) -> Result<
         s.problems.push(ScanProblem::UndeclaredChannel { channel_id, count });
     }
     Ok(s)
+}
+
+/// Reads the schema and channel records of a complete file's summary
+/// section (located through the footer). Any damage there is ignored: the
+/// linear pass still finds the declarations in the data section.
+fn preread_summary(f: &File, file_len: u64, schemas: &mut HashMap<u16, Arc<SchemaInfo>>, pending: &mut Vec<(u16, u16, String, String)>) {
+    const FOOTER: u64 = 9 + 20 + 8;
+    if file_len < 8 + FOOTER {
+        return;
+    }
+    let mut tail = [0u8; FOOTER as usize];
+    if f.read_exact_at(&mut tail, file_len - FOOTER).is_err() || &tail[29..] != MAGIC || tail[0] != op::FOOTER {
+        return;
+    }
+    let start = u64::from_le_bytes(tail[9..17].try_into().expect("8 bytes"));
+    let end = file_len - FOOTER;
+    if start < 8 || start >= end || end - start > RECORD_LIMIT {
+        return;
+    }
+    let mut buf = vec![0u8; (end - start) as usize];
+    if f.read_exact_at(&mut buf, start).is_err() {
+        return;
+    }
+    records(&buf, |_, opcode, data| match mcap::parse_record(opcode, data) {
+        Ok(Record::Schema { header, data }) => {
+            schemas.insert(header.id, Arc::new(SchemaInfo { name: header.name, encoding: header.encoding, data: data.into_owned() }));
+        }
+        Ok(Record::Channel(c)) => pending.push((c.id, c.schema_id, c.topic, c.message_encoding)),
+        _ => {}
+    });
 }
 
 /// Parses a chunk record body, decompresses it and checks its CRC.

@@ -8,3 +8,4 @@ pub mod index;
 pub mod dataset;
 pub mod loader;
 pub mod split;
+pub mod inspect;

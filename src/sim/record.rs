@@ -91,19 +91,26 @@ impl RunWriter {
         Ok(())
     }
 
+    /// One camera image; `cam` 0 is left, 1 right.
+    pub fn write_image(&mut self, cam: u8, stamp_ns: u64, jpeg: &[u8]) -> Result<()> {
+        let (ch, frame) = if cam == 0 { (self.ch.left, "camera_left_optical") } else { (self.ch.right, "camera_right_optical") };
+        let img = CompressedImage { header: Header { stamp: Time::from_nanos(stamp_ns), frame_id: frame.into() }, format: "jpeg".into(), data: jpeg };
+        self.put(ch, stamp_ns, &img.encode())
+    }
+
+    /// The controls and state of one tick, and the optional sensors.
+    pub fn write_controls(&mut self, t: u64, steering: f32, motor: f32, mode: u8, imu: &Imu, wheel_speed: f32) -> Result<()> {
+        self.put(self.ch.steering, t, &msgs::encode_f32(steering))?;
+        self.put(self.ch.motor, t, &msgs::encode_f32(motor))?;
+        self.put(self.ch.mode, t, &msgs::encode_u8(mode))?;
+        self.put(self.ch.imu, t, &imu.encode())?;
+        self.put(self.ch.wheel, t, &msgs::encode_f32(wheel_speed))
+    }
+
     pub fn write_tick(&mut self, m: &TickMessages) -> Result<()> {
-        let t = m.stamp_ns;
-        let stamp = Time::from_nanos(t);
-        for (ch, frame, data) in [(self.ch.left, "camera_left_optical", m.left_jpeg), (self.ch.right, "camera_right_optical", m.right_jpeg)] {
-            let img = CompressedImage { header: Header { stamp, frame_id: frame.into() }, format: "jpeg".into(), data };
-            self.put(ch, t, &img.encode())?;
-        }
-        self.put(self.ch.steering, t, &msgs::encode_f32(m.steering))?;
-        self.put(self.ch.motor, t, &msgs::encode_f32(m.motor))?;
-        self.put(self.ch.mode, t, &msgs::encode_u8(m.mode))?;
-        self.put(self.ch.imu, t, &m.imu.encode())?;
-        self.put(self.ch.wheel, t, &msgs::encode_f32(m.wheel_speed))?;
-        Ok(())
+        self.write_image(0, m.stamp_ns, m.left_jpeg)?;
+        self.write_image(1, m.stamp_ns, m.right_jpeg)?;
+        self.write_controls(m.stamp_ns, m.steering, m.motor, m.mode, &m.imu, m.wheel_speed)
     }
 
     pub fn finish(mut self) -> Result<PathBuf> {

@@ -1,0 +1,214 @@
+//! `drive inspect`: what a recording holds and what drive can make of it.
+
+use std::collections::BTreeMap;
+use std::path::Path;
+
+use anyhow::Result;
+use serde::Serialize;
+
+use super::config::DataConfig;
+use super::decode::{self, Decoder};
+use super::index::{DropReport, RunIndex};
+use super::mcap_read;
+use crate::topics::TopicMap;
+
+#[derive(Clone, Debug, Serialize)]
+pub struct TopicReport {
+    pub topic: String,
+    pub schema: String,
+    pub encoding: String,
+    pub count: usize,
+    pub rate_hz: Option<f64>,
+    pub first_s: Option<f64>,
+    pub last_s: Option<f64>,
+    pub max_gap_s: Option<f64>,
+    /// Why drive cannot decode this topic, if it cannot.
+    pub unsupported: Option<String>,
+    /// Image topics: size and format of the first frame.
+    pub image: Option<ImageReport>,
+    /// Number topics: range of the decoded `data` field.
+    pub range: Option<[f64; 2]>,
+}
+
+#[derive(Clone, Debug, Serialize)]
+pub struct ImageReport {
+    pub width: u32,
+    pub height: u32,
+    pub format: String,
+    pub bytes: usize,
+    pub error: Option<String>,
+}
+
+#[derive(Clone, Debug, Serialize)]
+pub struct ControlReport {
+    pub role: String,
+    pub topic: String,
+    pub raw_min: f64,
+    pub raw_max: f64,
+    pub scaled_min: f64,
+    pub scaled_max: f64,
+}
+
+#[derive(Clone, Debug, Serialize)]
+pub struct FileReport {
+    pub path: String,
+    pub bytes: u64,
+    pub profile: String,
+    pub library: String,
+    pub complete: bool,
+    pub messages: usize,
+    pub duration_s: f64,
+    pub channels: usize,
+    pub topics: Vec<TopicReport>,
+    pub metadata: Vec<String>,
+    pub controls: Vec<ControlReport>,
+    /// Segments and windows under the topic map and config, or why there are none.
+    pub training: Result<TrainingReport, String>,
+    pub problems: Vec<String>,
+}
+
+#[derive(Clone, Debug, Serialize)]
+pub struct TrainingReport {
+    pub frames: usize,
+    pub period_s: f64,
+    pub segments: Vec<[usize; 2]>,
+    pub windows: usize,
+    pub windows_with_flips: usize,
+    pub dropped: DropReport,
+}
+
+#[derive(Default)]
+struct Acc {
+    count: usize,
+    first: Option<u64>,
+    last: Option<u64>,
+    max_gap: u64,
+    first_payload: Option<Vec<u8>>,
+    range: Option<[f64; 2]>,
+}
+
+pub fn inspect(path: &Path, map: &TopicMap, cfg: &DataConfig) -> Result<FileReport> {
+    let mut acc: BTreeMap<u16, Acc> = BTreeMap::new();
+    let mut decoders: BTreeMap<u16, Result<Decoder, String>> = BTreeMap::new();
+    let scan = mcap_read::scan(path, |m| {
+        let d = decoders.entry(m.channel.id).or_insert_with(|| decode::decoder_for(m.channel)).clone();
+        let a = acc.entry(m.channel.id).or_default();
+        a.count += 1;
+        if let Some(l) = a.last {
+            a.max_gap = a.max_gap.max(m.log_time.saturating_sub(l));
+        }
+        a.first = Some(a.first.map_or(m.log_time, |f| f.min(m.log_time)));
+        a.last = Some(m.log_time);
+        match d {
+            Ok(d) if d.is_image() => {
+                if a.first_payload.is_none() {
+                    a.first_payload = Some(m.data.to_vec());
+                }
+            }
+            Ok(d) if d != Decoder::Json => {
+                if let Ok(v) = decode::scalar(d, "data", m.data) {
+                    if v.is_finite() {
+                        let r = a.range.get_or_insert([v, v]);
+                        r[0] = r[0].min(v);
+                        r[1] = r[1].max(v);
+                    }
+                }
+            }
+            _ => {}
+        }
+    })?;
+    let t0 = acc.values().filter_map(|a| a.first).min();
+    let t1 = acc.values().filter_map(|a| a.last).max();
+    let secs = |t: u64| (t - t0.unwrap_or(0)) as f64 / 1e9;
+    let mut channels: Vec<_> = scan.channels.values().collect();
+    channels.sort_by(|a, b| a.topic.cmp(&b.topic).then(a.id.cmp(&b.id)));
+    let mut topics = Vec::new();
+    for ch in channels {
+        let a = acc.remove(&ch.id).unwrap_or_default();
+        let dec = decode::decoder_for(ch);
+        let image = match (&dec, &a.first_payload) {
+            (Ok(d), Some(p)) if d.is_image() => Some(match decode::image(*d, p) {
+                Ok((img, info)) => ImageReport { width: img.width(), height: img.height(), format: info.format, bytes: info.bytes, error: None },
+                Err(e) => ImageReport { width: 0, height: 0, format: String::new(), bytes: p.len(), error: Some(format!("{e:#}")) },
+            }),
+            _ => None,
+        };
+        let span = match (a.first, a.last) {
+            (Some(f), Some(l)) if l > f => Some((l - f) as f64 / 1e9),
+            _ => None,
+        };
+        topics.push(TopicReport {
+            topic: ch.topic.clone(),
+            schema: ch.schema_name().to_string(),
+            encoding: ch.message_encoding.clone(),
+            count: a.count,
+            rate_hz: span.filter(|_| a.count > 1).map(|s| (a.count - 1) as f64 / s),
+            first_s: a.first.map(secs),
+            last_s: a.last.map(secs),
+            max_gap_s: (a.count > 1).then(|| a.max_gap as f64 / 1e9),
+            unsupported: dec.err(),
+            image,
+            range: a.range,
+        });
+    }
+    let mut controls = Vec::new();
+    for (role, c) in [("steering", &map.steering), ("motor", &map.motor)] {
+        if c.field != "data" {
+            continue;
+        }
+        if let Some(t) = topics.iter().find(|t| t.topic == c.topic) {
+            if let Some([lo, hi]) = t.range {
+                controls.push(ControlReport {
+                    role: role.into(),
+                    topic: c.topic.clone(),
+                    raw_min: lo,
+                    raw_max: hi,
+                    scaled_min: c.scale(lo),
+                    scaled_max: c.scale(hi),
+                });
+            }
+        }
+    }
+    let mut problems: Vec<String> = scan.problems.iter().map(|p| p.to_string()).collect();
+    for t in &topics {
+        if let Some(ImageReport { error: Some(e), .. }) = &t.image {
+            problems.push(format!("topic {}: first image does not decode: {e}", t.topic));
+        }
+    }
+    let training = match RunIndex::build(path, map, cfg) {
+        Ok(run) => {
+            for w in &run.warnings {
+                if !problems.contains(w) {
+                    problems.push(w.clone());
+                }
+            }
+            Ok(TrainingReport {
+                frames: run.frames.len(),
+                period_s: run.period_s,
+                segments: run.segments.iter().map(|s| [s.start, s.end]).collect(),
+                windows: run.windows.len(),
+                windows_with_flips: run.windows.len() * if cfg.flip { 2 } else { 1 },
+                dropped: run.report.clone(),
+            })
+        }
+        Err(e) => Err(format!("{e:#}")),
+    };
+    Ok(FileReport {
+        path: path.display().to_string(),
+        bytes: scan.file_len,
+        profile: scan.profile.clone(),
+        library: scan.library.clone(),
+        complete: scan.complete,
+        messages: topics.iter().map(|t| t.count).sum(),
+        duration_s: match (t0, t1) {
+            (Some(a), Some(b)) => (b - a) as f64 / 1e9,
+            _ => 0.0,
+        },
+        channels: scan.channels.len(),
+        topics,
+        metadata: scan.metadata.iter().map(|(n, _)| n.clone()).collect(),
+        controls,
+        training,
+        problems,
+    })
+}
