@@ -91,3 +91,41 @@ pub fn run(kind: ModelKind, opts: &BenchOptions) -> BenchResult {
         streaming_median_ms: streaming.map(ms),
     }
 }
+
+#[derive(Clone, Debug, Serialize)]
+pub struct TrainBenchResult {
+    pub model: String,
+    pub device: String,
+    pub threads: usize,
+    pub batch: usize,
+    pub iters: usize,
+    /// Training samples per second: batch / median step time.
+    pub samples_per_s: f64,
+    pub median_step_ms: f64,
+}
+
+/// One Adam step (the paper's: lr 1e-3, epsilon 1e-8) on a random batch of
+/// `batch` windows, timed: forward, MSE, backward, update.
+pub fn train_step(kind: ModelKind, batch: usize, opts: &BenchOptions) -> TrainBenchResult {
+    use burn::optim::{AdamConfig, GradientsParams};
+    let device = opts.device.clone().autodiff();
+    let mut net: Option<Net> = Some(ModelConfig::new(kind).init(&device));
+    let mut optim = AdamConfig::new().with_epsilon(1e-8).init();
+    let x = random_window(batch, &device);
+    let y = Tensor::<3>::random([batch, crate::models::STEPS, 2], Distribution::Uniform(0.0, 1.0), &device);
+    let step = time(opts.iters, opts.warmup, || {
+        let model = net.take().expect("model present between steps");
+        let loss = (model.forward(x.clone()) - y.clone()).powi_scalar(2).mean();
+        let grads = GradientsParams::from_grads(loss.backward(), &model);
+        net = Some(optim.step(1e-3, model, grads));
+    });
+    TrainBenchResult {
+        model: kind.name().to_string(),
+        device: opts.device_name.clone(),
+        threads: rayon::current_num_threads(),
+        batch,
+        iters: opts.iters,
+        samples_per_s: batch as f64 / step.as_secs_f64(),
+        median_step_ms: step.as_secs_f64() * 1e3,
+    }
+}

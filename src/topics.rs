@@ -25,6 +25,10 @@ pub struct ControlTopic {
     pub min: f64,
     /// Recorded value that maps to 1.
     pub max: f64,
+    /// Motor only: recorded values above this count as moving (segments need
+    /// a moving car). Unset: the data config's `min_motor` (scaled units).
+    #[serde(default)]
+    pub moving_above: Option<f64>,
 }
 
 fn default_field() -> String {

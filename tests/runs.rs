@@ -181,3 +181,167 @@ fn windows_checked_by_hand() {
         assert!((yf[2 * j] as f64 - (1.0 - s)).abs() < 1e-6 && yf[2 * j + 1] == y[2 * j + 1], "flipped step {j}");
     }
 }
+
+mod splits {
+    use super::*;
+    use drive::runs::split::{epoch_samples, split};
+    use std::collections::HashSet;
+
+    fn fixtures(cfg: &DataConfig) -> Dataset {
+        let files = vec![fixture("run-000-day-ccw.mcap"), fixture("run-001-night-cw.mcap")];
+        Dataset::open(&files, &TopicMap::default(), cfg).unwrap()
+    }
+
+    #[test]
+    fn validation_runs_are_never_trained_on_and_splits_are_deterministic() {
+        let cfg = DataConfig { val_fraction: 0.25, val_min: 0, ..DataConfig::default() };
+        let ds = fixtures(&cfg);
+        let s = split(&ds, 7);
+        assert_eq!((s.train_runs.len(), s.val_runs.len()), (1, 1));
+        assert!(s.train_pool.iter().all(|x| s.train_runs.contains(&x.run)));
+        assert!(s.val.iter().all(|x| s.val_runs.contains(&x.run)));
+        // Both twins of every training window are in the pool: 102 windows x 2.
+        assert_eq!(s.train_pool.len(), 204);
+        // 25% of the 204 validation samples, drawn once.
+        assert!((30..80).contains(&s.val.len()), "{}", s.val.len());
+        let again = split(&ds, 7);
+        assert_eq!(again.val, s.val);
+        let seeds: HashSet<Vec<u32>> = (0..8).map(|k| split(&ds, k).val_runs).collect();
+        assert_eq!(seeds.len(), 2, "the seed picks which run validates");
+    }
+
+    #[test]
+    fn epochs_are_redrawn_from_seed_and_epoch() {
+        let cfg = DataConfig { epoch_fraction: 0.5, ..DataConfig::default() };
+        let ds = fixtures(&cfg);
+        let s = split(&ds, 3);
+        let e1 = epoch_samples(&s, &cfg, 3, 1);
+        let e2 = epoch_samples(&s, &cfg, 3, 2);
+        assert!((60..150).contains(&e1.len()), "{}", e1.len());
+        assert_ne!(e1, e2);
+        assert_eq!(e1, epoch_samples(&s, &cfg, 3, 1));
+        let fixed = DataConfig { samples_per_epoch: Some(500), ..cfg.clone() };
+        let e = epoch_samples(&s, &fixed, 3, 1);
+        assert_eq!(e.len(), 500, "a fixed count larger than the pool cycles through it");
+        let paper = DataConfig::default();
+        let tiny = epoch_samples(&s, &paper, 3, 1);
+        assert!(tiny.len() < 5, "0.1% of 204 samples: {}", tiny.len());
+    }
+
+    #[test]
+    fn sparse_pool_is_fixed_and_epochs_draw_only_from_it() {
+        let cfg = DataConfig { sparse: Some(0.1), epoch_fraction: 0.5, ..DataConfig::default() };
+        let ds = fixtures(&cfg);
+        let s = split(&ds, 5);
+        assert!((8..40).contains(&s.train_pool.len()), "{}", s.train_pool.len());
+        assert_eq!(split(&ds, 5).train_pool, s.train_pool);
+        let pool: HashSet<_> = s.train_pool.iter().copied().collect();
+        for e in 1..5 {
+            assert!(epoch_samples(&s, &cfg, 5, e).iter().all(|x| pool.contains(x)));
+        }
+    }
+
+    #[test]
+    fn balanced_validation_flattens_the_steering_motor_histogram() {
+        let hist = |balanced: bool| {
+            let cfg = DataConfig { val_fraction: 0.4, val_min: 0, val_balanced: balanced, ..DataConfig::default() };
+            let ds = fixtures(&cfg);
+            let s = split(&ds, 7);
+            let mut counts = std::collections::HashMap::new();
+            for x in &s.val {
+                let (st, mo) = ds.step0(*x);
+                *counts.entry(((st * 16.0) as usize, (mo * 16.0) as usize)).or_insert(0usize) += 1;
+            }
+            let max = *counts.values().max().unwrap() as f64;
+            max / s.val.len() as f64
+        };
+        let (plain, balanced) = (hist(false), hist(true));
+        assert!(balanced < plain, "largest bin share {balanced:.2} balanced vs {plain:.2} plain");
+    }
+}
+
+mod decoders {
+    use super::*;
+    use base64::Engine;
+    use drive::ros::cdr::CdrWriter;
+    use drive::runs::mcap_read::ChannelInfo;
+
+    fn channel(encoding: &str, schema: &str) -> ChannelInfo {
+        let schema = Arc::new(drive::runs::mcap_read::SchemaInfo { name: schema.into(), encoding: "x".into(), data: vec![] });
+        ChannelInfo { id: 1, topic: "/t".into(), message_encoding: encoding.into(), schema: Some(schema) }
+    }
+
+    #[test]
+    fn foxglove_json_compressed_image() {
+        let jpeg = {
+            let msgs = messages(&fixture("run-000-day-ccw.mcap"));
+            let m = &msgs.iter().find(|m| m.0 == "/camera/left/image_raw/compressed").unwrap().3;
+            let i = m.windows(3).position(|w| w == [0xff, 0xd8, 0xff]).unwrap();
+            m[i..].to_vec()
+        };
+        let json = serde_json::json!({
+            "timestamp": {"sec": 12, "nsec": 5},
+            "frame_id": "cam",
+            "format": "jpeg",
+            "data": base64::engine::general_purpose::STANDARD.encode(&jpeg),
+        });
+        let d = decode::decoder_for(&channel("json", "foxglove.CompressedImage")).unwrap();
+        let (img, info) = decode::image(d, json.to_string().as_bytes()).unwrap();
+        assert_eq!(img.dimensions(), (168, 94));
+        assert_eq!(info.stamp_ns, Some(12_000_000_005));
+        let want = image::load_from_memory(&jpeg).unwrap().to_rgb8();
+        assert!(img == want);
+        assert!(decode::image(d, b"{\"format\": \"jpeg\"}").is_err());
+        // JSON numbers for controls, by field path.
+        let j = decode::decoder_for(&channel("json", "my.Controls")).unwrap();
+        assert_eq!(decode::scalar(j, "cmd.steer", br#"{"cmd": {"steer": 0.25}}"#).unwrap(), 0.25);
+        assert!(decode::scalar(j, "cmd.gas", br#"{"cmd": {"steer": 0.25}}"#).is_err());
+    }
+
+    #[test]
+    fn ackermann_drive_stamped_fields() {
+        let mut w = CdrWriter::new();
+        w.i32(1);
+        w.u32(2);
+        w.string("base_link");
+        for v in [0.2f32, 0.0, 1.5, 0.1, 0.0] {
+            w.f32(v);
+        }
+        let b = w.finish();
+        let d = decode::decoder_for(&channel("cdr", "ackermann_msgs/msg/AckermannDriveStamped")).unwrap();
+        assert_eq!(decode::scalar(d, "drive.steering_angle", &b).unwrap(), 0.2f32 as f64);
+        assert_eq!(decode::scalar(d, "drive.speed", &b).unwrap(), 1.5);
+        let e = decode::scalar(d, "drive.throttle", &b).unwrap_err().to_string();
+        assert!(e.contains("drive.throttle"), "{e}");
+        // The example F1TENTH map scales steering_angle in [-0.4189, 0.4189] rad.
+        let map = TopicMap::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/topics-f1tenth.toml")).unwrap();
+        assert!((map.steering.scale(0.0) - 0.5).abs() < 1e-9);
+        assert_eq!(map.steering.field, "drive.steering_angle");
+    }
+
+    #[test]
+    fn raw_image_encodings() {
+        let raw = |enc: &str, ch: usize, px: &[u8]| {
+            let mut w = CdrWriter::new();
+            w.i32(0);
+            w.u32(0);
+            w.string("cam");
+            w.u32(1); // height
+            w.u32(2); // width
+            w.string(enc);
+            w.u8(0);
+            w.u32((2 * ch) as u32);
+            w.bytes(px);
+            w.finish()
+        };
+        let d = Decoder::RawImage;
+        let (i, _) = decode::image(d, &raw("bgr8", 3, &[1, 2, 3, 4, 5, 6])).unwrap();
+        assert_eq!(i.as_raw(), &vec![3, 2, 1, 6, 5, 4]);
+        let (i, _) = decode::image(d, &raw("mono8", 1, &[9, 7])).unwrap();
+        assert_eq!(i.as_raw(), &vec![9, 9, 9, 7, 7, 7]);
+        let e = decode::image(d, &raw("rgb8", 3, &[1, 2, 3])).unwrap_err().to_string();
+        assert!(e.contains("needs more than"), "{e}");
+        let e = decode::image(d, &raw("16UC1", 2, &[0; 4])).unwrap_err().to_string();
+        assert!(e.contains("16UC1"), "{e}");
+    }
+}

@@ -19,13 +19,19 @@ pub struct Args {
     /// Print JSON (one object for one net, an array for several).
     #[arg(long)]
     json: bool,
+    /// Measure training instead: samples per second of Adam steps at --batch.
+    #[arg(long)]
+    train: bool,
+    /// Batch size for --train (the paper's: 32).
+    #[arg(long, default_value_t = 32)]
+    batch: usize,
     /// Also write the results as a JSON array to FILE (the table still prints).
     #[arg(long, value_name = "FILE")]
     json_out: Option<std::path::PathBuf>,
 }
 
 pub fn run(args: Args, device: DeviceKind, threads: usize) -> Result<()> {
-    let kinds = if args.model.is_empty() { ModelKind::ALL.to_vec() } else { args.model };
+    let kinds = if args.model.is_empty() { ModelKind::ALL.to_vec() } else { args.model.clone() };
     let opts = BenchOptions {
         iters: args.iters,
         warmup: args.warmup,
@@ -33,6 +39,9 @@ pub fn run(args: Args, device: DeviceKind, threads: usize) -> Result<()> {
         device_name: device.name().to_string(),
     };
     let mut out = std::io::stdout().lock();
+    if args.train {
+        return run_train(&args, kinds, &opts, threads, &mut out);
+    }
     if !args.json {
         writeln!(out, "batch-1 inference, device {}, {threads} threads, median of {} iterations", device.name(), args.iters)?;
         writeln!(out, "{:<11} {:>10} {:>10} {:>14} {:>14}", "model", "fps", "ms", "streaming fps", "streaming ms")?;
@@ -51,6 +60,32 @@ pub fn run(args: Args, device: DeviceKind, threads: usize) -> Result<()> {
                 opt(r.streaming_fps, 1),
                 opt(r.streaming_median_ms, 2)
             )?;
+        }
+        results.push(r);
+    }
+    if let Some(path) = &args.json_out {
+        drive::fsutil::write_atomic(path, (serde_json::to_string_pretty(&results)? + "\n").as_bytes())?;
+    }
+    if args.json {
+        let text = match results.as_slice() {
+            [one] => serde_json::to_string_pretty(one)?,
+            many => serde_json::to_string_pretty(many)?,
+        };
+        writeln!(out, "{text}")?;
+    }
+    Ok(())
+}
+
+fn run_train(args: &Args, kinds: Vec<ModelKind>, opts: &BenchOptions, threads: usize, out: &mut impl Write) -> Result<()> {
+    if !args.json {
+        writeln!(out, "training steps (Adam, batch {}), device {}, {threads} threads, median of {} steps", args.batch, opts.device_name, opts.iters)?;
+        writeln!(out, "{:<11} {:>12} {:>10}", "model", "samples/s", "ms/step")?;
+    }
+    let mut results = Vec::new();
+    for kind in kinds {
+        let r = bench::train_step(kind, args.batch.max(1), opts);
+        if !args.json {
+            writeln!(out, "{:<11} {:>12.1} {:>10.1}", r.model, r.samples_per_s, r.median_step_ms)?;
         }
         results.push(r);
     }

@@ -17,7 +17,8 @@ pub struct DataConfig {
     pub min_segment_frames: usize,
     /// A gap between consecutive camera frames longer than this ends a segment.
     pub max_gap_s: f64,
-    /// Frames with the scaled motor at or below this are "not moving".
+    /// Frames with the scaled motor at or below this are "not moving" (unless
+    /// the topic map's `[motor] moving_above` says otherwise, in recorded units).
     pub min_motor: f64,
     /// Right frame must be within this fraction of a frame period of the left one.
     pub max_stereo_offset: f64,

@@ -195,6 +195,7 @@ impl RunIndex {
         let (steer_s, motor_s, state_s) = (get("steering"), get("motor"), get("state"));
         let driving: Vec<f64> = map.state.as_ref().map(|s| s.driving.iter().map(|&v| v as f64).collect()).unwrap_or_default();
         let tol = cfg.control_tolerance;
+        let min_motor = map.motor.moving_above.map_or(cfg.min_motor, |v| map.motor.scale(v));
         let (mut cs, mut cm, mut cst, mut rj) = (0usize, 0usize, 0usize, 0usize);
 
         let mut frames = Vec::with_capacity(left.len());
@@ -227,7 +228,7 @@ impl RunIndex {
                     ok = false;
                 }
             }
-            if ok && mo <= cfg.min_motor {
+            if ok && mo <= min_motor {
                 report.not_moving += 1;
                 ok = false;
             }

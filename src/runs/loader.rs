@@ -44,10 +44,11 @@ impl Batch {
         self.samples.is_empty()
     }
 
-    pub fn tensors(&self, channels: usize, steps: usize, device: &Device) -> (Tensor<4>, Tensor<3>) {
+    /// Moves the buffers into tensors on `device` (no copy on the CPU backends).
+    pub fn into_tensors(self, channels: usize, steps: usize, device: &Device) -> (Tensor<4>, Tensor<3>) {
         let n = self.len();
-        let x = Tensor::from_data(TensorData::new(self.x.clone(), [n, channels, HEIGHT, WIDTH]), device);
-        let y = Tensor::from_data(TensorData::new(self.y.clone(), [n, steps, 2]), device);
+        let x = Tensor::from_data(TensorData::new(self.x, [n, channels, HEIGHT, WIDTH]), device);
+        let y = Tensor::from_data(TensorData::new(self.y, [n, steps, 2]), device);
         (x, y)
     }
 }
@@ -123,28 +124,36 @@ impl Loader {
         Ok(())
     }
 
-    /// Assembles the samples that can be read, in parallel.
+    /// Assembles the samples that can be read, in parallel, each written in
+    /// place into the batch buffer (no per-sample copies).
     pub fn batch(&self, samples: &[Sample]) -> Batch {
         let (xn, yn) = (self.channels() * HEIGHT * WIDTH, self.steps() * 2);
-        let results: Vec<(Sample, Result<(Vec<f32>, Vec<f32>)>)> = samples
-            .par_iter()
-            .map(|&s| {
-                let mut x = vec![0f32; xn];
-                let mut y = vec![0f32; yn];
-                (s, self.sample(s, &mut x, &mut y).map(|_| (x, y)))
-            })
+        let mut x = vec![0f32; xn * samples.len()];
+        let mut y = vec![0f32; yn * samples.len()];
+        let errors: Vec<Option<String>> = x
+            .par_chunks_mut(xn)
+            .zip(y.par_chunks_mut(yn))
+            .zip(samples.par_iter())
+            .map(|((xs, ys), &s)| self.sample(s, xs, ys).err().map(|e| format!("{e:#}")))
             .collect();
-        let mut b = Batch { x: Vec::with_capacity(xn * samples.len()), y: Vec::new(), samples: Vec::new(), skipped: Vec::new() };
-        for (s, r) in results {
-            match r {
-                Ok((x, y)) => {
-                    b.x.extend_from_slice(&x);
-                    b.y.extend_from_slice(&y);
-                    b.samples.push(s);
+        let mut b = Batch { x, y, samples: Vec::with_capacity(samples.len()), skipped: Vec::new() };
+        // Close the gaps left by unreadable samples (rare: corrupt frames).
+        let mut kept = 0;
+        for (i, (s, err)) in samples.iter().zip(errors).enumerate() {
+            match err {
+                None => {
+                    if kept != i {
+                        b.x.copy_within(i * xn..(i + 1) * xn, kept * xn);
+                        b.y.copy_within(i * yn..(i + 1) * yn, kept * yn);
+                    }
+                    b.samples.push(*s);
+                    kept += 1;
                 }
-                Err(e) => b.skipped.push((s, format!("{e:#}"))),
+                Some(e) => b.skipped.push((*s, e)),
             }
         }
+        b.x.truncate(kept * xn);
+        b.y.truncate(kept * yn);
         b
     }
 
