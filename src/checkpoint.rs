@@ -43,6 +43,12 @@ impl Meta {
 
 /// Writes `net` and `meta` to `dir`, replacing any checkpoint there.
 pub fn save(dir: &Path, net: &Net, meta: &Meta) -> Result<()> {
+    save_with(dir, net, meta, |_| Ok(()))
+}
+
+/// As [`save`], with `extra` writing more files (optimizer state, training
+/// state) into the checkpoint before it is renamed into place.
+pub fn save_with(dir: &Path, net: &Net, meta: &Meta, extra: impl FnOnce(&Path) -> Result<()>) -> Result<()> {
     if meta.model.kind != net.kind() {
         bail!("checkpoint metadata says {} but the net is {}", meta.model.kind, net.kind());
     }
@@ -61,6 +67,7 @@ pub fn save(dir: &Path, net: &Net, meta: &Meta) -> Result<()> {
         .map_err(|e| anyhow::anyhow!("writing {}: {e:?}", tmp.join(WEIGHTS).display()))?;
     fs::write(tmp.join(META), serde_json::to_string_pretty(meta)? + "\n")
         .with_context(|| format!("writing {}", tmp.join(META).display()))?;
+    extra(&tmp)?;
     if dir.exists() {
         fs::rename(dir, &old).with_context(|| format!("moving the old {} aside", dir.display()))?;
     }

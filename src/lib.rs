@@ -12,3 +12,4 @@ pub mod ros;
 pub mod runs;
 pub mod sim;
 pub mod topics;
+pub mod train;

@@ -5,6 +5,7 @@ mod inspect;
 mod models;
 mod pending;
 mod synth;
+mod train;
 
 use anyhow::Result;
 use clap::{Parser, Subcommand};
@@ -44,7 +45,7 @@ pub enum Command {
     /// Report what an MCAP run holds: topics, rates, cameras, controls, usable windows.
     Inspect(inspect::Args),
     /// Train a net on recorded runs (or on the built-in default data).
-    Train(pending::Args),
+    Train(train::Args),
     /// Compare nets as the paper's Tables 1 and 2, or score one checkpoint offline.
     Eval(pending::Args),
     /// Let a trained net drive the built-in track in closed loop (the paper's Table 3).
@@ -59,7 +60,7 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Bench(a) => bench::run(a, device, threads),
         Command::Synth(a) => synth::run(a),
         Command::Inspect(a) => inspect::run(a),
-        Command::Train(_) => pending::run("train", 5),
+        Command::Train(a) => train::run(a, device),
         Command::Eval(_) => pending::run("eval", 6),
         Command::Sim(_) => pending::run("sim", 6),
     }

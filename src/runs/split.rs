@@ -26,8 +26,9 @@ pub struct Split {
 
 pub fn split(ds: &Dataset, seed: u64) -> Split {
     let cfg = &ds.cfg;
-    let n = ds.runs.len();
-    let mut order: Vec<u32> = (0..n as u32).collect();
+    // Runs without a single window can serve neither side.
+    let mut order: Vec<u32> = (0..ds.runs.len() as u32).filter(|&r| !ds.runs[r as usize].index.windows.is_empty()).collect();
+    let n = order.len();
     order.shuffle(&mut rng(seed, 1));
     let k = match cfg.val_runs {
         Some(k) => k.min(n.saturating_sub(1)),

@@ -1,0 +1,105 @@
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+
+use anyhow::Result;
+use drive::device::DeviceKind;
+use drive::models::ModelKind;
+use drive::train::config::{self, Experiment, TrainConfig};
+use drive::train::run::{self, Options};
+
+#[derive(clap::Args, Debug)]
+#[command(after_help = "Writes OUT/metrics.csv and .jsonl (one row per epoch), OUT/loss.png and .svg, \
+OUT/summary.json (convergence rates r, r_div, sigma_r, sigma_r_div, min loss and its epoch), and \
+checkpoints OUT/best (lowest validation loss) and OUT/last. Ctrl-C finishes the current batch, \
+saves OUT/last and exits; --resume continues exactly where it stopped.")]
+pub struct Args {
+    /// Net to train.
+    #[arg(long, value_enum)]
+    model: ModelKind,
+    /// Recorded runs: an MCAP file or a folder of them [default: the built-in data set,
+    /// synthesized once into the cache folder].
+    #[arg(long, value_name = "DIR")]
+    data: Option<PathBuf>,
+    /// Experiment preset with [train] and [data] tables (configs/paper.toml,
+    /// configs/paper-sparse.toml); flags below override it.
+    #[arg(long, value_name = "TOML")]
+    config: Option<PathBuf>,
+    /// Topic map for --data (default: configs/topics.toml, built in).
+    #[arg(long, value_name = "TOML")]
+    topics: Option<PathBuf>,
+    /// Number of epochs [default: 30, or the config's].
+    #[arg(long)]
+    epochs: Option<usize>,
+    /// Sparse sampling: only this fixed share of training windows is ever drawn (the paper's 0.1).
+    #[arg(long, value_name = "F")]
+    sparse: Option<f64>,
+    /// Fixed samples per epoch instead of the config's fraction [default without --config: 128].
+    #[arg(long, value_name = "N")]
+    samples_per_epoch: Option<usize>,
+    /// Seed for the split, the epochs' samples, initialisation and dropout.
+    #[arg(long)]
+    seed: Option<u64>,
+    /// Clip the gradient norm (the authors used 25).
+    #[arg(long, value_name = "NORM")]
+    clip: Option<f32>,
+    /// Output folder [default: out/MODEL].
+    #[arg(long, value_name = "DIR")]
+    out: Option<PathBuf>,
+    /// Continue the run in OUT from OUT/last (same data, split and seed; --epochs may extend it).
+    #[arg(long)]
+    resume: bool,
+    /// Start over in an OUT that already holds a run (its checkpoints are replaced).
+    #[arg(long, conflicts_with = "resume")]
+    force: bool,
+}
+
+pub fn run(a: Args, device: DeviceKind) -> Result<()> {
+    let (mut train, mut data) = match &a.config {
+        Some(p) => config::load(p)?,
+        None => (TrainConfig::default(), config::default_data()),
+    };
+    if let Some(e) = a.epochs {
+        train.epochs = e;
+    }
+    if let Some(s) = a.seed {
+        train.seed = s;
+    }
+    if a.clip.is_some() {
+        train.grad_clip_norm = a.clip;
+    }
+    if a.topics.is_some() {
+        train.topics = a.topics.clone();
+    }
+    if let Some(f) = a.sparse {
+        anyhow::ensure!(f > 0.0 && f <= 1.0, "--sparse must be in (0, 1], got {f}");
+        data.sparse = Some(f);
+    }
+    if a.samples_per_epoch.is_some() {
+        data.samples_per_epoch = a.samples_per_epoch;
+    }
+    let out = a.out.clone().unwrap_or_else(|| PathBuf::from("out").join(a.model.name()));
+    let interrupt = Arc::new(AtomicBool::new(false));
+    let flag = interrupt.clone();
+    let _ = ctrlc::set_handler(move || {
+        if flag.swap(true, Ordering::SeqCst) {
+            eprintln!("\ndrive: second interrupt, exiting without saving");
+            std::process::exit(130);
+        }
+        eprintln!("\ndrive: interrupted: finishing the current batch, then saving (Ctrl-C again to quit now)");
+    });
+    let opts = Options {
+        exp: Experiment { model: a.model, train, data, data_path: a.data.clone() },
+        out: out.clone(),
+        device,
+        resume: a.resume,
+        force: a.force,
+        progress: true,
+        interrupt,
+        stop_after_batches: None,
+    };
+    let summary = run::train(&opts)?;
+    run::print_summary(&mut std::io::stdout().lock(), &summary)?;
+    println!("  wrote {}/{{metrics.csv, metrics.jsonl, loss.png, loss.svg, summary.json, best/, last/}}", out.display());
+    Ok(())
+}

@@ -1,0 +1,82 @@
+//! An experiment: the `[train]` and `[data]` tables of a TOML preset
+//! (configs/paper.toml), with the paper's values as defaults and command-line
+//! flags on top.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result};
+use serde::{Deserialize, Serialize};
+
+use crate::models::{Act, ModelKind};
+use crate::runs::config::DataConfig;
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct TrainConfig {
+    pub epochs: usize,
+    pub batch: usize,
+    pub lr: f64,
+    pub beta1: f32,
+    pub beta2: f32,
+    /// The paper's 1e-8 (burn's default would be 1e-5).
+    pub epsilon: f32,
+    /// Clip the gradient norm (the authors' code used 25); off in the paper.
+    pub grad_clip_norm: Option<f32>,
+    pub seed: u64,
+    /// FCN only: relu (paper) or elu (the authors' later code).
+    pub fcn_activation: Act,
+    /// k in the convergence rate's start epoch s: the first l_s <= k * l*.
+    pub rate_start_k: f64,
+    /// Topic map for --data (default: configs/topics.toml, built in).
+    pub topics: Option<PathBuf>,
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        Self {
+            epochs: 30,
+            batch: 32,
+            lr: 1e-3,
+            beta1: 0.9,
+            beta2: 0.999,
+            epsilon: 1e-8,
+            grad_clip_norm: None,
+            seed: 1,
+            fcn_activation: Act::Relu,
+            rate_start_k: 2.0,
+            topics: None,
+        }
+    }
+}
+
+/// Everything a training run is, as saved in its checkpoints.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Experiment {
+    pub model: ModelKind,
+    pub train: TrainConfig,
+    pub data: DataConfig,
+    /// Recorded runs (a folder or file); None = the built-in default data set.
+    pub data_path: Option<PathBuf>,
+}
+
+#[derive(Deserialize, Default)]
+#[serde(deny_unknown_fields)]
+struct File {
+    #[serde(default)]
+    train: Option<TrainConfig>,
+    #[serde(default)]
+    data: Option<DataConfig>,
+}
+
+/// The data defaults for `drive train` without a config: the paper's
+/// protocol, except a fixed 128 samples per epoch, since 0.1% of a small
+/// data set is an epoch of one or two batches.
+pub fn default_data() -> DataConfig {
+    DataConfig { samples_per_epoch: Some(128), ..DataConfig::default() }
+}
+
+pub fn load(path: &Path) -> Result<(TrainConfig, DataConfig)> {
+    let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let f: File = toml::from_str(&text).with_context(|| format!("parsing {}", path.display()))?;
+    Ok((f.train.unwrap_or_default(), f.data.unwrap_or_default()))
+}

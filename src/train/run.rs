@@ -1,0 +1,471 @@
+//! The training loop, top to bottom: data, model, optimizer, epochs
+//! (subsample -> batches -> Adam steps), validation, checkpoints, metrics.
+//! Every random draw comes from the seed (and the epoch and batch), so a run
+//! resumed from `OUT/last` continues exactly as an uninterrupted one would.
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Instant;
+
+use anyhow::{Context, Result, bail};
+use burn::module::Module;
+use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
+use burn::optim::grad_clipping::GradientClippingConfig;
+use burn::tensor::Device;
+use indicatif::{ProgressBar, ProgressStyle};
+use serde::{Deserialize, Serialize};
+
+use super::config::Experiment;
+use super::metrics::{self, Convergence};
+use super::plot::{Curve, loss_plot};
+use crate::checkpoint::{self, Meta};
+use crate::device::DeviceKind;
+use crate::fsutil::write_atomic;
+use crate::models::{ModelConfig, Net};
+use crate::runs::dataset::{Dataset, Sample, find_runs};
+use crate::runs::loader::Loader;
+use crate::runs::split::{Split, epoch_samples, split};
+use crate::sim::{self, synth::splitmix};
+use crate::topics::TopicMap;
+
+/// Name of the built-in default data set in the cache folder.
+pub const DEFAULT_DATA: &str = "default-v1";
+const OPTIM: &str = "optimizer.bpk";
+const STATE: &str = "train.json";
+
+pub struct Options {
+    pub exp: Experiment,
+    pub out: PathBuf,
+    pub device: DeviceKind,
+    pub resume: bool,
+    /// Start over even if OUT already holds a training run.
+    pub force: bool,
+    pub progress: bool,
+    /// Set by Ctrl-C: finish the batch, save, stop.
+    pub interrupt: Arc<AtomicBool>,
+    /// Tests: behave as if interrupted after this many batches in total.
+    pub stop_after_batches: Option<usize>,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct EpochRow {
+    pub epoch: usize,
+    pub train_loss: f64,
+    pub val_loss: f64,
+    pub val_rmse_steering: f64,
+    pub val_rmse_motor: f64,
+    pub samples: usize,
+    pub samples_per_s: f64,
+    pub wall_s: f64,
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+struct Partial {
+    epoch: usize,
+    next_batch: usize,
+    loss_sum: f64,
+    count: usize,
+    train_s: f64,
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+struct State {
+    experiment: Experiment,
+    history: Vec<EpochRow>,
+    best: Option<(usize, f64)>,
+    mean_baseline_loss: f64,
+    elapsed_s: f64,
+    batches_done: usize,
+    partial: Option<Partial>,
+}
+
+#[derive(Clone, Debug, Serialize)]
+pub struct Summary {
+    pub model: String,
+    pub params: usize,
+    pub epochs: usize,
+    pub min_loss: Option<f64>,
+    pub min_epoch: Option<usize>,
+    pub r: Option<f64>,
+    pub r_div: Option<f64>,
+    pub sigma_r: Option<f64>,
+    pub sigma_r_div: Option<f64>,
+    pub rate_start_epoch: Option<usize>,
+    pub rate_start_k: f64,
+    pub rates_skipped: usize,
+    /// The authors' formula (ratios of consecutive losses, 4th power).
+    pub authors: Convergence,
+    pub samples_per_s: f64,
+    /// Validation loss of always predicting the training set's mean targets.
+    pub mean_baseline_loss: f64,
+    pub final_val_loss: Option<f64>,
+    pub train_runs: usize,
+    pub val_runs: usize,
+    pub train_pool: usize,
+    pub val_samples: usize,
+    pub seed: u64,
+    pub wall_s: f64,
+    pub interrupted: bool,
+    pub data: String,
+}
+
+fn adam(exp: &Experiment) -> ModuleOptimizer {
+    let t = &exp.train;
+    AdamConfig::new()
+        .with_beta_1(t.beta1)
+        .with_beta_2(t.beta2)
+        .with_epsilon(t.epsilon)
+        .with_grad_clipping(t.grad_clip_norm.map(GradientClippingConfig::Norm))
+        .init()
+}
+
+/// Validation loss (MSE over all outputs) and step-0 RMSE of steering and motor.
+fn validate(net: &Net, loader: &Arc<Loader>, val: &[Sample], batch: usize, device: &Device) -> Result<(f64, f64, f64)> {
+    let (mut se, mut se_s, mut se_m, mut n, mut rows) = (0f64, 0f64, 0f64, 0usize, 0usize);
+    let steps = loader.steps();
+    for b in loader.batches(val.to_vec(), batch) {
+        if b.is_empty() {
+            continue;
+        }
+        let k = b.len();
+        let (x, y) = b.into_tensors(loader.channels(), steps, device);
+        let pred: Vec<f32> = net.forward(x).into_data().try_to_vec::<f32>().map_err(|e| anyhow::anyhow!("{e:?}")).context("reading predictions")?;
+        let want: Vec<f32> = y.into_data().try_to_vec::<f32>().map_err(|e| anyhow::anyhow!("{e:?}")).context("reading targets")?;
+        for (i, (p, w)) in pred.iter().zip(&want).enumerate() {
+            let d = (*p - *w) as f64;
+            se += d * d;
+            if i % (steps * 2) == 0 {
+                se_s += d * d;
+            } else if i % (steps * 2) == 1 {
+                se_m += d * d;
+            }
+        }
+        n += pred.len();
+        rows += k;
+    }
+    if rows == 0 {
+        bail!("no validation sample could be read");
+    }
+    Ok((se / n as f64, (se_s / rows as f64).sqrt(), (se_m / rows as f64).sqrt()))
+}
+
+/// MSE on the validation sample of predicting the mean training target, per output.
+fn mean_baseline(ds: &Dataset, split: &Split, steps: usize, stride: usize) -> f64 {
+    let targets = |s: &Sample| -> Vec<f32> {
+        let frames = &ds.runs[s.run as usize].index.frames;
+        (0..steps)
+            .flat_map(|j| {
+                let f = &frames[s.end as usize + j * stride];
+                [if s.flip { 1.0 - f.steering } else { f.steering }, f.motor]
+            })
+            .collect()
+    };
+    let mut mean = vec![0f64; steps * 2];
+    for s in &split.train_pool {
+        for (m, v) in mean.iter_mut().zip(targets(s)) {
+            *m += v as f64;
+        }
+    }
+    for m in &mut mean {
+        *m /= split.train_pool.len().max(1) as f64;
+    }
+    let mut se = 0.0;
+    for s in &split.val {
+        se += targets(s).iter().zip(&mean).map(|(v, m)| (*v as f64 - m).powi(2)).sum::<f64>();
+    }
+    se / (split.val.len().max(1) * steps * 2) as f64
+}
+
+fn write_metrics(out: &Path, history: &[EpochRow]) -> Result<()> {
+    let mut csv = String::from("epoch,train_loss,val_loss,val_rmse_steering,val_rmse_motor,samples,samples_per_s,wall_s\n");
+    let mut jsonl = String::new();
+    for r in history {
+        csv += &format!(
+            "{},{:.6e},{:.6e},{:.6e},{:.6e},{},{:.2},{:.2}\n",
+            r.epoch, r.train_loss, r.val_loss, r.val_rmse_steering, r.val_rmse_motor, r.samples, r.samples_per_s, r.wall_s
+        );
+        jsonl += &(serde_json::to_string(r)? + "\n");
+    }
+    write_atomic(&out.join("metrics.csv"), csv.as_bytes())?;
+    write_atomic(&out.join("metrics.jsonl"), jsonl.as_bytes())
+}
+
+fn plot(out: &Path, model: &str, history: &[EpochRow]) -> Result<()> {
+    let val = Curve { name: "validation", points: history.iter().map(|r| (r.epoch as f64, r.val_loss)).collect(), dashed: false };
+    let train = Curve { name: "training", points: history.iter().map(|r| (r.epoch as f64, r.train_loss)).collect(), dashed: true };
+    loss_plot(&out.join("loss"), &format!("{model}: loss by epoch"), &[val, train])
+}
+
+fn save(dir: &Path, net: &Net, exp: &Experiment, optim: &ModuleOptimizer, state: &State) -> Result<()> {
+    // BatchNorm's running statistics hold their latest update in a per-thread
+    // buffer until something syncs them; saving (a module visit) does not, and
+    // `valid()` does. Without this a checkpoint taken right after training
+    // steps would carry statistics one update old.
+    let _ = net.valid();
+    let cfg = ModelConfig { kind: exp.model, fcn_activation: exp.train.fcn_activation };
+    let info = serde_json::json!({
+        "epochs_done": state.history.len(),
+        "best": state.best,
+        "seed": exp.train.seed,
+        "data": exp.data_path.as_ref().map_or("built-in default data".to_string(), |p| p.display().to_string()),
+    });
+    let meta = Meta::new(net, cfg, info);
+    checkpoint::save_with(dir, net, &meta, |tmp| {
+        optim.save(tmp.join(OPTIM)).map_err(|e| anyhow::anyhow!("saving the optimizer state: {e:?}"))?;
+        std::fs::write(tmp.join(STATE), serde_json::to_string_pretty(state)?)?;
+        Ok(())
+    })
+}
+
+fn batch_seed(seed: u64, epoch: usize, batch: usize) -> u64 {
+    splitmix(seed ^ splitmix(((epoch as u64) << 32) | batch as u64))
+}
+
+pub fn train(opts: &Options) -> Result<Summary> {
+    let mut exp = opts.exp.clone();
+    let out = &opts.out;
+    let last = out.join("last");
+    if !opts.resume && !opts.force && last.join(STATE).exists() {
+        bail!("{} already holds a training run: --resume continues it, --force starts over (and replaces it)", out.display());
+    }
+    if opts.resume {
+        if !last.join(STATE).exists() {
+            bail!("--resume: {} has no checkpoint to resume from", last.display());
+        }
+        let saved: State = serde_json::from_str(&std::fs::read_to_string(last.join(STATE))?)?;
+        // The run goes on as it was set up; only the epoch budget may grow.
+        let epochs = exp.train.epochs;
+        exp = saved.experiment.clone();
+        exp.train.epochs = epochs.max(saved.history.len());
+    }
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    let seed = exp.train.seed;
+
+    // Data.
+    let data_dir = match &exp.data_path {
+        Some(p) => p.clone(),
+        None => sim::default_dataset(&sim::synth::cache_dir(), DEFAULT_DATA, &sim::synth::default_options(), opts.progress)?,
+    };
+    let map = match &exp.train.topics {
+        Some(p) => TopicMap::load(p)?,
+        None => TopicMap::default(),
+    };
+    let files = find_runs(&data_dir)?;
+    if files.is_empty() {
+        bail!("{}: no .mcap runs found", data_dir.display());
+    }
+    let ds = Arc::new(Dataset::open(&files, &map, &exp.data)?);
+    for (p, why) in &ds.rejected {
+        eprintln!("drive: warning: skipping {}: {why}", p.display());
+    }
+    let sp = split(&ds, seed);
+    if sp.train_pool.is_empty() {
+        bail!("no training windows in {} ({} runs): see `drive inspect {}`", data_dir.display(), ds.runs.len(), data_dir.display());
+    }
+    if sp.val.is_empty() {
+        bail!("no validation windows: validation needs at least 2 usable runs (found {})", ds.runs.len());
+    }
+    let loader = Arc::new(Loader::new(ds.clone()));
+    let (steps, stride) = (exp.data.steps_out, exp.data.stride);
+
+    // Model and optimizer, fresh or resumed.
+    let train_dev = opts.device.device().autodiff();
+    let infer_dev = opts.device.device();
+    let cfg = ModelConfig { kind: exp.model, fcn_activation: exp.train.fcn_activation };
+    let (mut net, mut optim, mut state) = if opts.resume {
+        let (net, _) = checkpoint::load(&last, &train_dev)?;
+        let optim = adam(&exp).load(last.join(OPTIM)).map_err(|e| anyhow::anyhow!("loading {}: {e:?}", last.join(OPTIM).display()))?;
+        let state: State = serde_json::from_str(&std::fs::read_to_string(last.join(STATE))?)?;
+        (net, optim, state)
+    } else {
+        train_dev.seed(seed);
+        let net = cfg.init(&train_dev);
+        let state = State {
+            experiment: exp.clone(),
+            history: Vec::new(),
+            best: None,
+            mean_baseline_loss: mean_baseline(&ds, &sp, steps, stride),
+            elapsed_s: 0.0,
+            batches_done: 0,
+            partial: None,
+        };
+        (net, adam(&exp), state)
+    };
+    let params = net.trainable_params();
+    if opts.progress {
+        eprintln!(
+            "drive: training {} ({params} params) on {}: {} train runs ({} samples in the pool), {} validation runs ({} samples); \
+             predicting the training mean scores {:.5}",
+            exp.model,
+            data_dir.display(),
+            sp.train_runs.len(),
+            sp.train_pool.len(),
+            sp.val_runs.len(),
+            sp.val.len(),
+            state.mean_baseline_loss
+        );
+    }
+    let started = Instant::now();
+    let elapsed0 = state.elapsed_s;
+    let mut interrupted = false;
+    let first = state.partial.as_ref().map_or(state.history.len() + 1, |p| p.epoch);
+    'epochs: for epoch in first..=exp.train.epochs {
+        let samples = epoch_samples(&sp, &exp.data, seed, epoch);
+        let batch = exp.train.batch.max(1);
+        let n_batches = samples.len().div_ceil(batch);
+        let (start_batch, mut loss_sum, mut count, mut train_s) = match state.partial.take() {
+            Some(p) if p.epoch == epoch => (p.next_batch, p.loss_sum, p.count, p.train_s),
+            _ => (0, 0.0, 0, 0.0),
+        };
+        let pb = if opts.progress { ProgressBar::new(n_batches as u64) } else { ProgressBar::hidden() };
+        pb.set_style(
+            ProgressStyle::with_template("epoch {prefix} [{bar:25}] {pos}/{len} batches {msg} eta {eta}")
+                .expect("valid template")
+                .progress_chars("=> "),
+        );
+        pb.set_prefix(format!("{epoch}/{}", exp.train.epochs));
+        pb.set_position(start_batch as u64);
+        let t_epoch = Instant::now();
+        let rest = samples.get(start_batch * batch..).unwrap_or(&[]).to_vec();
+        for (i, b) in loader.batches(rest, batch).into_iter().enumerate() {
+            let bi = start_batch + i;
+            for (s, why) in &b.skipped {
+                pb.suspend(|| eprintln!("drive: warning: skipped window (run {}, frame {}): {why}", s.run, s.end));
+            }
+            if !b.is_empty() {
+                let n = b.len();
+                train_dev.seed(batch_seed(seed, epoch, bi));
+                let (x, y) = b.into_tensors(loader.channels(), steps, &train_dev);
+                let loss = (net.forward(x) - y).powi_scalar(2).mean();
+                let lv: f32 = loss.clone().into_scalar();
+                if !lv.is_finite() {
+                    bail!("training diverged: loss {lv} at epoch {epoch}, batch {bi}");
+                }
+                let grads = GradientsParams::from_grads(loss.backward(), &net);
+                net = optim.step(exp.train.lr, net, grads);
+                loss_sum += lv as f64 * n as f64;
+                count += n;
+                pb.set_message(format!("loss {:.5}", loss_sum / count as f64));
+            }
+            pb.inc(1);
+            state.batches_done += 1;
+            let stop = opts.interrupt.load(Ordering::SeqCst) || opts.stop_after_batches.is_some_and(|k| state.batches_done >= k);
+            if stop && bi + 1 < n_batches {
+                train_s += t_epoch.elapsed().as_secs_f64();
+                state.partial = Some(Partial { epoch, next_batch: bi + 1, loss_sum, count, train_s });
+                state.elapsed_s = elapsed0 + started.elapsed().as_secs_f64();
+                save(&last, &net, &exp, &optim, &state)?;
+                pb.finish_and_clear();
+                interrupted = true;
+                break 'epochs;
+            }
+        }
+        train_s += t_epoch.elapsed().as_secs_f64();
+        pb.finish_and_clear();
+
+        let t_val = Instant::now();
+        let (val_loss, rmse_s, rmse_m) = validate(&net.valid(), &loader, &sp.val, batch, &infer_dev)?;
+        let row = EpochRow {
+            epoch,
+            train_loss: if count > 0 { loss_sum / count as f64 } else { f64::NAN },
+            val_loss,
+            val_rmse_steering: rmse_s,
+            val_rmse_motor: rmse_m,
+            samples: count,
+            samples_per_s: count as f64 / train_s.max(1e-9),
+            wall_s: train_s + t_val.elapsed().as_secs_f64(),
+        };
+        let improved = state.best.is_none_or(|(_, b)| val_loss < b);
+        if improved {
+            state.best = Some((epoch, val_loss));
+        }
+        state.history.push(row.clone());
+        state.elapsed_s = elapsed0 + started.elapsed().as_secs_f64();
+        if improved {
+            save(&out.join("best"), &net, &exp, &optim, &state)?;
+        }
+        save(&last, &net, &exp, &optim, &state)?;
+        write_metrics(out, &state.history)?;
+        if let Err(e) = plot(out, exp.model.name(), &state.history) {
+            eprintln!("drive: warning: could not draw loss.png: {e:#}");
+        }
+        if opts.progress {
+            eprintln!(
+                "epoch {epoch:>4}  train {:.5}  val {:.5}{}  rmse steering {:.4} motor {:.4}  {:.1} samples/s  {:.1} s",
+                row.train_loss,
+                row.val_loss,
+                if improved { "*" } else { " " },
+                rmse_s,
+                rmse_m,
+                row.samples_per_s,
+                row.wall_s
+            );
+        }
+        let stop = opts.interrupt.load(Ordering::SeqCst) || opts.stop_after_batches.is_some_and(|k| state.batches_done >= k);
+        if stop && epoch < exp.train.epochs {
+            interrupted = true;
+            break;
+        }
+    }
+
+    let losses: Vec<f64> = state.history.iter().map(|r| r.val_loss).collect();
+    let c = metrics::paper(&losses, exp.train.rate_start_k);
+    let total_samples: usize = state.history.iter().map(|r| r.samples).sum();
+    let train_secs: f64 = state.history.iter().map(|r| r.samples as f64 / r.samples_per_s.max(1e-12)).sum();
+    let summary = Summary {
+        model: exp.model.name().to_string(),
+        params,
+        epochs: state.history.len(),
+        min_loss: c.min_loss,
+        min_epoch: c.min_epoch,
+        r: c.r,
+        r_div: c.r_div,
+        sigma_r: c.sigma_r,
+        sigma_r_div: c.sigma_r_div,
+        rate_start_epoch: c.start_epoch,
+        rate_start_k: exp.train.rate_start_k,
+        rates_skipped: c.skipped,
+        authors: metrics::authors(&losses),
+        samples_per_s: total_samples as f64 / train_secs.max(1e-9),
+        mean_baseline_loss: state.mean_baseline_loss,
+        final_val_loss: losses.last().copied(),
+        train_runs: sp.train_runs.len(),
+        val_runs: sp.val_runs.len(),
+        train_pool: sp.train_pool.len(),
+        val_samples: sp.val.len(),
+        seed,
+        wall_s: state.elapsed_s,
+        interrupted,
+        data: data_dir.display().to_string(),
+    };
+    write_atomic(&out.join("summary.json"), (serde_json::to_string_pretty(&summary)? + "\n").as_bytes())?;
+    Ok(summary)
+}
+
+/// The end-of-run table: the paper's metrics and, beside them, the authors' variant.
+pub fn print_summary(w: &mut impl Write, s: &Summary) -> std::io::Result<()> {
+    let f = |v: Option<f64>, p: usize| v.map_or("missing".to_string(), |x| format!("{x:.p$}"));
+    writeln!(w, "\n{} ({} params), {} epochs, seed {}", s.model, s.params, s.epochs, s.seed)?;
+    writeln!(w, "  {:<24} {:>12} {:>14}", "", "paper", "authors' code")?;
+    writeln!(w, "  {:<24} {:>12} {:>14}", "r", f(s.r, 4), f(s.authors.r, 4))?;
+    writeln!(w, "  {:<24} {:>12} {:>14}", "r_div", f(s.r_div, 4), f(s.authors.r_div, 4))?;
+    writeln!(w, "  {:<24} {:>12} {:>14}", "sigma_r", f(s.sigma_r, 4), f(s.authors.sigma_r, 4))?;
+    writeln!(w, "  {:<24} {:>12} {:>14}", "sigma_r,div", f(s.sigma_r_div, 4), f(s.authors.sigma_r_div, 4))?;
+    writeln!(w, "  {:<24} {:>12}", "min validation loss", f(s.min_loss, 6))?;
+    writeln!(w, "  {:<24} {:>12}", "epoch of the minimum", s.min_epoch.map_or("missing".into(), |e| e.to_string()))?;
+    writeln!(w, "  {:<24} {:>12.6}", "mean-prediction loss", s.mean_baseline_loss)?;
+    writeln!(w, "  {:<24} {:>12.1}", "samples/s", s.samples_per_s)?;
+    writeln!(
+        w,
+        "  rates count from epoch s = {} (first l_s <= {} l*); {} zero term(s) skipped",
+        s.rate_start_epoch.map_or("-".into(), |e| e.to_string()),
+        s.rate_start_k,
+        s.rates_skipped
+    )?;
+    if s.interrupted {
+        writeln!(w, "  interrupted: continue with --resume")?;
+    }
+    Ok(())
+}

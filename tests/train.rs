@@ -1,0 +1,104 @@
+//! Training end to end on the fixtures: metrics files, summary, and the
+//! resume guarantee (an interrupted run continued with --resume reproduces
+//! the uninterrupted run's losses exactly).
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::AtomicBool;
+
+use drive::device::DeviceKind;
+use drive::models::ModelKind;
+use drive::runs::config::DataConfig;
+use drive::train::config::{Experiment, TrainConfig};
+use drive::train::run::{self, EpochRow, Options};
+
+/// burn's random draws (initialisation, dropout) come from one generator
+/// per process: two trainings at once would interleave their draws, so the
+/// tests here take turns.
+static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn fixtures() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("data-fixtures")
+}
+
+fn options(out: &Path, stop: Option<usize>, resume: bool) -> Options {
+    let exp = Experiment {
+        model: ModelKind::Nvidia,
+        train: TrainConfig { epochs: 3, batch: 8, seed: 4, ..TrainConfig::default() },
+        data: DataConfig { samples_per_epoch: Some(24), val_min: 16, ..DataConfig::default() },
+        data_path: Some(fixtures()),
+    };
+    Options {
+        exp,
+        out: out.to_path_buf(),
+        device: DeviceKind::Flex,
+        resume,
+        force: false,
+        progress: false,
+        interrupt: Arc::new(AtomicBool::new(false)),
+        stop_after_batches: stop,
+    }
+}
+
+fn history(out: &Path) -> Vec<EpochRow> {
+    std::fs::read_to_string(out.join("metrics.jsonl")).unwrap().lines().map(|l| serde_json::from_str(l).unwrap()).collect()
+}
+
+fn losses(h: &[EpochRow]) -> Vec<(usize, f64, f64)> {
+    h.iter().map(|r| (r.epoch, r.train_loss, r.val_loss)).collect()
+}
+
+#[test]
+fn interrupted_and_resumed_equals_uninterrupted() {
+    let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tempfile::tempdir().unwrap();
+    let full = dir.path().join("full");
+    let s = run::train(&options(&full, None, false)).unwrap();
+    assert_eq!(s.epochs, 3);
+    assert!(!s.interrupted);
+    let want = losses(&history(&full));
+    assert_eq!(want.len(), 3);
+
+    // Stopped mid-epoch (after 4 batches: epoch 2, batch 1 of 3), then resumed.
+    let cut = dir.path().join("cut");
+    let s = run::train(&options(&cut, Some(4), false)).unwrap();
+    assert!(s.interrupted);
+    assert_eq!(history(&cut).len(), 1);
+    let s = run::train(&options(&cut, None, true)).unwrap();
+    assert!(!s.interrupted);
+    assert_eq!(losses(&history(&cut)), want, "resumed run differs from the uninterrupted one");
+
+    // Stopped at an epoch boundary: the same.
+    let edge = dir.path().join("edge");
+    run::train(&options(&edge, Some(3), false)).unwrap();
+    run::train(&options(&edge, None, true)).unwrap();
+    assert_eq!(losses(&history(&edge)), want);
+}
+
+#[test]
+fn a_run_writes_its_files_and_refuses_to_overwrite() {
+    let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("t");
+    let s = run::train(&options(&out, None, false)).unwrap();
+    for f in ["metrics.csv", "metrics.jsonl", "loss.png", "loss.svg", "summary.json", "best/weights.bpk", "last/optimizer.bpk", "last/train.json"] {
+        assert!(out.join(f).is_file(), "{f} missing");
+    }
+    let csv = std::fs::read_to_string(out.join("metrics.csv")).unwrap();
+    assert!(csv.starts_with("epoch,train_loss,val_loss,val_rmse_steering,val_rmse_motor,samples,samples_per_s,wall_s\n"));
+    assert_eq!(csv.lines().count(), 4);
+    let summary: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    for k in ["model", "params", "min_loss", "min_epoch", "r", "r_div", "sigma_r", "sigma_r_div", "epochs", "samples_per_s"] {
+        assert!(summary.get(k).is_some(), "summary.json lacks {k}");
+    }
+    assert_eq!(summary["params"], 372_022);
+    let best = history(&out).iter().map(|r| r.val_loss).reduce(f64::min).unwrap();
+    assert!((s.min_loss.unwrap() - best).abs() < 1e-12, "summary {:?} vs metrics {best}", s.min_loss);
+    // The best checkpoint loads by itself and is the net of the best epoch.
+    let (net, meta) = drive::checkpoint::load(&out.join("best"), &DeviceKind::Flex.device()).unwrap();
+    assert_eq!(net.kind(), ModelKind::Nvidia);
+    assert_eq!(meta.info["best"][0], s.min_epoch.unwrap());
+    let again = run::train(&options(&out, None, false));
+    let e = format!("{:#}", again.err().unwrap());
+    assert!(e.contains("already holds a training run") && e.contains("--resume"), "{e}");
+}
