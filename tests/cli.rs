@@ -59,6 +59,7 @@ fn bench_rejects_an_unknown_model() {
 
 #[test]
 fn subcommands_still_to_come_fail_clearly() {
+    // eval and sim land with issue #6.
     let (ok, _, err) = drive(&["sim", "--checkpoint", "models/frfcn"]);
     assert!(!ok);
     assert!(err.contains("not yet implemented") && err.contains("#6"), "{err}");
@@ -110,4 +111,23 @@ fn inspect_of_a_non_mcap_file_fails_clearly() {
     assert!(out.contains("not an MCAP file") && err.contains("1 of 1 file(s) could not be read"), "{out}\n{err}");
     let (ok, _, err) = drive(&["inspect", "/nonexistent/place"]);
     assert!(!ok && err.contains("no such file or folder"), "{err}");
+}
+
+#[test]
+fn train_from_the_command_line_then_resume_errors_are_clear() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("t");
+    let data = format!("{}/data-fixtures", env!("CARGO_MANIFEST_DIR"));
+    let args = ["train", "--model", "nvidia", "--data", &data, "--epochs", "1", "--samples-per-epoch", "16", "--out", out.to_str().unwrap()];
+    let (ok, stdout, err) = drive(&args);
+    assert!(ok, "{err}");
+    assert!(stdout.contains("min validation loss") && stdout.contains("mean-prediction loss"), "{stdout}");
+    assert!(err.contains("epoch    1"), "{err}");
+    let (ok, _, err) = drive(&args);
+    assert!(!ok && err.contains("--resume"), "{err}");
+    let fresh = dir.path().join("none");
+    let (ok, _, err) = drive(&["train", "--model", "fcn", "--data", &data, "--resume", "--out", fresh.to_str().unwrap()]);
+    assert!(!ok && err.contains("no checkpoint to resume from"), "{err}");
+    let (ok, _, err) = drive(&["train", "--model", "fcn", "--data", "/nonexistent", "--out", fresh.to_str().unwrap()]);
+    assert!(!ok && err.contains("/nonexistent"), "{err}");
 }
