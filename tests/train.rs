@@ -33,6 +33,7 @@ fn options(out: &Path, stop: Option<usize>, resume: bool) -> Options {
         out: out.to_path_buf(),
         device: DeviceKind::Flex,
         resume,
+        resume_epochs: None,
         force: false,
         progress: false,
         interrupt: Arc::new(AtomicBool::new(false)),

@@ -63,17 +63,7 @@ pub fn run(args: Args, device: DeviceKind, threads: usize) -> Result<()> {
         }
         results.push(r);
     }
-    if let Some(path) = &args.json_out {
-        drive::fsutil::write_atomic(path, (serde_json::to_string_pretty(&results)? + "\n").as_bytes())?;
-    }
-    if args.json {
-        let text = match results.as_slice() {
-            [one] => serde_json::to_string_pretty(one)?,
-            many => serde_json::to_string_pretty(many)?,
-        };
-        writeln!(out, "{text}")?;
-    }
-    Ok(())
+    emit(&args, &results, &mut out)
 }
 
 fn run_train(args: &Args, kinds: Vec<ModelKind>, opts: &BenchOptions, threads: usize, out: &mut impl Write) -> Result<()> {
@@ -89,11 +79,16 @@ fn run_train(args: &Args, kinds: Vec<ModelKind>, opts: &BenchOptions, threads: u
         }
         results.push(r);
     }
+    emit(args, &results, out)
+}
+
+/// `--json-out` keeps the array; `--json` prints one object for one net, an array for several.
+fn emit<T: serde::Serialize>(args: &Args, results: &[T], out: &mut impl Write) -> Result<()> {
     if let Some(path) = &args.json_out {
-        drive::fsutil::write_atomic(path, (serde_json::to_string_pretty(&results)? + "\n").as_bytes())?;
+        drive::fsutil::write_atomic(path, (serde_json::to_string_pretty(results)? + "\n").as_bytes())?;
     }
     if args.json {
-        let text = match results.as_slice() {
+        let text = match results {
             [one] => serde_json::to_string_pretty(one)?,
             many => serde_json::to_string_pretty(many)?,
         };

@@ -78,6 +78,9 @@ pub fn run(a: Args, device: DeviceKind) -> Result<()> {
     if a.samples_per_epoch.is_some() {
         data.samples_per_epoch = a.samples_per_epoch;
     }
+    if a.resume && (a.data.is_some() || a.config.is_some() || a.seed.is_some() || a.sparse.is_some() || a.samples_per_epoch.is_some() || a.clip.is_some() || a.topics.is_some()) {
+        eprintln!("drive: note: --resume continues the saved run as it was set up; only --epochs is taken from the command line");
+    }
     let out = a.out.clone().unwrap_or_else(|| PathBuf::from("out").join(a.model.name()));
     let interrupt = Arc::new(AtomicBool::new(false));
     let flag = interrupt.clone();
@@ -93,6 +96,7 @@ pub fn run(a: Args, device: DeviceKind) -> Result<()> {
         out: out.clone(),
         device,
         resume: a.resume,
+        resume_epochs: if a.resume { a.epochs } else { None },
         force: a.force,
         progress: true,
         interrupt,

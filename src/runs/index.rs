@@ -75,7 +75,8 @@ pub struct RunIndex {
 }
 
 struct Series {
-    decoder: Decoder,
+    /// Chosen once from the channel; an undecodable channel counts every message as an error.
+    decoder: Result<Decoder, String>,
     field: String,
     points: Vec<(u64, f64)>,
     errors: usize,
@@ -141,16 +142,13 @@ impl RunIndex {
             for (role, t) in &roles {
                 if topic == *t {
                     let s = series.entry(role.to_string()).or_insert_with(|| Series {
-                        decoder: decode::decoder_for(m.channel).unwrap_or(Decoder::Float32),
+                        decoder: decode::decoder_for(m.channel),
                         field: fields[role].to_string(),
                         points: Vec::new(),
                         errors: 0,
                         first_error: None,
                     });
-                    match decode::decoder_for(m.channel)
-                        .map_err(anyhow::Error::msg)
-                        .and_then(|d| decode::scalar(d, &s.field, m.data))
-                    {
+                    match s.decoder.clone().map_err(anyhow::Error::msg).and_then(|d| decode::scalar(d, &s.field, m.data)) {
                         Ok(v) => s.points.push((m.log_time, v)),
                         Err(e) => {
                             s.errors += 1;
@@ -175,7 +173,6 @@ impl RunIndex {
                 ));
             }
             s.points.sort_by_key(|p| p.0);
-            let _ = s.decoder;
         }
         let mut report = DropReport { left_frames: left.len(), right_frames: right.len(), ..DropReport::default() };
         report.backwards_timestamps = left.windows(2).filter(|w| w[1].0 < w[0].0).count();

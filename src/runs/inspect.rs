@@ -87,6 +87,10 @@ struct Acc {
     range: Option<[f64; 2]>,
 }
 
+/// Two passes over the file: one for the per-topic statistics, one by
+/// [`RunIndex::build`] for what training would see. inspect is a diagnosis
+/// command, so it keeps the index code unchanged rather than threading
+/// report hooks through it.
 pub fn inspect(path: &Path, map: &TopicMap, cfg: &DataConfig) -> Result<FileReport> {
     let mut acc: BTreeMap<u16, Acc> = BTreeMap::new();
     let mut decoders: BTreeMap<u16, Result<Decoder, String>> = BTreeMap::new();

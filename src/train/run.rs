@@ -40,6 +40,8 @@ pub struct Options {
     pub out: PathBuf,
     pub device: DeviceKind,
     pub resume: bool,
+    /// With `resume`: a new epoch budget (otherwise the saved run's).
+    pub resume_epochs: Option<usize>,
     /// Start over even if OUT already holds a training run.
     pub force: bool,
     pub progress: bool,
@@ -235,10 +237,11 @@ pub fn train(opts: &Options) -> Result<Summary> {
             bail!("--resume: {} has no checkpoint to resume from", last.display());
         }
         let saved: State = serde_json::from_str(&std::fs::read_to_string(last.join(STATE))?)?;
-        // The run goes on as it was set up; only the epoch budget may grow.
-        let epochs = exp.train.epochs;
+        // The run goes on as it was set up; only the epoch budget may change.
         exp = saved.experiment.clone();
-        exp.train.epochs = epochs.max(saved.history.len());
+        if let Some(e) = opts.resume_epochs {
+            exp.train.epochs = e.max(saved.history.len());
+        }
     }
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let seed = exp.train.seed;
