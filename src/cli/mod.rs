@@ -38,7 +38,7 @@ pub struct Cli {
 pub enum Command {
     /// List the four nets: trainable parameters, multiply-adds, input and output shapes.
     Models(models::Args),
-    /// Measure batch-1 inference speed (frames per second) of a net.
+    /// Measure batch-1 inference speed (frames per second), or training throughput with --train.
     Bench(bench::Args),
     /// Record runs on the built-in simulated track as MCAP files.
     Synth(synth::Args),
