@@ -43,3 +43,19 @@ pub fn init_threads(threads: Option<usize>) -> usize {
     }
     rayon::current_num_threads()
 }
+
+/// Training frees and reallocates tensors of tens of megabytes every step.
+/// glibc serves allocations that large with mmap and returns them to the
+/// kernel on free, so each step pays for fresh zeroed pages: on 2 cores this
+/// was a third of a training step's time in system calls. Raising the mmap
+/// and trim thresholds keeps freed memory for reuse. (Measured with
+/// `drive bench --train --threads 2`: system time from 95 s to 1.3 s over
+/// the four nets; squeezefcn 19.5 -> 25.1 samples/s, frfcn 3.1 -> 3.4.)
+pub fn keep_freed_memory() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    // SAFETY: mallopt only sets allocator tunables; called before training allocates.
+    unsafe {
+        libc::mallopt(libc::M_MMAP_THRESHOLD, 32 << 20);
+        libc::mallopt(libc::M_TRIM_THRESHOLD, 1 << 30);
+    }
+}

@@ -40,6 +40,7 @@ pub fn run(args: Args, device: DeviceKind, threads: usize) -> Result<()> {
     };
     let mut out = std::io::stdout().lock();
     if args.train {
+        drive::device::keep_freed_memory();
         return run_train(&args, kinds, &opts, threads, &mut out);
     }
     if !args.json {

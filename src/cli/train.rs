@@ -55,6 +55,7 @@ pub struct Args {
 }
 
 pub fn run(a: Args, device: DeviceKind) -> Result<()> {
+    drive::device::keep_freed_memory();
     let (mut train, mut data) = match &a.config {
         Some(p) => config::load(p)?,
         None => (TrainConfig::default(), config::default_data()),
