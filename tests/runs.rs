@@ -34,9 +34,7 @@ use std::sync::Arc;
 use drive::runs::dataset::{Dataset, Sample};
 use drive::runs::decode::{self, Decoder};
 use drive::runs::loader::Loader;
-use drive::runs::mcap_read::{self, ScanProblem};
-#[allow(unused)]
-fn _p(_: ScanProblem) {}
+use drive::runs::mcap_read;
 
 fn real(name: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/real").join(name)

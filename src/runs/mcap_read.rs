@@ -119,7 +119,7 @@ fn read_exact_at(f: &File, buf: &mut [u8], offset: u64, path: &Path) -> Result<(
     f.read_exact_at(buf, offset).with_context(|| format!("{}: reading {} bytes at offset {offset}", path.display(), buf.len()))
 }
 
-pub fn decompress(compression: &str, data: &[u8], size: usize) -> Result<Vec<u8>> {
+fn decompress(compression: &str, data: &[u8], size: usize) -> Result<Vec<u8>> {
     match compression {
         "" => Ok(data.to_vec()),
         "zstd" => zstd::bulk::decompress(data, size).context("zstd"),
