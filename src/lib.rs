@@ -6,6 +6,7 @@
 pub mod bench;
 pub mod checkpoint;
 pub mod device;
+pub mod eval;
 pub mod fsutil;
 pub mod models;
 pub mod ros;

@@ -1,9 +1,10 @@
 //! Command-line definition: every flag once, with its help text beside it.
 
 mod bench;
+mod eval;
 mod inspect;
 mod models;
-mod pending;
+mod sim;
 mod synth;
 mod train;
 
@@ -47,9 +48,9 @@ pub enum Command {
     /// Train a net on recorded runs (or on the built-in default data).
     Train(train::Args),
     /// Compare nets as the paper's Tables 1 and 2, or score one checkpoint offline.
-    Eval(pending::Args),
+    Eval(eval::Args),
     /// Let a trained net drive the built-in track in closed loop (the paper's Table 3).
-    Sim(pending::Args),
+    Sim(sim::Args),
 }
 
 pub fn run(cli: Cli) -> Result<()> {
@@ -61,7 +62,7 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Synth(a) => synth::run(a),
         Command::Inspect(a) => inspect::run(a),
         Command::Train(a) => train::run(a, device),
-        Command::Eval(_) => pending::run("eval", 6),
-        Command::Sim(_) => pending::run("sim", 6),
+        Command::Eval(a) => eval::run(a, device),
+        Command::Sim(a) => sim::run(a, device),
     }
 }

@@ -5,6 +5,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use anyhow::Result;
 use drive::device::DeviceKind;
 use drive::models::ModelKind;
+use drive::runs::config::DataConfig;
 use drive::train::config::{self, Experiment, TrainConfig};
 use drive::train::run::{self, Options};
 
@@ -54,35 +55,8 @@ pub struct Args {
     force: bool,
 }
 
-pub fn run(a: Args, device: DeviceKind) -> Result<()> {
-    drive::device::keep_freed_memory();
-    let (mut train, mut data) = match &a.config {
-        Some(p) => config::load(p)?,
-        None => (TrainConfig::default(), config::default_data()),
-    };
-    if let Some(e) = a.epochs {
-        train.epochs = e;
-    }
-    if let Some(s) = a.seed {
-        train.seed = s;
-    }
-    if a.clip.is_some() {
-        train.grad_clip_norm = a.clip;
-    }
-    if a.topics.is_some() {
-        train.topics = a.topics.clone();
-    }
-    if let Some(f) = a.sparse {
-        anyhow::ensure!(f > 0.0 && f <= 1.0, "--sparse must be in (0, 1], got {f}");
-        data.sparse = Some(f);
-    }
-    if a.samples_per_epoch.is_some() {
-        data.samples_per_epoch = a.samples_per_epoch;
-    }
-    if a.resume && (a.data.is_some() || a.config.is_some() || a.seed.is_some() || a.sparse.is_some() || a.samples_per_epoch.is_some() || a.clip.is_some() || a.topics.is_some()) {
-        eprintln!("drive: note: --resume continues the saved run as it was set up; only --epochs is taken from the command line");
-    }
-    let out = a.out.clone().unwrap_or_else(|| PathBuf::from("out").join(a.model.name()));
+/// Set by Ctrl-C: the training in progress finishes its batch, saves and stops.
+pub(crate) fn interrupt_flag() -> Arc<AtomicBool> {
     let interrupt = Arc::new(AtomicBool::new(false));
     let flag = interrupt.clone();
     let _ = ctrlc::set_handler(move || {
@@ -92,6 +66,52 @@ pub fn run(a: Args, device: DeviceKind) -> Result<()> {
         }
         eprintln!("\ndrive: interrupted: finishing the current batch, then saving (Ctrl-C again to quit now)");
     });
+    interrupt
+}
+
+/// The protocol from a preset and the flags on top of it (shared with `drive eval`).
+pub(crate) fn protocol(
+    config: Option<&PathBuf>,
+    epochs: Option<usize>,
+    sparse: Option<f64>,
+    samples_per_epoch: Option<usize>,
+    topics: Option<&PathBuf>,
+) -> Result<(TrainConfig, DataConfig)> {
+    let (mut train, mut data) = match config {
+        Some(p) => config::load(p)?,
+        None => (TrainConfig::default(), config::default_data()),
+    };
+    if let Some(e) = epochs {
+        anyhow::ensure!(e > 0, "--epochs must be at least 1");
+        train.epochs = e;
+    }
+    if let Some(t) = topics {
+        train.topics = Some(t.clone());
+    }
+    if let Some(f) = sparse {
+        anyhow::ensure!(f > 0.0 && f <= 1.0, "--sparse must be in (0, 1], got {f}");
+        data.sparse = Some(f);
+    }
+    if samples_per_epoch.is_some() {
+        data.samples_per_epoch = samples_per_epoch;
+    }
+    Ok((train, data))
+}
+
+pub fn run(a: Args, device: DeviceKind) -> Result<()> {
+    drive::device::keep_freed_memory();
+    let (mut train, data) = protocol(a.config.as_ref(), a.epochs, a.sparse, a.samples_per_epoch, a.topics.as_ref())?;
+    if let Some(s) = a.seed {
+        train.seed = s;
+    }
+    if a.clip.is_some() {
+        train.grad_clip_norm = a.clip;
+    }
+    if a.resume && (a.data.is_some() || a.config.is_some() || a.seed.is_some() || a.sparse.is_some() || a.samples_per_epoch.is_some() || a.clip.is_some() || a.topics.is_some()) {
+        eprintln!("drive: note: --resume continues the saved run as it was set up; only --epochs is taken from the command line");
+    }
+    let out = a.out.clone().unwrap_or_else(|| PathBuf::from("out").join(a.model.name()));
+    let interrupt = interrupt_flag();
     let opts = Options {
         exp: Experiment { model: a.model, train, data, data_path: a.data.clone() },
         out: out.clone(),

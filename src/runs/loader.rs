@@ -53,10 +53,37 @@ impl Batch {
     }
 }
 
+/// `u8 / 255 - 0.5`, the nets' pixel scale.
+pub fn pixel_lut() -> [f32; 256] {
+    std::array::from_fn(|v| v as f32 / 255.0 - 0.5)
+}
+
+/// One RGB8 frame at the nets' size -> its three colour planes (`3 * H * W`),
+/// mirrored left-right for the flip twin. Training and closed-loop driving
+/// both go through here, so the nets see the same pixels in both.
+pub fn write_planes(lut: &[f32; 256], rgb: &[u8], mirror: bool, out: &mut [f32]) {
+    for k in 0..3 {
+        let plane = &mut out[k * HEIGHT * WIDTH..(k + 1) * HEIGHT * WIDTH];
+        for h in 0..HEIGHT {
+            let row = &rgb[h * WIDTH * 3..(h + 1) * WIDTH * 3];
+            let o = &mut plane[h * WIDTH..(h + 1) * WIDTH];
+            if mirror {
+                for (w, v) in o.iter_mut().enumerate() {
+                    *v = lut[row[(WIDTH - 1 - w) * 3 + k] as usize];
+                }
+            } else {
+                for (w, v) in o.iter_mut().enumerate() {
+                    *v = lut[row[w * 3 + k] as usize];
+                }
+            }
+        }
+    }
+}
+
 impl Loader {
     pub fn new(ds: Arc<Dataset>) -> Self {
         let cap = NonZeroUsize::new(ds.cfg.cache_frames.max(1)).expect("non-zero");
-        let lut = std::array::from_fn(|v| v as f32 / 255.0 - 0.5);
+        let lut = pixel_lut();
         Self { ds, cache: Mutex::new(LruCache::new(cap)), lut }
     }
 
@@ -97,23 +124,8 @@ impl Loader {
                 // The mirrored twin: the left input sees the mirrored right camera.
                 let src = if s.flip { 1 - cam } else { cam };
                 let img = self.frame(s.run, fi, src)?;
-                for k in 0..3 {
-                    let ch = 6 * i + 3 * cam as usize + k;
-                    let plane = &mut x[ch * HEIGHT * WIDTH..(ch + 1) * HEIGHT * WIDTH];
-                    for h in 0..HEIGHT {
-                        let row = &img[h * WIDTH * 3..(h + 1) * WIDTH * 3];
-                        let out = &mut plane[h * WIDTH..(h + 1) * WIDTH];
-                        if s.flip {
-                            for (w, o) in out.iter_mut().enumerate() {
-                                *o = self.lut[row[(WIDTH - 1 - w) * 3 + k] as usize];
-                            }
-                        } else {
-                            for (w, o) in out.iter_mut().enumerate() {
-                                *o = self.lut[row[w * 3 + k] as usize];
-                            }
-                        }
-                    }
-                }
+                let ch = 6 * i + 3 * cam as usize;
+                write_planes(&self.lut, &img, s.flip, &mut x[ch * HEIGHT * WIDTH..(ch + 3) * HEIGHT * WIDTH]);
             }
         }
         for (j, off) in cfg.target_offsets().enumerate() {

@@ -4,7 +4,9 @@
 //! download, and later lets a trained net drive in closed loop.
 
 pub mod car;
+pub mod closed_loop;
 pub mod expert;
+pub mod pilot;
 pub mod record;
 pub mod render;
 pub mod synth;

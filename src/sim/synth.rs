@@ -168,15 +168,26 @@ impl StereoRenderer {
     /// Raw RGB8 of both cameras.
     pub fn render(&self, scene: &Scene, car: &Car, t: f32, frame: u64) -> [Vec<u8>; 2] {
         let n = self.rig.width * self.rig.height * 3;
-        let mut l = vec![0u8; n];
-        let mut r = vec![0u8; n];
-        scene.render(&self.left, car, t, frame * 2, &mut l);
-        scene.render(&self.right, car, t, frame * 2 + 1, &mut r);
+        let cam = |rays: &Rays, k: u64| {
+            let mut out = vec![0u8; n];
+            scene.render(rays, car, t, frame * 2 + k, &mut out);
+            out
+        };
+        // The two cameras in parallel: closed-loop driving renders one tick at a time.
+        let (l, r) = rayon::join(|| cam(&self.left, 0), || cam(&self.right, 1));
         [l, r]
     }
 
     pub fn render_jpeg(&self, scene: &Scene, car: &Car, t: f32, frame: u64, quality: u8) -> [Vec<u8>; 2] {
-        self.render(scene, car, t, frame).map(|rgb| encode_jpeg(&rgb, self.rig.width, self.rig.height, quality))
+        let (w, h) = (self.rig.width, self.rig.height);
+        let n = w * h * 3;
+        let cam = |rays: &Rays, k: u64| {
+            let mut out = vec![0u8; n];
+            scene.render(rays, car, t, frame * 2 + k, &mut out);
+            encode_jpeg(&out, w, h, quality)
+        };
+        let (l, r) = rayon::join(|| cam(&self.left, 0), || cam(&self.right, 1));
+        [l, r]
     }
 }
 

@@ -4,9 +4,9 @@
 //!
 //! Epochs are 1-based as in the paper: `losses[0]` is l_1.
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Convergence {
     /// l*, the minimum validation loss.
     pub min_loss: Option<f64>,

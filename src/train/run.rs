@@ -83,7 +83,7 @@ struct State {
     partial: Option<Partial>,
 }
 
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct Summary {
     pub model: String,
     pub params: usize,
@@ -111,6 +111,30 @@ pub struct Summary {
     pub wall_s: f64,
     pub interrupted: bool,
     pub data: String,
+}
+
+/// How far the run saved in `out` got: its setup, the epochs it finished,
+/// and whether it stopped inside an epoch. None if `out` holds no run.
+pub fn saved_progress(out: &Path) -> Result<Option<(Experiment, Vec<EpochRow>, bool)>> {
+    let path = out.join("last").join(STATE);
+    if !path.exists() {
+        return Ok(None);
+    }
+    let text = std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?;
+    let s: State = serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))?;
+    Ok(Some((s.experiment, s.history, s.partial.is_some())))
+}
+
+/// The setup a checkpoint was trained under, if it carries its training
+/// state (`best/` and `last/` do; a bare weights + model.json folder does not).
+pub fn checkpoint_experiment(dir: &Path) -> Result<Option<Experiment>> {
+    let path = dir.join(STATE);
+    if !path.exists() {
+        return Ok(None);
+    }
+    let text = std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?;
+    let s: State = serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))?;
+    Ok(Some(s.experiment))
 }
 
 fn adam(exp: &Experiment) -> ModuleOptimizer {

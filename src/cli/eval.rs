@@ -1,0 +1,149 @@
+use std::path::PathBuf;
+
+use anyhow::{Result, bail};
+use drive::device::DeviceKind;
+use drive::eval::{compare, offline};
+use drive::models::ModelKind;
+use drive::train::config::Experiment;
+
+use super::train::{interrupt_flag, protocol};
+
+#[derive(clap::Args, Debug)]
+#[command(after_help = "Without --checkpoint: the paper's experiment. Each net is trained under the same \
+protocol (data, split, epochs, seeds) into OUT/NET/seedK, then the convergence figures are printed as the \
+paper's Table 1 (full sampling) or Table 2 (--sparse 0.1) and written to OUT/report.md, OUT/report.json and \
+OUT/loss.png (every net's validation curve). Finished runs in OUT are reused and interrupted ones resumed, \
+so Ctrl-C and rerunning the same command picks up where it stopped.\n\n\
+With --checkpoint: offline errors of that net on held-out runs (the validation runs of its training split, \
+or every run of --data if it was trained on other data): MSE over all 12x2 outputs, RMSE and MAE of \
+steering and motor at step 0 and per step, next to always predicting the training mean.")]
+pub struct Args {
+    /// Score this trained checkpoint offline instead of training nets.
+    #[arg(long, value_name = "DIR")]
+    checkpoint: Option<PathBuf>,
+    /// Nets to compare.
+    #[arg(long, value_enum, value_delimiter = ',', default_value = "fcn,squeezefcn,frfcn,nvidia")]
+    models: Vec<ModelKind>,
+    /// Recorded runs: an MCAP file or folder [default: the built-in data set].
+    #[arg(long, value_name = "DIR")]
+    data: Option<PathBuf>,
+    /// Experiment preset (configs/paper.toml); the flags below override it.
+    #[arg(long, value_name = "TOML")]
+    config: Option<PathBuf>,
+    /// Topic map for --data (default: configs/topics.toml, built in).
+    #[arg(long, value_name = "TOML")]
+    topics: Option<PathBuf>,
+    /// Sparse sampling: only this fixed share of the training windows is ever drawn (Table 2: 0.1).
+    #[arg(long, value_name = "F")]
+    sparse: Option<f64>,
+    /// Epochs per net [default: 30, or the preset's].
+    #[arg(long)]
+    epochs: Option<usize>,
+    /// Fixed samples per epoch instead of the preset's fraction [default without --config: 128].
+    #[arg(long, value_name = "N")]
+    samples_per_epoch: Option<usize>,
+    /// Train every net with seeds 1..=N and report mean and spread.
+    #[arg(long, default_value_t = 1, value_name = "N")]
+    seeds: u64,
+    /// Output folder [default: out/eval, or out/eval-sparse with --sparse].
+    #[arg(long, value_name = "DIR")]
+    out: Option<PathBuf>,
+    /// With --checkpoint: write predicted vs recorded steering and motor over a held-out run to this PNG.
+    #[arg(long, value_name = "PNG", requires = "checkpoint")]
+    plot: Option<PathBuf>,
+    /// With --checkpoint: at most this many held-out windows (evenly spaced, at 10 Hz).
+    #[arg(long, default_value_t = 1500, value_name = "N")]
+    max_windows: usize,
+    /// Print JSON instead of tables.
+    #[arg(long)]
+    json: bool,
+}
+
+pub fn run(a: Args, device: DeviceKind) -> Result<()> {
+    drive::device::keep_freed_memory();
+    if let Some(ck) = &a.checkpoint {
+        return run_offline(&a, ck.clone(), device);
+    }
+    if a.seeds == 0 {
+        bail!("--seeds must be at least 1");
+    }
+    let (train, data) = protocol(a.config.as_ref(), a.epochs, a.sparse, a.samples_per_epoch, a.topics.as_ref())?;
+    let mut models = a.models.clone();
+    models.dedup();
+    let out = a.out.clone().unwrap_or_else(|| PathBuf::from(if data.sparse.is_some() { "out/eval-sparse" } else { "out/eval" }));
+    let plan = compare::Plan {
+        models,
+        seeds: (1..=a.seeds).collect(),
+        base: Experiment { model: ModelKind::Frfcn, train, data, data_path: a.data.clone() },
+        out: out.clone(),
+        device,
+        interrupt: interrupt_flag(),
+        progress: true,
+        command: std::env::args().collect::<Vec<_>>().join(" "),
+    };
+    let Some(report) = compare::run(&plan)? else {
+        eprintln!("drive eval: interrupted; run the same command again to continue");
+        std::process::exit(130);
+    };
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&report)?);
+    } else {
+        print!("{}", compare::render_text(&report));
+        println!("  wrote {}/{{report.md, report.json, loss.png}}", out.display());
+    }
+    Ok(())
+}
+
+fn run_offline(a: &Args, checkpoint: PathBuf, device: DeviceKind) -> Result<()> {
+    if a.sparse.is_some() || a.epochs.is_some() || a.seeds != 1 || a.config.is_some() || a.samples_per_epoch.is_some() {
+        bail!("--checkpoint scores a trained net; --sparse, --epochs, --seeds, --config and --samples-per-epoch are for comparing nets");
+    }
+    let o = offline::Options {
+        checkpoint,
+        data: a.data.clone(),
+        topics: a.topics.clone(),
+        max_windows: a.max_windows,
+        plot: a.plot.clone(),
+        device,
+        progress: !a.json,
+    };
+    let r = offline::run(&o)?;
+    if let Some(out) = &a.out {
+        std::fs::create_dir_all(out)?;
+        offline::write_json(&out.join("offline.json"), &r)?;
+    }
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&r)?);
+        return Ok(());
+    }
+    println!("\n{} ({}, {} params) on {} held-out windows from {} run(s): {}", r.checkpoint, r.model, r.params, r.windows, r.runs.len(), r.held_out);
+    println!("  errors in command units (0..99; divide by 99 for the training scale)");
+    println!("  {:<22} {:>10} {:>16}", "", "net", "training mean");
+    println!("  {:<22} {:>10.6} {:>16.6}", "MSE, 12x2 (0..1 scale)", r.net.mse, r.mean_baseline.mse);
+    let u = 99.0;
+    for (label, f) in [
+        ("steering RMSE, step 0", (|e: &offline::StepErr| e.rmse_steering) as fn(&offline::StepErr) -> f64),
+        ("steering MAE, step 0", |e| e.mae_steering),
+        ("motor RMSE, step 0", |e| e.rmse_motor),
+        ("motor MAE, step 0", |e| e.mae_motor),
+    ] {
+        println!("  {:<22} {:>10.2} {:>16.2}", label, f(&r.net.step0) * u, f(&r.mean_baseline.step0) * u);
+    }
+    println!("\n  per step (0 = now, 11 = 1.1 s ahead): RMSE steering / motor, net vs training mean");
+    for (n, b) in r.net.per_step.iter().zip(&r.mean_baseline.per_step) {
+        println!(
+            "  step {:>2} ({:.1} s)  {:>6.2} / {:>5.2}   vs {:>6.2} / {:>5.2}",
+            n.step,
+            n.step as f64 * 0.1,
+            n.rmse_steering * u,
+            n.rmse_motor * u,
+            b.rmse_steering * u,
+            b.rmse_motor * u
+        );
+    }
+    println!("  training mean from {}", r.baseline_from);
+    if let Some(p) = &a.plot {
+        println!("  wrote {}", p.display());
+    }
+    Ok(())
+}

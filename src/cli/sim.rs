@@ -1,0 +1,229 @@
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{Result, bail};
+use drive::checkpoint;
+use drive::device::DeviceKind;
+use drive::sim::closed_loop::{self, ExpertPolicy, Policy, STRAIGHT_MOTOR, StraightPolicy, Totals, Trial, TrialResult};
+use drive::sim::pilot::NetPilot;
+use drive::sim::{Condition, Rig};
+use indicatif::{ProgressBar, ProgressStyle};
+use serde_json::json;
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+enum Directions {
+    Both,
+    Ccw,
+    Cw,
+}
+
+#[derive(clap::Args, Debug)]
+#[command(after_help = "The protocol of the paper's Table 3 (shared/spec/sim.md): the net sends its step-0 \
+prediction at 10 Hz, built from the last 6 frames at 10 FPS; a failure is both front wheels off the path; \
+the car is then put back at rest on the centre line at the nearest point and the clock runs on. \
+autonomy = (t - 6 n) / t for n failures in t seconds. The tracks come from their own seeds, not the \
+training data's. The expert (the driver who recorded the training data) and a trivial policy (wheels \
+straight, motor 64, about 1.2 m/s) drive the same trials, so the net's figures have a scale.")]
+pub struct Args {
+    /// Trained checkpoint to drive (a folder with model.json and weights.bpk, e.g. models/frfcn).
+    /// Without it only the expert and the straight-ahead baseline drive.
+    #[arg(long, value_name = "DIR")]
+    checkpoint: Option<PathBuf>,
+    /// Trials (tracks) per direction.
+    #[arg(long, default_value_t = 10)]
+    trials: usize,
+    /// Directions to drive every track in.
+    #[arg(long, value_enum, default_value_t = Directions::Both)]
+    direction: Directions,
+    /// Same as --direction both (the default, the paper's protocol).
+    #[arg(long, conflicts_with = "direction")]
+    both_directions: bool,
+    /// Lighting conditions, cycled over the tracks.
+    #[arg(long, value_enum, value_delimiter = ',', default_value = "day")]
+    conditions: Vec<Condition>,
+    /// Length of each trial in seconds.
+    #[arg(long, default_value_t = 60.0)]
+    seconds: f32,
+    /// Seed for the trials' tracks and looks.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Record the net's drive as MCAP (synth layout, viewable in Foxglove); with several
+    /// trials, one file per trial named STEM-NN-DIR.mcap.
+    #[arg(long, value_name = "OUT.mcap")]
+    record: Option<PathBuf>,
+    /// Skip the expert and straight-ahead baselines.
+    #[arg(long)]
+    no_baselines: bool,
+    /// Print JSON (the net's totals at the top level, trials and baselines inside) instead of tables.
+    #[arg(long)]
+    json: bool,
+}
+
+fn record_path(base: &Path, trial: &Trial, total: usize) -> PathBuf {
+    if total == 1 {
+        return base.to_path_buf();
+    }
+    let stem = base.file_stem().map_or("drive".into(), |s| s.to_string_lossy().to_string());
+    base.with_file_name(format!("{stem}-{:02}-{}.mcap", trial.index, trial.direction()))
+}
+
+fn drive_all(policy: &mut dyn Policy, trials: &[Trial], record: Option<&Path>, progress: bool) -> Result<Vec<TrialResult>> {
+    let rig = Rig::new(drive::models::WIDTH, drive::models::HEIGHT);
+    let pb = if progress { ProgressBar::new(trials.len() as u64) } else { ProgressBar::hidden() };
+    pb.set_style(
+        ProgressStyle::with_template("{msg} [{bar:25}] {pos}/{len} trials eta {eta}").expect("valid template").progress_chars("=> "),
+    );
+    pb.set_message(format!("driving {}", policy.name()));
+    let mut out = Vec::new();
+    for t in trials {
+        let rec = record.map(|p| record_path(p, t, trials.len()));
+        out.push(closed_loop::drive(t, rig, policy, rec.as_deref())?);
+        pb.inc(1);
+    }
+    pb.finish_and_clear();
+    Ok(out)
+}
+
+fn fmt_opt(v: Option<f64>, prec: usize, none: &str) -> String {
+    v.map_or(none.to_string(), |x| format!("{x:.prec$}"))
+}
+
+fn totals_json(t: &Totals, trials: &[TrialResult]) -> serde_json::Value {
+    let mut v = serde_json::to_value(t).expect("totals serialise");
+    v["trials"] = serde_json::to_value(trials).expect("trials serialise");
+    v
+}
+
+pub fn run(a: Args, device: DeviceKind) -> Result<()> {
+    if a.trials == 0 {
+        bail!("--trials must be at least 1");
+    }
+    if !(a.seconds >= 1.0) {
+        bail!("--seconds must be at least 1");
+    }
+    if a.record.is_some() && a.checkpoint.is_none() {
+        bail!("--record records the net's drive: give --checkpoint");
+    }
+    let dirs: Vec<bool> = match (a.both_directions, a.direction) {
+        (true, _) | (_, Directions::Both) => vec![false, true],
+        (_, Directions::Ccw) => vec![false],
+        (_, Directions::Cw) => vec![true],
+    };
+    let trials = closed_loop::trials(a.trials, &dirs, &a.conditions, a.seconds, a.seed);
+    let progress = !a.json || std::io::IsTerminal::is_terminal(&std::io::stderr());
+    let dev = device.device();
+
+    let mut rows: Vec<(Totals, Vec<TrialResult>)> = Vec::new();
+    let mut net_desc = None;
+    if let Some(ck) = &a.checkpoint {
+        let (net, meta) = checkpoint::load(ck, &dev)?;
+        let name = meta.model.kind.name().to_string();
+        net_desc = Some(json!({ "checkpoint": ck.display().to_string(), "model": name, "params": meta.params }));
+        if !a.json {
+            eprintln!(
+                "drive: {} ({}, {} params) drives {} trials ({} tracks x {}), {}, {} s each, seed {}",
+                ck.display(),
+                name,
+                meta.params,
+                trials.len(),
+                a.trials,
+                if dirs.len() == 2 { "ccw and cw" } else if dirs[0] { "cw" } else { "ccw" },
+                a.conditions.iter().map(|c| c.name()).collect::<Vec<_>>().join(","),
+                a.seconds,
+                a.seed
+            );
+        }
+        let started = Instant::now();
+        let mut pilot = NetPilot::new(&name, &net, &dev);
+        let res = drive_all(&mut pilot, &trials, a.record.as_deref(), progress)?;
+        if !a.json {
+            eprintln!(
+                "drive: {} decisions in {:.1} s of compute ({:.0} simulated seconds per second)",
+                pilot.decisions,
+                started.elapsed().as_secs_f64(),
+                res.iter().map(|r| r.time_s).sum::<f64>() / started.elapsed().as_secs_f64()
+            );
+        }
+        rows.push((closed_loop::totals(&name, &res), res));
+    }
+    if !a.no_baselines {
+        let mut expert = ExpertPolicy::new(a.seed);
+        let res = drive_all(&mut expert, &trials, None, progress)?;
+        rows.push((closed_loop::totals("expert", &res), res));
+        let mut straight = StraightPolicy { motor: STRAIGHT_MOTOR };
+        let res = drive_all(&mut straight, &trials, None, progress)?;
+        rows.push((closed_loop::totals("straight", &res), res));
+    }
+    if rows.is_empty() {
+        bail!("nothing to drive: give --checkpoint, or drop --no-baselines");
+    }
+
+    if a.json {
+        let mut top = if net_desc.is_some() { totals_json(&rows[0].0, &rows[0].1) } else { json!({}) };
+        if let Some(d) = &net_desc {
+            for (k, v) in d.as_object().expect("object") {
+                top[k] = v.clone();
+            }
+        }
+        top["protocol"] = json!({
+            "trials_per_direction": a.trials,
+            "directions": dirs.iter().map(|&r| if r { "cw" } else { "ccw" }).collect::<Vec<_>>(),
+            "conditions": a.conditions.iter().map(|c| c.name()).collect::<Vec<_>>(),
+            "seconds": a.seconds,
+            "seed": a.seed,
+            "intervention_s": closed_loop::INTERVENTION_S,
+            "command_hz": 10,
+        });
+        let first_baseline = usize::from(net_desc.is_some());
+        let mut b = serde_json::Map::new();
+        for (t, r) in &rows[first_baseline..] {
+            b.insert(t.policy.clone(), totals_json(t, r));
+        }
+        top["baselines"] = serde_json::Value::Object(b);
+        println!("{}", serde_json::to_string_pretty(&top)?);
+        return Ok(());
+    }
+
+    if net_desc.is_some() {
+        println!("\n{} per trial:", rows[0].0.policy);
+        println!("  {:>5} {:>4} {:<10} {:>8} {:>8} {:>10} {:>9} {:>12} {:>9}", "trial", "dir", "condition", "track m", "time s", "distance m", "failures", "s/failure", "autonomy");
+        for r in &rows[0].1 {
+            println!(
+                "  {:>5} {:>4} {:<10} {:>8.1} {:>8.1} {:>10.1} {:>9} {:>12} {:>8.1}%",
+                r.trial,
+                r.direction,
+                r.condition.name(),
+                r.track_length_m,
+                r.time_s,
+                r.distance_m,
+                r.failures,
+                fmt_opt(r.time_to_failure_s, 1, "none"),
+                r.autonomy * 100.0
+            );
+        }
+    }
+    println!("\nTotals over {} trials of {} s ({} direction(s)):", trials.len(), a.seconds, dirs.len());
+    println!(
+        "  {:<10} {:>8} {:>11} {:>9} {:>16} {:>19} {:>9} {:>10} {:>9}",
+        "policy", "time s", "distance m", "failures", "time/failure s", "distance/failure m", "autonomy", "offset m", "speed m/s"
+    );
+    for (t, _) in &rows {
+        println!(
+            "  {:<10} {:>8.1} {:>11.1} {:>9} {:>16} {:>19} {:>8.1}% {:>10.3} {:>9.2}",
+            t.policy,
+            t.time_s,
+            t.distance_m,
+            t.failures,
+            fmt_opt(t.time_to_failure_s, 1, "no failure"),
+            fmt_opt(t.distance_to_failure_m, 1, "no failure"),
+            t.autonomy * 100.0,
+            t.mean_offset_m,
+            t.mean_speed_mps
+        );
+    }
+    println!("  autonomy = (t - 6 n) / t; the paper's Table 3 (real car): F-RFCN 85%, Nvidia* 82%.");
+    if let Some(p) = &a.record {
+        println!("  recorded the net's drive to {}", if trials.len() == 1 { p.display().to_string() } else { format!("{}-NN-DIR.mcap", p.with_extension("").display()) });
+    }
+    Ok(())
+}

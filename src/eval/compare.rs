@@ -1,0 +1,441 @@
+//! `drive eval`: the paper's experiment. Every named net is trained under
+//! one protocol (same data, split, epochs and seeds) into OUT/NET/seedK, and
+//! the convergence figures are laid out as the paper's Tables 1 and 2. Runs
+//! already in OUT are reused (finished) or resumed (interrupted), so an
+//! interrupted eval picks up where it stopped.
+
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+
+use anyhow::{Context, Result, bail};
+use serde::Serialize;
+
+use crate::device::DeviceKind;
+use crate::fsutil::write_atomic;
+use crate::models::ModelKind;
+use crate::train::config::Experiment;
+use crate::train::metrics::{self, Convergence};
+use crate::train::plot::{Curve, loss_plot};
+use crate::train::run::{self, EpochRow, Options, Summary};
+
+pub struct Plan {
+    pub models: Vec<ModelKind>,
+    pub seeds: Vec<u64>,
+    /// The protocol; `model` and `train.seed` are set per run.
+    pub base: Experiment,
+    pub out: PathBuf,
+    pub device: DeviceKind,
+    pub interrupt: Arc<AtomicBool>,
+    pub progress: bool,
+    /// The command line, for the report.
+    pub command: String,
+}
+
+/// One finished training run, cut to the plan's epochs.
+#[derive(Clone, Debug, Serialize)]
+pub struct RunResult {
+    pub model: String,
+    pub seed: u64,
+    pub dir: String,
+    pub reused: bool,
+    pub conv: Convergence,
+    pub authors: Convergence,
+    pub params: usize,
+    pub mean_baseline_loss: f64,
+    pub samples_per_s: f64,
+    pub wall_s: f64,
+    pub train_runs: usize,
+    pub val_runs: usize,
+    pub train_pool: usize,
+    pub val_samples: usize,
+    pub val_losses: Vec<f64>,
+}
+
+/// A table row: how to read one figure off a run.
+struct Metric {
+    key: &'static str,
+    label: &'static str,
+    digits: usize,
+    get: fn(&RunResult) -> Option<f64>,
+}
+
+const METRICS: &[Metric] = &[
+    Metric { key: "r", label: "r", digits: 3, get: |r| r.conv.r },
+    Metric { key: "r_div", label: "r_div", digits: 3, get: |r| r.conv.r_div },
+    Metric { key: "sigma_r", label: "sigma_r", digits: 3, get: |r| r.conv.sigma_r },
+    Metric { key: "sigma_r_div", label: "sigma_r,div", digits: 3, get: |r| r.conv.sigma_r_div },
+    Metric { key: "min_loss", label: "min l", digits: 5, get: |r| r.conv.min_loss },
+    Metric { key: "epochs", label: "epochs", digits: 0, get: |r| r.conv.min_epoch.map(|e| e as f64) },
+    Metric { key: "params", label: "parameters", digits: 0, get: |r| Some(r.params as f64) },
+];
+
+/// The paper's figures (real RC-car data), for the report: FCN, SqueezeFCN, F-RFCN, Nvidia*.
+const PAPER_FULL: [[f64; 4]; 6] = [
+    [0.972, 0.974, 0.975, 0.984],
+    [1.009, 1.015, 1.029, 1.014],
+    [1.018, 1.020, 1.124, 1.014],
+    [1.037, 1.055, 1.024, 1.024],
+    [0.0061, 0.0062, 0.0064, 0.0076],
+    [102.0, 102.0, 89.0, 96.0],
+];
+const PAPER_SPARSE: [[f64; 4]; 6] = [
+    [0.985, 0.979, 0.825, 0.988],
+    [1.048, 1.051, 1.008, 1.007],
+    [1.032, 1.026, 1.096, 1.033],
+    [1.136, 1.120, 1.019, 1.037],
+    [0.013, 0.009, 0.0077, 0.009],
+    [310.0, 229.0, 24.0, 233.0],
+];
+
+pub fn run_dir(out: &Path, model: ModelKind, seed: u64) -> PathBuf {
+    out.join(model.name()).join(format!("seed{seed}"))
+}
+
+fn same_setup(a: &Experiment, b: &Experiment) -> bool {
+    let mut a = a.clone();
+    a.train.epochs = b.train.epochs;
+    &a == b
+}
+
+/// The settings in which two setups differ (epochs aside), as `name: old -> new`.
+fn differences(old: &Experiment, new: &Experiment) -> Vec<String> {
+    let flat = |e: &Experiment| -> Vec<(String, String)> {
+        let v = serde_json::to_value(e).unwrap_or_default();
+        let mut out = Vec::new();
+        for (table, inner) in v.as_object().into_iter().flatten() {
+            match inner.as_object() {
+                Some(o) => out.extend(o.iter().map(|(k, x)| (format!("{table}.{k}"), x.to_string()))),
+                None => out.push((table.clone(), inner.to_string())),
+            }
+        }
+        out
+    };
+    let (a, b) = (flat(old), flat(new));
+    let mut d: Vec<String> = a
+        .iter()
+        .zip(&b)
+        .filter(|((k, x), (_, y))| x != y && k != "train.epochs")
+        .map(|((k, x), (_, y))| format!("{k}: {x} -> {y}"))
+        .collect();
+    if d.is_empty() {
+        d.push("settings differ".into());
+    }
+    d
+}
+
+/// Trains (or reuses) one run and reads its figures over the first `epochs` epochs.
+fn one(plan: &Plan, model: ModelKind, seed: u64, k: usize, total: usize) -> Result<Option<RunResult>> {
+    let mut exp = plan.base.clone();
+    exp.model = model;
+    exp.train.seed = seed;
+    let epochs = exp.train.epochs;
+    let dir = run_dir(&plan.out, model, seed);
+    let saved = run::saved_progress(&dir)?;
+    let (resume, reused) = match &saved {
+        None => (false, false),
+        Some((old, history, partial)) => {
+            if !same_setup(old, &exp) {
+                bail!(
+                    "{} holds a {} run set up differently from this eval ({}): give another --out, or remove that folder",
+                    dir.display(),
+                    old.model,
+                    differences(old, &exp).join(", ")
+                );
+            }
+            let done = history.len() >= epochs && !partial;
+            (!done, done && dir.join("summary.json").exists())
+        }
+    };
+    if plan.progress {
+        let what = if reused { "reusing the finished run in" } else if resume { "resuming" } else { "training" };
+        eprintln!("\ndrive eval [{k}/{total}]: {model} seed {seed}: {what} {}", dir.display());
+    }
+    if !reused {
+        let opts = Options {
+            exp: exp.clone(),
+            out: dir.clone(),
+            device: plan.device,
+            resume,
+            resume_epochs: Some(epochs),
+            force: false,
+            progress: plan.progress,
+            interrupt: plan.interrupt.clone(),
+            stop_after_batches: None,
+        };
+        let s = run::train(&opts)?;
+        if s.interrupted || plan.interrupt.load(Ordering::SeqCst) {
+            return Ok(None);
+        }
+    }
+    let summary: Summary = serde_json::from_str(
+        &std::fs::read_to_string(dir.join("summary.json")).with_context(|| format!("reading {}/summary.json", dir.display()))?,
+    )
+    .with_context(|| format!("parsing {}/summary.json", dir.display()))?;
+    let (_, history, _) = run::saved_progress(&dir)?.with_context(|| format!("{}: no training state", dir.display()))?;
+    let rows: Vec<&EpochRow> = history.iter().take(epochs).collect();
+    let losses: Vec<f64> = rows.iter().map(|r| r.val_loss).collect();
+    let samples: usize = rows.iter().map(|r| r.samples).sum();
+    let secs: f64 = rows.iter().map(|r| r.samples as f64 / r.samples_per_s.max(1e-12)).sum();
+    Ok(Some(RunResult {
+        model: model.name().to_string(),
+        seed,
+        dir: dir.display().to_string(),
+        reused,
+        conv: metrics::paper(&losses, exp.train.rate_start_k),
+        authors: metrics::authors(&losses),
+        params: summary.params,
+        mean_baseline_loss: summary.mean_baseline_loss,
+        samples_per_s: samples as f64 / secs.max(1e-9),
+        wall_s: rows.iter().map(|r| r.wall_s).sum(),
+        train_runs: summary.train_runs,
+        val_runs: summary.val_runs,
+        train_pool: summary.train_pool,
+        val_samples: summary.val_samples,
+        val_losses: losses,
+    }))
+}
+
+/// Mean and sample standard deviation of the figures that exist, and how many do.
+#[derive(Clone, Debug, Serialize)]
+pub struct Cell {
+    pub mean: Option<f64>,
+    pub std: Option<f64>,
+    pub n: usize,
+    pub of: usize,
+}
+
+fn cell(values: &[Option<f64>]) -> Cell {
+    let v: Vec<f64> = values.iter().flatten().copied().filter(|x| x.is_finite()).collect();
+    let n = v.len();
+    let mean = (n > 0).then(|| v.iter().sum::<f64>() / n as f64);
+    let std = (n > 1).then(|| {
+        let m = mean.unwrap_or(0.0);
+        (v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / (n - 1) as f64).sqrt()
+    });
+    Cell { mean, std, n, of: values.len() }
+}
+
+#[derive(Debug, Serialize)]
+pub struct Report {
+    pub command: String,
+    pub sparse: Option<f64>,
+    pub epochs: usize,
+    pub seeds: Vec<u64>,
+    pub models: Vec<String>,
+    pub data: String,
+    pub samples_per_epoch: String,
+    /// metric key -> model -> cell.
+    pub table: Vec<(String, Vec<(String, Cell)>)>,
+    /// metric key -> the model with the lowest mean (lower is better for every figure).
+    pub best: Vec<(String, String)>,
+    pub mean_baseline_loss: Vec<(String, Cell)>,
+    pub paper_table: &'static str,
+    pub runs: Vec<RunResult>,
+}
+
+pub fn run(plan: &Plan) -> Result<Option<Report>> {
+    if plan.models.is_empty() || plan.seeds.is_empty() {
+        bail!("nothing to compare: give at least one model and one seed");
+    }
+    std::fs::create_dir_all(&plan.out).with_context(|| format!("creating {}", plan.out.display()))?;
+    let total = plan.models.len() * plan.seeds.len();
+    let mut runs = Vec::new();
+    let mut k = 0;
+    for &seed in &plan.seeds {
+        for &m in &plan.models {
+            k += 1;
+            match one(plan, m, seed, k, total)? {
+                Some(r) => runs.push(r),
+                None => return Ok(None),
+            }
+        }
+    }
+    let report = build(plan, runs);
+    write(plan, &report)?;
+    Ok(Some(report))
+}
+
+fn build(plan: &Plan, runs: Vec<RunResult>) -> Report {
+    let names: Vec<String> = plan.models.iter().map(|m| m.name().to_string()).collect();
+    let of = |name: &str| -> Vec<&RunResult> { runs.iter().filter(|r| r.model == name).collect() };
+    let mut table = Vec::new();
+    let mut best = Vec::new();
+    for m in METRICS {
+        let cells: Vec<(String, Cell)> =
+            names.iter().map(|n| (n.clone(), cell(&of(n).iter().map(|r| (m.get)(r)).collect::<Vec<_>>()))).collect();
+        if let Some((n, _)) = cells.iter().filter_map(|(n, c)| c.mean.map(|v| (n, v))).min_by(|a, b| a.1.total_cmp(&b.1)) {
+            if names.len() > 1 {
+                best.push((m.key.to_string(), n.clone()));
+            }
+        }
+        table.push((m.key.to_string(), cells));
+    }
+    let mean_baseline_loss = names.iter().map(|n| (n.clone(), cell(&of(n).iter().map(|r| Some(r.mean_baseline_loss)).collect::<Vec<_>>()))).collect();
+    let b = &plan.base;
+    Report {
+        command: plan.command.clone(),
+        sparse: b.data.sparse,
+        epochs: b.train.epochs,
+        seeds: plan.seeds.clone(),
+        models: names,
+        data: b.data_path.as_ref().map_or("the built-in default data".into(), |p| p.display().to_string()),
+        samples_per_epoch: match b.data.samples_per_epoch {
+            Some(n) => format!("{n} samples"),
+            None => format!("{}% of the pool", b.data.epoch_fraction * 100.0),
+        },
+        table,
+        best,
+        mean_baseline_loss,
+        paper_table: if b.data.sparse.is_some() { "Table 2 (sparse sampling, 10%)" } else { "Table 1 (full sampling)" },
+        runs,
+    }
+}
+
+fn fmt_cell(c: &Cell, digits: usize) -> String {
+    let Some(m) = c.mean else { return "missing".into() };
+    let mut s = format!("{m:.digits$}");
+    if let Some(sd) = c.std {
+        let _ = write!(s, " ± {sd:.digits$}");
+    }
+    if c.n < c.of {
+        let _ = write!(s, " ({}/{})", c.n, c.of);
+    }
+    s
+}
+
+fn label(key: &str) -> &'static str {
+    METRICS.iter().find(|m| m.key == key).map_or("?", |m| m.label)
+}
+
+fn digits(key: &str) -> usize {
+    METRICS.iter().find(|m| m.key == key).map_or(3, |m| m.digits)
+}
+
+fn paper_column(name: &str) -> Option<usize> {
+    ["fcn", "squeezefcn", "frfcn", "nvidia"].iter().position(|n| *n == name)
+}
+
+/// The comparison as plain text for the terminal; `*` marks the best (lowest) figure.
+pub fn render_text(r: &Report) -> String {
+    let mut s = String::new();
+    let _ = writeln!(
+        s,
+        "\n{}: {} epochs of {}, seed(s) {}, on {}{}",
+        r.paper_table,
+        r.epochs,
+        r.samples_per_epoch,
+        r.seeds.iter().map(|x| x.to_string()).collect::<Vec<_>>().join(","),
+        r.data,
+        r.sparse.map_or(String::new(), |f| format!(", sparse {f}"))
+    );
+    let w = 22;
+    let _ = write!(s, "  {:<14}", "");
+    for n in &r.models {
+        let _ = write!(s, " {n:>w$}");
+    }
+    s.push('\n');
+    for (key, cells) in &r.table {
+        let _ = write!(s, "  {:<14}", label(key));
+        let best = r.best.iter().find(|(k, _)| k == key).map(|(_, m)| m.as_str());
+        for (n, c) in cells {
+            let mut v = fmt_cell(c, digits(key));
+            if best == Some(n.as_str()) {
+                v.push('*');
+            }
+            let _ = write!(s, " {v:>w$}");
+        }
+        s.push('\n');
+    }
+    let _ = write!(s, "  {:<14}", "mean-pred. l");
+    for (_, c) in &r.mean_baseline_loss {
+        let _ = write!(s, " {:>w$}", fmt_cell(c, 5));
+    }
+    s.push('\n');
+    let _ = writeln!(s, "  * lowest (best) figure. The paper's {} on real data:", r.paper_table);
+    let paper = if r.sparse.is_some() { &PAPER_SPARSE } else { &PAPER_FULL };
+    for (i, (key, _)) in r.table.iter().take(6).enumerate() {
+        let _ = write!(s, "  {:<14}", label(key));
+        for n in &r.models {
+            let v = paper_column(n).map_or("-".to_string(), |c| format!("{:.*}", if i == 4 { 4 } else if i == 5 { 0 } else { 3 }, paper[i][c]));
+            let _ = write!(s, " {v:>w$}");
+        }
+        s.push('\n');
+    }
+    s
+}
+
+/// The comparison as Markdown, the best figure of each row in bold.
+pub fn render_markdown(r: &Report) -> String {
+    let mut s = String::new();
+    let _ = writeln!(s, "# drive eval: {}\n", r.paper_table);
+    let _ = writeln!(s, "Command: `{}`\n", r.command);
+    let first = r.runs.first();
+    let _ = writeln!(
+        s,
+        "Protocol: {} epochs of {} each, seed(s) {}, data: {}{}. {} training runs ({} windows with flips in the pool), {} validation runs ({} validation samples). \
+         Rates follow shared/spec/protocol.md: r and sigma_r from the first epoch s with l_s <= 2 l* to the minimum, r_div and sigma_r,div after it.\n",
+        r.epochs,
+        r.samples_per_epoch,
+        r.seeds.iter().map(|x| x.to_string()).collect::<Vec<_>>().join(", "),
+        r.data,
+        r.sparse.map_or(String::new(), |f| format!(", sparse sampling {f} (a fixed {}% of the training windows)", f * 100.0)),
+        first.map_or(0, |x| x.train_runs),
+        first.map_or(0, |x| x.train_pool),
+        first.map_or(0, |x| x.val_runs),
+        first.map_or(0, |x| x.val_samples),
+    );
+    let _ = writeln!(s, "| | {} |", r.models.join(" | "));
+    let _ = writeln!(s, "|---|{}", "---:|".repeat(r.models.len()));
+    for (key, cells) in &r.table {
+        let best = r.best.iter().find(|(k, _)| k == key).map(|(_, m)| m.as_str());
+        let vals: Vec<String> = cells
+            .iter()
+            .map(|(n, c)| {
+                let v = fmt_cell(c, digits(key));
+                if best == Some(n.as_str()) { format!("**{v}**") } else { v }
+            })
+            .collect();
+        let _ = writeln!(s, "| {} | {} |", label(key), vals.join(" | "));
+    }
+    let vals: Vec<String> = r.mean_baseline_loss.iter().map(|(_, c)| fmt_cell(c, 5)).collect();
+    let _ = writeln!(s, "| mean-prediction l | {} |", vals.join(" | "));
+    let _ = writeln!(s, "\nBold: the lowest figure of the row (lower is better for all of them). With several seeds: mean ± sample standard deviation; \"(k/n)\": only k of n seeds had that figure (a rate is missing when there are too few epochs before or after the minimum). \"mean-prediction l\" is the validation loss of always predicting the training mean.\n");
+    let paper = if r.sparse.is_some() { &PAPER_SPARSE } else { &PAPER_FULL };
+    let _ = writeln!(s, "The paper's {} (real RC-car data, 1.4 TB):\n", r.paper_table);
+    let _ = writeln!(s, "| | {} |", r.models.join(" | "));
+    let _ = writeln!(s, "|---|{}", "---:|".repeat(r.models.len()));
+    for (i, (key, _)) in r.table.iter().take(6).enumerate() {
+        let vals: Vec<String> = r
+            .models
+            .iter()
+            .map(|n| paper_column(n).map_or("-".to_string(), |c| format!("{:.*}", if i == 4 { 4 } else if i == 5 { 0 } else { 3 }, paper[i][c])))
+            .collect();
+        let _ = writeln!(s, "| {} | {} |", label(key), vals.join(" | "));
+    }
+    let _ = writeln!(s, "\n![validation loss by epoch](loss.png)\n\n## Runs\n");
+    let _ = writeln!(s, "| net | seed | folder | wall time | training samples/s | reused |");
+    let _ = writeln!(s, "|---|---:|---|---:|---:|---|");
+    for x in &r.runs {
+        let _ = writeln!(s, "| {} | {} | `{}` | {:.1} min | {:.1} | {} |", x.model, x.seed, x.dir, x.wall_s / 60.0, x.samples_per_s, if x.reused { "yes" } else { "no" });
+    }
+    s
+}
+
+fn write(plan: &Plan, r: &Report) -> Result<()> {
+    write_atomic(&plan.out.join("report.md"), render_markdown(r).as_bytes())?;
+    write_atomic(&plan.out.join("report.json"), (serde_json::to_string_pretty(r)? + "\n").as_bytes())?;
+    let names: Vec<String> = r.runs.iter().map(|x| if plan.seeds.len() > 1 { format!("{} seed {}", x.model, x.seed) } else { x.model.clone() }).collect();
+    let curves: Vec<Curve> = r
+        .runs
+        .iter()
+        .zip(&names)
+        .map(|(x, n)| Curve {
+            name: n,
+            points: x.val_losses.iter().enumerate().map(|(i, l)| ((i + 1) as f64, *l)).collect(),
+            dashed: x.seed != plan.seeds[0],
+        })
+        .collect();
+    loss_plot(&plan.out.join("loss"), &format!("validation loss by epoch: {}", r.paper_table), &curves)
+}

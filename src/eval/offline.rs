@@ -1,0 +1,331 @@
+//! `drive eval --checkpoint`: how far one trained net's predictions are from
+//! what the driver did, on runs it was not trained on, next to the trivial
+//! baseline of always predicting the training mean (without it an RMSE
+//! means little). Optionally a Donkeycar-style "tubplot" of one run.
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use anyhow::{Context, Result, anyhow, bail};
+use burn::module::Module;
+use plotters::prelude::*;
+use serde::Serialize;
+
+use crate::checkpoint;
+use crate::device::DeviceKind;
+use crate::fsutil::write_atomic;
+use crate::models::Net;
+use crate::runs::config::DataConfig;
+use crate::runs::dataset::{Dataset, Sample, find_runs};
+use crate::runs::loader::Loader;
+use crate::runs::split::split;
+use crate::sim;
+use crate::topics::TopicMap;
+use crate::train::run::{DEFAULT_DATA, checkpoint_experiment};
+
+pub struct Options {
+    pub checkpoint: PathBuf,
+    pub data: Option<PathBuf>,
+    pub topics: Option<PathBuf>,
+    pub max_windows: usize,
+    pub plot: Option<PathBuf>,
+    pub device: DeviceKind,
+    pub progress: bool,
+}
+
+/// Errors of one output step, in target units (commands / 99).
+#[derive(Clone, Debug, Serialize)]
+pub struct StepErr {
+    pub step: usize,
+    pub rmse_steering: f64,
+    pub mae_steering: f64,
+    pub rmse_motor: f64,
+    pub mae_motor: f64,
+}
+
+#[derive(Clone, Debug, Serialize)]
+pub struct Errors {
+    /// MSE over all 12 x 2 outputs (the training loss).
+    pub mse: f64,
+    pub step0: StepErr,
+    pub per_step: Vec<StepErr>,
+}
+
+#[derive(Clone, Debug, Serialize)]
+pub struct Report {
+    pub checkpoint: String,
+    pub model: String,
+    pub params: usize,
+    pub data: String,
+    /// Which runs count as held out, and why.
+    pub held_out: String,
+    pub runs: Vec<String>,
+    pub windows: usize,
+    pub net: Errors,
+    pub mean_baseline: Errors,
+    pub baseline_from: String,
+}
+
+fn resolve_data(p: Option<&PathBuf>, progress: bool) -> Result<PathBuf> {
+    match p {
+        Some(p) => Ok(p.clone()),
+        None => sim::default_dataset(&sim::synth::cache_dir(), DEFAULT_DATA, &sim::synth::default_options(), progress),
+    }
+}
+
+fn same_path(a: &Path, b: &Path) -> bool {
+    match (a.canonicalize(), b.canonicalize()) {
+        (Ok(x), Ok(y)) => x == y,
+        _ => a == b,
+    }
+}
+
+fn targets(ds: &Dataset, s: Sample) -> Vec<f32> {
+    let cfg = &ds.cfg;
+    let frames = &ds.runs[s.run as usize].index.frames;
+    cfg.target_offsets()
+        .flat_map(|off| {
+            let f = &frames[(s.end as isize + off) as usize];
+            [if s.flip { 1.0 - f.steering } else { f.steering }, f.motor]
+        })
+        .collect()
+}
+
+fn mean_targets(ds: &Dataset, samples: &[Sample]) -> Vec<f64> {
+    let n = ds.cfg.steps_out * 2;
+    let mut m = vec![0f64; n];
+    for &s in samples {
+        for (a, v) in m.iter_mut().zip(targets(ds, s)) {
+            *a += v as f64;
+        }
+    }
+    m.iter().map(|v| v / samples.len().max(1) as f64).collect()
+}
+
+/// Accumulates squared and absolute errors per output.
+struct Acc {
+    se: Vec<f64>,
+    ae: Vec<f64>,
+    rows: usize,
+}
+
+impl Acc {
+    fn new(n: usize) -> Self {
+        Self { se: vec![0.0; n], ae: vec![0.0; n], rows: 0 }
+    }
+    fn add(&mut self, pred: &[f32], want: &[f32]) {
+        for (i, (p, w)) in pred.iter().zip(want).enumerate() {
+            let d = (*p - *w) as f64;
+            self.se[i] += d * d;
+            self.ae[i] += d.abs();
+        }
+        self.rows += 1;
+    }
+    fn errors(&self) -> Errors {
+        let r = self.rows.max(1) as f64;
+        let per_step: Vec<StepErr> = (0..self.se.len() / 2)
+            .map(|j| StepErr {
+                step: j,
+                rmse_steering: (self.se[2 * j] / r).sqrt(),
+                mae_steering: self.ae[2 * j] / r,
+                rmse_motor: (self.se[2 * j + 1] / r).sqrt(),
+                mae_motor: self.ae[2 * j + 1] / r,
+            })
+            .collect();
+        Errors { mse: self.se.iter().sum::<f64>() / (r * self.se.len() as f64), step0: per_step[0].clone(), per_step }
+    }
+}
+
+fn predict(net: &Net, loader: &Loader, samples: &[Sample], device: &burn::tensor::Device, pb: &indicatif::ProgressBar) -> Result<Vec<(Sample, Vec<f32>)>> {
+    let steps = loader.steps();
+    let mut out = Vec::with_capacity(samples.len());
+    for chunk in samples.chunks(32) {
+        let b = loader.batch(chunk);
+        for (s, why) in &b.skipped {
+            pb.suspend(|| eprintln!("drive: warning: skipped window (run {}, frame {}): {why}", s.run, s.end));
+        }
+        if b.is_empty() {
+            continue;
+        }
+        let kept = b.samples.clone();
+        let (x, _) = b.into_tensors(loader.channels(), steps, device);
+        let p: Vec<f32> = net.forward(x).into_data().try_to_vec::<f32>().map_err(|e| anyhow!("reading predictions: {e:?}"))?;
+        for (i, s) in kept.into_iter().enumerate() {
+            out.push((s, p[i * steps * 2..(i + 1) * steps * 2].to_vec()));
+        }
+        pb.inc(chunk.len() as u64);
+    }
+    Ok(out)
+}
+
+pub fn run(o: &Options) -> Result<Report> {
+    let dev = o.device.device();
+    let (net, meta) = checkpoint::load(&o.checkpoint, &dev)?;
+    let net = net.valid();
+    let trained = checkpoint_experiment(&o.checkpoint)?;
+    let cfg: DataConfig = trained.as_ref().map_or_else(DataConfig::default, |e| DataConfig { samples_per_epoch: None, ..e.data.clone() });
+    let seed = trained.as_ref().map_or(1, |e| e.train.seed);
+    let topics = o.topics.clone().or_else(|| trained.as_ref().and_then(|e| e.train.topics.clone()));
+    let map = match &topics {
+        Some(p) => TopicMap::load(p)?,
+        None => TopicMap::default(),
+    };
+    let train_data = match &trained {
+        Some(e) => Some(resolve_data(e.data_path.as_ref(), o.progress)?),
+        None => None,
+    };
+    let data = match (&o.data, &train_data) {
+        (Some(d), _) => d.clone(),
+        (None, Some(t)) => t.clone(),
+        (None, None) => resolve_data(None, o.progress)?,
+    };
+    let is_training_data = train_data.as_ref().is_some_and(|t| same_path(t, &data));
+    let files = find_runs(&data)?;
+    if files.is_empty() {
+        bail!("{}: no .mcap runs found", data.display());
+    }
+    let ds = Arc::new(Dataset::open(&files, &map, &cfg)?);
+    for (p, why) in &ds.rejected {
+        eprintln!("drive: warning: skipping {}: {why}", p.display());
+    }
+
+    let (held, held_out, mean, baseline_from) = if is_training_data {
+        let sp = split(&ds, seed);
+        if sp.val_runs.is_empty() {
+            bail!("{}: the training split has no validation runs to evaluate on", data.display());
+        }
+        let mean = mean_targets(&ds, &sp.train_pool);
+        (sp.val_runs, format!("the validation runs of the checkpoint's training split (seed {seed})"), mean, "the training runs of that split".to_string())
+    } else {
+        let all: Vec<u32> = (0..ds.runs.len() as u32).collect();
+        let (mean, from) = match (&trained, &train_data) {
+            (Some(_), Some(t)) if find_runs(t).is_ok_and(|f| !f.is_empty()) => {
+                let tds = Dataset::open(&find_runs(t)?, &map, &cfg)?;
+                let sp = split(&tds, seed);
+                (mean_targets(&tds, &sp.train_pool), format!("the checkpoint's training runs in {}", t.display()))
+            }
+            _ => (
+                mean_targets(&ds, &ds.samples_of(&all)),
+                "these runs themselves (the checkpoint does not say what it was trained on; this baseline is optimistic)".to_string(),
+            ),
+        };
+        (all, "every run in the data".to_string(), mean, from)
+    };
+
+    // Unmirrored windows at 10 Hz (every third), thinned evenly to at most max_windows.
+    let mut samples: Vec<Sample> =
+        held.iter().flat_map(|&r| ds.runs[r as usize].index.windows.iter().step_by(3).map(move |&end| Sample { run: r, end, flip: false })).collect();
+    if samples.is_empty() {
+        bail!("no windows in the held-out runs of {}: see `drive inspect`", data.display());
+    }
+    if samples.len() > o.max_windows.max(1) {
+        let k = samples.len() as f64 / o.max_windows.max(1) as f64;
+        samples = (0..o.max_windows.max(1)).map(|i| samples[(i as f64 * k) as usize]).collect();
+    }
+    let loader = Loader::new(ds.clone());
+    let pb = if o.progress { indicatif::ProgressBar::new(samples.len() as u64) } else { indicatif::ProgressBar::hidden() };
+    pb.set_style(indicatif::ProgressStyle::with_template("predicting [{bar:25}] {pos}/{len} windows eta {eta}").expect("valid template").progress_chars("=> "));
+    let preds = predict(&net, &loader, &samples, &dev, &pb)?;
+    pb.finish_and_clear();
+    if preds.is_empty() {
+        bail!("no held-out window could be read");
+    }
+    let n = ds.cfg.steps_out * 2;
+    let (mut acc, mut base) = (Acc::new(n), Acc::new(n));
+    let mean32: Vec<f32> = mean.iter().map(|&v| v as f32).collect();
+    for (s, p) in &preds {
+        let want = targets(&ds, *s);
+        acc.add(p, &want);
+        base.add(&mean32, &want);
+    }
+    if let Some(png) = &o.plot {
+        plot_run(png, &net, &loader, &ds, held[0], &dev)?;
+    }
+    Ok(Report {
+        checkpoint: o.checkpoint.display().to_string(),
+        model: meta.model.kind.name().to_string(),
+        params: meta.params,
+        data: data.display().to_string(),
+        held_out,
+        runs: held.iter().map(|&r| ds.runs[r as usize].index.path.display().to_string()).collect(),
+        windows: preds.len(),
+        net: acc.errors(),
+        mean_baseline: base.errors(),
+        baseline_from,
+    })
+}
+
+/// Predicted vs recorded step-0 steering and motor over one run, in command units.
+fn plot_run(png: &Path, net: &Net, loader: &Loader, ds: &Dataset, run: u32, dev: &burn::tensor::Device) -> Result<()> {
+    let idx = &ds.runs[run as usize].index;
+    let samples: Vec<Sample> = idx.windows.iter().step_by(3).map(|&end| Sample { run, end, flip: false }).collect();
+    let preds = predict(net, loader, &samples, dev, &indicatif::ProgressBar::hidden())?;
+    let t0 = idx.frames.first().map_or(0, |f| f.t_ns);
+    let pts: Vec<(f64, [f64; 4])> = preds
+        .iter()
+        .map(|(s, p)| {
+            let f = &idx.frames[s.end as usize];
+            ((f.t_ns - t0) as f64 / 1e9, [f.steering as f64 * 99.0, p[0] as f64 * 99.0, f.motor as f64 * 99.0, p[1] as f64 * 99.0])
+        })
+        .collect();
+    let name = idx.path.file_name().map_or("run".into(), |n| n.to_string_lossy().to_string());
+    let tmp = png.with_extension("tmp.png");
+    draw_tubplot(BitMapBackend::new(&tmp, (1100, 640)).into_drawing_area(), &name, &pts)?;
+    std::fs::rename(&tmp, png).with_context(|| format!("renaming {} to {}", tmp.display(), png.display()))?;
+    Ok(())
+}
+
+fn draw_tubplot<DB: DrawingBackend>(root: DrawingArea<DB, plotters::coord::Shift>, name: &str, pts: &[(f64, [f64; 4])]) -> Result<()>
+where
+    DB::ErrorType: 'static,
+{
+    let err = |e: DrawingAreaErrorKind<DB::ErrorType>| anyhow!("drawing the plot: {e:?}");
+    root.fill(&WHITE).map_err(err)?;
+    let tmax = pts.last().map_or(1.0, |p| p.0).max(1.0);
+    // Break the lines where the run leaves a segment (gaps between windows).
+    let pieces = |k: usize| -> Vec<Vec<(f64, f64)>> {
+        let mut out: Vec<Vec<(f64, f64)>> = Vec::new();
+        let mut last = f64::NEG_INFINITY;
+        for (t, v) in pts {
+            if *t - last > 0.5 {
+                out.push(Vec::new());
+            }
+            out.last_mut().expect("pushed").push((*t, v[k]));
+            last = *t;
+        }
+        out
+    };
+    let areas = root.split_evenly((2, 1));
+    for (a, (title, rec, pred)) in areas.iter().zip([("steering (49 = straight)", 0, 1), ("motor (49 = stop)", 2, 3)]) {
+        let lo = pts.iter().map(|p| p.1[rec].min(p.1[pred])).fold(f64::MAX, f64::min) - 2.0;
+        let hi = pts.iter().map(|p| p.1[rec].max(p.1[pred])).fold(f64::MIN, f64::max) + 2.0;
+        let mut chart = ChartBuilder::on(a)
+            .caption(format!("{name}: {title}"), ("sans-serif", 18))
+            .margin(10)
+            .x_label_area_size(30)
+            .y_label_area_size(48)
+            .build_cartesian_2d(0.0..tmax, lo..hi)
+            .map_err(err)?;
+        chart.configure_mesh().x_desc("time (s)").draw().map_err(err)?;
+        for (i, p) in pieces(rec).into_iter().enumerate() {
+            let s = chart.draw_series(LineSeries::new(p, BLACK.stroke_width(2))).map_err(err)?;
+            if i == 0 {
+                s.label("recorded").legend(|(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], BLACK));
+            }
+        }
+        for (i, p) in pieces(pred).into_iter().enumerate() {
+            let s = chart.draw_series(LineSeries::new(p, RED.stroke_width(2))).map_err(err)?;
+            if i == 0 {
+                s.label("predicted (step 0)").legend(|(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], RED));
+            }
+        }
+        chart.configure_series_labels().background_style(WHITE.mix(0.8)).border_style(BLACK).draw().map_err(err)?;
+    }
+    root.present().map_err(err)?;
+    Ok(())
+}
+
+/// Writes the report as JSON, atomically.
+pub fn write_json(path: &Path, r: &Report) -> Result<()> {
+    write_atomic(path, (serde_json::to_string_pretty(r)? + "\n").as_bytes())
+}

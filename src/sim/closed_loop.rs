@@ -1,0 +1,337 @@
+//! Closed-loop driving on the built-in track (shared/spec/sim.md, the
+//! paper's Table 3): a policy steers the car, a failure is both front wheels
+//! off the path, the car is put back on the centre line at the nearest point
+//! and the clock runs on. Autonomy charges 6 s per intervention, as the
+//! paper does: (t - 6 n) / t.
+//!
+//! Policies see what a car's computer would: JPEG frames from the stereo
+//! rig, encoded and decoded exactly as in a recorded run. Frames are only
+//! rendered on the ticks a policy looks at them, so baselines that do not
+//! look (the expert, straight ahead) cost nothing to render.
+
+use std::collections::BTreeMap;
+use std::path::Path;
+
+use anyhow::{Context, Result};
+use serde::Serialize;
+
+use super::car::{Car, DT, HZ, MOTOR_STOP, STEER_CENTRE};
+use super::expert::Expert;
+use super::record::{MODE_AUTONOMOUS, MODE_IDLE, RunWriter, TickMessages};
+use super::render::{Condition, Look, Rig, Scene};
+use super::synth::{StereoRenderer, splitmix};
+use super::track::{Shape, Track};
+use crate::ros::msgs::{Header, Imu, Time};
+use crate::topics::TopicMap;
+
+/// Seconds a person needs to put the car back, charged per failure.
+pub const INTERVENTION_S: f64 = 6.0;
+/// The straight-ahead baseline's motor command: about 1.2 m/s, the middle of the expert's cruise speeds.
+pub const STRAIGHT_MOTOR: f32 = 64.0;
+const JPEG_QUALITY: u8 = 85;
+/// 2026-06-01T00:00:00Z: recorded drives start here (synth runs are in January).
+const EPOCH_NS: u64 = 1_780_272_000 * 1_000_000_000;
+
+/// What a policy is shown on a tick it looks: both cameras, RGB8 at the
+/// rig's size, after a JPEG round trip (what a recorded run holds).
+pub struct Frames {
+    pub left: Vec<u8>,
+    pub right: Vec<u8>,
+    pub width: usize,
+    pub height: usize,
+}
+
+/// Something that drives: the expert, a constant command, or a trained net.
+pub trait Policy {
+    fn name(&self) -> String;
+    /// Whether it looks at the cameras on tick `k` (30 Hz ticks since the
+    /// last (re)start); frames are rendered only then.
+    fn looks(&self, k: u64) -> bool;
+    /// The command (steering, motor on the 0..99 scale) from tick `k` on,
+    /// or None to keep the previous one (the car starts stopped).
+    fn act(&mut self, k: u64, car: &Car, track: &Track, frames: Option<&Frames>) -> Result<Option<(f32, f32)>>;
+    /// The car was put back on the track: forget the past.
+    fn reset(&mut self);
+}
+
+/// The driver who recorded the training data (pure pursuit, with its noise and drift episodes).
+pub struct ExpertPolicy {
+    expert: Expert,
+}
+
+impl ExpertPolicy {
+    pub fn new(seed: u64) -> Self {
+        Self { expert: Expert::new(seed) }
+    }
+}
+
+impl Policy for ExpertPolicy {
+    fn name(&self) -> String {
+        "expert".into()
+    }
+    fn looks(&self, _: u64) -> bool {
+        false
+    }
+    fn act(&mut self, _: u64, car: &Car, track: &Track, _: Option<&Frames>) -> Result<Option<(f32, f32)>> {
+        let c = self.expert.command(car, track);
+        Ok(Some((c.steering, c.motor)))
+    }
+    fn reset(&mut self) {
+        self.expert.progress = None;
+    }
+}
+
+/// The trivial policy: wheels straight, constant motor. Its figures are the floor a net must beat.
+pub struct StraightPolicy {
+    pub motor: f32,
+}
+
+impl Policy for StraightPolicy {
+    fn name(&self) -> String {
+        "straight".into()
+    }
+    fn looks(&self, _: u64) -> bool {
+        false
+    }
+    fn act(&mut self, _: u64, _: &Car, _: &Track, _: Option<&Frames>) -> Result<Option<(f32, f32)>> {
+        Ok(Some((STEER_CENTRE, self.motor)))
+    }
+    fn reset(&mut self) {}
+}
+
+/// One trial: a track, a direction, a condition, a duration.
+#[derive(Clone, Debug, Serialize)]
+pub struct Trial {
+    pub index: usize,
+    pub seed: u64,
+    pub reverse: bool,
+    pub condition: Condition,
+    pub shape: Shape,
+    pub seconds: f32,
+}
+
+impl Trial {
+    pub fn direction(&self) -> &'static str {
+        if self.reverse { "cw" } else { "ccw" }
+    }
+}
+
+/// The trials of a protocol: `per_direction` tracks, each driven in the
+/// chosen directions; conditions cycle; every fourth track is an oval (as
+/// in the training data, but from other seeds, so no track is one the nets
+/// were trained on).
+pub fn trials(per_direction: usize, directions: &[bool], conditions: &[Condition], seconds: f32, seed: u64) -> Vec<Trial> {
+    let mut out = Vec::new();
+    for &reverse in directions {
+        for k in 0..per_direction {
+            let i = out.len();
+            out.push(Trial {
+                index: i,
+                seed: splitmix(splitmix(seed ^ 0x5349_4d5f_7472_6b00) ^ k as u64),
+                reverse,
+                condition: conditions[k % conditions.len().max(1)],
+                shape: if k % 4 == 3 { Shape::Oval } else { Shape::Random },
+                seconds,
+            });
+        }
+    }
+    out
+}
+
+#[derive(Clone, Debug, Serialize)]
+pub struct TrialResult {
+    pub trial: usize,
+    pub direction: &'static str,
+    pub condition: Condition,
+    pub track_length_m: f32,
+    pub time_s: f64,
+    pub distance_m: f64,
+    pub failures: usize,
+    /// Seconds of driving per failure; None without a failure (it is then more than `time_s`).
+    pub time_to_failure_s: Option<f64>,
+    pub distance_to_failure_m: Option<f64>,
+    pub autonomy: f64,
+    /// Mean absolute distance of the car from the centre line.
+    pub mean_offset_m: f64,
+}
+
+/// Totals over trials, as Table 3 reports them.
+#[derive(Clone, Debug, Serialize)]
+pub struct Totals {
+    pub policy: String,
+    pub trials: usize,
+    pub time_s: f64,
+    pub distance_m: f64,
+    pub failures: usize,
+    pub time_to_failure_s: Option<f64>,
+    pub distance_to_failure_m: Option<f64>,
+    pub autonomy: f64,
+    pub mean_offset_m: f64,
+    pub mean_speed_mps: f64,
+}
+
+pub fn autonomy(time_s: f64, failures: usize) -> f64 {
+    if time_s > 0.0 { (time_s - INTERVENTION_S * failures as f64) / time_s } else { f64::NAN }
+}
+
+fn per_failure(x: f64, n: usize) -> Option<f64> {
+    (n > 0).then(|| x / n as f64)
+}
+
+pub fn totals(policy: &str, results: &[TrialResult]) -> Totals {
+    let time_s: f64 = results.iter().map(|r| r.time_s).sum();
+    let distance_m: f64 = results.iter().map(|r| r.distance_m).sum();
+    let failures: usize = results.iter().map(|r| r.failures).sum();
+    let offset: f64 = results.iter().map(|r| r.mean_offset_m * r.time_s).sum::<f64>() / time_s.max(1e-9);
+    Totals {
+        policy: policy.to_string(),
+        trials: results.len(),
+        time_s,
+        distance_m,
+        failures,
+        time_to_failure_s: per_failure(time_s, failures),
+        distance_to_failure_m: per_failure(distance_m, failures),
+        autonomy: autonomy(time_s, failures),
+        mean_offset_m: offset,
+        mean_speed_mps: distance_m / time_s.max(1e-9),
+    }
+}
+
+/// The car at rest on the centre line at point `i`, facing the driving direction.
+fn placed(track: &Track, i: usize) -> Car {
+    let p = track.pts[i];
+    let t = track.tangent[i];
+    Car { x: p[0], y: p[1], yaw: t[1].atan2(t[0]), ..Car::default() }
+}
+
+fn decode_jpeg(bytes: &[u8]) -> Result<Vec<u8>> {
+    let img = image::load_from_memory_with_format(bytes, image::ImageFormat::Jpeg).context("decoding a rendered frame")?;
+    Ok(img.to_rgb8().into_raw())
+}
+
+/// Drives one trial. With `record`, every 30 Hz tick is rendered and
+/// written as a run in the synth layout (mode 2 while the policy drives,
+/// 0 while it waits for its first frames).
+pub fn drive(trial: &Trial, rig: Rig, policy: &mut dyn Policy, record: Option<&Path>) -> Result<TrialResult> {
+    let track = Track::generate(trial.seed, trial.shape, trial.reverse);
+    let scene = Scene::new(track, Look::random(trial.seed, trial.condition), trial.seed);
+    let track = &scene.track;
+    let renderer = StereoRenderer::new(rig);
+    let mut writer = match record {
+        Some(p) => {
+            let meta = BTreeMap::from([
+                ("drive_version".to_string(), env!("CARGO_PKG_VERSION").to_string()),
+                ("policy".to_string(), policy.name()),
+                ("trial".to_string(), serde_json::to_string(trial)?),
+                ("track_length_m".to_string(), format!("{:.2}", track.length)),
+                ("mode_values".to_string(), "0 idle (waiting for frames), 2 autonomous".to_string()),
+            ]);
+            Some(RunWriter::create(p, &TopicMap::default(), meta)?)
+        }
+        None => None,
+    };
+    let n = (trial.seconds * HZ).round() as u64;
+    let mut car = placed(track, 0);
+    let mut cmd: Option<(f32, f32)> = None;
+    let mut since_start = 0u64;
+    let mut hint = Some(0);
+    let (mut failures, mut distance, mut offset_sum) = (0usize, 0f64, 0f64);
+    policy.reset();
+    for tick in 0..n {
+        let t = tick as f32 * DT;
+        let looks = policy.looks(since_start);
+        let jpegs = (looks || writer.is_some()).then(|| renderer.render_jpeg(&scene, &car, t, tick, JPEG_QUALITY));
+        let frames = match (&jpegs, looks) {
+            (Some([l, r]), true) => Some(Frames { left: decode_jpeg(l)?, right: decode_jpeg(r)?, width: rig.width, height: rig.height }),
+            _ => None,
+        };
+        if let Some(c) = policy.act(since_start, &car, track, frames.as_ref())? {
+            cmd = Some((c.0.clamp(0.0, 99.0), c.1.clamp(0.0, 99.0)));
+        }
+        let (steering, motor) = cmd.unwrap_or((STEER_CENTRE, MOTOR_STOP));
+        if let (Some(w), Some([l, r])) = (writer.as_mut(), &jpegs) {
+            let stamp_ns = EPOCH_NS + trial.index as u64 * 3_600_000_000_000 + tick * 1_000_000_000 / HZ as u64;
+            let (s, c) = (car.yaw / 2.0).sin_cos();
+            let imu = Imu {
+                header: Header { stamp: Time::from_nanos(stamp_ns), frame_id: "imu_link".into() },
+                orientation: [0.0, 0.0, s as f64, c as f64],
+                angular_velocity: [0.0, 0.0, car.yaw_rate() as f64],
+                linear_acceleration: [car.accel as f64, (car.v * car.yaw_rate()) as f64, 9.81],
+                ..Imu::default()
+            };
+            let mode = if cmd.is_some() { MODE_AUTONOMOUS } else { MODE_IDLE };
+            w.write_tick(&TickMessages { stamp_ns, left_jpeg: l, right_jpeg: r, steering, motor, mode, imu, wheel_speed: car.v })?;
+        }
+        car.step(steering, motor);
+        since_start += 1;
+        distance += (car.v * DT) as f64;
+        let j = track.nearest(car.x, car.y, hint, 40);
+        hint = Some(j);
+        offset_sum += track.lateral(j, car.x, car.y).abs() as f64;
+        if car.front_wheels().iter().all(|w| !track.on_path(w[0], w[1])) {
+            failures += 1;
+            let j = track.nearest(car.x, car.y, None, 0);
+            hint = Some(j);
+            car = placed(track, j);
+            cmd = None;
+            since_start = 0;
+            policy.reset();
+        }
+    }
+    if let Some(w) = writer {
+        w.finish()?;
+    }
+    let time_s = n as f64 * DT as f64;
+    Ok(TrialResult {
+        trial: trial.index,
+        direction: trial.direction(),
+        condition: trial.condition,
+        track_length_m: track.length,
+        time_s,
+        distance_m: distance,
+        failures,
+        time_to_failure_s: per_failure(time_s, failures),
+        distance_to_failure_m: per_failure(distance, failures),
+        autonomy: autonomy(time_s, failures),
+        mean_offset_m: offset_sum / n.max(1) as f64,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn autonomy_is_the_papers_formula() {
+        // Hand-computed: 3 failures in 120 s -> (120 - 18) / 120 = 0.85.
+        assert!((autonomy(120.0, 3) - 0.85).abs() < 1e-12);
+        assert_eq!(autonomy(60.0, 0), 1.0);
+        assert!(autonomy(30.0, 10) < 0.0, "more intervention time than driving time is negative autonomy");
+    }
+
+    #[test]
+    fn expert_never_fails_and_straight_fails_on_every_curvy_track() {
+        let rig = Rig::new(168, 94);
+        let ts = trials(2, &[false, true], &[Condition::Day], 30.0, 1);
+        let mut expert = ExpertPolicy::new(5);
+        let mut straight = StraightPolicy { motor: STRAIGHT_MOTOR };
+        for t in &ts {
+            let e = drive(t, rig, &mut expert, None).unwrap();
+            assert_eq!(e.failures, 0, "trial {}: the expert failed", t.index);
+            assert!(e.distance_m > 20.0, "trial {}: expert drove only {:.1} m", t.index, e.distance_m);
+            assert!((e.time_s - 30.0).abs() < 1e-3);
+            let s = drive(t, rig, &mut straight, None).unwrap();
+            assert!(s.failures >= 2, "trial {}: straight ahead failed only {} times", t.index, s.failures);
+            assert!(s.autonomy < e.autonomy);
+        }
+        let tot = totals("x", &[
+            TrialResult { trial: 0, direction: "ccw", condition: Condition::Day, track_length_m: 1.0, time_s: 100.0, distance_m: 50.0, failures: 2, time_to_failure_s: None, distance_to_failure_m: None, autonomy: 0.0, mean_offset_m: 0.1 },
+            TrialResult { trial: 1, direction: "cw", condition: Condition::Day, track_length_m: 1.0, time_s: 100.0, distance_m: 70.0, failures: 2, time_to_failure_s: None, distance_to_failure_m: None, autonomy: 0.0, mean_offset_m: 0.3 },
+        ]);
+        assert_eq!(tot.failures, 4);
+        assert!((tot.time_to_failure_s.unwrap() - 50.0).abs() < 1e-12);
+        assert!((tot.distance_to_failure_m.unwrap() - 30.0).abs() < 1e-12);
+        assert!((tot.autonomy - (200.0 - 24.0) / 200.0).abs() < 1e-12);
+        assert!((tot.mean_offset_m - 0.2).abs() < 1e-12);
+    }
+}
