@@ -58,11 +58,10 @@ fn bench_rejects_an_unknown_model() {
 }
 
 #[test]
-fn subcommands_still_to_come_fail_clearly() {
-    // eval and sim land with issue #6.
-    let (ok, _, err) = drive(&["sim", "--checkpoint", "models/frfcn"]);
+fn sim_without_a_checkpoint_fails_clearly() {
+    let (ok, _, err) = drive(&["sim", "--checkpoint", "no/such/checkpoint", "--trials", "1", "--seconds", "2"]);
     assert!(!ok);
-    assert!(err.contains("not yet implemented") && err.contains("#6"), "{err}");
+    assert!(err.contains("no/such/checkpoint") && err.contains("not a drive checkpoint"), "{err}");
 }
 
 fn real(name: &str) -> String {

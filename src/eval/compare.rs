@@ -439,3 +439,21 @@ fn write(plan: &Plan, r: &Report) -> Result<()> {
         .collect();
     loss_plot(&plan.out.join("loss"), &format!("validation loss by epoch: {}", r.paper_table), &curves)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn cells_average_what_exists_and_say_how_much_does() {
+        // Hand-computed: mean of 1, 2, 4 = 7/3; sample variance = ((4/3)^2 + (1/3)^2 + (5/3)^2) / 2 = 7/3.
+        let c = cell(&[Some(1.0), None, Some(2.0), Some(4.0)]);
+        assert!((c.mean.unwrap() - 7.0 / 3.0).abs() < 1e-12);
+        assert!((c.std.unwrap() - (7.0f64 / 3.0).sqrt()).abs() < 1e-12);
+        assert_eq!((c.n, c.of), (3, 4));
+        assert_eq!(fmt_cell(&c, 2), "2.33 ± 1.53 (3/4)");
+        let one = cell(&[Some(0.5)]);
+        assert_eq!((one.std, fmt_cell(&one, 3)), (None, "0.500".to_string()));
+        assert_eq!(fmt_cell(&cell(&[None, None]), 3), "missing");
+    }
+}

@@ -44,6 +44,13 @@ impl NetPilot {
         Self { name: name.to_string(), runner, device: device.clone(), lut: pixel_lut(), decisions: 0 }
     }
 
+    /// Any net, F-RFCN included, on the window of its last six frames:
+    /// the reference the streaming pilot is tested against.
+    pub fn windowed(name: &str, net: &Net, device: &Device) -> Self {
+        let runner = Runner::Window { net: net.valid(), frames: VecDeque::with_capacity(FRAMES) };
+        Self { name: name.to_string(), runner, device: device.clone(), lut: pixel_lut(), decisions: 0 }
+    }
+
     fn planes(&self, f: &Frames) -> Result<Vec<f32>> {
         if f.width != WIDTH || f.height != HEIGHT {
             bail!("the nets take {WIDTH}x{HEIGHT} frames, the rig renders {}x{}", f.width, f.height);

@@ -1,0 +1,193 @@
+//! `drive eval` and `drive sim` as a user runs them, on the fixture runs
+//! and the built-in track: tables written and reused, offline errors that
+//! add up, closed-loop figures with the fields the issue names, a recorded
+//! drive that reads back as a run, and the streaming F-RFCN pilot against
+//! the windowed one.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use burn::tensor::Device;
+use drive::models::{ModelConfig, ModelKind};
+use drive::sim::car::Car;
+use drive::sim::closed_loop::{Frames, Policy};
+use drive::sim::pilot::NetPilot;
+use drive::sim::synth::{StereoRenderer, SynthOptions, simulate};
+
+fn drive(args: &[&str]) -> (bool, String, String) {
+    let out = Command::new(env!("CARGO_BIN_EXE_drive")).args(args).output().expect("running drive");
+    (out.status.success(), String::from_utf8_lossy(&out.stdout).into(), String::from_utf8_lossy(&out.stderr).into())
+}
+
+fn fixtures() -> String {
+    format!("{}/data-fixtures", env!("CARGO_MANIFEST_DIR"))
+}
+
+fn s(p: &Path) -> &str {
+    p.to_str().unwrap()
+}
+
+/// Trains two nets briefly on the fixtures through `drive eval` and returns the output folder.
+fn small_eval(out: &Path) -> (bool, String, String) {
+    drive(&[
+        "--threads", "2", "eval", "--data", &fixtures(), "--models", "fcn,nvidia", "--epochs", "3", "--samples-per-epoch", "16",
+        "--out", s(out),
+    ])
+}
+
+#[test]
+fn eval_writes_the_table_reuses_runs_and_refuses_a_changed_setup() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("ev");
+    let (ok, stdout, err) = small_eval(&out);
+    assert!(ok, "{err}");
+    for row in ["r_div", "sigma_r,div", "min l", "epochs", "parameters", "91044", "372022", "Table 1"] {
+        assert!(stdout.contains(row), "table lacks {row}:\n{stdout}");
+    }
+    for f in ["report.md", "report.json", "loss.png", "fcn/seed1/summary.json", "nvidia/seed1/best/weights.bpk"] {
+        assert!(out.join(f).is_file(), "missing {f}");
+    }
+    let report: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
+    assert_eq!(report["models"], serde_json::json!(["fcn", "nvidia"]));
+    // The table's min loss is the minimum of the run's own validation curve.
+    let metrics = std::fs::read_to_string(out.join("fcn/seed1/metrics.csv")).unwrap();
+    let min = metrics.lines().skip(1).map(|l| l.split(',').nth(2).unwrap().parse::<f64>().unwrap()).fold(f64::MAX, f64::min);
+    let table = report["table"].as_array().unwrap();
+    let min_row = table.iter().find(|r| r[0] == "min_loss").unwrap();
+    let fcn_min = min_row[1][0][1]["mean"].as_f64().unwrap();
+    assert!((fcn_min - min).abs() < 1e-6 * min.max(1e-9) + 1e-9, "report {fcn_min} vs metrics.csv {min}");
+    let md = std::fs::read_to_string(out.join("report.md")).unwrap();
+    assert!(md.contains("| parameters | **91044** | 372022 |"), "{md}");
+
+    // Same command again: both runs are reused, the report is the same.
+    let (ok, again, err) = small_eval(&out);
+    assert!(ok, "{err}");
+    assert_eq!(err.matches("reusing the finished run").count(), 2, "{err}");
+    assert_eq!(again, stdout);
+
+    // A different setup in the same folder is refused, naming what changed.
+    let (ok, _, err) = drive(&["eval", "--data", &fixtures(), "--models", "fcn", "--epochs", "3", "--samples-per-epoch", "8", "--out", s(&out)]);
+    assert!(!ok);
+    assert!(err.contains("samples_per_epoch: 16 -> 8"), "{err}");
+
+    // Offline errors of one of those checkpoints: the MSE is the mean of the per-step squared errors.
+    let ck = out.join("fcn/seed1/best");
+    let png = dir.path().join("tub.png");
+    let (ok, js, err) = drive(&["eval", "--checkpoint", s(&ck), "--data", &fixtures(), "--json", "--plot", s(&png)]);
+    assert!(ok, "{err}");
+    let r: serde_json::Value = serde_json::from_str(&js).unwrap();
+    assert!(r["windows"].as_u64().unwrap() > 10, "{r}");
+    assert_eq!(r["runs"].as_array().unwrap().len(), 1, "one of the two fixture runs is held out: {r}");
+    assert!(r["held_out"].as_str().unwrap().contains("validation runs"));
+    for who in ["net", "mean_baseline"] {
+        let e = &r[who];
+        let steps = e["per_step"].as_array().unwrap();
+        assert_eq!(steps.len(), 12);
+        let mse: f64 = steps
+            .iter()
+            .map(|x| (x["rmse_steering"].as_f64().unwrap().powi(2) + x["rmse_motor"].as_f64().unwrap().powi(2)) / 2.0)
+            .sum::<f64>()
+            / 12.0;
+        assert!((mse - e["mse"].as_f64().unwrap()).abs() < 1e-9, "{who}: {mse} vs {}", e["mse"]);
+        assert!(e["step0"]["mae_steering"].as_f64().unwrap() <= e["step0"]["rmse_steering"].as_f64().unwrap() + 1e-12);
+    }
+    assert!(png.is_file());
+}
+
+fn untrained_checkpoint(dir: &Path, kind: ModelKind) -> PathBuf {
+    let dev = Device::flex();
+    let cfg = ModelConfig::new(kind);
+    let net = cfg.init(&dev);
+    let ck = dir.join(kind.name());
+    drive::checkpoint::save(&ck, &net, &drive::checkpoint::Meta::new(&net, cfg, serde_json::json!({}))).unwrap();
+    ck
+}
+
+#[test]
+fn sim_json_has_the_table_3_fields_and_the_baselines() {
+    let dir = tempfile::tempdir().unwrap();
+    let ck = untrained_checkpoint(dir.path(), ModelKind::Nvidia);
+    let rec = dir.path().join("drive.mcap");
+    let (ok, out, err) = drive(&[
+        "--threads", "2", "sim", "--checkpoint", s(&ck), "--trials", "1", "--direction", "ccw", "--seconds", "4", "--json", "--record", s(&rec),
+    ]);
+    assert!(ok, "{err}");
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    for k in ["autonomy", "time_to_failure_s", "distance_to_failure_m", "failures", "time_s", "distance_m", "trials"] {
+        assert!(v.get(k).is_some(), "missing {k}: {v}");
+    }
+    assert_eq!(v["model"], "nvidia");
+    assert!((v["time_s"].as_f64().unwrap() - 4.0).abs() < 1e-6);
+    let n = v["failures"].as_u64().unwrap() as f64;
+    let want = (4.0 - 6.0 * n) / 4.0;
+    assert!((v["autonomy"].as_f64().unwrap() - want).abs() < 1e-9, "{v}");
+    assert_eq!(v["baselines"]["expert"]["failures"], 0, "{v}");
+    assert!(v["baselines"]["straight"]["distance_m"].as_f64().unwrap() > 1.0, "{v}");
+
+    // The recording is a run like any synth run: 30 Hz stereo, 4 s.
+    let (ok, out, err) = drive(&["inspect", "--json", s(&rec)]);
+    assert!(ok, "{err}");
+    let i: serde_json::Value = serde_json::from_str(&out).unwrap();
+    let topics = i[0]["topics"].as_array().unwrap();
+    for t in ["/camera/left/image_raw/compressed", "/camera/right/image_raw/compressed", "/car/steering", "/car/motor", "/car/mode"] {
+        let found = topics.iter().find(|x| x["topic"] == t).unwrap_or_else(|| panic!("no {t} in {i}"));
+        assert_eq!(found["count"], 120, "{t}");
+    }
+    assert_eq!(i[0]["complete"], true);
+}
+
+#[test]
+fn sim_text_output_compares_the_policies() {
+    let (ok, out, err) = drive(&["sim", "--trials", "1", "--seconds", "20"]);
+    assert!(ok, "{err}");
+    assert!(out.contains("expert") && out.contains("straight") && out.contains("autonomy"), "{out}");
+}
+
+/// Frames of the expert's drive at 10 FPS, as a pilot sees them.
+fn expert_frames(n: usize) -> Vec<(Car, Frames)> {
+    let spec = SynthOptions { seconds: 4.0, ..SynthOptions::default() }.run(0);
+    let scene = spec.scene();
+    let ticks = simulate(&spec, &scene.track);
+    let r = StereoRenderer::new(spec.rig);
+    ticks
+        .iter()
+        .enumerate()
+        .skip(30)
+        .step_by(3)
+        .take(n)
+        .map(|(k, t)| {
+            let [l, rr] = r.render(&scene, &t.car, t.t, k as u64);
+            (t.car, Frames { left: l, right: rr, width: spec.rig.width, height: spec.rig.height })
+        })
+        .collect()
+}
+
+#[test]
+fn streaming_frfcn_pilot_sends_the_windowed_commands() {
+    let dev = Device::flex();
+    let net = ModelConfig::new(ModelKind::Frfcn).init(&dev);
+    let mut stream = NetPilot::new("frfcn", &net, &dev);
+    let mut window = NetPilot::windowed("frfcn", &net, &dev);
+    let track = drive::sim::track::Track::generate(1, drive::sim::track::Shape::Oval, false);
+    let frames = expert_frames(9);
+    let mut sent = 0;
+    for (i, (car, f)) in frames.iter().enumerate() {
+        let k = 3 * i as u64;
+        assert!(!stream.looks(k + 1) && stream.looks(k), "looks at 10 Hz only");
+        let a = stream.act(k, car, &track, Some(f)).unwrap();
+        let b = window.act(k, car, &track, Some(f)).unwrap();
+        // Nothing until six frames (0.5 s) are in.
+        assert_eq!(a.is_some(), i >= 5, "frame {i}");
+        if let (Some(a), Some(b)) = (a, b) {
+            assert!((a.0 - b.0).abs() < 1e-3 && (a.1 - b.1).abs() < 1e-3, "frame {i}: {a:?} vs {b:?}");
+            sent += 1;
+        } else {
+            assert_eq!(a, b);
+        }
+    }
+    assert_eq!(sent, 4);
+    // After a reset (the car was put back), it waits for six new frames again.
+    stream.reset();
+    let (car, f) = &frames[0];
+    assert_eq!(stream.act(0, car, &track, Some(f)).unwrap(), None);
+}
