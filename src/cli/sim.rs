@@ -8,6 +8,7 @@ use drive::sim::closed_loop::{self, ExpertPolicy, Policy, STRAIGHT_MOTOR, Straig
 use drive::sim::pilot::NetPilot;
 use drive::sim::{Condition, Rig};
 use indicatif::{ProgressBar, ProgressStyle};
+use rayon::prelude::*;
 use serde_json::json;
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
@@ -67,21 +68,27 @@ fn record_path(base: &Path, trial: &Trial, total: usize) -> PathBuf {
     base.with_file_name(format!("{stem}-{:02}-{}.mcap", trial.index, trial.direction()))
 }
 
-fn drive_all(policy: &mut dyn Policy, trials: &[Trial], record: Option<&Path>, progress: bool) -> Result<Vec<TrialResult>> {
+/// Drives every trial with a fresh policy from `make`, trials in parallel
+/// (each is independent and deterministic, so the order does not matter).
+fn drive_all<P: Policy>(make: &(dyn Fn(&Trial) -> P + Sync), name: &str, trials: &[Trial], record: Option<&Path>, progress: bool) -> Result<Vec<TrialResult>> {
     let rig = Rig::new(drive::models::WIDTH, drive::models::HEIGHT);
     let pb = if progress { ProgressBar::new(trials.len() as u64) } else { ProgressBar::hidden() };
     pb.set_style(
         ProgressStyle::with_template("{msg} [{bar:25}] {pos}/{len} trials eta {eta}").expect("valid template").progress_chars("=> "),
     );
-    pb.set_message(format!("driving {}", policy.name()));
-    let mut out = Vec::new();
-    for t in trials {
-        let rec = record.map(|p| record_path(p, t, trials.len()));
-        out.push(closed_loop::drive(t, rig, policy, rec.as_deref())?);
-        pb.inc(1);
-    }
+    pb.set_message(format!("driving {name}"));
+    let out = trials
+        .par_iter()
+        .map(|t| {
+            let rec = record.map(|p| record_path(p, t, trials.len()));
+            let mut policy = make(t);
+            let r = closed_loop::drive(t, rig, &mut policy, rec.as_deref());
+            pb.inc(1);
+            r
+        })
+        .collect::<Result<Vec<_>>>();
     pb.finish_and_clear();
-    Ok(out)
+    out
 }
 
 fn fmt_opt(v: Option<f64>, prec: usize, none: &str) -> String {
@@ -134,24 +141,20 @@ pub fn run(a: Args, device: DeviceKind) -> Result<()> {
             );
         }
         let started = Instant::now();
-        let mut pilot = NetPilot::new(&name, &net, &dev);
-        let res = drive_all(&mut pilot, &trials, a.record.as_deref(), progress)?;
+        let res = drive_all(&|_: &Trial| NetPilot::new(&name, &net, &dev), &name, &trials, a.record.as_deref(), progress)?;
         if !a.json {
             eprintln!(
-                "drive: {} decisions in {:.1} s of compute ({:.0} simulated seconds per second)",
-                pilot.decisions,
-                started.elapsed().as_secs_f64(),
-                res.iter().map(|r| r.time_s).sum::<f64>() / started.elapsed().as_secs_f64()
+                "drive: {:.0} simulated seconds in {:.1} s",
+                res.iter().map(|r| r.time_s).sum::<f64>(),
+                started.elapsed().as_secs_f64()
             );
         }
         rows.push((closed_loop::totals(&name, &res), res));
     }
     if !a.no_baselines {
-        let mut expert = ExpertPolicy::new(a.seed);
-        let res = drive_all(&mut expert, &trials, None, progress)?;
+        let res = drive_all(&|t: &Trial| ExpertPolicy::new(t.seed), "expert", &trials, None, progress)?;
         rows.push((closed_loop::totals("expert", &res), res));
-        let mut straight = StraightPolicy { motor: STRAIGHT_MOTOR };
-        let res = drive_all(&mut straight, &trials, None, progress)?;
+        let res = drive_all(&|_: &Trial| StraightPolicy { motor: STRAIGHT_MOTOR }, "straight", &trials, None, progress)?;
         rows.push((closed_loop::totals("straight", &res), res));
     }
     if rows.is_empty() {
