@@ -51,11 +51,17 @@ pub fn init_threads(threads: Option<usize>) -> usize {
 /// and trim thresholds keeps freed memory for reuse. (Measured with
 /// `drive bench --train --threads 2`: system time from 95 s to 1.3 s over
 /// the four nets; squeezefcn 19.5 -> 25.1 samples/s, frfcn 3.1 -> 3.4.)
+/// Not mapping large blocks at all (`M_MMAP_MAX = 0`) then took F-RFCN from
+/// 2.4 to 3.4 samples/s in back-to-back runs (system time 18.8 -> 5.7 s),
+/// for a peak RSS of 3.2 instead of 2.8 GB.
 pub fn keep_freed_memory() {
     #[cfg(all(target_os = "linux", target_env = "gnu"))]
     // SAFETY: mallopt only sets allocator tunables; called before training allocates.
     unsafe {
         libc::mallopt(libc::M_MMAP_THRESHOLD, 32 << 20);
         libc::mallopt(libc::M_TRIM_THRESHOLD, 1 << 30);
+        // Blocks above the mmap threshold's cap (32 MiB) would still be
+        // mapped and unmapped every step; F-RFCN's activations are ~200 MB.
+        libc::mallopt(libc::M_MMAP_MAX, 0);
     }
 }
