@@ -52,9 +52,8 @@ fn eval_writes_the_table_reuses_runs_and_refuses_a_changed_setup() {
     // The table's min loss is the minimum of the run's own validation curve.
     let metrics = std::fs::read_to_string(out.join("fcn/seed1/metrics.csv")).unwrap();
     let min = metrics.lines().skip(1).map(|l| l.split(',').nth(2).unwrap().parse::<f64>().unwrap()).fold(f64::MAX, f64::min);
-    let table = report["table"].as_array().unwrap();
-    let min_row = table.iter().find(|r| r[0] == "min_loss").unwrap();
-    let fcn_min = min_row[1][0][1]["mean"].as_f64().unwrap();
+    let fcn_min = report["table"]["min_loss"]["fcn"]["mean"].as_f64().unwrap();
+    assert_eq!(report["best"]["params"], "fcn");
     assert!((fcn_min - min).abs() < 1e-6 * min.max(1e-9) + 1e-9, "report {fcn_min} vs metrics.csv {min}");
     let md = std::fs::read_to_string(out.join("report.md")).unwrap();
     assert!(md.contains("| parameters | **91044** | 372022 |"), "{md}");

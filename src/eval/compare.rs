@@ -4,6 +4,7 @@
 //! already in OUT are reused (finished) or resumed (interrupted), so an
 //! interrupted eval picks up where it stopped.
 
+use std::collections::BTreeMap;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -227,10 +228,10 @@ pub struct Report {
     pub data: String,
     pub samples_per_epoch: String,
     /// metric key -> model -> cell.
-    pub table: Vec<(String, Vec<(String, Cell)>)>,
+    pub table: BTreeMap<String, BTreeMap<String, Cell>>,
     /// metric key -> the model with the lowest mean (lower is better for every figure).
-    pub best: Vec<(String, String)>,
-    pub mean_baseline_loss: Vec<(String, Cell)>,
+    pub best: BTreeMap<String, String>,
+    pub mean_baseline_loss: BTreeMap<String, Cell>,
     pub paper_table: &'static str,
     pub runs: Vec<RunResult>,
 }
@@ -260,17 +261,17 @@ pub fn run(plan: &Plan) -> Result<Option<Report>> {
 fn build(plan: &Plan, runs: Vec<RunResult>) -> Report {
     let names: Vec<String> = plan.models.iter().map(|m| m.name().to_string()).collect();
     let of = |name: &str| -> Vec<&RunResult> { runs.iter().filter(|r| r.model == name).collect() };
-    let mut table = Vec::new();
-    let mut best = Vec::new();
+    let mut table = BTreeMap::new();
+    let mut best = BTreeMap::new();
     for m in METRICS {
         let cells: Vec<(String, Cell)> =
             names.iter().map(|n| (n.clone(), cell(&of(n).iter().map(|r| (m.get)(r)).collect::<Vec<_>>()))).collect();
         if let Some((n, _)) = cells.iter().filter_map(|(n, c)| c.mean.map(|v| (n, v))).min_by(|a, b| a.1.total_cmp(&b.1)) {
             if names.len() > 1 {
-                best.push((m.key.to_string(), n.clone()));
+                best.insert(m.key.to_string(), n.clone());
             }
         }
-        table.push((m.key.to_string(), cells));
+        table.insert(m.key.to_string(), cells.into_iter().collect());
     }
     let mean_baseline_loss = names.iter().map(|n| (n.clone(), cell(&of(n).iter().map(|r| Some(r.mean_baseline_loss)).collect::<Vec<_>>()))).collect();
     let b = &plan.base;
@@ -305,16 +306,35 @@ fn fmt_cell(c: &Cell, digits: usize) -> String {
     s
 }
 
-fn label(key: &str) -> &'static str {
-    METRICS.iter().find(|m| m.key == key).map_or("?", |m| m.label)
-}
-
-fn digits(key: &str) -> usize {
-    METRICS.iter().find(|m| m.key == key).map_or(3, |m| m.digits)
-}
-
 fn paper_column(name: &str) -> Option<usize> {
     ["fcn", "squeezefcn", "frfcn", "nvidia"].iter().position(|n| *n == name)
+}
+
+/// Row `m` of the report as formatted cells in model order, with the best one flagged.
+fn row(r: &Report, m: &Metric) -> Vec<(String, bool)> {
+    let best = r.best.get(m.key);
+    r.models
+        .iter()
+        .map(|n| {
+            let v = r.table.get(m.key).and_then(|t| t.get(n)).map_or("missing".to_string(), |c| fmt_cell(c, m.digits));
+            (v, best == Some(n))
+        })
+        .collect()
+}
+
+/// The paper's figure for row `i` (the first six metrics) of net `n`, formatted.
+fn paper_cell(r: &Report, i: usize, n: &str) -> String {
+    let paper = if r.sparse.is_some() { &PAPER_SPARSE } else { &PAPER_FULL };
+    let digits = match i {
+        4 => 4,
+        5 => 0,
+        _ => 3,
+    };
+    paper_column(n).map_or("-".to_string(), |c| format!("{:.digits$}", paper[i][c]))
+}
+
+fn baseline_row(r: &Report) -> Vec<String> {
+    r.models.iter().map(|n| r.mean_baseline_loss.get(n).map_or("missing".into(), |c| fmt_cell(c, 5))).collect()
 }
 
 /// The comparison as plain text for the terminal; `*` marks the best (lowest) figure.
@@ -336,30 +356,24 @@ pub fn render_text(r: &Report) -> String {
         let _ = write!(s, " {n:>w$}");
     }
     s.push('\n');
-    for (key, cells) in &r.table {
-        let _ = write!(s, "  {:<14}", label(key));
-        let best = r.best.iter().find(|(k, _)| k == key).map(|(_, m)| m.as_str());
-        for (n, c) in cells {
-            let mut v = fmt_cell(c, digits(key));
-            if best == Some(n.as_str()) {
-                v.push('*');
-            }
+    for m in METRICS {
+        let _ = write!(s, "  {:<14}", m.label);
+        for (v, best) in row(r, m) {
+            let v = if best { format!("{v}*") } else { v };
             let _ = write!(s, " {v:>w$}");
         }
         s.push('\n');
     }
     let _ = write!(s, "  {:<14}", "mean-pred. l");
-    for (_, c) in &r.mean_baseline_loss {
-        let _ = write!(s, " {:>w$}", fmt_cell(c, 5));
+    for v in baseline_row(r) {
+        let _ = write!(s, " {v:>w$}");
     }
     s.push('\n');
     let _ = writeln!(s, "  * lowest (best) figure. The paper's {} on real data:", r.paper_table);
-    let paper = if r.sparse.is_some() { &PAPER_SPARSE } else { &PAPER_FULL };
-    for (i, (key, _)) in r.table.iter().take(6).enumerate() {
-        let _ = write!(s, "  {:<14}", label(key));
+    for (i, m) in METRICS.iter().take(6).enumerate() {
+        let _ = write!(s, "  {:<14}", m.label);
         for n in &r.models {
-            let v = paper_column(n).map_or("-".to_string(), |c| format!("{:.*}", if i == 4 { 4 } else if i == 5 { 0 } else { 3 }, paper[i][c]));
-            let _ = write!(s, " {v:>w$}");
+            let _ = write!(s, " {:>w$}", paper_cell(r, i, n));
         }
         s.push('\n');
     }
@@ -388,31 +402,18 @@ pub fn render_markdown(r: &Report) -> String {
     );
     let _ = writeln!(s, "| | {} |", r.models.join(" | "));
     let _ = writeln!(s, "|---|{}", "---:|".repeat(r.models.len()));
-    for (key, cells) in &r.table {
-        let best = r.best.iter().find(|(k, _)| k == key).map(|(_, m)| m.as_str());
-        let vals: Vec<String> = cells
-            .iter()
-            .map(|(n, c)| {
-                let v = fmt_cell(c, digits(key));
-                if best == Some(n.as_str()) { format!("**{v}**") } else { v }
-            })
-            .collect();
-        let _ = writeln!(s, "| {} | {} |", label(key), vals.join(" | "));
+    for m in METRICS {
+        let vals: Vec<String> = row(r, m).into_iter().map(|(v, best)| if best { format!("**{v}**") } else { v }).collect();
+        let _ = writeln!(s, "| {} | {} |", m.label, vals.join(" | "));
     }
-    let vals: Vec<String> = r.mean_baseline_loss.iter().map(|(_, c)| fmt_cell(c, 5)).collect();
-    let _ = writeln!(s, "| mean-prediction l | {} |", vals.join(" | "));
+    let _ = writeln!(s, "| mean-prediction l | {} |", baseline_row(r).join(" | "));
     let _ = writeln!(s, "\nBold: the lowest figure of the row (lower is better for all of them). With several seeds: mean ± sample standard deviation; \"(k/n)\": only k of n seeds had that figure (a rate is missing when there are too few epochs before or after the minimum). \"mean-prediction l\" is the validation loss of always predicting the training mean.\n");
-    let paper = if r.sparse.is_some() { &PAPER_SPARSE } else { &PAPER_FULL };
     let _ = writeln!(s, "The paper's {} (real RC-car data, 1.4 TB):\n", r.paper_table);
     let _ = writeln!(s, "| | {} |", r.models.join(" | "));
     let _ = writeln!(s, "|---|{}", "---:|".repeat(r.models.len()));
-    for (i, (key, _)) in r.table.iter().take(6).enumerate() {
-        let vals: Vec<String> = r
-            .models
-            .iter()
-            .map(|n| paper_column(n).map_or("-".to_string(), |c| format!("{:.*}", if i == 4 { 4 } else if i == 5 { 0 } else { 3 }, paper[i][c])))
-            .collect();
-        let _ = writeln!(s, "| {} | {} |", label(key), vals.join(" | "));
+    for (i, m) in METRICS.iter().take(6).enumerate() {
+        let vals: Vec<String> = r.models.iter().map(|n| paper_cell(r, i, n)).collect();
+        let _ = writeln!(s, "| {} | {} |", m.label, vals.join(" | "));
     }
     let _ = writeln!(s, "\n![validation loss by epoch](loss.png)\n\n## Runs\n");
     let _ = writeln!(s, "| net | seed | folder | wall time | training samples/s | reused |");
