@@ -68,8 +68,12 @@ pub fn run(a: Args, device: DeviceKind) -> Result<()> {
         bail!("--seeds must be at least 1");
     }
     let (train, data) = protocol(a.config.as_ref(), a.epochs, a.sparse, a.samples_per_epoch, a.topics.as_ref())?;
-    let mut models = a.models.clone();
-    models.dedup();
+    let mut models: Vec<ModelKind> = Vec::new();
+    for m in &a.models {
+        if !models.contains(m) {
+            models.push(*m);
+        }
+    }
     let out = a.out.clone().unwrap_or_else(|| PathBuf::from(if data.sparse.is_some() { "out/eval-sparse" } else { "out/eval" }));
     let plan = compare::Plan {
         models,

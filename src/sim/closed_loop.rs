@@ -281,7 +281,7 @@ pub fn drive(trial: &Trial, rig: Rig, policy: &mut dyn Policy, record: Option<&P
     if let Some(w) = writer {
         w.finish()?;
     }
-    let time_s = n as f64 * DT as f64;
+    let time_s = n as f64 / HZ as f64;
     Ok(TrialResult {
         trial: trial.index,
         direction: trial.direction(),
