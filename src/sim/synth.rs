@@ -351,6 +351,12 @@ pub fn default_dataset(cache: &Path, name: &str, opts: &SynthOptions, show_progr
     let _ = std::fs::remove_dir_all(&tmp);
     let files = synth(opts, &tmp, show_progress)?;
     std::fs::write(tmp.join("COMPLETE"), format!("{} runs\n", files.len()))?;
+    // Another drive process (an eval beside a sim, say) may have finished the same
+    // deterministic set meanwhile and be reading it: keep theirs, drop ours.
+    if stamp.is_file() {
+        let _ = std::fs::remove_dir_all(&tmp);
+        return Ok(dir);
+    }
     if dir.exists() {
         std::fs::remove_dir_all(&dir).with_context(|| format!("removing the incomplete {}", dir.display()))?;
     }
