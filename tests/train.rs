@@ -45,7 +45,7 @@ fn history(out: &Path) -> Vec<EpochRow> {
     std::fs::read_to_string(out.join("metrics.jsonl")).unwrap().lines().map(|l| serde_json::from_str(l).unwrap()).collect()
 }
 
-fn losses(h: &[EpochRow]) -> Vec<(usize, f64, f64)> {
+fn losses(h: &[EpochRow]) -> Vec<(usize, Option<f64>, f64)> {
     h.iter().map(|r| (r.epoch, r.train_loss, r.val_loss)).collect()
 }
 
@@ -74,6 +74,36 @@ fn interrupted_and_resumed_equals_uninterrupted() {
     run::train(&options(&edge, Some(3), false)).unwrap();
     run::train(&options(&edge, None, true)).unwrap();
     assert_eq!(losses(&history(&edge)), want);
+}
+
+/// Table 2 on the built-in data draws 0.1% of a 4,477-window pool, 4.5
+/// samples an epoch: about one epoch in a hundred draws none. Such an epoch
+/// must be recorded as "no training loss" and read back, not written as a
+/// null that the next read (resume, `drive eval`) chokes on.
+#[test]
+fn an_epoch_that_draws_no_samples_is_recorded_and_read_back() {
+    let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("empty");
+    let mut o = options(&out, None, false);
+    o.exp.train.epochs = 2;
+    o.exp.data.samples_per_epoch = None;
+    o.exp.data.epoch_fraction = 1e-12;
+    let s = run::train(&o).unwrap();
+    assert_eq!(s.epochs, 2);
+    let h = history(&out);
+    assert!(h.iter().all(|r| r.samples == 0 && r.train_loss.is_none()), "{h:?}");
+    assert!(h.iter().all(|r| r.val_loss.is_finite()));
+    let (_, saved, partial) = run::saved_progress(&out).unwrap().expect("saved state");
+    assert_eq!(saved, h);
+    assert!(!partial);
+    let csv = std::fs::read_to_string(out.join("metrics.csv")).unwrap();
+    assert!(csv.lines().nth(1).unwrap().starts_with("1,,"), "{csv}");
+    // And the run continues from there.
+    o.exp.train.epochs = 3;
+    o.resume = true;
+    o.resume_epochs = Some(3);
+    assert_eq!(run::train(&o).unwrap().epochs, 3);
 }
 
 #[test]

@@ -54,7 +54,9 @@ pub struct Options {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct EpochRow {
     pub epoch: usize,
-    pub train_loss: f64,
+    /// None for an epoch that drew no samples (a small or sparse pool at 0.1%
+    /// per epoch draws none about 1% of the time at 4.5 expected samples).
+    pub train_loss: Option<f64>,
     pub val_loss: f64,
     pub val_rmse_steering: f64,
     pub val_rmse_motor: f64,
@@ -209,8 +211,10 @@ fn write_metrics(out: &Path, history: &[EpochRow]) -> Result<()> {
     let mut jsonl = String::new();
     for r in history {
         csv += &format!(
-            "{},{:.6e},{:.6e},{:.6e},{:.6e},{},{:.2},{:.2}\n",
-            r.epoch, r.train_loss, r.val_loss, r.val_rmse_steering, r.val_rmse_motor, r.samples, r.samples_per_s, r.wall_s
+            "{},{},{:.6e},{:.6e},{:.6e},{},{:.2},{:.2}\n",
+            r.epoch,
+            r.train_loss.map_or(String::new(), |l| format!("{l:.6e}")),
+            r.val_loss, r.val_rmse_steering, r.val_rmse_motor, r.samples, r.samples_per_s, r.wall_s
         );
         jsonl += &(serde_json::to_string(r)? + "\n");
     }
@@ -220,7 +224,7 @@ fn write_metrics(out: &Path, history: &[EpochRow]) -> Result<()> {
 
 fn plot(out: &Path, model: &str, history: &[EpochRow]) -> Result<()> {
     let val = Curve { name: "validation", points: history.iter().map(|r| (r.epoch as f64, r.val_loss)).collect(), dashed: false };
-    let train = Curve { name: "training", points: history.iter().map(|r| (r.epoch as f64, r.train_loss)).collect(), dashed: true };
+    let train = Curve { name: "training", points: history.iter().filter_map(|r| Some((r.epoch as f64, r.train_loss?))).collect(), dashed: true };
     loss_plot(&out.join("loss"), &format!("{model}: loss by epoch"), &[val, train])
 }
 
@@ -396,7 +400,7 @@ pub fn train(opts: &Options) -> Result<Summary> {
         let (val_loss, rmse_s, rmse_m) = validate(&net.valid(), &loader, &sp.val, batch, &infer_dev)?;
         let row = EpochRow {
             epoch,
-            train_loss: if count > 0 { loss_sum / count as f64 } else { f64::NAN },
+            train_loss: (count > 0).then(|| loss_sum / count as f64),
             val_loss,
             val_rmse_steering: rmse_s,
             val_rmse_motor: rmse_m,
@@ -420,8 +424,8 @@ pub fn train(opts: &Options) -> Result<Summary> {
         }
         if opts.progress {
             eprintln!(
-                "epoch {epoch:>4}  train {:.5}  val {:.5}{}  rmse steering {:.4} motor {:.4}  {:.1} samples/s  {:.1} s",
-                row.train_loss,
+                "epoch {epoch:>4}  train {}  val {:.5}{}  rmse steering {:.4} motor {:.4}  {:.1} samples/s  {:.1} s",
+                row.train_loss.map_or("   none".to_string(), |l| format!("{l:.5}")),
                 row.val_loss,
                 if improved { "*" } else { " " },
                 rmse_s,
