@@ -232,6 +232,9 @@ pub struct Report {
     /// metric key -> the model with the lowest mean (lower is better for every figure).
     pub best: BTreeMap<String, String>,
     pub mean_baseline_loss: BTreeMap<String, Cell>,
+    /// Nets whose lowest validation loss is no better than predicting the
+    /// training mean; they are never marked best except for their size.
+    pub not_learned: Vec<String>,
     pub paper_table: &'static str,
     pub runs: Vec<RunResult>,
 }
@@ -261,19 +264,33 @@ pub fn run(plan: &Plan) -> Result<Option<Report>> {
 fn build(plan: &Plan, runs: Vec<RunResult>) -> Report {
     let names: Vec<String> = plan.models.iter().map(|m| m.name().to_string()).collect();
     let of = |name: &str| -> Vec<&RunResult> { runs.iter().filter(|r| r.model == name).collect() };
+    let mean_baseline_loss: BTreeMap<String, Cell> =
+        names.iter().map(|n| (n.clone(), cell(&of(n).iter().map(|r| Some(r.mean_baseline_loss)).collect::<Vec<_>>()))).collect();
+    // A net whose lowest validation loss never beat predicting the training
+    // mean has not learned: its "epoch of the minimum" (often 1) and rates
+    // would otherwise win their rows.
+    let not_learned: Vec<String> = names
+        .iter()
+        .filter(|n| {
+            let min = cell(&of(n).iter().map(|r| r.conv.min_loss).collect::<Vec<_>>()).mean;
+            let base = mean_baseline_loss.get(*n).and_then(|c| c.mean);
+            matches!((min, base), (Some(l), Some(b)) if l >= b)
+        })
+        .cloned()
+        .collect();
     let mut table = BTreeMap::new();
     let mut best = BTreeMap::new();
     for m in METRICS {
         let cells: Vec<(String, Cell)> =
             names.iter().map(|n| (n.clone(), cell(&of(n).iter().map(|r| (m.get)(r)).collect::<Vec<_>>()))).collect();
-        if let Some((n, _)) = cells.iter().filter_map(|(n, c)| c.mean.map(|v| (n, v))).min_by(|a, b| a.1.total_cmp(&b.1)) {
+        let eligible = |n: &String| m.key == "params" || !not_learned.contains(n);
+        if let Some((n, _)) = cells.iter().filter(|(n, _)| eligible(n)).filter_map(|(n, c)| c.mean.map(|v| (n, v))).min_by(|a, b| a.1.total_cmp(&b.1)) {
             if names.len() > 1 {
                 best.insert(m.key.to_string(), n.clone());
             }
         }
         table.insert(m.key.to_string(), cells.into_iter().collect());
     }
-    let mean_baseline_loss = names.iter().map(|n| (n.clone(), cell(&of(n).iter().map(|r| Some(r.mean_baseline_loss)).collect::<Vec<_>>()))).collect();
     let b = &plan.base;
     Report {
         command: plan.command.clone(),
@@ -289,6 +306,7 @@ fn build(plan: &Plan, runs: Vec<RunResult>) -> Report {
         table,
         best,
         mean_baseline_loss,
+        not_learned,
         paper_table: if b.data.sparse.is_some() { "Table 2 (sparse sampling, 10%)" } else { "Table 1 (full sampling)" },
         runs,
     }
@@ -337,6 +355,16 @@ fn baseline_row(r: &Report) -> Vec<String> {
     r.models.iter().map(|n| r.mean_baseline_loss.get(n).map_or("missing".into(), |c| fmt_cell(c, 5))).collect()
 }
 
+fn not_learned_line(r: &Report) -> Option<String> {
+    if r.not_learned.is_empty() {
+        return None;
+    }
+    Some(format!(
+        "{} never beat predicting the training mean (min l >= mean-pred. l): no learning to measure, so its epochs and rates are not marked best; train longer or on more data",
+        r.not_learned.join(", ")
+    ))
+}
+
 /// The comparison as plain text for the terminal; `*` marks the best (lowest) figure.
 pub fn render_text(r: &Report) -> String {
     let mut s = String::new();
@@ -369,6 +397,9 @@ pub fn render_text(r: &Report) -> String {
         let _ = write!(s, " {v:>w$}");
     }
     s.push('\n');
+    if let Some(w) = not_learned_line(r) {
+        let _ = writeln!(s, "  ! {w}");
+    }
     let _ = writeln!(s, "  * lowest (best) figure. The paper's {} on real data:", r.paper_table);
     for (i, m) in METRICS.iter().take(6).enumerate() {
         let _ = write!(s, "  {:<14}", m.label);
@@ -407,6 +438,9 @@ pub fn render_markdown(r: &Report) -> String {
         let _ = writeln!(s, "| {} | {} |", m.label, vals.join(" | "));
     }
     let _ = writeln!(s, "| mean-prediction l | {} |", baseline_row(r).join(" | "));
+    if let Some(w) = not_learned_line(r) {
+        let _ = writeln!(s, "\n**{w}**");
+    }
     let _ = writeln!(s, "\nBold: the lowest figure of the row (lower is better for all of them). With several seeds: mean ± sample standard deviation; \"(k/n)\": only k of n seeds had that figure (a rate is missing when there are too few epochs before or after the minimum). \"mean-prediction l\" is the validation loss of always predicting the training mean.\n");
     let _ = writeln!(s, "The paper's {} (real RC-car data, 1.4 TB):\n", r.paper_table);
     let _ = writeln!(s, "| | {} |", r.models.join(" | "));
@@ -456,5 +490,56 @@ mod tests {
         let one = cell(&[Some(0.5)]);
         assert_eq!((one.std, fmt_cell(&one, 3)), (None, "0.500".to_string()));
         assert_eq!(fmt_cell(&cell(&[None, None]), 3), "missing");
+    }
+
+    fn fake(model: &str, params: usize, losses: &[f64]) -> RunResult {
+        RunResult {
+            model: model.into(),
+            seed: 1,
+            dir: String::new(),
+            reused: true,
+            conv: metrics::paper(losses, 2.0),
+            authors: metrics::authors(losses),
+            params,
+            mean_baseline_loss: 0.003,
+            samples_per_s: 1.0,
+            wall_s: 1.0,
+            train_runs: 1,
+            val_runs: 1,
+            train_pool: 1,
+            val_samples: 1,
+            val_losses: losses.to_vec(),
+        }
+    }
+
+    #[test]
+    fn a_net_that_never_beats_the_mean_is_not_marked_best() {
+        let plan = Plan {
+            models: vec![ModelKind::Fcn, ModelKind::Nvidia],
+            seeds: vec![1],
+            base: Experiment { model: ModelKind::Fcn, train: Default::default(), data: Default::default(), data_path: None },
+            out: PathBuf::new(),
+            device: DeviceKind::Flex,
+            interrupt: Arc::new(AtomicBool::new(false)),
+            progress: false,
+            command: String::new(),
+        };
+        // nvidia's loss only rises from epoch 1 and stays above the mean predictor's 0.003;
+        // fcn's falls below it and bottoms out at epoch 4.
+        let runs = vec![fake("fcn", 10, &[0.009, 0.005, 0.002, 0.001, 0.0015, 0.0012]), fake("nvidia", 20, &[0.008, 0.009, 0.0095, 0.01, 0.011, 0.012])];
+        let r = build(&plan, runs);
+        assert_eq!(r.not_learned, vec!["nvidia".to_string()]);
+        assert_eq!(r.table["epochs"]["nvidia"].mean, Some(1.0));
+        assert_eq!(r.best["epochs"], "fcn", "epoch 1 of a net that never learned is not the fastest convergence");
+        assert_eq!(r.best["min_loss"], "fcn");
+        assert_eq!(r.best["params"], "fcn");
+        assert!(render_text(&r).contains("nvidia never beat predicting the training mean"));
+        assert!(render_markdown(&r).contains("nvidia never beat predicting the training mean"));
+        // Once both learn, the plain lowest figure wins again.
+        let runs = vec![fake("fcn", 30, &[0.009, 0.005, 0.002, 0.001, 0.0015, 0.0012]), fake("nvidia", 20, &[0.008, 0.002, 0.0019, 0.0021, 0.0022, 0.0023])];
+        let r = build(&plan, runs);
+        assert!(r.not_learned.is_empty());
+        assert_eq!((r.best["epochs"].as_str(), r.best["params"].as_str()), ("nvidia", "nvidia"));
+        assert!(!render_text(&r).contains("never beat"));
     }
 }
