@@ -76,7 +76,7 @@ fn interrupted_and_resumed_equals_uninterrupted() {
     assert_eq!(losses(&history(&edge)), want);
 }
 
-/// Table 2 on the built-in data draws 0.1% of a 4,477-window pool, 4.5
+/// Table 2 on the built-in data draws 0.1% of a 4,531-window pool, 4.5
 /// samples an epoch: about one epoch in a hundred draws none. Such an epoch
 /// must be recorded as "no training loss" and read back, not written as a
 /// null that the next read (resume, `drive eval`) chokes on.

@@ -266,30 +266,26 @@ fn build(plan: &Plan, runs: Vec<RunResult>) -> Report {
     let of = |name: &str| -> Vec<&RunResult> { runs.iter().filter(|r| r.model == name).collect() };
     let mean_baseline_loss: BTreeMap<String, Cell> =
         names.iter().map(|n| (n.clone(), cell(&of(n).iter().map(|r| Some(r.mean_baseline_loss)).collect::<Vec<_>>()))).collect();
+    let table: BTreeMap<String, BTreeMap<String, Cell>> = METRICS
+        .iter()
+        .map(|m| (m.key.to_string(), names.iter().map(|n| (n.clone(), cell(&of(n).iter().map(|r| (m.get)(r)).collect::<Vec<_>>()))).collect()))
+        .collect();
     // A net whose lowest validation loss never beat predicting the training
     // mean has not learned: its "epoch of the minimum" (often 1) and rates
     // would otherwise win their rows.
     let not_learned: Vec<String> = names
         .iter()
-        .filter(|n| {
-            let min = cell(&of(n).iter().map(|r| r.conv.min_loss).collect::<Vec<_>>()).mean;
-            let base = mean_baseline_loss.get(*n).and_then(|c| c.mean);
-            matches!((min, base), (Some(l), Some(b)) if l >= b)
-        })
+        .filter(|n| matches!((table["min_loss"][*n].mean, mean_baseline_loss[*n].mean), (Some(l), Some(b)) if l >= b))
         .cloned()
         .collect();
-    let mut table = BTreeMap::new();
     let mut best = BTreeMap::new();
-    for m in METRICS {
-        let cells: Vec<(String, Cell)> =
-            names.iter().map(|n| (n.clone(), cell(&of(n).iter().map(|r| (m.get)(r)).collect::<Vec<_>>()))).collect();
-        let eligible = |n: &String| m.key == "params" || !not_learned.contains(n);
-        if let Some((n, _)) = cells.iter().filter(|(n, _)| eligible(n)).filter_map(|(n, c)| c.mean.map(|v| (n, v))).min_by(|a, b| a.1.total_cmp(&b.1)) {
-            if names.len() > 1 {
-                best.insert(m.key.to_string(), n.clone());
+    if names.len() > 1 {
+        for (key, cells) in &table {
+            let eligible = |n: &String| key == "params" || !not_learned.contains(n);
+            if let Some((n, _)) = cells.iter().filter(|(n, _)| eligible(n)).filter_map(|(n, c)| c.mean.map(|v| (n, v))).min_by(|a, b| a.1.total_cmp(&b.1)) {
+                best.insert(key.clone(), n.clone());
             }
         }
-        table.insert(m.key.to_string(), cells.into_iter().collect());
     }
     let b = &plan.base;
     Report {
