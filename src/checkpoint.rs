@@ -13,6 +13,7 @@ use burn::tensor::Device;
 use serde::{Deserialize, Serialize};
 
 use crate::models::{ModelConfig, Net};
+use crate::topics::TopicMap;
 
 pub const WEIGHTS: &str = "weights.bpk";
 pub const META: &str = "model.json";
@@ -27,6 +28,11 @@ pub struct Meta {
     /// Free-form facts about how the weights came to be (training run, epoch, losses).
     #[serde(default)]
     pub info: serde_json::Value,
+    /// The topic map the net was trained with: its control ranges turn the
+    /// [0, 1] outputs back into steering and motor units. Absent in
+    /// checkpoints written before drive saved it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub topics: Option<TopicMap>,
 }
 
 impl Meta {
@@ -37,7 +43,13 @@ impl Meta {
             model,
             params: net.trainable_params(),
             info,
+            topics: None,
         }
+    }
+
+    pub fn with_topics(mut self, map: &TopicMap) -> Self {
+        self.topics = Some(map.clone());
+        self
     }
 }
 

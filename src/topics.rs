@@ -40,6 +40,11 @@ impl ControlTopic {
     pub fn scale(&self, v: f64) -> f64 {
         (v - self.min) / (self.max - self.min)
     }
+
+    /// [0, 1] -> recorded units: the inverse of [`ControlTopic::scale`].
+    pub fn unscale(&self, s: f64) -> f64 {
+        self.min + s * (self.max - self.min)
+    }
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]

@@ -3,9 +3,13 @@
 (`mcap` + `mcap-ros2-support`), as Foxglove and ROS 2 tools would.
 
 Usage: mcap_independent.py FILE.mcap [...]
+       mcap_independent.py --predicted PRED.mcap
 Exits 0 and prints a summary line per file; exits 77 (skip) when the
-readers are not installed; anything else is a failure.
+readers are not installed; anything else is a failure. With --predicted
+it decodes every message of a `drive predict` output and prints the
+/drive/predicted/* messages as JSON: {topic: [[log_time, value], ...]}.
 """
+import json
 import sys
 
 try:
@@ -63,7 +67,22 @@ def check(path):
     return total
 
 
+def predicted(path):
+    out = {}
+    with open(path, "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        assert reader.get_header().profile == "ros2"
+        for schema, channel, message, ros in reader.iter_decoded_messages():
+            if channel.topic.startswith("/drive/predicted/"):
+                assert schema.name == "std_msgs/msg/Float32", schema.name
+                out.setdefault(channel.topic, []).append([message.log_time, ros.data])
+    print(json.dumps(out))
+
+
 def main():
+    if len(sys.argv) == 3 and sys.argv[1] == "--predicted":
+        predicted(sys.argv[2])
+        return
     if len(sys.argv) < 2:
         print(__doc__)
         sys.exit(2)

@@ -1,6 +1,8 @@
 //! `drive synth` as a user runs it, and its files as other tools read them.
 
-use std::path::{Path, PathBuf};
+mod common;
+
+use std::path::Path;
 use std::process::Command;
 
 use drive::sim::{self, Condition, SynthOptions};
@@ -27,30 +29,12 @@ fn same_seed_same_bytes_other_seed_other_bytes() {
     }
 }
 
-/// The interpreter for the independent check: $DRIVE_PYTHON (CI points it at
-/// a venv with `mcap` and `mcap-ros2-support`), else python3.
-fn python() -> PathBuf {
-    std::env::var_os("DRIVE_PYTHON").map(PathBuf::from).unwrap_or_else(|| "python3".into())
-}
-
 #[test]
 fn an_independent_reader_decodes_every_message() {
     let dir = tempfile::tempdir().unwrap();
     let files = sim::synth(&small(5), dir.path(), false).unwrap();
-    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/mcap_independent.py");
-    let out = match Command::new(python()).arg(&script).args(&files).output() {
-        Ok(o) => o,
-        Err(e) => {
-            eprintln!("SKIPPED: no Python interpreter ({}: {e}); install python3 with `pip install mcap mcap-ros2-support`", python().display());
-            return;
-        }
-    };
-    let text = String::from_utf8_lossy(&out.stdout).to_string() + &String::from_utf8_lossy(&out.stderr);
-    if out.status.code() == Some(77) {
-        eprintln!("SKIPPED: {}", text.trim());
-        return;
-    }
-    assert!(out.status.success(), "independent decode failed:\n{text}");
+    let args: Vec<&std::ffi::OsStr> = files.iter().map(|f| f.as_os_str()).collect();
+    let Some(text) = common::run_checker("mcap_independent.py", &args, "mcap mcap-ros2-support") else { return };
     assert!(text.contains("OK: 1680 messages"), "{text}");
 }
 

@@ -2,8 +2,10 @@
 
 mod bench;
 mod eval;
+mod export;
 mod inspect;
 mod models;
+mod predict;
 mod sim;
 mod synth;
 mod train;
@@ -51,6 +53,10 @@ pub enum Command {
     Eval(eval::Args),
     /// Let a trained net drive the built-in track in closed loop (the paper's Table 3).
     Sim(sim::Args),
+    /// Export a checkpoint for the car: ONNX (one graph, or F-RFCN's streaming halves) and PyTorch safetensors.
+    Export(export::Args),
+    /// Run a checkpoint over a recording as the car would; write the predictions as MCAP (Foxglove) or JSON.
+    Predict(predict::Args),
 }
 
 pub fn run(cli: Cli) -> Result<()> {
@@ -64,5 +70,7 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Train(a) => train::run(a, device),
         Command::Eval(a) => eval::run(a, device),
         Command::Sim(a) => sim::run(a, device),
+        Command::Export(a) => export::run(a, device),
+        Command::Predict(a) => predict::run(a, device),
     }
 }

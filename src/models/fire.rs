@@ -12,10 +12,10 @@ use super::trace::Trace;
 
 #[derive(Module, Debug)]
 pub struct Fire {
-    squeeze: Conv2d,
-    expand1: Conv2d,
-    expand3: Conv2d,
-    bn: BatchNorm,
+    pub squeeze: Conv2d,
+    pub expand1: Conv2d,
+    pub expand3: Conv2d,
+    pub bn: BatchNorm,
 }
 
 impl Fire {

@@ -20,17 +20,19 @@ use super::squeezefcn::{FireBody, SqueezeHead};
 use super::trace::Trace;
 use super::{FRAMES, STEPS};
 
-const EMBED: usize = 32;
-const HIDDEN: usize = 64;
+/// Per-frame embedding: the CNN's 16 x 1 x 2 output, flattened channel-major.
+pub const EMBED: usize = 32;
+/// Hidden size of both LSTMs.
+pub const HIDDEN: usize = 64;
 
 /// One stereo frame `[N, 6, 94, 168]` -> its 32-d embedding `[N, 32]`.
 #[derive(Module, Debug)]
 pub struct FrameCnn {
-    head: SqueezeHead,
-    body: FireBody,
-    t1: ConvAct,
-    t2: ConvAct,
-    t3: ConvAct,
+    pub head: SqueezeHead,
+    pub body: FireBody,
+    pub t1: ConvAct,
+    pub t2: ConvAct,
+    pub t3: ConvAct,
 }
 
 impl FrameCnn {
@@ -57,11 +59,11 @@ impl FrameCnn {
 /// The per-step output head, shared across the 12 decoder steps.
 #[derive(Module, Debug)]
 pub struct StepHead {
-    bn1: BatchNorm,
-    drop: Dropout,
-    fc1: Linear,
-    bn2: BatchNorm,
-    fc2: Linear,
+    pub bn1: BatchNorm,
+    pub drop: Dropout,
+    pub fc1: Linear,
+    pub bn2: BatchNorm,
+    pub fc2: Linear,
 }
 
 impl StepHead {
@@ -88,9 +90,9 @@ impl StepHead {
 #[derive(Module, Debug)]
 pub struct Frfcn {
     pub cnn: FrameCnn,
-    encoder: Lstm,
-    decoder: Lstm,
-    head: StepHead,
+    pub encoder: Lstm,
+    pub decoder: Lstm,
+    pub head: StepHead,
 }
 
 impl Frfcn {

@@ -12,18 +12,18 @@ use super::trace::Trace;
 
 #[derive(Module, Debug)]
 pub struct Nvidia {
-    c1: ConvAct,
-    c2: ConvAct,
-    c3: ConvAct,
-    drop3: Dropout2d,
-    c4: ConvAct,
-    c5: ConvAct,
-    drop_fc1: Dropout,
-    fc1: LinearAct,
-    drop_fc2: Dropout,
-    fc2: LinearAct,
-    drop_fc3: Dropout,
-    fc3: LinearAct,
+    pub c1: ConvAct,
+    pub c2: ConvAct,
+    pub c3: ConvAct,
+    pub drop3: Dropout2d,
+    pub c4: ConvAct,
+    pub c5: ConvAct,
+    pub drop_fc1: Dropout,
+    pub fc1: LinearAct,
+    pub drop_fc2: Dropout,
+    pub fc2: LinearAct,
+    pub drop_fc3: Dropout,
+    pub fc3: LinearAct,
 }
 
 impl Nvidia {

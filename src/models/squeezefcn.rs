@@ -12,10 +12,10 @@ use super::trace::Trace;
 /// `conv in->12, conv 12->16, conv(3,2,0) 16->16, pool`, all ELU + BN.
 #[derive(Module, Debug)]
 pub struct SqueezeHead {
-    h1: ConvAct,
-    h2: ConvAct,
-    h3: ConvAct,
-    pool: Pool,
+    pub h1: ConvAct,
+    pub h2: ConvAct,
+    pub h3: ConvAct,
+    pub pool: Pool,
 }
 
 impl SqueezeHead {
@@ -39,17 +39,17 @@ impl SqueezeHead {
 /// Bodies 1-3 of the SqueezeFCN table: eight Fire modules, two pools.
 #[derive(Module, Debug)]
 pub struct FireBody {
-    f1: Fire,
-    f2: Fire,
-    f3: Fire,
-    pool1: Pool,
-    f4: Fire,
-    f5: Fire,
-    drop: Dropout2d,
-    f6: Fire,
-    f7: Fire,
-    pool2: Pool,
-    f8: Fire,
+    pub f1: Fire,
+    pub f2: Fire,
+    pub f3: Fire,
+    pub pool1: Pool,
+    pub f4: Fire,
+    pub f5: Fire,
+    pub drop: Dropout2d,
+    pub f6: Fire,
+    pub f7: Fire,
+    pub pool2: Pool,
+    pub f8: Fire,
 }
 
 impl FireBody {
@@ -89,11 +89,11 @@ impl FireBody {
 
 #[derive(Module, Debug)]
 pub struct SqueezeFcn {
-    head: SqueezeHead,
-    body: FireBody,
-    t1: ConvAct,
-    t2: ConvAct,
-    t3: ConvAct,
+    pub head: SqueezeHead,
+    pub body: FireBody,
+    pub t1: ConvAct,
+    pub t2: ConvAct,
+    pub t3: ConvAct,
 }
 
 impl SqueezeFcn {

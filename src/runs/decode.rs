@@ -117,7 +117,7 @@ pub fn image(d: Decoder, payload: &[u8]) -> Result<(RgbImage, ImageInfo)> {
     match d {
         Decoder::CompressedImage => {
             let m = CompressedImage::decode(payload)?;
-            let img = decode_compressed(m.data, &m.format)?;
+            let img = compressed(m.data, &m.format)?;
             Ok((img, ImageInfo { format: m.format, bytes: m.data.len(), stamp_ns: Some(m.header.stamp.nanos()) }))
         }
         Decoder::RawImage => raw_image(payload),
@@ -127,14 +127,15 @@ pub fn image(d: Decoder, payload: &[u8]) -> Result<(RgbImage, ImageInfo)> {
             let b64 = v.get("data").and_then(|d| d.as_str()).context("foxglove.CompressedImage without a base64 'data' string")?;
             let data = base64::engine::general_purpose::STANDARD.decode(b64).context("decoding base64 image data")?;
             let stamp = v.get("timestamp").and_then(|t| Some(t.get("sec")?.as_i64()? * 1_000_000_000 + t.get("nsec")?.as_i64()?));
-            let img = decode_compressed(&data, &format)?;
+            let img = compressed(&data, &format)?;
             Ok((img, ImageInfo { format, bytes: data.len(), stamp_ns: stamp }))
         }
         _ => bail!("not an image message"),
     }
 }
 
-fn decode_compressed(data: &[u8], format: &str) -> Result<RgbImage> {
+/// A compressed image (JPEG or PNG; an empty `format` means JPEG) to RGB8.
+pub fn compressed(data: &[u8], format: &str) -> Result<RgbImage> {
     let f = format.to_ascii_lowercase();
     let kind = if f.contains("png") {
         image::ImageFormat::Png

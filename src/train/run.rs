@@ -228,7 +228,7 @@ fn plot(out: &Path, model: &str, history: &[EpochRow]) -> Result<()> {
     loss_plot(&out.join("loss"), &format!("{model}: loss by epoch"), &[val, train])
 }
 
-fn save(dir: &Path, net: &Net, exp: &Experiment, optim: &ModuleOptimizer, state: &State) -> Result<()> {
+fn save(dir: &Path, net: &Net, exp: &Experiment, map: &TopicMap, optim: &ModuleOptimizer, state: &State) -> Result<()> {
     // BatchNorm's running statistics hold their latest update in a per-thread
     // buffer until something syncs them; saving (a module visit) does not, and
     // `valid()` does. Without this a checkpoint taken right after training
@@ -241,7 +241,7 @@ fn save(dir: &Path, net: &Net, exp: &Experiment, optim: &ModuleOptimizer, state:
         "seed": exp.train.seed,
         "data": exp.data_path.as_ref().map_or("built-in default data".to_string(), |p| p.display().to_string()),
     });
-    let meta = Meta::new(net, cfg, info);
+    let meta = Meta::new(net, cfg, info).with_topics(map);
     checkpoint::save_with(dir, net, &meta, |tmp| {
         optim.save(tmp.join(OPTIM)).map_err(|e| anyhow::anyhow!("saving the optimizer state: {e:?}"))?;
         std::fs::write(tmp.join(STATE), serde_json::to_string_pretty(state)?)?;
@@ -387,7 +387,7 @@ pub fn train(opts: &Options) -> Result<Summary> {
                 train_s += t_epoch.elapsed().as_secs_f64();
                 state.partial = Some(Partial { epoch, next_batch: bi + 1, loss_sum, count, train_s });
                 state.elapsed_s = elapsed0 + started.elapsed().as_secs_f64();
-                save(&last, &net, &exp, &optim, &state)?;
+                save(&last, &net, &exp, &map, &optim, &state)?;
                 pb.finish_and_clear();
                 interrupted = true;
                 break 'epochs;
@@ -415,9 +415,9 @@ pub fn train(opts: &Options) -> Result<Summary> {
         state.history.push(row.clone());
         state.elapsed_s = elapsed0 + started.elapsed().as_secs_f64();
         if improved {
-            save(&out.join("best"), &net, &exp, &optim, &state)?;
+            save(&out.join("best"), &net, &exp, &map, &optim, &state)?;
         }
-        save(&last, &net, &exp, &optim, &state)?;
+        save(&last, &net, &exp, &map, &optim, &state)?;
         write_metrics(out, &state.history)?;
         if let Err(e) = plot(out, exp.model.name(), &state.history) {
             eprintln!("drive: warning: could not draw loss.png: {e:#}");

@@ -1,0 +1,179 @@
+//! A trained net in a car's control loop: push each new stereo frame (JPEG
+//! bytes or RGB pixels, any size), get the command to send now in the
+//! topic map's units once six frames are in. Frames are resized and scaled
+//! exactly as training did; F-RFCN runs streaming (one CNN pass per frame,
+//! [`FrfcnStream`]), the other nets on the window of their last six frames.
+//!
+//! The caller pushes one frame per control step, 0.1 s apart (the windows'
+//! 10 FPS); `drive sim` and `drive predict` drive the nets through this type.
+//!
+//! ```no_run
+//! # fn main() -> anyhow::Result<()> {
+//! let device = drive::device::DeviceKind::Flex.device();
+//! let mut pilot = drive::pilot::Pilot::load(std::path::Path::new("models/frfcn"), &device)?;
+//! # let (left_jpeg, right_jpeg): (Vec<u8>, Vec<u8>) = (vec![], vec![]);
+//! if let Some(cmd) = pilot.push_jpeg(&left_jpeg, &right_jpeg)? {
+//!     println!("steering {} motor {}", cmd.steering, cmd.motor);
+//! }
+//! # Ok(()) }
+//! ```
+
+use std::collections::VecDeque;
+use std::path::Path;
+
+use anyhow::{Context, Result, bail};
+use burn::module::Module;
+use burn::tensor::{Device, Tensor, TensorData};
+use image::RgbImage;
+
+use crate::checkpoint::{self, Meta};
+use crate::models::frfcn::FrfcnStream;
+use crate::models::{CHANNELS, FRAMES, HEIGHT, Net, STEPS, WIDTH};
+use crate::runs::decode;
+use crate::runs::loader::{pixel_lut, write_planes};
+use crate::topics::TopicMap;
+
+/// Floats in one stereo frame as the nets take it: left RGB planes, then right.
+const STEREO: usize = 6 * HEIGHT * WIDTH;
+
+/// What the net says once it has six frames.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Command {
+    /// Step-0 steering and motor in the topic map's recorded units.
+    pub steering: f64,
+    pub motor: f64,
+    /// The same in the nets' [0, 1] scale.
+    pub scaled: [f32; 2],
+    /// All twelve steps, `[0, 1]` scale, 0.1 s apart; step 0 first.
+    pub steps: Vec<[f32; 2]>,
+}
+
+enum Runner {
+    Stream(FrfcnStream),
+    Window { net: Net, frames: VecDeque<Vec<f32>> },
+}
+
+pub struct Pilot {
+    runner: Runner,
+    device: Device,
+    lut: [f32; 256],
+    map: TopicMap,
+}
+
+impl Pilot {
+    /// F-RFCN streaming, the others windowed; commands in `map`'s units.
+    pub fn new(net: &Net, map: TopicMap, device: &Device) -> Self {
+        let runner = match net {
+            Net::Frfcn(m) => Runner::Stream(FrfcnStream::new(m)),
+            other => Runner::Window { net: other.valid(), frames: VecDeque::with_capacity(FRAMES) },
+        };
+        Self { runner, device: device.clone(), lut: pixel_lut(), map }
+    }
+
+    /// Any net, F-RFCN included, on the window of its last six frames: the
+    /// reference the streaming pilot is tested against.
+    pub fn windowed(net: &Net, map: TopicMap, device: &Device) -> Self {
+        let runner = Runner::Window { net: net.valid(), frames: VecDeque::with_capacity(FRAMES) };
+        Self { runner, device: device.clone(), lut: pixel_lut(), map }
+    }
+
+    /// Loads a checkpoint; commands come out in the units of the topic map
+    /// it was trained with ([`checkpoint_topics`]).
+    pub fn load(dir: &Path, device: &Device) -> Result<Self> {
+        let (net, meta) = checkpoint::load(dir, device)?;
+        let map = checkpoint_topics(dir, &meta)?;
+        Ok(Self::new(&net, map, device))
+    }
+
+    pub fn topics(&self) -> &TopicMap {
+        &self.map
+    }
+
+    /// Frames held (at most six); a command comes once there are six.
+    pub fn frames_seen(&self) -> usize {
+        match &self.runner {
+            Runner::Stream(s) => s.frames_seen(),
+            Runner::Window { frames, .. } => frames.len(),
+        }
+    }
+
+    /// Forgets all frames, e.g. after the car was put back on the track.
+    pub fn reset(&mut self) {
+        match &mut self.runner {
+            Runner::Stream(s) => s.reset(),
+            Runner::Window { frames, .. } => frames.clear(),
+        }
+    }
+
+    /// One stereo frame as compressed images (JPEG or PNG, any size).
+    pub fn push_jpeg(&mut self, left: &[u8], right: &[u8]) -> Result<Option<Command>> {
+        let l = decode::compressed(left, "").context("left camera image")?;
+        let r = decode::compressed(right, "").context("right camera image")?;
+        self.push_image(l, r)
+    }
+
+    /// One stereo frame as RGB8 pixels, row-major, `width * height * 3` bytes each.
+    pub fn push_rgb(&mut self, left: &[u8], right: &[u8], width: usize, height: usize) -> Result<Option<Command>> {
+        let img = |px: &[u8], side: &str| {
+            if px.len() != width * height * 3 {
+                bail!("{side} camera: {} bytes is not {width}x{height} RGB8 ({} bytes)", px.len(), width * height * 3);
+            }
+            RgbImage::from_raw(width as u32, height as u32, px.to_vec()).context("RGB8 frame")
+        };
+        if width == WIDTH && height == HEIGHT {
+            return self.push_planes(left, right);
+        }
+        self.push_image(img(left, "left")?, img(right, "right")?)
+    }
+
+    /// One stereo frame as decoded images, any size.
+    pub fn push_image(&mut self, left: RgbImage, right: RgbImage) -> Result<Option<Command>> {
+        let l = decode::to_net_size(left, WIDTH as u32, HEIGHT as u32);
+        let r = decode::to_net_size(right, WIDTH as u32, HEIGHT as u32);
+        self.push_planes(l.as_raw(), r.as_raw())
+    }
+
+    /// Both cameras already at the nets' 168x94.
+    fn push_planes(&mut self, left: &[u8], right: &[u8]) -> Result<Option<Command>> {
+        let mut x = vec![0f32; STEREO];
+        write_planes(&self.lut, left, false, &mut x[..STEREO / 2]);
+        write_planes(&self.lut, right, false, &mut x[STEREO / 2..]);
+        let pred = match &mut self.runner {
+            Runner::Stream(s) => s.push(Tensor::<4>::from_data(TensorData::new(x, [1, 6, HEIGHT, WIDTH]), &self.device)),
+            Runner::Window { net, frames } => {
+                if frames.len() == FRAMES {
+                    frames.pop_front();
+                }
+                frames.push_back(x);
+                (frames.len() == FRAMES).then(|| {
+                    let flat: Vec<f32> = frames.iter().flatten().copied().collect();
+                    net.forward(Tensor::<4>::from_data(TensorData::new(flat, [1, CHANNELS, HEIGHT, WIDTH]), &self.device))
+                })
+            }
+        };
+        pred.map(|p| self.command(p)).transpose()
+    }
+
+    fn command(&self, pred: Tensor<3>) -> Result<Command> {
+        let v = pred.into_data().try_to_vec::<f32>().map_err(|e| anyhow::anyhow!("reading the prediction: {e:?}"))?;
+        let steps: Vec<[f32; 2]> = v.chunks_exact(2).take(STEPS).map(|c| [c[0], c[1]]).collect();
+        let [s, m] = steps[0];
+        Ok(Command { steering: self.map.steering.unscale(s as f64), motor: self.map.motor.unscale(m as f64), scaled: [s, m], steps })
+    }
+}
+
+/// The topic map whose units a checkpoint's commands are in: the one saved
+/// in its model.json, else the one its training run names (train.json),
+/// else the built-in map (older checkpoints trained on the default data).
+pub fn checkpoint_topics(dir: &Path, meta: &Meta) -> Result<TopicMap> {
+    if let Some(map) = &meta.topics {
+        return Ok(map.clone());
+    }
+    let trained = crate::train::run::checkpoint_experiment(dir)?;
+    match trained.and_then(|e| e.train.topics) {
+        Some(p) => TopicMap::load(&p).with_context(|| {
+            format!("{} was trained with the topic map {}; pass --topics to name it", dir.display(), p.display())
+        }),
+        None => Ok(TopicMap::default()),
+    }
+}

@@ -1,0 +1,264 @@
+//! A trained net over a whole recording, as the car would run it: every
+//! stereo frame gets the command the net would have sent at that moment,
+//! from that frame and the five before it 0.1 s apart. The recording is
+//! 30 Hz and a window's frames are three apart, so one [`Pilot`] per phase
+//! (frame index mod 3) sees every third frame; F-RFCN streams.
+//!
+//! The result can be written as an MCAP beside the recording's own camera
+//! and control topics, with `/drive/predicted/steering` and `/motor` in the
+//! recording's units, so Foxglove plots the net against the human.
+
+use std::collections::{BTreeMap, HashMap};
+use std::fs::File;
+use std::io::BufWriter;
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, bail};
+use burn::tensor::Device;
+use indicatif::{ProgressBar, ProgressStyle};
+use mcap::records::{MessageHeader, Metadata};
+use mcap::{Compression, WriteOptions, Writer};
+use serde::Serialize;
+
+use crate::checkpoint;
+use crate::pilot::{Pilot, checkpoint_topics};
+use crate::ros::msgs;
+use crate::runs::config::DataConfig;
+use crate::runs::decode;
+use crate::runs::index::RunIndex;
+use crate::runs::mcap_read::{self, ChunkReader};
+use crate::topics::TopicMap;
+
+pub const STEERING_TOPIC: &str = "/drive/predicted/steering";
+pub const MOTOR_TOPIC: &str = "/drive/predicted/motor";
+
+pub struct Options {
+    pub checkpoint: PathBuf,
+    pub data: PathBuf,
+    /// Topic map of the recording; default: the checkpoint's own.
+    pub topics: Option<PathBuf>,
+    pub progress: bool,
+}
+
+#[derive(Clone, Debug, Serialize, PartialEq)]
+pub struct Prediction {
+    /// Index of the newest frame among the recording's stereo frames (those `drive inspect` counts).
+    pub frame: u32,
+    /// The six input frames, oldest first.
+    pub frames: Vec<u32>,
+    /// Log time of the newest frame's left image.
+    pub log_time_ns: u64,
+    /// Step-0 command in the recording's units.
+    pub steering: f64,
+    pub motor: f64,
+    /// What the recording holds at that frame, same units (clamped to the topic map's range).
+    pub recorded_steering: f64,
+    pub recorded_motor: f64,
+    /// All twelve steps in the nets' [0, 1] scale, 0.1 s apart.
+    pub steps: Vec<[f32; 2]>,
+}
+
+#[derive(Serialize)]
+pub struct Report {
+    pub checkpoint: PathBuf,
+    pub net: String,
+    pub recording: PathBuf,
+    /// F-RFCN: one CNN pass per frame (the car's way).
+    pub streaming: bool,
+    pub stereo_frames: usize,
+    pub predicted_frames: usize,
+    /// Frames skipped, with why (unreadable images; each also costs the windows that use it).
+    pub skipped: Vec<String>,
+    pub topics: TopicMap,
+    pub predictions: Vec<Prediction>,
+    #[serde(skip)]
+    index: Option<RunIndex>,
+}
+
+/// Runs the checkpoint over every frame of one recording.
+pub fn run(o: &Options, device: &Device) -> Result<Report> {
+    let (net, meta) = checkpoint::load(&o.checkpoint, device)?;
+    let map = match &o.topics {
+        Some(p) => TopicMap::load(p)?,
+        None => checkpoint_topics(&o.checkpoint, &meta)?,
+    };
+    let cfg = crate::train::run::checkpoint_experiment(&o.checkpoint)?.map_or_else(DataConfig::default, |e| e.data);
+    if !o.data.is_file() {
+        bail!("{}: not a recording (give one .mcap file)", o.data.display());
+    }
+    let index = RunIndex::build(&o.data, &map, &cfg)?;
+    let mut reader = ChunkReader::open(&index.scan, 4)?;
+    let stride = cfg.stride.max(1);
+    let mut pilots: Vec<Pilot> = (0..stride).map(|_| Pilot::new(&net, map.clone(), device)).collect();
+    let max_gap = (cfg.max_gap_s * 1e9) as u64;
+    let pb = progress_bar(o.progress, index.frames.len());
+    let (mut predictions, mut skipped) = (Vec::new(), Vec::new());
+    for (i, f) in index.frames.iter().enumerate() {
+        pb.inc(1);
+        if i > 0 && f.t_ns - index.frames[i - 1].t_ns > max_gap {
+            pilots.iter_mut().for_each(Pilot::reset); // a gap: no window spans it
+        }
+        let pilot = &mut pilots[i % stride];
+        let pushed = frame_images(&index, &mut reader, i).and_then(|(l, r)| pilot.push_image(l, r));
+        match pushed {
+            Ok(Some(cmd)) => predictions.push(Prediction {
+                frame: i as u32,
+                frames: (0..cfg.frames_in).rev().map(|k| (i - k * stride) as u32).collect(),
+                log_time_ns: f.t_ns,
+                steering: cmd.steering,
+                motor: cmd.motor,
+                recorded_steering: map.steering.unscale(f.steering as f64),
+                recorded_motor: map.motor.unscale(f.motor as f64),
+                steps: cmd.steps,
+            }),
+            Ok(None) => {}
+            Err(e) => {
+                pilot.reset();
+                skipped.push(format!("frame {i} (t = {} ns): {e:#}", f.t_ns));
+            }
+        }
+    }
+    pb.finish_and_clear();
+    if predictions.is_empty() {
+        bail!(
+            "{}: no frame has the {} earlier frames a window needs ({} stereo frames{}); see `drive inspect {}`",
+            o.data.display(),
+            cfg.frames_in - 1,
+            index.frames.len(),
+            if skipped.is_empty() { String::new() } else { format!(", {} unreadable", skipped.len()) },
+            o.data.display()
+        );
+    }
+    Ok(Report {
+        checkpoint: o.checkpoint.clone(),
+        net: meta.model.kind.name().into(),
+        recording: o.data.clone(),
+        streaming: matches!(net, crate::models::Net::Frfcn(_)),
+        stereo_frames: index.frames.len(),
+        predicted_frames: predictions.len(),
+        skipped,
+        topics: map,
+        predictions,
+        index: Some(index),
+    })
+}
+
+fn progress_bar(on: bool, len: usize) -> ProgressBar {
+    if !on {
+        return ProgressBar::hidden();
+    }
+    let pb = ProgressBar::new(len as u64);
+    pb.set_style(ProgressStyle::with_template("predicting [{bar:25}] {pos}/{len} frames eta {eta}").expect("valid template").progress_chars("=> "));
+    pb
+}
+
+fn frame_images(index: &RunIndex, reader: &mut ChunkReader, i: usize) -> Result<(image::RgbImage, image::RgbImage)> {
+    let f = &index.frames[i];
+    let left = decode::image(index.left_decoder, &reader.fetch(f.left)?).context("left camera")?.0;
+    let right = decode::image(index.right_decoder, &reader.fetch(f.right)?).context("right camera")?.0;
+    Ok((left, right))
+}
+
+/// Writes the recording's camera and control topics and the predictions to
+/// `out` (a temporary sibling, renamed when complete).
+pub fn write_mcap(report: &Report, out: &Path) -> Result<()> {
+    let parent = out.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    if !parent.is_dir() {
+        bail!("{}: the folder {} does not exist", out.display(), parent.display());
+    }
+    let name = out.file_name().with_context(|| format!("{} has no file name", out.display()))?;
+    let tmp = parent.join(format!(".{}.tmp-{}", name.to_string_lossy(), std::process::id()));
+    let written = write_to(report, &tmp);
+    if let Err(e) = written {
+        let _ = std::fs::remove_file(&tmp);
+        return Err(e);
+    }
+    std::fs::rename(&tmp, out).with_context(|| format!("renaming {} to {}", tmp.display(), out.display()))
+}
+
+fn write_to(report: &Report, tmp: &Path) -> Result<()> {
+    let index = report.index.as_ref().context("the report has no recording index")?;
+    let map = &report.topics;
+    let keep: Vec<&str> = [Some(&map.left.topic), Some(&map.right.topic), Some(&map.steering.topic), Some(&map.motor.topic)]
+        .into_iter()
+        .chain([map.state.as_ref().map(|s| &s.topic), map.imu.as_ref().map(|t| &t.topic), map.wheel_speed.as_ref().map(|t| &t.topic)])
+        .flatten()
+        .map(String::as_str)
+        .collect();
+    let file = File::create(tmp).with_context(|| format!("creating {}", tmp.display()))?;
+    let profile = if index.scan.profile.is_empty() { "ros2" } else { index.scan.profile.as_str() };
+    let mut w = WriteOptions::new()
+        .profile(profile)
+        .library(concat!("drive ", env!("CARGO_PKG_VERSION"), " predict"))
+        .compression(Some(Compression::Zstd))
+        .chunk_size(Some(256 << 10))
+        .create(BufWriter::new(file))
+        .context("starting the MCAP writer")?;
+    let float = w.add_schema(msgs::FLOAT32, "ros2msg", msgs::FLOAT32_SCHEMA.as_bytes())?;
+    let none = BTreeMap::new();
+    let steer_ch = w.add_channel(float, STEERING_TOPIC, "cdr", &none)?;
+    let motor_ch = w.add_channel(float, MOTOR_TOPIC, "cdr", &none)?;
+    w.write_metadata(&Metadata {
+        name: "drive.predict".into(),
+        metadata: BTreeMap::from([
+            ("checkpoint".into(), report.checkpoint.display().to_string()),
+            ("net".into(), report.net.clone()),
+            ("recording".into(), report.recording.display().to_string()),
+            ("steering".into(), serde_json::to_string(&map.steering)?),
+            ("motor".into(), serde_json::to_string(&map.motor)?),
+        ]),
+    })?;
+
+    let mut seq = 0u32;
+    let mut next = 0usize;
+    let preds = &report.predictions;
+    let mut put_predictions = |w: &mut Writer<BufWriter<File>>, until: u64, seq: &mut u32| -> Result<()> {
+        while next < preds.len() && preds[next].log_time_ns <= until {
+            let p = &preds[next];
+            for (ch, v) in [(steer_ch, p.steering), (motor_ch, p.motor)] {
+                *seq += 1;
+                let h = MessageHeader { channel_id: ch, sequence: *seq, log_time: p.log_time_ns, publish_time: p.log_time_ns };
+                w.write_to_known_channel(&h, &msgs::encode_f32(v as f32))?;
+            }
+            next += 1;
+        }
+        Ok(())
+    };
+    // Channels of the recording, re-declared as they are first met.
+    let mut channels: HashMap<u16, u16> = HashMap::new();
+    let mut failed: Option<anyhow::Error> = None;
+    mcap_read::scan(&report.recording, |m| {
+        if failed.is_some() || !keep.contains(&m.channel.topic.as_str()) {
+            return;
+        }
+        let r = (|| -> Result<()> {
+            let id = match channels.get(&m.channel.id) {
+                Some(id) => *id,
+                None => {
+                    let schema = match &m.channel.schema {
+                        Some(s) => w.add_schema(&s.name, &s.encoding, &s.data)?,
+                        None => 0,
+                    };
+                    let id = w.add_channel(schema, &m.channel.topic, &m.channel.message_encoding, &none)?;
+                    channels.insert(m.channel.id, id);
+                    id
+                }
+            };
+            put_predictions(&mut w, m.log_time, &mut seq)?;
+            seq += 1;
+            let h = MessageHeader { channel_id: id, sequence: seq, log_time: m.log_time, publish_time: m.log_time };
+            w.write_to_known_channel(&h, m.data)?;
+            Ok(())
+        })();
+        if let Err(e) = r {
+            failed = Some(e);
+        }
+    })?;
+    if let Some(e) = failed {
+        return Err(e.context(format!("writing {}", tmp.display())));
+    }
+    put_predictions(&mut w, u64::MAX, &mut seq)?;
+    w.finish().with_context(|| format!("finishing {}", tmp.display()))?;
+    let file = w.into_inner().into_inner().map_err(|e| e.into_error());
+    file.and_then(|f| f.sync_all()).with_context(|| format!("writing {}", tmp.display()))
+}

@@ -1,0 +1,205 @@
+//! `drive predict` and the pilot API on the fixture runs: one prediction per
+//! frame that has a window's five earlier frames, the same values in the
+//! MCAP (read back by drive and by the Python reader) and in `--json`, the
+//! same commands as the net's forward pass on the training windows, and the
+//! JPEG pilot a car program would use agreeing with both.
+
+mod common;
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::sync::Arc;
+
+use burn::module::Module;
+use burn::tensor::{Device, Tensor, TensorData};
+use drive::models::{CHANNELS, HEIGHT, WIDTH};
+use drive::pilot::Pilot;
+use drive::runs::config::DataConfig;
+use drive::runs::dataset::{Dataset, Sample};
+use drive::runs::loader::Loader;
+use drive::topics::TopicMap;
+
+fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+fn drive(args: &[&str]) -> (bool, String, String) {
+    let out = Command::new(env!("CARGO_BIN_EXE_drive")).args(args).output().expect("running drive");
+    (out.status.success(), String::from_utf8_lossy(&out.stdout).into(), String::from_utf8_lossy(&out.stderr).into())
+}
+
+fn s(p: &Path) -> &str {
+    p.to_str().unwrap()
+}
+
+fn day() -> PathBuf {
+    root().join("data-fixtures/run-000-day-ccw.mcap")
+}
+
+/// `drive predict --json` and `--out` for one checkpoint on the day fixture.
+fn predict(net: &str, out: &Path) -> serde_json::Value {
+    let ckpt = root().join("models").join(net);
+    let (ok, stdout, err) = drive(&["predict", "--checkpoint", s(&ckpt), "--data", s(&day()), "--out", s(out), "--json"]);
+    assert!(ok, "{err}");
+    assert!(err.contains("stereo frames predicted"), "{err}");
+    serde_json::from_str(&stdout).unwrap()
+}
+
+/// (log time, value) of every message on `topic`, read with drive's own scan.
+fn messages(path: &Path, topic: &str) -> Vec<(u64, f32)> {
+    let mut out = Vec::new();
+    drive::runs::mcap_read::scan(path, |m| {
+        if m.channel.topic == topic {
+            let mut r = drive::ros::cdr::CdrReader::new(m.data).unwrap();
+            out.push((m.log_time, r.f32().unwrap()));
+        }
+    })
+    .unwrap();
+    out
+}
+
+#[test]
+fn predictions_cover_every_frame_with_a_window_and_read_back() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("pred.mcap");
+    let r = predict("fcn", &out);
+    let preds = r["predictions"].as_array().unwrap();
+    // 180 stereo frames, no gaps: every frame from the 16th on has its window.
+    assert_eq!(r["stereo_frames"], 180);
+    assert_eq!(preds.len(), 180 - 15);
+    assert_eq!(r["predicted_frames"], 165);
+    assert_eq!(preds[0]["frame"], 15);
+    assert_eq!(preds[0]["frames"], serde_json::json!([0, 3, 6, 9, 12, 15]));
+    for (topic, key) in [("/drive/predicted/steering", "steering"), ("/drive/predicted/motor", "motor")] {
+        let m = messages(&out, topic);
+        assert_eq!(m.len(), preds.len(), "{topic}: one message per predicted frame");
+        for (msg, p) in m.iter().zip(preds) {
+            assert_eq!(msg.0, p["log_time_ns"].as_u64().unwrap());
+            assert_eq!(msg.1, p[key].as_f64().unwrap() as f32, "{topic} at {}", msg.0);
+            let v = p[key].as_f64().unwrap();
+            assert!((0.0..=99.0).contains(&v), "{key} {v} outside the command range");
+        }
+    }
+    // The recording's own topics came along, whole.
+    for topic in ["/camera/left/image_raw/compressed", "/car/steering", "/car/mode"] {
+        let mut n = (0, 0);
+        drive::runs::mcap_read::scan(&day(), |m| n.0 += (m.channel.topic == topic) as usize).unwrap();
+        drive::runs::mcap_read::scan(&out, |m| n.1 += (m.channel.topic == topic) as usize).unwrap();
+        assert_eq!(n.0, n.1, "{topic}");
+        assert!(n.0 >= 180);
+    }
+    // `drive inspect` reads it like any recording.
+    let (ok, stdout, err) = drive(&["inspect", s(&out)]);
+    assert!(ok, "{err}");
+    assert!(stdout.contains("/drive/predicted/steering") && stdout.contains("std_msgs/msg/Float32"), "{stdout}");
+    // And so does the independent Python reader.
+    if let Some(stdout) = common::run_checker("mcap_independent.py", &["--predicted".as_ref(), out.as_os_str()], "mcap mcap-ros2-support") {
+        let got: serde_json::Value = serde_json::from_str(&stdout).unwrap();
+        let steer = got["/drive/predicted/steering"].as_array().unwrap();
+        assert_eq!(steer.len(), preds.len());
+        for (g, p) in steer.iter().zip(preds) {
+            assert_eq!(g[0].as_u64(), p["log_time_ns"].as_u64());
+            assert_eq!(g[1].as_f64().unwrap() as f32, p["steering"].as_f64().unwrap() as f32);
+        }
+    }
+}
+
+#[test]
+fn predictions_are_the_nets_output_on_the_training_windows() {
+    let dir = tempfile::tempdir().unwrap();
+    let dev = Device::flex();
+    let ds = Arc::new(Dataset::open(&[day()], &TopicMap::default(), &DataConfig::default()).unwrap());
+    let loader = Loader::new(ds.clone());
+    let windows = ds.runs[0].index.windows.clone();
+    for net_name in ["fcn", "frfcn"] {
+        let r = predict(net_name, &dir.path().join(format!("{net_name}.mcap")));
+        let preds = r["predictions"].as_array().unwrap();
+        assert_eq!(r["streaming"], net_name == "frfcn");
+        let (net, _) = drive::checkpoint::load(&root().join("models").join(net_name), &dev).unwrap();
+        let net = net.valid();
+        for &end in windows.iter().step_by(20) {
+            let p = preds.iter().find(|p| p["frame"] == end).expect("a prediction at every training window");
+            let mut x = vec![0f32; CHANNELS * HEIGHT * WIDTH];
+            let mut y = vec![0f32; 24];
+            loader.sample(Sample { run: 0, end, flip: false }, &mut x, &mut y).unwrap();
+            let out = net.forward(Tensor::<4>::from_data(TensorData::new(x, [1, CHANNELS, HEIGHT, WIDTH]), &dev));
+            let v = out.into_data().try_to_vec::<f32>().unwrap();
+            let steps = p["steps"].as_array().unwrap();
+            for k in 0..12 {
+                for j in 0..2 {
+                    let got = steps[k][j].as_f64().unwrap() as f32;
+                    assert!((got - v[2 * k + j]).abs() < 1e-4, "{net_name} frame {end} step {k}: {got} vs {}", v[2 * k + j]);
+                }
+            }
+            assert!((p["steering"].as_f64().unwrap() - v[0] as f64 * 99.0).abs() < 1e-2);
+            // The recorded command is the window's step-0 target, in units.
+            assert!((p["recorded_steering"].as_f64().unwrap() - y[0] as f64 * 99.0).abs() < 1e-3);
+        }
+    }
+}
+
+#[test]
+fn the_jpeg_pilot_sends_what_predict_writes() {
+    // What a car program does (examples/pilot_mcap.rs): JPEG bytes from the
+    // camera topics, every third frame, into Pilot::push_jpeg.
+    let dir = tempfile::tempdir().unwrap();
+    let r = predict("frfcn", &dir.path().join("p.mcap"));
+    let preds = r["predictions"].as_array().unwrap();
+    let dev = Device::flex();
+    let mut pilot = Pilot::load(&root().join("models/frfcn"), &dev).unwrap();
+    let (mut left, mut frames) = (Vec::new(), Vec::new());
+    drive::runs::mcap_read::scan(&day(), |m| {
+        let img = || drive::ros::msgs::CompressedImage::decode(m.data).unwrap().data.to_vec();
+        match m.channel.topic.as_str() {
+            "/camera/left/image_raw/compressed" => left.push(img()),
+            "/camera/right/image_raw/compressed" => frames.push((left.pop().unwrap(), img())),
+            _ => {}
+        }
+    })
+    .unwrap();
+    assert_eq!(frames.len(), 180);
+    let mut sent = 0;
+    for (i, (l, rt)) in frames.iter().enumerate().step_by(3) {
+        let cmd = pilot.push_jpeg(l, rt).unwrap();
+        assert_eq!(cmd.is_some(), i >= 15, "frame {i}");
+        assert!(pilot.frames_seen() <= 6);
+        if let Some(c) = cmd {
+            let p = preds.iter().find(|p| p["frame"] == i).unwrap();
+            assert!((c.steering - p["steering"].as_f64().unwrap()).abs() < 1e-3, "frame {i}");
+            assert!((c.motor - p["motor"].as_f64().unwrap()).abs() < 1e-3, "frame {i}");
+            sent += 1;
+        }
+    }
+    assert_eq!(sent, 60 - 5);
+    // Any image size: a 2x larger frame is resized as training did.
+    pilot.reset();
+    assert_eq!(pilot.frames_seen(), 0);
+    let big = vec![128u8; 336 * 188 * 3];
+    for _ in 0..5 {
+        assert!(pilot.push_rgb(&big, &big, 336, 188).unwrap().is_none());
+    }
+    let c = pilot.push_rgb(&big, &big, 336, 188).unwrap().unwrap();
+    assert!(c.scaled[0] > 0.0 && c.scaled[0] < 1.0 && c.steps.len() == 12);
+    assert!(pilot.push_rgb(&big, &big, 100, 100).is_err(), "a size that does not match the bytes is an error");
+}
+
+#[test]
+fn a_recording_without_a_window_is_a_clear_error_and_writes_nothing() {
+    let dir = tempfile::tempdir().unwrap();
+    let runs = dir.path().join("short");
+    // 0.4 s: 12 frames, fewer than a window's 16.
+    let (ok, _, err) = drive(&["synth", "--out", s(&runs), "--runs", "1", "--seconds", "0.4", "--seed", "3"]);
+    assert!(ok, "{err}");
+    let file = drive::runs::dataset::find_runs(&runs).unwrap().remove(0);
+    let out = dir.path().join("pred.mcap");
+    let ckpt = root().join("models/fcn");
+    let (ok, _, err) = drive(&["predict", "--checkpoint", s(&ckpt), "--data", s(&file), "--out", s(&out)]);
+    assert!(!ok && err.contains("no frame has the 5 earlier frames") && err.contains(s(&file)), "{err}");
+    assert!(!out.exists());
+    let (ok, _, err) = drive(&["predict", "--checkpoint", s(&ckpt), "--data", s(&day()), "--out", s(&dir.path().join("none/p.mcap"))]);
+    assert!(!ok && err.contains("does not exist"), "{err}");
+    let (ok, _, err) = drive(&["predict", "--checkpoint", s(&ckpt), "--data", s(&day())]);
+    assert!(!ok && err.contains("--out"), "{err}");
+    let left: Vec<_> = std::fs::read_dir(dir.path()).unwrap().map(|e| e.unwrap().file_name()).collect();
+    assert_eq!(left, vec![std::ffi::OsString::from("short")], "temporary files left behind");
+}
