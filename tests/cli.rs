@@ -11,7 +11,7 @@ fn drive(args: &[&str]) -> (bool, String, String) {
 fn help_lists_every_subcommand() {
     let (ok, out, _) = drive(&["--help"]);
     assert!(ok);
-    for cmd in ["models", "bench", "synth", "inspect", "train", "eval", "sim"] {
+    for cmd in ["models", "bench", "synth", "inspect", "train", "eval", "sim", "export", "predict"] {
         assert!(out.lines().any(|l| l.trim_start().starts_with(cmd)), "--help lacks {cmd}:\n{out}");
     }
 }
@@ -129,4 +129,27 @@ fn train_from_the_command_line_then_resume_errors_are_clear() {
     assert!(!ok && err.contains("no checkpoint to resume from"), "{err}");
     let (ok, _, err) = drive(&["train", "--model", "fcn", "--data", "/nonexistent", "--out", fresh.to_str().unwrap()]);
     assert!(!ok && err.contains("/nonexistent"), "{err}");
+}
+
+#[test]
+fn a_trained_checkpoint_carries_its_topic_map_into_the_export() {
+    let dir = tempfile::tempdir().unwrap();
+    // The built-in map with another steering range: the export must use this one.
+    let map = drive::topics::DEFAULT_TOML.replacen("min = 0.0", "min = -1.0", 1).replacen("max = 99.0", "max = 100.0", 1);
+    let topics = dir.path().join("topics.toml");
+    std::fs::write(&topics, &map).unwrap();
+    let out = dir.path().join("t");
+    let data = format!("{}/data-fixtures", env!("CARGO_MANIFEST_DIR"));
+    let (ok, _, err) = drive(&[
+        "train", "--model", "nvidia", "--data", &data, "--topics", topics.to_str().unwrap(), "--epochs", "1", "--samples-per-epoch", "8",
+        "--out", out.to_str().unwrap(),
+    ]);
+    assert!(ok, "{err}");
+    let meta: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("best/model.json")).unwrap()).unwrap();
+    assert_eq!(meta["topics"]["steering"]["min"], -1.0);
+    std::fs::remove_file(&topics).unwrap(); // the checkpoint must not need the file any more
+    let onnx = dir.path().join("n.onnx");
+    let (ok, stdout, err) = drive(&["export", "--checkpoint", out.join("best").to_str().unwrap(), "--onnx", onnx.to_str().unwrap()]);
+    assert!(ok, "{err}");
+    assert!(stdout.contains("steering = -1 + command * (100 - -1)"), "{stdout}");
 }
