@@ -9,6 +9,7 @@ pub mod device;
 pub mod eval;
 pub mod export;
 pub mod fsutil;
+pub mod kernels;
 pub mod models;
 pub mod pilot;
 pub mod predict;

@@ -223,7 +223,7 @@ impl Builder {
 
     /// The spec's pool: 3x3, stride 2, no padding, ceil mode. Average pooling
     /// divides by the window's cells inside the input, as burn does.
-    pub fn pool(&mut self, x: &str, pool: &Pool, name: &str) -> Value {
+    pub fn pool_node(&mut self, x: &str, pool: &Pool, name: &str) -> Value {
         let (op, kernel, stride, ceil, extra) = match pool {
             Pool::Max(p) => ("MaxPool", p.kernel_size, p.stride, p.ceil_mode, vec![]),
             Pool::Avg(p) => ("AveragePool", p.kernel_size, p.stride, p.ceil_mode, vec![int("count_include_pad", 0)]),

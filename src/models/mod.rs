@@ -7,6 +7,7 @@ pub mod blocks;
 pub mod fcn;
 pub mod fire;
 pub mod frfcn;
+pub mod lower;
 pub mod nvidia;
 pub mod squeezefcn;
 pub mod trace;

@@ -1,0 +1,408 @@
+//! Direct 2-d convolution over [`Layout`] buffers, with the bias, the
+//! activation and the BatchNorm affine that follows it fused into the
+//! store, so a "conv -> act -> BN" group is one pass over memory.
+//!
+//! The inner tile holds `P` output pixels of one row times `NB` blocks of
+//! output channels in registers; each input value is broadcast once per
+//! tap and meets `NB` weight vectors. Weights are packed once, in exactly
+//! the order the tile reads them. No im2col buffer, no per-call repacking.
+
+#![allow(unsafe_op_in_unsafe_fn)]
+
+use std::ops::Range;
+
+use super::layout::{Block, Layout};
+use super::simd::{Isa, Portable, Simd};
+
+/// What a convolution applies after its bias (then the optional affine).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Act {
+    None,
+    Relu,
+    Elu,
+    Sigmoid,
+}
+
+/// Applies `act` to one vector.
+#[inline(always)]
+pub unsafe fn activate<V: Simd>(act: Act, v: V) -> V {
+    match act {
+        Act::None => v,
+        Act::Relu => V::max(v, V::zero()),
+        // relu(x) + exp(min(x, 0)) - 1, as the nets' ELU.
+        Act::Elu => V::select_pos(v, v, V::sub(V::exp(V::min(v, V::zero())), V::splat(1.0))),
+        Act::Sigmoid => V::div(V::splat(1.0), V::add(V::splat(1.0), V::exp(V::sub(V::zero(), v)))),
+    }
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct ConvShape {
+    pub cin: usize,
+    pub cout: usize,
+    pub kh: usize,
+    pub kw: usize,
+    pub stride: usize,
+    pub pad: usize,
+}
+
+impl ConvShape {
+    pub fn out(&self, h: usize, w: usize) -> (usize, usize) {
+        ((h + 2 * self.pad - self.kh) / self.stride + 1, (w + 2 * self.pad - self.kw) / self.stride + 1)
+    }
+}
+
+/// A convolution ready to run: weights packed for one input layout, one
+/// output lane width and one tile shape.
+#[derive(Clone, Debug)]
+pub struct PackedConv {
+    pub shape: ConvShape,
+    pub act: Act,
+    /// Output lanes per block (the vector width).
+    pub lanes: usize,
+    /// Output blocks per tile and pixels per tile.
+    pub nb: usize,
+    pub p: usize,
+    pub out_blocks: usize,
+    in_blocks: Vec<Block>,
+    weights: Vec<f32>,
+    bias: Vec<f32>,
+    scale: Vec<f32>,
+    shift: Vec<f32>,
+}
+
+/// Where a convolution reads and writes. Pointers, because the threads of
+/// one layer write disjoint rows of the same buffer.
+#[derive(Clone, Copy)]
+pub struct ConvIo {
+    pub x: *const f32,
+    pub x_lanes: usize,
+    pub x_row: usize,
+    pub x_block: usize,
+    pub x_halo: usize,
+    pub y: *mut f32,
+    pub y_lanes: usize,
+    pub y_row: usize,
+    pub y_block: usize,
+    pub y_halo: usize,
+    /// First output block in `y` (Fire's second branch writes after the first).
+    pub y_block0: usize,
+    pub oh: usize,
+    pub ow: usize,
+}
+
+// SAFETY: the plan hands each thread disjoint work items (output rows and
+// channel tiles), so the raw pointers are never written from two threads
+// at the same place.
+unsafe impl Send for ConvIo {}
+unsafe impl Sync for ConvIo {}
+
+impl ConvIo {
+    pub fn new(x: &[f32], xl: &Layout, y: &mut [f32], yl: &Layout, y_block0: usize, oh: usize, ow: usize) -> Self {
+        assert!(x.len() >= xl.len() && y.len() >= yl.len(), "buffers smaller than their layouts");
+        Self {
+            x: x.as_ptr(),
+            x_lanes: xl.lanes,
+            x_row: xl.row(),
+            x_block: xl.block_stride(),
+            x_halo: xl.halo,
+            y: y.as_mut_ptr(),
+            y_lanes: yl.lanes,
+            y_row: yl.row(),
+            y_block: yl.block_stride(),
+            y_halo: yl.halo,
+            y_block0,
+            oh,
+            ow,
+        }
+    }
+}
+
+/// The (blocks per tile, pixels per tile) shapes compiled for an ISA.
+pub fn tile_shapes(isa: Isa) -> &'static [(usize, usize)] {
+    match isa {
+        Isa::Avx512 => &[(1, 8), (1, 12), (1, 14), (1, 16), (1, 24), (1, 28), (2, 6), (2, 8), (2, 12), (2, 14)],
+        Isa::Avx2 | Isa::Portable => &[(1, 4), (1, 6), (1, 8), (1, 12), (2, 4), (2, 6)],
+    }
+}
+
+impl PackedConv {
+    /// `weight` is `[cout][cin][kh][kw]`; `affine` the BatchNorm after the
+    /// activation as per-channel (scale, shift).
+    #[allow(clippy::too_many_arguments)]
+    pub fn new(
+        shape: ConvShape,
+        weight: &[f32],
+        bias: Option<&[f32]>,
+        act: Act,
+        affine: Option<(&[f32], &[f32])>,
+        input: &Layout,
+        lanes: usize,
+        (nb, p): (usize, usize),
+    ) -> Self {
+        let ConvShape { cin, cout, kh, kw, .. } = shape;
+        assert_eq!(weight.len(), cout * cin * kh * kw, "weight size");
+        assert_eq!(input.channels(), cin, "input channels");
+        assert!(shape.pad <= input.halo, "padding {} needs a halo of at least that", shape.pad);
+        let out_blocks = cout.div_ceil(lanes).div_ceil(nb) * nb;
+        let ct = nb * lanes;
+        let mut weights = Vec::with_capacity(out_blocks * lanes * cin * kh * kw);
+        for t in 0..out_blocks / nb {
+            for blk in &input.blocks {
+                for ky in 0..kh {
+                    for kx in 0..kw {
+                        for l in 0..blk.valid {
+                            let ci = blk.first + l;
+                            for j in 0..ct {
+                                let co = t * ct + j;
+                                weights.push(if co < cout { weight[((co * cin + ci) * kh + ky) * kw + kx] } else { 0.0 });
+                            }
+                        }
+                    }
+                }
+            }
+        }
+        let per = |v: Option<&[f32]>, default: f32| -> Vec<f32> {
+            (0..out_blocks * lanes).map(|c| if c < cout { v.map_or(default, |v| v[c]) } else { 0.0 }).collect()
+        };
+        let (scale, shift) = match affine {
+            Some((s, h)) => (per(Some(s), 1.0), per(Some(h), 0.0)),
+            None => (per(None, 1.0), per(None, 0.0)),
+        };
+        Self { shape, act, lanes, nb, p, out_blocks, in_blocks: input.blocks.clone(), weights, bias: per(bias, 0.0), scale, shift }
+    }
+
+    /// The layout this convolution's output needs (before any concat).
+    pub fn out_layout(&self, h: usize, w: usize, halo: usize) -> Layout {
+        let (oh, ow) = self.shape.out(h, w);
+        let mut l = Layout::blocked(self.shape.cout, self.lanes, oh, ow, halo);
+        // Extra blocks of a tile that runs past cout hold zeros.
+        while l.blocks.len() < self.out_blocks {
+            l.blocks.push(Block { first: self.shape.cout, valid: 0 });
+        }
+        l
+    }
+
+    /// Work items: (output row, channel tile) pairs.
+    pub fn items(&self, oh: usize) -> usize {
+        oh * (self.out_blocks / self.nb)
+    }
+
+    /// Runs work items `items` on `isa`.
+    ///
+    /// # Safety
+    /// `io` must describe live buffers of the layouts this convolution was
+    /// packed for; `isa` must be supported by the CPU (from [`Isa::detect`]).
+    pub unsafe fn run(&self, isa: Isa, io: &ConvIo, items: Range<usize>) {
+        macro_rules! go {
+            ($f:ident, $v:ty, $(($nb:literal, $p:literal)),*) => {
+                match (self.nb, self.p) {
+                    $(($nb, $p) => $f::<$v, $nb, $p>(self, io, items),)*
+                    other => panic!("tile {other:?} is not compiled for {isa:?}"),
+                }
+            };
+        }
+        match isa {
+            #[cfg(target_arch = "x86_64")]
+            Isa::Avx512 => go!(rows_avx512, super::simd::Avx512, (1, 8), (1, 12), (1, 14), (1, 16), (1, 24), (1, 28), (2, 6), (2, 8), (2, 12), (2, 14)),
+            #[cfg(target_arch = "x86_64")]
+            Isa::Avx2 => go!(rows_avx2, super::simd::Avx2, (1, 4), (1, 6), (1, 8), (1, 12), (2, 4), (2, 6)),
+            _ => go!(rows_portable, Portable, (1, 4), (1, 6), (1, 8), (1, 12), (2, 4), (2, 6)),
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn rows_avx512<V: Simd, const NB: usize, const P: usize>(c: &PackedConv, io: &ConvIo, items: Range<usize>) {
+    rows::<V, NB, P>(c, io, items)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn rows_avx2<V: Simd, const NB: usize, const P: usize>(c: &PackedConv, io: &ConvIo, items: Range<usize>) {
+    rows::<V, NB, P>(c, io, items)
+}
+
+unsafe fn rows_portable<V: Simd, const NB: usize, const P: usize>(c: &PackedConv, io: &ConvIo, items: Range<usize>) {
+    rows::<V, NB, P>(c, io, items)
+}
+
+#[inline(always)]
+unsafe fn rows<V: Simd, const NB: usize, const P: usize>(c: &PackedConv, io: &ConvIo, items: Range<usize>) {
+    debug_assert_eq!(V::L, c.lanes);
+    let s = c.shape;
+    let tiles = c.out_blocks / NB;
+    let per_tile: usize = c.in_blocks.iter().map(|b| b.valid).sum::<usize>() * s.kh * s.kw * NB * V::L;
+    for item in items {
+        let (oy, t) = (item / tiles, item % tiles);
+        let w = c.weights.as_ptr().add(t * per_tile);
+        let ch = t * NB * V::L;
+        let mut bias = [V::zero(); NB];
+        let mut scale = [V::zero(); NB];
+        let mut shift = [V::zero(); NB];
+        for b in 0..NB {
+            bias[b] = V::load(c.bias.as_ptr().add(ch + b * V::L));
+            scale[b] = V::load(c.scale.as_ptr().add(ch + b * V::L));
+            shift[b] = V::load(c.shift.as_ptr().add(ch + b * V::L));
+        }
+        let iy = oy * s.stride + io.x_halo - s.pad;
+        let mut ox = 0;
+        while ox < io.ow {
+            let ix = ox * s.stride + io.x_halo - s.pad;
+            let x = io.x.add(iy * io.x_row + ix * io.x_lanes);
+            let acc = tile::<V, NB, P>(c, io, x, w, bias);
+            let valid = P.min(io.ow - ox);
+            for b in 0..NB {
+                let yb = io.y.add((io.y_block0 + t * NB + b) * io.y_block + (oy + io.y_halo) * io.y_row + (ox + io.y_halo) * io.y_lanes);
+                for (p, a) in acc.iter().enumerate().take(valid) {
+                    let v = V::fma(activate(c.act, a[b]), scale[b], shift[b]);
+                    v.store(yb.add(p * io.y_lanes));
+                }
+            }
+            ox += P;
+        }
+    }
+}
+
+/// One tile: `P` pixels from `x` (the input at the first pixel's first tap)
+/// times `NB` output blocks, accumulated over every input channel and tap.
+#[inline(always)]
+unsafe fn tile<V: Simd, const NB: usize, const P: usize>(c: &PackedConv, io: &ConvIo, x: *const f32, w: *const f32, bias: [V; NB]) -> [[V; NB]; P] {
+    let s = c.shape;
+    let mut acc = [bias; P];
+    let mut wp = w;
+    let step = s.stride * io.x_lanes;
+    for (bi, blk) in c.in_blocks.iter().enumerate() {
+        let xb = x.add(bi * io.x_block);
+        for ky in 0..s.kh {
+            let xr = xb.add(ky * io.x_row);
+            for kx in 0..s.kw {
+                let xk = xr.add(kx * io.x_lanes);
+                for l in 0..blk.valid {
+                    let mut wv = [V::zero(); NB];
+                    for (b, v) in wv.iter_mut().enumerate() {
+                        *v = V::load(wp.add(b * V::L));
+                    }
+                    wp = wp.add(NB * V::L);
+                    let xl = xk.add(l);
+                    for (p, a) in acc.iter_mut().enumerate() {
+                        let xv = V::splat(*xl.add(p * step));
+                        for b in 0..NB {
+                            a[b] = V::fma(xv, wv[b], a[b]);
+                        }
+                    }
+                }
+            }
+        }
+    }
+    acc
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Plain nested loops over logical NCHW, the reference.
+    fn reference(s: ConvShape, x: &[f32], h: usize, w: usize, wt: &[f32], bias: &[f32], act: Act, aff: (&[f32], &[f32])) -> Vec<f32> {
+        let (oh, ow) = s.out(h, w);
+        let mut out = vec![0f32; s.cout * oh * ow];
+        for co in 0..s.cout {
+            for oy in 0..oh {
+                for ox in 0..ow {
+                    let mut v = bias[co] as f64;
+                    for ci in 0..s.cin {
+                        for ky in 0..s.kh {
+                            for kx in 0..s.kw {
+                                let (iy, ix) = ((oy * s.stride + ky) as isize - s.pad as isize, (ox * s.stride + kx) as isize - s.pad as isize);
+                                if iy >= 0 && ix >= 0 && (iy as usize) < h && (ix as usize) < w {
+                                    v += (x[(ci * h + iy as usize) * w + ix as usize] * wt[((co * s.cin + ci) * s.kh + ky) * s.kw + kx]) as f64;
+                                }
+                            }
+                        }
+                    }
+                    let v = v as f32;
+                    let a = match act {
+                        Act::None => v,
+                        Act::Relu => v.max(0.0),
+                        Act::Elu => if v > 0.0 { v } else { v.exp() - 1.0 },
+                        Act::Sigmoid => 1.0 / (1.0 + (-v).exp()),
+                    };
+                    out[(co * oh + oy) * ow + ox] = a * aff.0[co] + aff.1[co];
+                }
+            }
+        }
+        out
+    }
+
+    fn check(isa: Isa, s: ConvShape, h: usize, w: usize, act: Act, nhwc_input: bool) {
+        let lanes = isa.lanes();
+        let val = |i: usize, m: usize| ((i * 7919 + m) % 1013) as f32 / 1013.0 - 0.5;
+        let x: Vec<f32> = (0..s.cin * h * w).map(|i| val(i, 1)).collect();
+        let wt: Vec<f32> = (0..s.cout * s.cin * s.kh * s.kw).map(|i| val(i, 2) * 0.3).collect();
+        let bias: Vec<f32> = (0..s.cout).map(|i| val(i, 3)).collect();
+        let sc: Vec<f32> = (0..s.cout).map(|i| 1.0 + val(i, 4)).collect();
+        let sh: Vec<f32> = (0..s.cout).map(|i| val(i, 5)).collect();
+        let want = reference(s, &x, h, w, &wt, &bias, act, (&sc, &sh));
+        let xl = if nhwc_input { Layout::blocked(s.cin, s.cin, h, w, 1) } else { Layout::blocked(s.cin, lanes, h, w, 1) };
+        let mut xb = vec![0f32; xl.len()];
+        xl.from_nchw(&x, &mut xb);
+        for &shape in tile_shapes(isa) {
+            let c = PackedConv::new(s, &wt, Some(&bias), act, Some((&sc, &sh)), &xl, lanes, shape);
+            let yl = c.out_layout(h, w, 1);
+            let mut y = vec![0f32; yl.len()];
+            let (oh, ow) = s.shape_out(h, w);
+            let io = ConvIo::new(&xb, &xl, &mut y, &yl, 0, oh, ow);
+            // In two halves, as two threads would.
+            let n = c.items(oh);
+            unsafe {
+                c.run(isa, &io, 0..n / 2);
+                c.run(isa, &io, n / 2..n);
+            }
+            let got = yl.to_nchw(&y);
+            let got = &got[..want.len()];
+            for (i, (g, e)) in got.iter().zip(&want).enumerate() {
+                assert!((g - e).abs() <= 1e-4 * (1.0 + e.abs()), "{isa:?} {s:?} tile {shape:?} at {i}: {g} vs {e}");
+            }
+            // Halo untouched.
+            assert_eq!(y[yl.at(0, 0, 0) - yl.lanes], 0.0);
+        }
+    }
+
+    impl ConvShape {
+        fn shape_out(&self, h: usize, w: usize) -> (usize, usize) {
+            self.out(h, w)
+        }
+    }
+
+    fn shapes() -> Vec<(ConvShape, usize, usize, Act, bool)> {
+        let sh = |cin, cout, k, stride, pad| ConvShape { cin, cout, kh: k, kw: k, stride, pad };
+        vec![
+            (sh(36, 16, 3, 2, 0), 13, 21, Act::Relu, true),
+            (sh(12, 16, 3, 1, 1), 9, 17, Act::Elu, false),
+            (sh(6, 12, 3, 1, 1), 7, 11, Act::Elu, true),
+            (sh(24, 36, 5, 2, 0), 15, 19, Act::Relu, false),
+            (sh(20, 12, 3, 2, 1), 5, 5, Act::Sigmoid, false),
+            (sh(16, 4, 1, 1, 0), 6, 9, Act::Elu, false),
+            (sh(64, 64, 3, 1, 0), 4, 8, Act::None, false),
+        ]
+    }
+
+    #[test]
+    fn every_tile_matches_the_reference_on_every_isa() {
+        let mut isas = vec![Isa::Portable];
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+                isas.push(Isa::Avx2);
+            }
+            if std::arch::is_x86_feature_detected!("avx512f") {
+                isas.push(Isa::Avx512);
+            }
+        }
+        for isa in isas {
+            for (s, h, w, act, nhwc) in shapes() {
+                check(isa, s, h, w, act, nhwc);
+            }
+        }
+    }
+}

@@ -1,0 +1,134 @@
+//! How the kernels store an activation: channel blocks of `lanes` lanes,
+//! each block `[H + 2 halo][W + 2 halo][lanes]`, blocks one after another,
+//! then `SLACK` spare floats. A vector of one block's lanes at one pixel is
+//! contiguous, so convolutions and pools vectorise over channels, and the
+//! zero halo is the padding a 3x3 convolution reads. The net's input is one
+//! block with all its channels (NHWC), which keeps the first convolution's
+//! reads on few pages.
+//!
+//! A block may hold fewer valid lanes than it has (channel counts that are
+//! not a multiple of the vector width); the others are zero and kernels do
+//! not read them. Concatenated tensors (Fire's expand branches) are blocks
+//! of two convolutions side by side.
+
+/// Spare floats after the last block: a convolution computes whole pixel
+/// tiles and reads up to a tile past the end of a row.
+pub const SLACK: usize = 8192;
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Block {
+    /// Logical channel of lane 0.
+    pub first: usize,
+    /// Lanes in use, from lane 0.
+    pub valid: usize,
+}
+
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Layout {
+    pub lanes: usize,
+    pub blocks: Vec<Block>,
+    pub h: usize,
+    pub w: usize,
+    pub halo: usize,
+}
+
+impl Layout {
+    /// `channels` in blocks of `lanes`, the last one partly used.
+    pub fn blocked(channels: usize, lanes: usize, h: usize, w: usize, halo: usize) -> Self {
+        let blocks = (0..channels.div_ceil(lanes))
+            .map(|b| Block { first: b * lanes, valid: (channels - b * lanes).min(lanes) })
+            .collect();
+        Self { lanes, blocks, h, w, halo }
+    }
+
+    /// Two tensors side by side on channels, each in its own blocks.
+    pub fn concat(a: &Layout, b: &Layout) -> Self {
+        assert!(a.lanes == b.lanes && a.h == b.h && a.w == b.w && a.halo == b.halo, "concat of unlike layouts");
+        let shift = a.channels();
+        let mut blocks = a.blocks.clone();
+        blocks.extend(b.blocks.iter().map(|k| Block { first: k.first + shift, valid: k.valid }));
+        Self { blocks, ..a.clone() }
+    }
+
+    pub fn channels(&self) -> usize {
+        self.blocks.iter().map(|b| b.valid).sum()
+    }
+
+    pub fn row(&self) -> usize {
+        (self.w + 2 * self.halo) * self.lanes
+    }
+
+    pub fn block_stride(&self) -> usize {
+        (self.h + 2 * self.halo) * self.row()
+    }
+
+    /// Floats a buffer for this layout needs.
+    pub fn len(&self) -> usize {
+        self.blocks.len() * self.block_stride() + SLACK
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.blocks.is_empty()
+    }
+
+    /// Index of lane 0 of block `b` at interior pixel `(y, x)`.
+    pub fn at(&self, b: usize, y: usize, x: usize) -> usize {
+        b * self.block_stride() + (y + self.halo) * self.row() + (x + self.halo) * self.lanes
+    }
+
+    /// Block and lane of logical channel `c`.
+    pub fn locate(&self, c: usize) -> (usize, usize) {
+        let b = self.blocks.iter().position(|k| (k.first..k.first + k.valid).contains(&c)).expect("channel in layout");
+        (b, c - self.blocks[b].first)
+    }
+
+    /// Reads logical `[C][H][W]` out of a buffer in this layout.
+    pub fn to_nchw(&self, buf: &[f32]) -> Vec<f32> {
+        let mut out = Vec::with_capacity(self.channels() * self.h * self.w);
+        for c in 0..self.channels() {
+            let (b, l) = self.locate(c);
+            for y in 0..self.h {
+                for x in 0..self.w {
+                    out.push(buf[self.at(b, y, x) + l]);
+                }
+            }
+        }
+        out
+    }
+
+    /// Writes logical `[C][H][W]` into a buffer in this layout (halo and unused lanes untouched).
+    pub fn from_nchw(&self, src: &[f32], buf: &mut [f32]) {
+        let (h, w) = (self.h, self.w);
+        for c in 0..self.channels() {
+            let (b, l) = self.locate(c);
+            for y in 0..h {
+                let base = self.at(b, y, 0) + l;
+                let row = &src[(c * h + y) * w..(c * h + y + 1) * w];
+                for (x, v) in row.iter().enumerate() {
+                    buf[base + x * self.lanes] = *v;
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn nchw_round_trips_through_blocks_and_concat() {
+        let a = Layout::blocked(12, 8, 3, 5, 1);
+        let b = Layout::blocked(5, 8, 3, 5, 1);
+        let c = Layout::concat(&a, &b);
+        assert_eq!(c.channels(), 17);
+        assert_eq!(c.blocks, vec![Block { first: 0, valid: 8 }, Block { first: 8, valid: 4 }, Block { first: 12, valid: 5 }]);
+        assert_eq!(c.locate(13), (2, 1));
+        let src: Vec<f32> = (0..17 * 15).map(|v| v as f32).collect();
+        let mut buf = vec![0f32; c.len()];
+        c.from_nchw(&src, &mut buf);
+        assert_eq!(c.to_nchw(&buf), src);
+        // The halo stays zero.
+        assert_eq!(buf[c.at(0, 0, 0) - c.lanes], 0.0);
+    }
+}

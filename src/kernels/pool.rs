@@ -1,0 +1,133 @@
+//! The nets' pooling: 3x3 windows, stride 2, no padding, ceil-mode output
+//! size, max or average (over the window's cells inside the input, as
+//! burn and PyTorch do), vectorised over a block's lanes.
+
+#![allow(unsafe_op_in_unsafe_fn)]
+
+use std::ops::Range;
+
+use super::layout::Layout;
+use super::simd::{Isa, Portable, Simd};
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum PoolKind {
+    Max,
+    Avg,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Pool {
+    pub kind: PoolKind,
+    pub k: usize,
+    pub stride: usize,
+}
+
+impl Pool {
+    /// Ceil-mode output size (a last window that starts inside the input counts).
+    pub fn out(&self, h: usize, w: usize) -> (usize, usize) {
+        let o = |n: usize| (n.saturating_sub(self.k)).div_ceil(self.stride) + 1;
+        (o(h), o(w))
+    }
+
+    /// Work items: (block, output row) pairs.
+    pub fn items(&self, x: &Layout) -> usize {
+        x.blocks.len() * self.out(x.h, x.w).0
+    }
+
+    /// # Safety
+    /// `x` and `y` must be live buffers of layouts `xl` and `yl` (same blocks,
+    /// lanes = the ISA's width), `isa` supported by the CPU; threads must run
+    /// disjoint `items`.
+    pub unsafe fn run(&self, isa: Isa, x: *const f32, xl: &Layout, y: *mut f32, yl: &Layout, items: Range<usize>) {
+        match isa {
+            #[cfg(target_arch = "x86_64")]
+            Isa::Avx512 => run_avx512(self, x, xl, y, yl, items),
+            #[cfg(target_arch = "x86_64")]
+            Isa::Avx2 => run_avx2(self, x, xl, y, yl, items),
+            _ => rows::<Portable>(self, x, xl, y, yl, items),
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn run_avx512(p: &Pool, x: *const f32, xl: &Layout, y: *mut f32, yl: &Layout, items: Range<usize>) {
+    rows::<super::simd::Avx512>(p, x, xl, y, yl, items)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn run_avx2(p: &Pool, x: *const f32, xl: &Layout, y: *mut f32, yl: &Layout, items: Range<usize>) {
+    rows::<super::simd::Avx2>(p, x, xl, y, yl, items)
+}
+
+#[inline(always)]
+unsafe fn rows<V: Simd>(p: &Pool, x: *const f32, xl: &Layout, y: *mut f32, yl: &Layout, items: Range<usize>) {
+    debug_assert!(xl.lanes == V::L && yl.lanes == V::L);
+    let (oh, ow) = p.out(xl.h, xl.w);
+    for item in items {
+        let (b, oy) = (item / oh, item % oh);
+        let (y0, y1) = (oy * p.stride, (oy * p.stride + p.k).min(xl.h));
+        for ox in 0..ow {
+            let (x0, x1) = (ox * p.stride, (ox * p.stride + p.k).min(xl.w));
+            let mut acc = match p.kind {
+                PoolKind::Max => V::splat(f32::NEG_INFINITY),
+                PoolKind::Avg => V::zero(),
+            };
+            for iy in y0..y1 {
+                for ix in x0..x1 {
+                    let v = V::load(x.add(xl.at(b, iy, ix)));
+                    acc = match p.kind {
+                        PoolKind::Max => V::max(acc, v),
+                        PoolKind::Avg => V::add(acc, v),
+                    };
+                }
+            }
+            if p.kind == PoolKind::Avg {
+                acc = V::mul(acc, V::splat(1.0 / ((y1 - y0) * (x1 - x0)) as f32));
+            }
+            acc.store(y.add(yl.at(b, oy, ox)));
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn ceil_mode_pools_match_the_reference() {
+        let (c, h, w) = (11, 23, 41);
+        let x: Vec<f32> = (0..c * h * w).map(|i| ((i * 7919) % 997) as f32 / 997.0 - 0.5).collect();
+        for isa in [Isa::Portable, Isa::detect()] {
+            for kind in [PoolKind::Max, PoolKind::Avg] {
+                let p = Pool { kind, k: 3, stride: 2 };
+                let (oh, ow) = p.out(h, w);
+                assert_eq!((oh, ow), (11, 20), "ceil mode: 23 -> 11, 41 -> 20");
+                let xl = Layout::blocked(c, isa.lanes(), h, w, 1);
+                let yl = Layout::blocked(c, isa.lanes(), oh, ow, 1);
+                let mut xb = vec![0f32; xl.len()];
+                xl.from_nchw(&x, &mut xb);
+                let mut yb = vec![0f32; yl.len()];
+                unsafe { p.run(isa, xb.as_ptr(), &xl, yb.as_mut_ptr(), &yl, 0..p.items(&xl)) };
+                let got = yl.to_nchw(&yb);
+                for ch in 0..c {
+                    for oy in 0..oh {
+                        for ox in 0..ow {
+                            let cells: Vec<f32> = (oy * 2..(oy * 2 + 3).min(h))
+                                .flat_map(|iy| (ox * 2..(ox * 2 + 3).min(w)).map(move |ix| (iy, ix)))
+                                .map(|(iy, ix)| x[(ch * h + iy) * w + ix])
+                                .collect();
+                            let want = match kind {
+                                PoolKind::Max => cells.iter().copied().fold(f32::NEG_INFINITY, f32::max),
+                                PoolKind::Avg => cells.iter().sum::<f32>() / cells.len() as f32,
+                            };
+                            let g = got[(ch * oh + oy) * ow + ox];
+                            assert!((g - want).abs() < 1e-6, "{isa:?} {kind:?} ({ch},{oy},{ox}): {g} vs {want}");
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
