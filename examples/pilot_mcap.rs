@@ -6,13 +6,13 @@
 //! cargo run --release --example pilot_mcap -- models/frfcn data-fixtures/run-000-day-ccw.mcap
 
 use anyhow::{Context, Result};
-use drive::pilot::Pilot;
+use drive::pilot::{Engine, Pilot};
 use drive::ros::msgs::CompressedImage;
 
 fn main() -> Result<()> {
     let args: Vec<String> = std::env::args().skip(1).collect();
     let [checkpoint, recording] = &args[..] else { anyhow::bail!("usage: pilot_mcap CHECKPOINT RUN.mcap") };
-    let mut pilot = Pilot::load(checkpoint.as_ref(), &drive::device::DeviceKind::Flex.device())?;
+    let mut pilot = Pilot::load(checkpoint.as_ref(), &Engine::all_cores())?;
     let (left_topic, right_topic) = (pilot.topics().left.topic.clone(), pilot.topics().right.topic.clone());
     let bytes = std::fs::read(recording).with_context(|| format!("reading {recording}"))?;
     let (mut left, mut frame, mut t0) = (None, 0u64, None);

@@ -14,6 +14,10 @@ use crate::models::{CHANNELS, FRAMES, FrfcnStream, HEIGHT, ModelConfig, ModelKin
 pub struct BenchResult {
     pub model: String,
     pub device: String,
+    /// `plan` (drive's batch-1 inference plan) or `burn` (burn's own ops on the device).
+    pub engine: String,
+    /// Instruction set the plan's kernels ran on.
+    pub isa: Option<String>,
     pub threads: usize,
     pub iters: usize,
     /// Windowed forward passes per second (one full 6-frame window each).
@@ -30,6 +34,9 @@ pub struct BenchOptions {
     pub warmup: usize,
     pub device: Device,
     pub device_name: String,
+    /// Batch-1 inference on drive's plan (the default on flex) instead of burn's ops.
+    pub plan: bool,
+    pub threads: usize,
 }
 
 pub fn median(samples: &mut [Duration]) -> Duration {
@@ -58,7 +65,10 @@ pub fn random_window(batch: usize, device: &Device) -> Tensor<4> {
     Tensor::random([batch, CHANNELS, HEIGHT, WIDTH], Distribution::Uniform(-0.5, 0.5), device)
 }
 
-pub fn run(kind: ModelKind, opts: &BenchOptions) -> BenchResult {
+pub fn run(kind: ModelKind, opts: &BenchOptions) -> anyhow::Result<BenchResult> {
+    if opts.plan {
+        return run_plan(kind, opts);
+    }
     let net: Net = ModelConfig::new(kind).init(&opts.device).valid();
     let x = random_window(1, &opts.device);
     // Reading the result back forces the work to finish on lazy backends.
@@ -79,17 +89,45 @@ pub fn run(kind: ModelKind, opts: &BenchOptions) -> BenchResult {
         }
         _ => None,
     };
+    Ok(result(kind, opts, "burn", None, rayon::current_num_threads(), windowed, streaming))
+}
+
+fn result(kind: ModelKind, opts: &BenchOptions, engine: &str, isa: Option<String>, threads: usize, windowed: Duration, streaming: Option<Duration>) -> BenchResult {
     let ms = |d: Duration| d.as_secs_f64() * 1e3;
     BenchResult {
         model: kind.name().to_string(),
         device: opts.device_name.clone(),
-        threads: rayon::current_num_threads(),
+        engine: engine.to_string(),
+        isa,
+        threads,
         iters: opts.iters,
         fps: 1.0 / windowed.as_secs_f64(),
         median_ms: ms(windowed),
         streaming_fps: streaming.map(|d| 1.0 / d.as_secs_f64()),
         streaming_median_ms: streaming.map(ms),
     }
+}
+
+/// The same on drive's inference plan: a window in, twelve steps out;
+/// F-RFCN streaming is one `embed` of the new frame and one `predict`.
+fn run_plan(kind: ModelKind, opts: &BenchOptions) -> anyhow::Result<BenchResult> {
+    use crate::plan::Plan;
+    let net: Net = ModelConfig::new(kind).init(&opts.device);
+    let mut plan = Plan::new(&net, opts.threads)?;
+    let x: Vec<f32> = random_window(1, &opts.device).into_data().try_to_vec::<f32>().map_err(|e| anyhow::anyhow!("{e:?}"))?;
+    let windowed = time(opts.iters, opts.warmup, || {
+        std::hint::black_box(plan.forward(&x));
+    });
+    let streaming = (kind == ModelKind::Frfcn).then(|| {
+        let frame = &x[..6 * HEIGHT * WIDTH];
+        let mut emb: Vec<[f32; 32]> = (0..FRAMES).map(|_| plan.embed(frame)).collect();
+        time(opts.iters, opts.warmup, || {
+            emb.remove(0);
+            emb.push(plan.embed(frame));
+            std::hint::black_box(plan.predict(&emb));
+        })
+    });
+    Ok(result(kind, opts, "plan", Some(plan.isa().name().to_string()), plan.threads(), windowed, streaming))
 }
 
 #[derive(Clone, Debug, Serialize)]

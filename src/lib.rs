@@ -12,6 +12,7 @@ pub mod fsutil;
 pub mod kernels;
 pub mod models;
 pub mod pilot;
+pub mod plan;
 pub mod predict;
 pub mod ros;
 pub mod runs;

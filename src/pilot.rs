@@ -9,8 +9,8 @@
 //!
 //! ```no_run
 //! # fn main() -> anyhow::Result<()> {
-//! let device = drive::device::DeviceKind::Flex.device();
-//! let mut pilot = drive::pilot::Pilot::load(std::path::Path::new("models/frfcn"), &device)?;
+//! let engine = drive::pilot::Engine::all_cores();
+//! let mut pilot = drive::pilot::Pilot::load(std::path::Path::new("models/frfcn"), &engine)?;
 //! # let (left_jpeg, right_jpeg): (Vec<u8>, Vec<u8>) = (vec![], vec![]);
 //! if let Some(cmd) = pilot.push_jpeg(&left_jpeg, &right_jpeg)? {
 //!     println!("steering {} motor {}", cmd.steering, cmd.motor);
@@ -27,8 +27,10 @@ use burn::tensor::{Device, Tensor, TensorData};
 use image::RgbImage;
 
 use crate::checkpoint::{self, Meta};
-use crate::models::frfcn::FrfcnStream;
-use crate::models::{CHANNELS, FRAMES, HEIGHT, Net, STEPS, WIDTH};
+use crate::device::DeviceKind;
+use crate::models::frfcn::{EMBED, FrfcnStream};
+use crate::models::{CHANNELS, FRAMES, HEIGHT, ModelKind, Net, STEPS, WIDTH};
+use crate::plan::Plan;
 use crate::runs::decode;
 use crate::runs::loader::{pixel_lut, write_planes};
 use crate::topics::TopicMap;
@@ -48,41 +50,96 @@ pub struct Command {
     pub steps: Vec<[f32; 2]>,
 }
 
+/// What runs the net: drive's batch-1 inference plan (the fast path on
+/// the CPU) or burn's own ops on a device (the cross-check, and any device
+/// the plan does not cover).
+#[derive(Clone, Debug)]
+pub enum Engine {
+    Plan { threads: usize },
+    Burn(Device),
+}
+
+impl Engine {
+    /// The plan for `flex` (with `threads` threads), burn's ops otherwise.
+    pub fn for_device(kind: DeviceKind, threads: usize) -> Self {
+        match kind {
+            DeviceKind::Flex => Engine::Plan { threads },
+            other => Engine::Burn(other.device()),
+        }
+    }
+
+    /// The plan on every core.
+    pub fn all_cores() -> Self {
+        Engine::Plan { threads: std::thread::available_parallelism().map_or(1, |n| n.get()) }
+    }
+
+    /// The device checkpoints are loaded onto.
+    pub fn device(&self) -> Device {
+        match self {
+            Engine::Plan { .. } => Device::flex(),
+            Engine::Burn(d) => d.clone(),
+        }
+    }
+}
+
 enum Runner {
-    Stream(FrfcnStream),
-    Window { net: Net, frames: VecDeque<Vec<f32>> },
+    /// Windowed nets keep their last six frames; F-RFCN its last six embeddings.
+    Plan { plan: Plan, frames: VecDeque<Vec<f32>>, embeddings: VecDeque<[f32; EMBED]>, windowed: bool },
+    Stream(FrfcnStream, Device),
+    Window { net: Net, frames: VecDeque<Vec<f32>>, device: Device },
 }
 
 pub struct Pilot {
     runner: Runner,
-    device: Device,
     lut: [f32; 256],
     map: TopicMap,
 }
 
 impl Pilot {
     /// F-RFCN streaming, the others windowed; commands in `map`'s units.
-    pub fn new(net: &Net, map: TopicMap, device: &Device) -> Self {
+    pub fn new(net: &Net, map: TopicMap, engine: &Engine) -> Result<Self> {
+        match engine {
+            Engine::Plan { threads } => Ok(Self::with_plan(Plan::new(net, *threads)?, map)),
+            Engine::Burn(d) => Ok(Self::burn(net, map, d)),
+        }
+    }
+
+    /// On burn's ops on `device` (F-RFCN streaming through [`FrfcnStream`]).
+    pub fn burn(net: &Net, map: TopicMap, device: &Device) -> Self {
         let runner = match net {
-            Net::Frfcn(m) => Runner::Stream(FrfcnStream::new(m)),
-            other => Runner::Window { net: other.valid(), frames: VecDeque::with_capacity(FRAMES) },
+            Net::Frfcn(m) => Runner::Stream(FrfcnStream::new(m), device.clone()),
+            other => Runner::Window { net: other.valid(), frames: VecDeque::with_capacity(FRAMES), device: device.clone() },
         };
-        Self { runner, device: device.clone(), lut: pixel_lut(), map }
+        Self { runner, lut: pixel_lut(), map }
+    }
+
+    /// A pilot on a plan built before (e.g. `plan.fork(1)` per simulated trial).
+    pub fn with_plan(plan: Plan, map: TopicMap) -> Self {
+        let runner = Runner::Plan { plan, frames: VecDeque::with_capacity(FRAMES), embeddings: VecDeque::with_capacity(FRAMES), windowed: false };
+        Self { runner, lut: pixel_lut(), map }
     }
 
     /// Any net, F-RFCN included, on the window of its last six frames: the
     /// reference the streaming pilot is tested against.
-    pub fn windowed(net: &Net, map: TopicMap, device: &Device) -> Self {
-        let runner = Runner::Window { net: net.valid(), frames: VecDeque::with_capacity(FRAMES) };
-        Self { runner, device: device.clone(), lut: pixel_lut(), map }
+    pub fn windowed(net: &Net, map: TopicMap, engine: &Engine) -> Result<Self> {
+        let runner = match engine {
+            Engine::Plan { threads } => Runner::Plan {
+                plan: Plan::new(net, *threads)?,
+                frames: VecDeque::with_capacity(FRAMES),
+                embeddings: VecDeque::new(),
+                windowed: true,
+            },
+            Engine::Burn(d) => Runner::Window { net: net.valid(), frames: VecDeque::with_capacity(FRAMES), device: d.clone() },
+        };
+        Ok(Self { runner, lut: pixel_lut(), map })
     }
 
     /// Loads a checkpoint; commands come out in the units of the topic map
     /// it was trained with ([`checkpoint_topics`]).
-    pub fn load(dir: &Path, device: &Device) -> Result<Self> {
-        let (net, meta) = checkpoint::load(dir, device)?;
+    pub fn load(dir: &Path, engine: &Engine) -> Result<Self> {
+        let (net, meta) = checkpoint::load(dir, &engine.device())?;
         let map = checkpoint_topics(dir, &meta)?;
-        Ok(Self::new(&net, map, device))
+        Self::new(&net, map, engine)
     }
 
     pub fn topics(&self) -> &TopicMap {
@@ -92,7 +149,8 @@ impl Pilot {
     /// Frames held (at most six); a command comes once there are six.
     pub fn frames_seen(&self) -> usize {
         match &self.runner {
-            Runner::Stream(s) => s.frames_seen(),
+            Runner::Plan { frames, embeddings, .. } => frames.len().max(embeddings.len()),
+            Runner::Stream(s, _) => s.frames_seen(),
             Runner::Window { frames, .. } => frames.len(),
         }
     }
@@ -100,7 +158,11 @@ impl Pilot {
     /// Forgets all frames, e.g. after the car was put back on the track.
     pub fn reset(&mut self) {
         match &mut self.runner {
-            Runner::Stream(s) => s.reset(),
+            Runner::Plan { frames, embeddings, .. } => {
+                frames.clear();
+                embeddings.clear();
+            }
+            Runner::Stream(s, _) => s.reset(),
             Runner::Window { frames, .. } => frames.clear(),
         }
     }
@@ -138,28 +200,52 @@ impl Pilot {
         let mut x = vec![0f32; STEREO];
         write_planes(&self.lut, left, false, &mut x[..STEREO / 2]);
         write_planes(&self.lut, right, false, &mut x[STEREO / 2..]);
-        let pred = match &mut self.runner {
-            Runner::Stream(s) => s.push(Tensor::<4>::from_data(TensorData::new(x, [1, 6, HEIGHT, WIDTH]), &self.device)),
-            Runner::Window { net, frames } => {
-                if frames.len() == FRAMES {
-                    frames.pop_front();
+        let keep = |q: &mut VecDeque<Vec<f32>>, x: Vec<f32>| {
+            if q.len() == FRAMES {
+                q.pop_front();
+            }
+            q.push_back(x);
+            q.len() == FRAMES
+        };
+        let steps: Option<Vec<[f32; 2]>> = match &mut self.runner {
+            Runner::Plan { plan, frames, embeddings, windowed } => {
+                if plan.kind() == ModelKind::Frfcn && !*windowed {
+                    if embeddings.len() == FRAMES {
+                        embeddings.pop_front();
+                    }
+                    embeddings.push_back(plan.embed(&x));
+                    (embeddings.len() == FRAMES).then(|| plan.predict(embeddings.make_contiguous()).to_vec())
+                } else if keep(frames, x) {
+                    let f: Vec<&[f32]> = frames.iter().map(Vec::as_slice).collect();
+                    Some(plan.forward_frames(&f).to_vec())
+                } else {
+                    None
                 }
-                frames.push_back(x);
-                (frames.len() == FRAMES).then(|| {
+            }
+            Runner::Stream(s, device) => {
+                s.push(Tensor::<4>::from_data(TensorData::new(x, [1, 6, HEIGHT, WIDTH]), &*device)).map(read_steps).transpose()?
+            }
+            Runner::Window { net, frames, device } => {
+                if keep(frames, x) {
                     let flat: Vec<f32> = frames.iter().flatten().copied().collect();
-                    net.forward(Tensor::<4>::from_data(TensorData::new(flat, [1, CHANNELS, HEIGHT, WIDTH]), &self.device))
-                })
+                    Some(read_steps(net.forward(Tensor::<4>::from_data(TensorData::new(flat, [1, CHANNELS, HEIGHT, WIDTH]), &*device)))?)
+                } else {
+                    None
+                }
             }
         };
-        pred.map(|p| self.command(p)).transpose()
+        Ok(steps.map(|steps| self.command(steps)))
     }
 
-    fn command(&self, pred: Tensor<3>) -> Result<Command> {
-        let v = pred.into_data().try_to_vec::<f32>().map_err(|e| anyhow::anyhow!("reading the prediction: {e:?}"))?;
-        let steps: Vec<[f32; 2]> = v.chunks_exact(2).take(STEPS).map(|c| [c[0], c[1]]).collect();
+    fn command(&self, steps: Vec<[f32; 2]>) -> Command {
         let [s, m] = steps[0];
-        Ok(Command { steering: self.map.steering.unscale(s as f64), motor: self.map.motor.unscale(m as f64), scaled: [s, m], steps })
+        Command { steering: self.map.steering.unscale(s as f64), motor: self.map.motor.unscale(m as f64), scaled: [s, m], steps }
     }
+}
+
+fn read_steps(pred: Tensor<3>) -> Result<Vec<[f32; 2]>> {
+    let v = pred.into_data().try_to_vec::<f32>().map_err(|e| anyhow::anyhow!("reading the prediction: {e:?}"))?;
+    Ok(v.chunks_exact(2).take(STEPS).map(|c| [c[0], c[1]]).collect())
 }
 
 /// The topic map whose units a checkpoint's commands are in: the one saved

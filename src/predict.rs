@@ -14,14 +14,14 @@ use std::io::BufWriter;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
-use burn::tensor::Device;
 use indicatif::{ProgressBar, ProgressStyle};
 use mcap::records::{MessageHeader, Metadata};
 use mcap::{Compression, WriteOptions, Writer};
 use serde::Serialize;
 
 use crate::checkpoint;
-use crate::pilot::{Pilot, checkpoint_topics};
+use crate::pilot::{Engine, Pilot, checkpoint_topics};
+use crate::plan::Plan;
 use crate::ros::msgs;
 use crate::runs::config::DataConfig;
 use crate::runs::decode;
@@ -38,6 +38,7 @@ pub struct Options {
     /// Topic map of the recording; default: the checkpoint's own.
     pub topics: Option<PathBuf>,
     pub progress: bool,
+    pub engine: Engine,
 }
 
 #[derive(Clone, Debug, Serialize, PartialEq)]
@@ -76,8 +77,8 @@ pub struct Report {
 }
 
 /// Runs the checkpoint over every frame of one recording.
-pub fn run(o: &Options, device: &Device) -> Result<Report> {
-    let (net, meta) = checkpoint::load(&o.checkpoint, device)?;
+pub fn run(o: &Options) -> Result<Report> {
+    let (net, meta) = checkpoint::load(&o.checkpoint, &o.engine.device())?;
     let map = match &o.topics {
         Some(p) => TopicMap::load(p)?,
         None => checkpoint_topics(&o.checkpoint, &meta)?,
@@ -89,7 +90,14 @@ pub fn run(o: &Options, device: &Device) -> Result<Report> {
     let index = RunIndex::build(&o.data, &map, &cfg)?;
     let mut reader = ChunkReader::open(&index.scan, 4)?;
     let stride = cfg.stride.max(1);
-    let mut pilots: Vec<Pilot> = (0..stride).map(|_| Pilot::new(&net, map.clone(), device)).collect();
+    let mut pilots: Vec<Pilot> = match &o.engine {
+        // One compiled plan, one fork per phase (each phase has its own frame history).
+        Engine::Plan { threads } => {
+            let plan = Plan::new(&net, *threads)?;
+            (0..stride).map(|_| Pilot::with_plan(plan.fork(*threads), map.clone())).collect()
+        }
+        burn => (0..stride).map(|_| Pilot::new(&net, map.clone(), burn)).collect::<Result<_>>()?,
+    };
     let max_gap = (cfg.max_gap_s * 1e9) as u64;
     let pb = progress_bar(o.progress, index.frames.len());
     let (mut predictions, mut skipped) = (Vec::new(), Vec::new());

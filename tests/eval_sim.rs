@@ -11,6 +11,7 @@ use burn::tensor::Device;
 use drive::models::{ModelConfig, ModelKind};
 use drive::sim::car::Car;
 use drive::sim::closed_loop::{Frames, Policy};
+use drive::pilot::{Engine, Pilot};
 use drive::sim::pilot::NetPilot;
 use drive::sim::synth::{StereoRenderer, SynthOptions, simulate};
 
@@ -165,8 +166,9 @@ fn expert_frames(n: usize) -> Vec<(Car, Frames)> {
 fn streaming_frfcn_pilot_sends_the_windowed_commands() {
     let dev = Device::flex();
     let net = ModelConfig::new(ModelKind::Frfcn).init(&dev);
-    let mut stream = NetPilot::new("frfcn", &net, &dev);
-    let mut window = NetPilot::windowed("frfcn", &net, &dev);
+    // The car's way (plan, streaming) against burn's own windowed forward.
+    let mut stream = NetPilot::new("frfcn", Pilot::new(&net, NetPilot::units(), &Engine::Plan { threads: 2 }).unwrap());
+    let mut window = NetPilot::new("frfcn", Pilot::windowed(&net, NetPilot::units(), &Engine::Burn(dev.clone())).unwrap());
     let track = drive::sim::track::Track::generate(1, drive::sim::track::Shape::Oval, false);
     let frames = expert_frames(9);
     let mut sent = 0;

@@ -13,7 +13,7 @@ use std::sync::Arc;
 use burn::module::Module;
 use burn::tensor::{Device, Tensor, TensorData};
 use drive::models::{CHANNELS, HEIGHT, WIDTH};
-use drive::pilot::Pilot;
+use drive::pilot::{Engine, Pilot};
 use drive::runs::config::DataConfig;
 use drive::runs::dataset::{Dataset, Sample};
 use drive::runs::loader::Loader;
@@ -145,8 +145,7 @@ fn the_jpeg_pilot_sends_what_predict_writes() {
     let dir = tempfile::tempdir().unwrap();
     let r = predict("frfcn", &dir.path().join("p.mcap"));
     let preds = r["predictions"].as_array().unwrap();
-    let dev = Device::flex();
-    let mut pilot = Pilot::load(&root().join("models/frfcn"), &dev).unwrap();
+    let mut pilot = Pilot::load(&root().join("models/frfcn"), &Engine::Plan { threads: 2 }).unwrap();
     let (mut left, mut frames) = (Vec::new(), Vec::new());
     drive::runs::mcap_read::scan(&day(), |m| {
         let img = || drive::ros::msgs::CompressedImage::decode(m.data).unwrap().data.to_vec();

@@ -25,6 +25,9 @@ pub struct Args {
     /// Batch size for --train (the paper's: 32).
     #[arg(long, default_value_t = 32)]
     batch: usize,
+    /// Batch-1 inference on burn's own ops instead of drive's inference plan (the default on flex).
+    #[arg(long)]
+    stock: bool,
     /// Also write the results as a JSON array to FILE (the table still prints).
     #[arg(long, value_name = "FILE")]
     json_out: Option<std::path::PathBuf>,
@@ -37,6 +40,8 @@ pub fn run(args: Args, device: DeviceKind, threads: usize) -> Result<()> {
         warmup: args.warmup,
         device: device.device(),
         device_name: device.name().to_string(),
+        plan: device == DeviceKind::Flex && !args.stock,
+        threads,
     };
     let mut out = std::io::stdout().lock();
     if args.train {
@@ -44,12 +49,13 @@ pub fn run(args: Args, device: DeviceKind, threads: usize) -> Result<()> {
         return run_train(&args, kinds, &opts, threads, &mut out);
     }
     if !args.json {
-        writeln!(out, "batch-1 inference, device {}, {threads} threads, median of {} iterations", device.name(), args.iters)?;
+        let engine = if opts.plan { "drive's inference plan" } else { "burn's ops" };
+        writeln!(out, "batch-1 inference, {engine}, device {}, {threads} threads, median of {} iterations", device.name(), args.iters)?;
         writeln!(out, "{:<11} {:>10} {:>10} {:>14} {:>14}", "model", "fps", "ms", "streaming fps", "streaming ms")?;
     }
     let mut results = Vec::new();
     for kind in kinds {
-        let r = bench::run(kind, &opts);
+        let r = bench::run(kind, &opts)?;
         if !args.json {
             let opt = |v: Option<f64>, p: usize| v.map_or("-".to_string(), |x| format!("{x:.p$}"));
             writeln!(

@@ -71,6 +71,6 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Eval(a) => eval::run(a, device),
         Command::Sim(a) => sim::run(a, device),
         Command::Export(a) => export::run(a, device),
-        Command::Predict(a) => predict::run(a, device),
+        Command::Predict(a) => predict::run(a, device, threads),
     }
 }

@@ -29,7 +29,7 @@ pub struct Args {
     json: bool,
 }
 
-pub fn run(a: Args, device: DeviceKind) -> Result<()> {
+pub fn run(a: Args, device: DeviceKind, threads: usize) -> Result<()> {
     if a.out.is_none() && !a.json {
         bail!("nothing to write: give --out PRED.mcap and/or --json");
     }
@@ -39,8 +39,9 @@ pub fn run(a: Args, device: DeviceKind) -> Result<()> {
             bail!("cannot write {}: the folder {} does not exist", out.display(), parent.display());
         }
     }
-    let o = predict::Options { checkpoint: a.checkpoint, data: a.data, topics: a.topics, progress: !a.json };
-    let report = predict::run(&o, &device.device())?;
+    let engine = drive::pilot::Engine::for_device(device, threads);
+    let o = predict::Options { checkpoint: a.checkpoint, data: a.data, topics: a.topics, progress: !a.json, engine };
+    let report = predict::run(&o)?;
     for s in &report.skipped {
         eprintln!("drive: warning: skipped {s}");
     }

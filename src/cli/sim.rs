@@ -5,6 +5,8 @@ use anyhow::{Result, bail};
 use drive::checkpoint;
 use drive::device::DeviceKind;
 use drive::sim::closed_loop::{self, ExpertPolicy, Policy, STRAIGHT_MOTOR, StraightPolicy, Totals, Trial, TrialResult};
+use drive::pilot::Pilot;
+use drive::plan::Plan;
 use drive::sim::pilot::NetPilot;
 use drive::sim::{Condition, Rig};
 use indicatif::{ProgressBar, ProgressStyle};
@@ -141,7 +143,19 @@ pub fn run(a: Args, device: DeviceKind) -> Result<()> {
             );
         }
         let started = Instant::now();
-        let res = drive_all(&|_: &Trial| NetPilot::new(&name, &net, &dev), &name, &trials, a.record.as_deref(), progress)?;
+        // Trials run in parallel, one thread each: one compiled plan, forked per trial.
+        let proto = match device {
+            DeviceKind::Flex => Some(Plan::new(&net, 1)?),
+            _ => None,
+        };
+        let make = |_: &Trial| {
+            let pilot = match &proto {
+                Some(p) => Pilot::with_plan(p.fork(1), NetPilot::units()),
+                None => Pilot::burn(&net, NetPilot::units(), &dev),
+            };
+            NetPilot::new(&name, pilot)
+        };
+        let res = drive_all(&make, &name, &trials, a.record.as_deref(), progress)?;
         if !a.json {
             eprintln!(
                 "drive: {:.0} simulated seconds in {:.1} s",

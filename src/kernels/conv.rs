@@ -68,6 +68,15 @@ pub struct PackedConv {
     bias: Vec<f32>,
     scale: Vec<f32>,
     shift: Vec<f32>,
+    /// The logical weights, bias and affine, to repack for another tile shape.
+    source: std::sync::Arc<Source>,
+}
+
+#[derive(Debug)]
+struct Source {
+    weight: Vec<f32>,
+    bias: Option<Vec<f32>>,
+    affine: Option<(Vec<f32>, Vec<f32>)>,
 }
 
 /// Where a convolution reads and writes. Pointers, because the threads of
@@ -168,7 +177,19 @@ impl PackedConv {
             Some((s, h)) => (per(Some(s), 1.0), per(Some(h), 0.0)),
             None => (per(None, 1.0), per(None, 0.0)),
         };
-        Self { shape, act, lanes, nb, p, out_blocks, in_blocks: input.blocks.clone(), weights, bias: per(bias, 0.0), scale, shift }
+        let source = std::sync::Arc::new(Source {
+            weight: weight.to_vec(),
+            bias: bias.map(<[f32]>::to_vec),
+            affine: affine.map(|(s, h)| (s.to_vec(), h.to_vec())),
+        });
+        Self { shape, act, lanes, nb, p, out_blocks, in_blocks: input.blocks.clone(), weights, bias: per(bias, 0.0), scale, shift, source }
+    }
+
+    /// The same convolution packed for another tile shape.
+    pub fn repack(&self, input: &Layout, tile: (usize, usize)) -> Self {
+        let s = &self.source;
+        let aff = s.affine.as_ref().map(|(a, b)| (a.as_slice(), b.as_slice()));
+        Self::new(self.shape, &s.weight, s.bias.as_deref(), self.act, aff, input, self.lanes, tile)
     }
 
     /// The layout this convolution's output needs (before any concat).

@@ -5,12 +5,10 @@
 //! as a car would (F-RFCN streaming).
 
 use anyhow::Result;
-use burn::tensor::Device;
 
 use super::car::Car;
 use super::closed_loop::{Frames, Policy};
 use super::track::Track;
-use crate::models::Net;
 use crate::pilot::Pilot;
 use crate::topics::TopicMap;
 
@@ -23,15 +21,14 @@ pub struct NetPilot {
 }
 
 impl NetPilot {
-    /// The simulator's commands are on the 0..99 scale of the built-in topic map.
-    pub fn new(name: &str, net: &Net, device: &Device) -> Self {
-        Self { name: name.to_string(), pilot: Pilot::new(net, TopicMap::default(), device) }
+    /// `pilot` must give commands on the simulator's 0..99 scale: the built-in topic map's.
+    pub fn new(name: &str, pilot: Pilot) -> Self {
+        Self { name: name.to_string(), pilot }
     }
 
-    /// Any net, F-RFCN included, on the window of its last six frames:
-    /// the reference the streaming pilot is tested against.
-    pub fn windowed(name: &str, net: &Net, device: &Device) -> Self {
-        Self { name: name.to_string(), pilot: Pilot::windowed(net, TopicMap::default(), device) }
+    /// The built-in topic map, whose units are the simulator's.
+    pub fn units() -> TopicMap {
+        TopicMap::default()
     }
 }
 

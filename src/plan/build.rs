@@ -1,0 +1,198 @@
+//! Lowers a net's layer groups ([`crate::models::lower`]) to plan steps:
+//! weights read once from the burn modules and packed for the kernels,
+//! BatchNorm folded into the per-channel affine of the convolution that
+//! precedes it, one buffer per activation.
+
+use anyhow::{Result, bail};
+use burn::nn::conv::Conv2d;
+use burn::nn::{BatchNorm, PaddingConfig2d};
+use burn::tensor::Tensor;
+
+use super::Step;
+use crate::kernels::{Act, ConvShape, Isa, Layout, PackedConv, Pool, PoolKind};
+use crate::models::Act as ModelAct;
+use crate::models::blocks::{ConvAct, LinearAct, Pool as ModelPool};
+use crate::models::fire::Fire;
+use crate::models::lower::Lower;
+
+/// The halo every activation buffer carries: the largest padding of any conv.
+pub const HALO: usize = 1;
+
+pub fn values<const D: usize>(t: Tensor<D>) -> Result<Vec<f32>> {
+    t.into_data().convert::<f32>().try_to_vec::<f32>().map_err(|e| anyhow::anyhow!("reading a weight: {e:?}"))
+}
+
+/// BatchNorm in inference form as `y = x * scale + shift`.
+pub fn affine(bn: &BatchNorm) -> Result<(Vec<f32>, Vec<f32>)> {
+    let (g, b) = (values(bn.gamma.val())?, values(bn.beta.val())?);
+    let (m, v) = (values(bn.running_mean.value())?, values(bn.running_var.value())?);
+    let scale: Vec<f32> = g.iter().zip(&v).map(|(g, v)| g / (v + bn.epsilon as f32).sqrt()).collect();
+    let shift = b.iter().zip(&m).zip(&scale).map(|((b, m), s)| b - m * s).collect();
+    Ok((scale, shift))
+}
+
+fn act(a: ModelAct) -> Act {
+    match a {
+        ModelAct::Relu => Act::Relu,
+        ModelAct::Elu => Act::Elu,
+        ModelAct::Sigmoid => Act::Sigmoid,
+    }
+}
+
+/// The first tile shape an ISA offers for `nb` blocks; the plan times the others later.
+fn default_tile(isa: Isa, out_blocks: usize) -> (usize, usize) {
+    let nb = if out_blocks % 2 == 0 { 2 } else { 1 };
+    *crate::kernels::conv::tile_shapes(isa).iter().find(|t| t.0 == nb).expect("a tile for 1 and 2 blocks")
+}
+
+pub struct Builder {
+    pub isa: Isa,
+    pub layouts: Vec<Layout>,
+    pub steps: Vec<Step>,
+}
+
+impl Builder {
+    pub fn new(isa: Isa, input: Layout) -> Self {
+        Self { isa, layouts: vec![input], steps: Vec::new() }
+    }
+
+    fn add(&mut self, l: Layout) -> usize {
+        self.layouts.push(l);
+        self.layouts.len() - 1
+    }
+
+    /// A conv (weights `[cout][cin][kh][kw]`) from buffer `x`, written at
+    /// block `block0` of buffer `y` (None: a new buffer).
+    #[allow(clippy::too_many_arguments)]
+    fn conv(&mut self, x: usize, shape: ConvShape, w: &[f32], bias: Option<&[f32]>, a: Act, aff: Option<(&[f32], &[f32])>) -> PackedConv {
+        let xl = &self.layouts[x];
+        let lanes = self.isa.lanes();
+        let blocks = shape.cout.div_ceil(lanes);
+        PackedConv::new(shape, w, bias, a, aff, xl, lanes, default_tile(self.isa, blocks))
+    }
+
+    fn push_conv(&mut self, x: usize, conv: PackedConv, y: Option<(usize, usize)>) -> usize {
+        let xl = &self.layouts[x];
+        let (h, w) = (xl.h, xl.w);
+        let (y, block0) = match y {
+            Some(v) => v,
+            None => {
+                let l = conv.out_layout(h, w, HALO);
+                (self.add(l), 0)
+            }
+        };
+        self.steps.push(Step::Conv { conv, x, y, block0 });
+        y
+    }
+
+    fn burn_conv(&mut self, x: usize, c: &Conv2d, a: Act, bn: Option<&BatchNorm>, name: &str) -> Result<PackedConv> {
+        let w = c.weight.val();
+        let [cout, cin, kh, kw] = w.dims();
+        if c.groups != 1 || c.dilation != [1, 1] {
+            bail!("{name}: grouped or dilated convolutions are not planned");
+        }
+        let pad = match c.padding {
+            PaddingConfig2d::Explicit(t, l, b, r) if t == l && l == b && b == r => t,
+            PaddingConfig2d::Valid => 0,
+            ref p => bail!("{name}: padding {p:?} is not planned"),
+        };
+        if c.stride[0] != c.stride[1] {
+            bail!("{name}: unequal strides are not planned");
+        }
+        let shape = ConvShape { cin, cout, kh, kw, stride: c.stride[0], pad };
+        let w = values(w)?;
+        let b = c.bias.as_ref().map(|b| values(b.val())).transpose()?;
+        let aff = bn.map(affine).transpose()?;
+        Ok(self.conv(x, shape, &w, b.as_deref(), a, aff.as_ref().map(|(s, t)| (s.as_slice(), t.as_slice()))))
+    }
+}
+
+impl Lower for Builder {
+    type V = usize;
+
+    fn conv_act(&mut self, x: &usize, m: &ConvAct, name: &str) -> Result<usize> {
+        let c = self.burn_conv(*x, &m.conv, act(m.act), m.bn.as_ref(), name)?;
+        Ok(self.push_conv(*x, c, None))
+    }
+
+    fn pool(&mut self, x: &usize, p: &ModelPool, _name: &str) -> Result<usize> {
+        let (kind, k, s, ceil) = match p {
+            ModelPool::Max(m) => (PoolKind::Max, m.kernel_size, m.stride, m.ceil_mode),
+            ModelPool::Avg(m) => (PoolKind::Avg, m.kernel_size, m.stride, m.ceil_mode),
+        };
+        if !ceil || k[0] != k[1] || s[0] != s[1] {
+            bail!("only square ceil-mode pools are planned");
+        }
+        let pool = Pool { kind, k: k[0], stride: s[0] };
+        let xl = &self.layouts[*x];
+        let (oh, ow) = pool.out(xl.h, xl.w);
+        let yl = Layout { h: oh, w: ow, ..xl.clone() };
+        let y = self.add(yl);
+        self.steps.push(Step::Pool { pool, x: *x, y });
+        Ok(y)
+    }
+
+    fn fire(&mut self, x: &usize, m: &Fire, name: &str) -> Result<usize> {
+        let sq = self.burn_conv(*x, &m.squeeze, Act::Elu, None, &format!("{name}.squeeze"))?;
+        let s = self.push_conv(*x, sq, None);
+        // BatchNorm over the concatenation is per channel: each branch takes its share.
+        let (scale, shift) = affine(&m.bn)?;
+        let e1 = m.expand1.weight.val().dims()[0];
+        let part = |r: std::ops::Range<usize>| (scale[r.clone()].to_vec(), shift[r].to_vec());
+        let (a_aff, c_aff) = (part(0..e1), part(e1..scale.len()));
+        let conv_part = |b: &mut Self, c: &Conv2d, aff: &(Vec<f32>, Vec<f32>), n: &str| -> Result<PackedConv> {
+            let w = c.weight.val();
+            let [cout, cin, kh, kw] = w.dims();
+            let pad = if kh == 3 { 1 } else { 0 };
+            let shape = ConvShape { cin, cout, kh, kw, stride: 1, pad };
+            let bias = c.bias.as_ref().map(|b| values(b.val())).transpose()?;
+            let w = values(w).map_err(|e| e.context(n.to_string()))?;
+            Ok(b.conv(s, shape, &w, bias.as_deref(), Act::Elu, Some((&aff.0, &aff.1))))
+        };
+        let a = conv_part(self, &m.expand1, &a_aff, name)?;
+        let c = conv_part(self, &m.expand3, &c_aff, name)?;
+        let sl = &self.layouts[s];
+        let (al, cl) = (a.out_layout(sl.h, sl.w, HALO), c.out_layout(sl.h, sl.w, HALO));
+        let a_blocks = al.blocks.len();
+        let y = self.add(Layout::concat(&al, &cl));
+        self.push_conv(s, a, Some((y, 0)));
+        self.push_conv(s, c, Some((y, a_blocks)));
+        Ok(y)
+    }
+
+    fn flatten(&mut self, x: &usize, _name: &str) -> Result<usize> {
+        let n = {
+            let l = &self.layouts[*x];
+            l.channels() * l.h * l.w
+        };
+        // One pixel whose n lanes are the channel-major flattening.
+        let y = self.add(Layout::blocked(n, n, 1, 1, 0));
+        self.steps.push(Step::Flatten { x: *x, y });
+        Ok(y)
+    }
+
+    fn linear_act(&mut self, x: &usize, m: &LinearAct, _name: &str) -> Result<usize> {
+        // A Linear is a 1x1 convolution on a 1x1 image; burn keeps [in, out].
+        let w = m.linear.weight.val();
+        let [din, dout] = w.dims();
+        let w = values(w)?;
+        let mut wt = vec![0f32; din * dout];
+        for i in 0..din {
+            for o in 0..dout {
+                wt[o * din + i] = w[i * dout + o];
+            }
+        }
+        let b = m.linear.bias.as_ref().map(|b| values(b.val())).transpose()?;
+        let aff = m.bn.as_ref().map(affine).transpose()?;
+        let shape = ConvShape { cin: din, cout: dout, kh: 1, kw: 1, stride: 1, pad: 0 };
+        let c = self.conv(*x, shape, &wt, b.as_deref(), act(m.act), aff.as_ref().map(|(s, t)| (s.as_slice(), t.as_slice())));
+        let l = c.out_layout(1, 1, 0);
+        let y = self.add(l);
+        self.steps.push(Step::Conv { conv: c, x: *x, y, block0: 0 });
+        Ok(y)
+    }
+
+    fn steps(&mut self, x: &usize) -> Result<usize> {
+        Ok(*x)
+    }
+}

@@ -1,0 +1,272 @@
+//! Batch-1 inference for deployment (bench, sim, predict, the pilot): a
+//! net compiled once into a list of kernel calls over buffers allocated
+//! once, with weights packed once, tile shapes timed once per layer on
+//! this CPU, and the plan's own threads kept between calls. burn's flex
+//! backend repacks weights, reallocates and re-dispatches on every call,
+//! which at batch 1 costs more than the arithmetic.
+//!
+//! `--device ndarray` keeps burn's stock path; tests check the plan
+//! against it and against burn's flex forward.
+
+mod build;
+mod recurrent;
+pub mod threads;
+
+use std::sync::Arc;
+use std::time::Instant;
+
+use anyhow::Result;
+use burn::module::Module;
+
+use self::build::{Builder, HALO};
+use self::recurrent::Recurrent;
+use self::threads::{Workers, share};
+use crate::kernels::conv::tile_shapes;
+use crate::kernels::{ConvIo, Isa, Layout, PackedConv, Pool};
+use crate::models::frfcn::EMBED;
+use crate::models::lower;
+use crate::models::{CHANNELS, FRAMES, HEIGHT, ModelKind, Net, STEPS, WIDTH};
+
+pub enum Step {
+    Conv { conv: PackedConv, x: usize, y: usize, block0: usize },
+    Pool { pool: Pool, x: usize, y: usize },
+    /// Blocked `[C][H][W]` -> one pixel of `C*H*W` lanes, channel-major.
+    Flatten { x: usize, y: usize },
+}
+
+/// Raw pointers to the buffers, for the workers of one step.
+struct Bufs(Vec<*mut f32>);
+// SAFETY: every step's work items write disjoint parts of its output buffer.
+unsafe impl Sync for Bufs {}
+
+pub struct Plan {
+    kind: ModelKind,
+    isa: Isa,
+    workers: Workers,
+    /// Shared by forks: what to run never changes after tuning.
+    layouts: Arc<Vec<Layout>>,
+    steps: Arc<Vec<Step>>,
+    bufs: Vec<Vec<f32>>,
+    out: usize,
+    /// F-RFCN: the recurrent half after the per-frame CNN.
+    recurrent: Option<Arc<Recurrent>>,
+}
+
+fn bufs_of(layouts: &[Layout]) -> Vec<Vec<f32>> {
+    layouts.iter().map(|l| vec![0f32; l.len()]).collect()
+}
+
+/// Picks each convolution's fastest tile shape by timing them on this CPU
+/// (every shape gives bit-identical results: the sums run in the same order).
+fn tune(isa: Isa, steps: &mut [Step], layouts: &[Layout], bufs: &mut [Vec<f32>]) {
+    for step in steps.iter_mut() {
+        let Step::Conv { conv, x, y, block0 } = step else { continue };
+        let (x, y, block0) = (*x, *y, *block0);
+        let xl = &layouts[x];
+        let (oh, ow) = conv.shape.out(xl.h, xl.w);
+        let mut best: Option<(f64, PackedConv)> = None;
+        for &t in tile_shapes(isa) {
+            if conv.out_blocks % t.0 != 0 {
+                continue;
+            }
+            let c = PackedConv::repack(conv, xl, t);
+            let n = c.items(oh);
+            let mut ybuf = std::mem::take(&mut bufs[y]);
+            let io = ConvIo::new(&bufs[x], xl, &mut ybuf, &layouts[y], block0, oh, ow);
+            let mut fastest = f64::MAX;
+            for _ in 0..3 {
+                let t0 = Instant::now();
+                // SAFETY: buffers of the layouts the conv was packed for; isa detected.
+                unsafe { c.run(isa, &io, 0..n) };
+                fastest = fastest.min(t0.elapsed().as_secs_f64());
+            }
+            bufs[y] = ybuf;
+            if best.as_ref().is_none_or(|b| fastest < b.0) {
+                best = Some((fastest, c));
+            }
+        }
+        if let Some((_, c)) = best {
+            *conv = c;
+        }
+    }
+}
+
+impl Plan {
+    /// Compiles `net` for this CPU with `threads` threads.
+    pub fn new(net: &Net, threads: usize) -> Result<Self> {
+        Self::with_isa(net, threads, Isa::detect())
+    }
+
+    /// As [`Plan::new`] on a given instruction set (tests of the fallbacks).
+    /// It must be one this CPU has: [`Isa::detect`] or lower.
+    pub fn with_isa(net: &Net, threads: usize, isa: Isa) -> Result<Self> {
+        let net = net.valid();
+        let in_channels = if matches!(net, Net::Frfcn(_)) { 6 } else { CHANNELS };
+        // The input is one block holding every channel of a pixel (NHWC).
+        let input = Layout::blocked(in_channels, in_channels, HEIGHT, WIDTH, HALO);
+        let mut b = Builder::new(isa, input);
+        let (out, recurrent) = match &net {
+            Net::Frfcn(m) => (lower::frame_cnn(&mut b, &0, &m.cnn)?, Some(Recurrent::new(m)?)),
+            other => (lower::feed_forward(&mut b, &0, other)?.expect("feed-forward net"), None),
+        };
+        let bufs = b.layouts.iter().map(|l| vec![0f32; l.len()]).collect();
+        let mut steps = b.steps;
+        tune(isa, &mut steps, &b.layouts, &mut bufs_of(&b.layouts));
+        Ok(Self {
+            kind: net.kind(),
+            isa,
+            workers: Workers::new(threads),
+            layouts: Arc::new(b.layouts),
+            steps: Arc::new(steps),
+            bufs,
+            out,
+            recurrent: recurrent.map(Arc::new),
+        })
+    }
+
+    /// Another plan of the same net with its own buffers and `threads`
+    /// threads, without compiling or timing again (one per simulated trial,
+    /// one per phase of a recording).
+    pub fn fork(&self, threads: usize) -> Self {
+        Self {
+            kind: self.kind,
+            isa: self.isa,
+            workers: Workers::new(threads),
+            layouts: self.layouts.clone(),
+            steps: self.steps.clone(),
+            bufs: bufs_of(&self.layouts),
+            out: self.out,
+            recurrent: self.recurrent.clone(),
+        }
+    }
+
+    pub fn kind(&self) -> ModelKind {
+        self.kind
+    }
+
+    pub fn isa(&self) -> Isa {
+        self.isa
+    }
+
+    pub fn threads(&self) -> usize {
+        self.workers.threads()
+    }
+
+    fn run_steps(&mut self) {
+        let ptrs = Bufs(self.bufs.iter_mut().map(|b| b.as_mut_ptr()).collect());
+        let threads = self.workers.threads();
+        for step in self.steps.iter() {
+            match step {
+                Step::Conv { conv, x, y, block0 } => {
+                    let (xl, yl) = (&self.layouts[*x], &self.layouts[*y]);
+                    let (oh, ow) = conv.shape.out(xl.h, xl.w);
+                    let io = ConvIo {
+                        x: ptrs.0[*x],
+                        x_lanes: xl.lanes,
+                        x_row: xl.row(),
+                        x_block: xl.block_stride(),
+                        x_halo: xl.halo,
+                        y: ptrs.0[*y],
+                        y_lanes: yl.lanes,
+                        y_row: yl.row(),
+                        y_block: yl.block_stride(),
+                        y_halo: yl.halo,
+                        y_block0: *block0,
+                        oh,
+                        ow,
+                    };
+                    let n = conv.items(oh);
+                    // SAFETY: disjoint items per thread; buffers match the packed layouts.
+                    self.workers.run(&|t| unsafe { conv.run(self.isa, &io, share(n, t, threads)) });
+                }
+                Step::Pool { pool, x, y } => {
+                    let (xl, yl) = (&self.layouts[*x], &self.layouts[*y]);
+                    let n = pool.items(xl);
+                    let (xp, yp) = (ptrs.0[*x] as *const f32, ptrs.0[*y]);
+                    let (xp, yp) = (xp as usize, yp as usize);
+                    self.workers.run(&|t| unsafe { pool.run(self.isa, xp as *const f32, xl, yp as *mut f32, yl, share(n, t, threads)) });
+                }
+                Step::Flatten { x, y } => {
+                    let xl = &self.layouts[*x];
+                    // SAFETY: x and y are distinct live buffers; no other thread runs.
+                    let (xs, ys) = unsafe {
+                        (std::slice::from_raw_parts(ptrs.0[*x], xl.len()), std::slice::from_raw_parts_mut(ptrs.0[*y], self.layouts[*y].len()))
+                    };
+                    let flat = xl.to_nchw(xs);
+                    ys[..flat.len()].copy_from_slice(&flat);
+                }
+            }
+        }
+    }
+
+    /// Writes one `[94][168]` plane per input channel into the input
+    /// buffer, whose pixels hold all their channels together: rows split
+    /// over the threads, each pixel's channels gathered from the planes
+    /// and written as one contiguous run.
+    fn load_input(&mut self, planes: &[&[f32]]) {
+        let hw = HEIGHT * WIDTH;
+        let l = &self.layouts[0];
+        assert_eq!(l.lanes, planes.len(), "one plane per input channel");
+        assert!(planes.iter().all(|p| p.len() == hw), "planes are [94][168]");
+        let (lanes, row, halo) = (l.lanes, l.row(), l.halo);
+        let dst = self.bufs[0].as_mut_ptr() as usize;
+        let src: Vec<usize> = planes.iter().map(|p| p.as_ptr() as usize).collect();
+        let threads = self.workers.threads();
+        self.workers.run(&|t| {
+            for y in share(HEIGHT, t, threads) {
+                // SAFETY: rows are disjoint per thread; every plane holds
+                // [94][168] (checked) and the buffer its layout.
+                unsafe {
+                    let d = (dst as *mut f32).add((y + halo) * row + halo * lanes);
+                    for (c, &s) in src.iter().enumerate() {
+                        let s = (s as *const f32).add(y * WIDTH);
+                        for px in 0..WIDTH {
+                            *d.add(px * lanes + c) = *s.add(px);
+                        }
+                    }
+                }
+            }
+        });
+    }
+
+    fn output(&self) -> Vec<f32> {
+        self.layouts[self.out].to_nchw(&self.bufs[self.out])
+    }
+
+    /// One window `[36][94][168]` (pixels `u8 / 255 - 0.5`) -> twelve (steering, motor).
+    pub fn forward(&mut self, x: &[f32]) -> [[f32; 2]; STEPS] {
+        assert_eq!(x.len(), CHANNELS * HEIGHT * WIDTH, "a window is [36][94][168]");
+        let frames: Vec<&[f32]> = x.chunks(6 * HEIGHT * WIDTH).collect();
+        self.forward_frames(&frames)
+    }
+
+    /// The same window as six stereo frames `[6][94][168]`, oldest first.
+    pub fn forward_frames(&mut self, frames: &[&[f32]]) -> [[f32; 2]; STEPS] {
+        assert_eq!(frames.len(), FRAMES, "a window is six frames");
+        if self.recurrent.is_some() {
+            let emb: Vec<[f32; EMBED]> = frames.iter().map(|f| self.embed(f)).collect();
+            return self.predict(&emb);
+        }
+        let planes: Vec<&[f32]> = frames.iter().flat_map(|f| f.chunks(HEIGHT * WIDTH)).collect();
+        self.load_input(&planes);
+        self.run_steps();
+        let v = self.output();
+        std::array::from_fn(|k| [v[2 * k], v[2 * k + 1]])
+    }
+
+    /// F-RFCN: one stereo frame `[6][94][168]` -> its embedding.
+    pub fn embed(&mut self, frame: &[f32]) -> [f32; EMBED] {
+        assert!(self.recurrent.is_some(), "embed is F-RFCN's per-frame half");
+        assert_eq!(frame.len(), 6 * HEIGHT * WIDTH, "a stereo frame is [6][94][168]");
+        let planes: Vec<&[f32]> = frame.chunks(HEIGHT * WIDTH).collect();
+        self.load_input(&planes);
+        self.run_steps();
+        let v = self.output();
+        std::array::from_fn(|i| v[i])
+    }
+
+    /// F-RFCN: the last six embeddings, oldest first -> twelve (steering, motor).
+    pub fn predict(&self, emb: &[[f32; EMBED]]) -> [[f32; 2]; STEPS] {
+        self.recurrent.as_ref().expect("predict is F-RFCN's recurrent half").predict(emb)
+    }
+}
