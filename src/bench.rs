@@ -127,6 +127,13 @@ fn run_plan(kind: ModelKind, opts: &BenchOptions) -> anyhow::Result<BenchResult>
             std::hint::black_box(plan.predict(&emb));
         })
     });
+    if std::env::var_os("DRIVE_PLAN_PROFILE").is_some() {
+        let prof = plan.profile();
+        let total: f64 = prof.iter().map(|p| p.1).sum();
+        for (what, t) in prof {
+            eprintln!("{kind} {:5.1}% {what}", 100.0 * t / total);
+        }
+    }
     Ok(result(kind, opts, "plan", Some(plan.isa().name().to_string()), plan.threads(), windowed, streaming))
 }
 

@@ -4,10 +4,10 @@
 #
 # Makes its own venv (target/peers-venv, or $VENV) with numpy, onnxruntime,
 # onnx (and torch + safetensors unless --no-torch), builds drive, exports
-# the shipped nets in models/ to ONNX and safetensors, measures drive's
-# batch-1 inference (and training, with torch) and hands over to peers.py,
-# which times the peers and prints the ratios. Results: target/peers/.
-# THREADS (default 2) sets the thread count for all three.
+# the shipped nets in models/ to ONNX and safetensors and hands over to
+# peers.py, which times drive and the peers in alternating rounds and
+# prints the ratios. Results: target/peers/. THREADS (default 2) sets the
+# thread count for all three, ROUNDS (default 3) the rounds.
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 torch=1
@@ -29,11 +29,6 @@ for net in fcn squeezefcn frfcn nvidia; do
   [[ $net == frfcn ]] && extra=(--streaming)
   "$drive" export --checkpoint "models/$net" --onnx "$out/$net.onnx" "${extra[@]}" --safetensors "$out/$net.safetensors" >/dev/null
 done
-"$drive" bench --threads "$threads" --iters 30 --warmup 5 --json-out "$out/drive-inference.json" >/dev/null
-rm -f "$out/drive-train.json"
-if [[ $torch == 1 ]]; then
-  "$drive" bench --train --threads "$threads" --iters 5 --warmup 1 --json-out "$out/drive-train.json" >/dev/null
-  "$venv/bin/python" benches/peers/peers.py --dir "$out" --threads "$threads"
-else
-  "$venv/bin/python" benches/peers/peers.py --dir "$out" --threads "$threads" --no-torch
-fi
+args=(--dir "$out" --drive "$drive" --threads "$threads" --rounds "${ROUNDS:-3}")
+[[ $torch == 1 ]] || args+=(--no-torch)
+"$venv/bin/python" benches/peers/peers.py "${args[@]}"

@@ -79,22 +79,25 @@ struct Source {
     affine: Option<(Vec<f32>, Vec<f32>)>,
 }
 
-/// Where a convolution reads and writes. Pointers, because the threads of
-/// one layer write disjoint rows of the same buffer.
+/// Where a convolution reads and writes, as strides in floats, so the same
+/// kernel serves the forward pass (rows and pixels of a layout) and the
+/// phases of a strided convolution's input gradient (every `s`-th row and
+/// pixel). Pointers, because the threads of one layer write disjoint rows
+/// of the same buffer.
 #[derive(Clone, Copy)]
 pub struct ConvIo {
+    /// Lane 0 of input block 0 under output pixel (0, 0) and tap (0, 0).
     pub x: *const f32,
-    pub x_lanes: usize,
-    pub x_row: usize,
+    pub x_oy: usize,
+    pub x_ox: usize,
+    pub x_ky: usize,
+    pub x_kx: usize,
     pub x_block: usize,
-    pub x_halo: usize,
+    /// Lane 0 of the first output block at output pixel (0, 0).
     pub y: *mut f32,
-    pub y_lanes: usize,
-    pub y_row: usize,
+    pub y_oy: usize,
+    pub y_ox: usize,
     pub y_block: usize,
-    pub y_halo: usize,
-    /// First output block in `y` (Fire's second branch writes after the first).
-    pub y_block0: usize,
     pub oh: usize,
     pub ow: usize,
 }
@@ -106,23 +109,35 @@ unsafe impl Send for ConvIo {}
 unsafe impl Sync for ConvIo {}
 
 impl ConvIo {
-    pub fn new(x: &[f32], xl: &Layout, y: &mut [f32], yl: &Layout, y_block0: usize, oh: usize, ow: usize) -> Self {
-        assert!(x.len() >= xl.len() && y.len() >= yl.len(), "buffers smaller than their layouts");
+    /// A convolution of `shape` from a buffer of layout `xl` into block
+    /// `y_block0` onwards of a buffer of layout `yl` (the input's halo holds the padding).
+    ///
+    /// # Safety
+    /// `x` and `y` must point at live buffers of at least `xl.len()` and `yl.len()` floats.
+    pub unsafe fn from_ptrs(shape: &ConvShape, x: *const f32, xl: &Layout, y: *mut f32, yl: &Layout, y_block0: usize) -> Self {
+        assert!(shape.pad <= xl.halo, "padding {} needs a halo of at least that", shape.pad);
+        let (oh, ow) = shape.out(xl.h, xl.w);
+        let o = xl.halo - shape.pad;
         Self {
-            x: x.as_ptr(),
-            x_lanes: xl.lanes,
-            x_row: xl.row(),
+            x: x.add(o * xl.row() + o * xl.lanes),
+            x_oy: shape.stride * xl.row(),
+            x_ox: shape.stride * xl.lanes,
+            x_ky: xl.row(),
+            x_kx: xl.lanes,
             x_block: xl.block_stride(),
-            x_halo: xl.halo,
-            y: y.as_mut_ptr(),
-            y_lanes: yl.lanes,
-            y_row: yl.row(),
+            y: y.add(yl.at(y_block0, 0, 0)),
+            y_oy: yl.row(),
+            y_ox: yl.lanes,
             y_block: yl.block_stride(),
-            y_halo: yl.halo,
-            y_block0,
             oh,
             ow,
         }
+    }
+
+    pub fn new(shape: &ConvShape, x: &[f32], xl: &Layout, y: &mut [f32], yl: &Layout, y_block0: usize) -> Self {
+        assert!(x.len() >= xl.len() && y.len() >= yl.len(), "buffers smaller than their layouts");
+        // SAFETY: the lengths were just checked.
+        unsafe { Self::from_ptrs(shape, x.as_ptr(), xl, y.as_mut_ptr(), yl, y_block0) }
     }
 }
 
@@ -266,18 +281,16 @@ unsafe fn rows<V: Simd, const NB: usize, const P: usize>(c: &PackedConv, io: &Co
             scale[b] = V::load(c.scale.as_ptr().add(ch + b * V::L));
             shift[b] = V::load(c.shift.as_ptr().add(ch + b * V::L));
         }
-        let iy = oy * s.stride + io.x_halo - s.pad;
         let mut ox = 0;
         while ox < io.ow {
-            let ix = ox * s.stride + io.x_halo - s.pad;
-            let x = io.x.add(iy * io.x_row + ix * io.x_lanes);
+            let x = io.x.add(oy * io.x_oy + ox * io.x_ox);
             let acc = tile::<V, NB, P>(c, io, x, w, bias);
             let valid = P.min(io.ow - ox);
             for b in 0..NB {
-                let yb = io.y.add((io.y_block0 + t * NB + b) * io.y_block + (oy + io.y_halo) * io.y_row + (ox + io.y_halo) * io.y_lanes);
+                let yb = io.y.add((t * NB + b) * io.y_block + oy * io.y_oy + ox * io.y_ox);
                 for (p, a) in acc.iter().enumerate().take(valid) {
                     let v = V::fma(activate(c.act, a[b]), scale[b], shift[b]);
-                    v.store(yb.add(p * io.y_lanes));
+                    v.store(yb.add(p * io.y_ox));
                 }
             }
             ox += P;
@@ -292,13 +305,12 @@ unsafe fn tile<V: Simd, const NB: usize, const P: usize>(c: &PackedConv, io: &Co
     let s = c.shape;
     let mut acc = [bias; P];
     let mut wp = w;
-    let step = s.stride * io.x_lanes;
     for (bi, blk) in c.in_blocks.iter().enumerate() {
         let xb = x.add(bi * io.x_block);
         for ky in 0..s.kh {
-            let xr = xb.add(ky * io.x_row);
+            let xr = xb.add(ky * io.x_ky);
             for kx in 0..s.kw {
-                let xk = xr.add(kx * io.x_lanes);
+                let xk = xr.add(kx * io.x_kx);
                 for l in 0..blk.valid {
                     let mut wv = [V::zero(); NB];
                     for (b, v) in wv.iter_mut().enumerate() {
@@ -307,7 +319,7 @@ unsafe fn tile<V: Simd, const NB: usize, const P: usize>(c: &PackedConv, io: &Co
                     wp = wp.add(NB * V::L);
                     let xl = xk.add(l);
                     for (p, a) in acc.iter_mut().enumerate() {
-                        let xv = V::splat(*xl.add(p * step));
+                        let xv = V::splat(*xl.add(p * io.x_ox));
                         for b in 0..NB {
                             a[b] = V::fma(xv, wv[b], a[b]);
                         }
@@ -371,8 +383,8 @@ mod tests {
             let c = PackedConv::new(s, &wt, Some(&bias), act, Some((&sc, &sh)), &xl, lanes, shape);
             let yl = c.out_layout(h, w, 1);
             let mut y = vec![0f32; yl.len()];
-            let (oh, ow) = s.shape_out(h, w);
-            let io = ConvIo::new(&xb, &xl, &mut y, &yl, 0, oh, ow);
+            let (oh, _) = s.shape_out(h, w);
+            let io = ConvIo::new(&s, &xb, &xl, &mut y, &yl, 0);
             // In two halves, as two threads would.
             let n = c.items(oh);
             unsafe {

@@ -34,6 +34,19 @@ pub enum Step {
     Flatten { x: usize, y: usize },
 }
 
+impl Step {
+    fn describe(&self) -> String {
+        match self {
+            Step::Conv { conv, .. } => {
+                let s = conv.shape;
+                format!("conv {}->{} {}x{} s{} p{} tile {}x{}", s.cin, s.cout, s.kh, s.kw, s.stride, s.pad, conv.nb, conv.p)
+            }
+            Step::Pool { pool, .. } => format!("{:?} pool", pool.kind),
+            Step::Flatten { .. } => "flatten".into(),
+        }
+    }
+}
+
 /// Raw pointers to the buffers, for the workers of one step.
 struct Bufs(Vec<*mut f32>);
 // SAFETY: every step's work items write disjoint parts of its output buffer.
@@ -50,6 +63,8 @@ pub struct Plan {
     out: usize,
     /// F-RFCN: the recurrent half after the per-frame CNN.
     recurrent: Option<Arc<Recurrent>>,
+    profiling: bool,
+    spent: Vec<f64>,
 }
 
 fn bufs_of(layouts: &[Layout]) -> Vec<Vec<f32>> {
@@ -57,35 +72,35 @@ fn bufs_of(layouts: &[Layout]) -> Vec<Vec<f32>> {
 }
 
 /// Picks each convolution's fastest tile shape by timing them on this CPU
-/// (every shape gives bit-identical results: the sums run in the same order).
+/// (every shape gives bit-identical results: the sums run in the same
+/// order). Candidates are timed round-robin and each keeps its best round,
+/// so a moment of interference on a shared machine does not decide.
 fn tune(isa: Isa, steps: &mut [Step], layouts: &[Layout], bufs: &mut [Vec<f32>]) {
+    const ROUNDS: usize = 5;
     for step in steps.iter_mut() {
         let Step::Conv { conv, x, y, block0 } = step else { continue };
         let (x, y, block0) = (*x, *y, *block0);
         let xl = &layouts[x];
-        let (oh, ow) = conv.shape.out(xl.h, xl.w);
-        let mut best: Option<(f64, PackedConv)> = None;
-        for &t in tile_shapes(isa) {
-            if conv.out_blocks % t.0 != 0 {
-                continue;
-            }
-            let c = PackedConv::repack(conv, xl, t);
-            let n = c.items(oh);
-            let mut ybuf = std::mem::take(&mut bufs[y]);
-            let io = ConvIo::new(&bufs[x], xl, &mut ybuf, &layouts[y], block0, oh, ow);
-            let mut fastest = f64::MAX;
-            for _ in 0..3 {
+        let (oh, _) = conv.shape.out(xl.h, xl.w);
+        let candidates: Vec<PackedConv> =
+            tile_shapes(isa).iter().filter(|t| conv.out_blocks % t.0 == 0).map(|&t| PackedConv::repack(conv, xl, t)).collect();
+        let mut fastest = vec![f64::MAX; candidates.len()];
+        let mut ybuf = std::mem::take(&mut bufs[y]);
+        let io = ConvIo::new(&conv.shape, &bufs[x], xl, &mut ybuf, &layouts[y], block0);
+        for _ in 0..ROUNDS {
+            for (c, best) in candidates.iter().zip(fastest.iter_mut()) {
                 let t0 = Instant::now();
                 // SAFETY: buffers of the layouts the conv was packed for; isa detected.
-                unsafe { c.run(isa, &io, 0..n) };
-                fastest = fastest.min(t0.elapsed().as_secs_f64());
-            }
-            bufs[y] = ybuf;
-            if best.as_ref().is_none_or(|b| fastest < b.0) {
-                best = Some((fastest, c));
+                unsafe { c.run(isa, &io, 0..c.items(oh)) };
+                *best = best.min(t0.elapsed().as_secs_f64());
             }
         }
-        if let Some((_, c)) = best {
+        bufs[y] = ybuf;
+        let (i, t) = fastest.iter().enumerate().fold((0, f64::MAX), |a, (i, &t)| if t < a.1 { (i, t) } else { a });
+        if let Some(c) = candidates.into_iter().nth(i) {
+            if std::env::var_os("DRIVE_PLAN_DEBUG").is_some() {
+                eprintln!("plan: conv {:?} tile ({}, {}) {:.1} us", c.shape, c.nb, c.p, t * 1e6);
+            }
             *conv = c;
         }
     }
@@ -112,15 +127,18 @@ impl Plan {
         let bufs = b.layouts.iter().map(|l| vec![0f32; l.len()]).collect();
         let mut steps = b.steps;
         tune(isa, &mut steps, &b.layouts, &mut bufs_of(&b.layouts));
+        let spent = vec![0.0; steps.len()];
         Ok(Self {
             kind: net.kind(),
             isa,
             workers: Workers::new(threads),
             layouts: Arc::new(b.layouts),
             steps: Arc::new(steps),
+            spent,
             bufs,
             out,
             recurrent: recurrent.map(Arc::new),
+            profiling: std::env::var_os("DRIVE_PLAN_PROFILE").is_some(),
         })
     }
 
@@ -137,6 +155,8 @@ impl Plan {
             bufs: bufs_of(&self.layouts),
             out: self.out,
             recurrent: self.recurrent.clone(),
+            profiling: self.profiling,
+            spent: vec![0.0; self.steps.len()],
         }
     }
 
@@ -152,29 +172,24 @@ impl Plan {
         self.workers.threads()
     }
 
+    /// Time spent per step since the plan was built, when `DRIVE_PLAN_PROFILE` is set
+    /// (what to optimise next), as (step description, seconds).
+    pub fn profile(&self) -> Vec<(String, f64)> {
+        self.steps.iter().zip(&self.spent).map(|(s, t)| (s.describe(), *t)).collect()
+    }
+
     fn run_steps(&mut self) {
         let ptrs = Bufs(self.bufs.iter_mut().map(|b| b.as_mut_ptr()).collect());
         let threads = self.workers.threads();
-        for step in self.steps.iter() {
+        let profile = self.profiling;
+        for (si, step) in self.steps.iter().enumerate() {
+            let t0 = profile.then(Instant::now);
             match step {
                 Step::Conv { conv, x, y, block0 } => {
                     let (xl, yl) = (&self.layouts[*x], &self.layouts[*y]);
-                    let (oh, ow) = conv.shape.out(xl.h, xl.w);
-                    let io = ConvIo {
-                        x: ptrs.0[*x],
-                        x_lanes: xl.lanes,
-                        x_row: xl.row(),
-                        x_block: xl.block_stride(),
-                        x_halo: xl.halo,
-                        y: ptrs.0[*y],
-                        y_lanes: yl.lanes,
-                        y_row: yl.row(),
-                        y_block: yl.block_stride(),
-                        y_halo: yl.halo,
-                        y_block0: *block0,
-                        oh,
-                        ow,
-                    };
+                    // SAFETY: the buffers were allocated for these layouts.
+                    let io = unsafe { ConvIo::from_ptrs(&conv.shape, ptrs.0[*x], xl, ptrs.0[*y], yl, *block0) };
+                    let oh = io.oh;
                     let n = conv.items(oh);
                     // SAFETY: disjoint items per thread; buffers match the packed layouts.
                     self.workers.run(&|t| unsafe { conv.run(self.isa, &io, share(n, t, threads)) });
@@ -195,6 +210,9 @@ impl Plan {
                     let flat = xl.to_nchw(xs);
                     ys[..flat.len()].copy_from_slice(&flat);
                 }
+            }
+            if let Some(t0) = t0 {
+                self.spent[si] += t0.elapsed().as_secs_f64();
             }
         }
     }
