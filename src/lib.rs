@@ -8,6 +8,7 @@ pub mod checkpoint;
 pub mod device;
 pub mod eval;
 pub mod export;
+pub mod fast;
 pub mod fsutil;
 pub mod kernels;
 pub mod models;

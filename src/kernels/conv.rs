@@ -149,6 +149,11 @@ pub fn tile_shapes(isa: Isa) -> &'static [(usize, usize)] {
     }
 }
 
+/// The tile shapes for kernels of `lanes` lanes (16: AVX-512; 8: AVX2 and portable share theirs).
+pub fn tile_shapes_for_lanes(lanes: usize) -> &'static [(usize, usize)] {
+    tile_shapes(if lanes == 16 { Isa::Avx512 } else { Isa::Avx2 })
+}
+
 impl PackedConv {
     /// `weight` is `[cout][cin][kh][kw]`; `affine` the BatchNorm after the
     /// activation as per-channel (scale, shift).

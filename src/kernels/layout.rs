@@ -84,16 +84,27 @@ impl Layout {
 
     /// Reads logical `[C][H][W]` out of a buffer in this layout.
     pub fn to_nchw(&self, buf: &[f32]) -> Vec<f32> {
-        let mut out = Vec::with_capacity(self.channels() * self.h * self.w);
-        for c in 0..self.channels() {
-            let (b, l) = self.locate(c);
-            for y in 0..self.h {
-                for x in 0..self.w {
-                    out.push(buf[self.at(b, y, x) + l]);
+        let mut out = vec![0f32; self.channels() * self.h * self.w];
+        self.to_nchw_into(buf, &mut out);
+        out
+    }
+
+    /// As [`Layout::to_nchw`], into `out` (`C * H * W` floats).
+    pub fn to_nchw_into(&self, buf: &[f32], out: &mut [f32]) {
+        let (h, w) = (self.h, self.w);
+        assert_eq!(out.len(), self.channels() * h * w, "output size");
+        for (b, blk) in self.blocks.iter().enumerate() {
+            for l in 0..blk.valid {
+                let c = blk.first + l;
+                for y in 0..h {
+                    let base = self.at(b, y, 0) + l;
+                    let row = &mut out[(c * h + y) * w..(c * h + y + 1) * w];
+                    for (x, o) in row.iter_mut().enumerate() {
+                        *o = buf[base + x * self.lanes];
+                    }
                 }
             }
         }
-        out
     }
 
     /// Writes logical `[C][H][W]` into a buffer in this layout (halo and unused lanes untouched).

@@ -5,7 +5,9 @@
 //! nets on them.
 
 pub mod conv;
+pub mod conv_grad;
 pub mod layout;
+pub mod norm;
 pub mod pool;
 pub mod simd;
 

@@ -38,6 +38,24 @@ impl Act {
             Act::Sigmoid => sigmoid(x),
         }
     }
+
+    /// The same activation as the kernels name it.
+    pub fn kernel(self) -> crate::kernels::Act {
+        match self {
+            Act::Relu => crate::kernels::Act::Relu,
+            Act::Elu => crate::kernels::Act::Elu,
+            Act::Sigmoid => crate::kernels::Act::Sigmoid,
+        }
+    }
+}
+
+/// `act(conv(x))`: one fused operation on drive's kernels (flex), burn's
+/// convolution and activation otherwise.
+pub fn conv_act(conv: &Conv2d, act: Act, x: Tensor<4>) -> Tensor<4> {
+    match crate::fast::conv2d_act(x, conv, act.kernel()) {
+        Ok(y) => y,
+        Err(x) => act.apply(conv.forward(x)),
+    }
 }
 
 /// `conv(k, s, p) in->out, act[, BN]`.
@@ -77,14 +95,14 @@ impl ConvAct {
 
     pub fn forward(&self, x: Tensor<4>, trace: &mut Trace, name: &str) -> Tensor<4> {
         let [_, cin, _, _] = x.dims();
-        let y = self.act.apply(self.conv.forward(x));
+        let y = conv_act(&self.conv, self.act, x);
         if trace.enabled() {
             let [b, cout, h, w] = y.dims();
             let [k0, k1] = self.conv.kernel_size;
             trace.record(name, &[cout, h, w], (b * cout * h * w * cin * k0 * k1) as u64);
         }
         match &self.bn {
-            Some(bn) => bn.forward(y),
+            Some(bn) => crate::fast::batch_norm(bn, y),
             None => y,
         }
     }
@@ -114,7 +132,7 @@ impl LinearAct {
         let [_, dout] = y.dims();
         trace.record(name, &[dout], (rows * din * dout) as u64);
         match &self.bn {
-            Some(bn) => bn.forward(y),
+            Some(bn) => crate::fast::batch_norm(bn, y),
             None => y,
         }
     }

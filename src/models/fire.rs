@@ -7,7 +7,7 @@ use burn::nn::conv::{Conv2d, Conv2dConfig};
 use burn::nn::{BatchNorm, BatchNormConfig, PaddingConfig2d};
 use burn::tensor::{Device, Tensor};
 
-use super::blocks::elu;
+use super::blocks::{Act, conv_act};
 use super::trace::Trace;
 
 #[derive(Module, Debug)]
@@ -33,13 +33,13 @@ impl Fire {
 
     pub fn forward(&self, x: Tensor<4>, t: &mut Trace, name: &str) -> Tensor<4> {
         let [b, cin, h, w] = x.dims();
-        let s = elu(self.squeeze.forward(x));
+        let s = conv_act(&self.squeeze, Act::Elu, x);
         let [_, cs, _, _] = s.dims();
-        let a = elu(self.expand1.forward(s.clone()));
-        let c = elu(self.expand3.forward(s));
+        let a = conv_act(&self.expand1, Act::Elu, s.clone());
+        let c = conv_act(&self.expand3, Act::Elu, s);
         let [_, e1, _, _] = a.dims();
         let [_, e3, _, _] = c.dims();
-        let y = self.bn.forward(Tensor::cat(vec![a, c], 1));
+        let y = crate::fast::batch_norm(&self.bn, Tensor::cat(vec![a, c], 1));
         t.record(name, &[e1 + e3, h, w], (b * h * w * (cin * cs + cs * e1 + cs * e3 * 9)) as u64);
         y
     }

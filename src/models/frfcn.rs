@@ -80,8 +80,8 @@ impl StepHead {
     /// `[R, 64]` -> `[R, 2]`.
     fn forward(&self, x: Tensor<2>, t: &mut Trace) -> Tensor<2> {
         let [rows, _] = x.dims();
-        let x = self.drop.forward(self.bn1.forward(x));
-        let x = self.bn2.forward(elu(self.fc1.forward(x)));
+        let x = self.drop.forward(crate::fast::batch_norm(&self.bn1, x));
+        let x = crate::fast::batch_norm(&self.bn2, elu(self.fc1.forward(x)));
         t.record("step_head", &[2], (rows * (HIDDEN * 24 + 24 * 2)) as u64);
         sigmoid(self.fc2.forward(x))
     }

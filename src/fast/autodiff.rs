@@ -1,0 +1,120 @@
+//! The operations under autodiff: each records one graph node whose
+//! backward pass is the matching `*_backward` operation, so burn's
+//! autodiff never sees the kernels' internals.
+
+use burn::backend::{AutodiffBackend, Backend};
+use burn::backend::autodiff::checkpoint::base::Checkpointer;
+use burn::backend::autodiff::checkpoint::strategy::CheckpointStrategy;
+use burn::backend::autodiff::grads::Gradients;
+use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
+use burn::backend::autodiff::{Autodiff, NodeId};
+use burn::backend::tensor::FloatTensor;
+
+use super::DriveOps;
+
+#[derive(Debug)]
+struct ConvBackward;
+
+impl<B: Backend + DriveOps> Backward<B, 3> for ConvBackward {
+    type State = (NodeId, NodeId, B::FloatTensorPrimitive, usize, usize, u8);
+
+    fn backward(self, ops: Ops<Self::State, 3>, grads: &mut Gradients, checkpointer: &mut Checkpointer) {
+        let [node_x, node_w, node_b] = ops.parents;
+        let dy = grads.consume::<B>(&ops.node);
+        let (x_state, w_state, y, stride, pad, act) = ops.state;
+        let x = checkpointer.retrieve_node_output::<B::FloatTensorPrimitive>(x_state);
+        let w = checkpointer.retrieve_node_output::<B::FloatTensorPrimitive>(w_state);
+        let (dx, dw, db) = B::drive_conv2d_backward(x, w, y, dy, stride, pad, act, node_x.is_some());
+        if let Some(node) = node_x {
+            grads.register::<B>(node.id, dx);
+        }
+        if let Some(node) = node_w {
+            grads.register::<B>(node.id, dw);
+        }
+        if let Some(node) = node_b {
+            grads.register::<B>(node.id, db);
+        }
+    }
+}
+
+#[derive(Debug)]
+struct BatchNormBackward;
+
+impl<B: Backend + DriveOps> Backward<B, 3> for BatchNormBackward {
+    type State = (NodeId, NodeId, B::FloatTensorPrimitive, B::FloatTensorPrimitive, f64);
+
+    fn backward(self, ops: Ops<Self::State, 3>, grads: &mut Gradients, checkpointer: &mut Checkpointer) {
+        let [node_x, node_gamma, node_beta] = ops.parents;
+        let dy = grads.consume::<B>(&ops.node);
+        let (x_state, gamma_state, mean, var, epsilon) = ops.state;
+        let x = checkpointer.retrieve_node_output::<B::FloatTensorPrimitive>(x_state);
+        let gamma = checkpointer.retrieve_node_output::<B::FloatTensorPrimitive>(gamma_state);
+        let (dx, dgamma, dbeta) = B::drive_batch_norm_backward(x, gamma, mean, var, dy, epsilon);
+        if let Some(node) = node_x {
+            grads.register::<B>(node.id, dx);
+        }
+        if let Some(node) = node_gamma {
+            grads.register::<B>(node.id, dgamma);
+        }
+        if let Some(node) = node_beta {
+            grads.register::<B>(node.id, dbeta);
+        }
+    }
+}
+
+impl<B: Backend + DriveOps, C: CheckpointStrategy> DriveOps for Autodiff<B, C> {
+    fn drive_conv2d(x: FloatTensor<Self>, weight: FloatTensor<Self>, bias: FloatTensor<Self>, stride: usize, pad: usize, act: u8) -> FloatTensor<Self> {
+        match ConvBackward.prepare::<C>([x.node(), weight.node(), bias.node()]).compute_bound().stateful() {
+            OpsKind::Tracked(mut prep) => {
+                let x_state = prep.checkpoint(&x);
+                let w_state = prep.checkpoint(&weight);
+                let y = B::drive_conv2d(x.into_primitive(), weight.into_primitive(), bias.into_primitive(), stride, pad, act);
+                prep.finish((x_state, w_state, y.clone(), stride, pad, act), y)
+            }
+            OpsKind::UnTracked(prep) => {
+                prep.finish(B::drive_conv2d(x.into_primitive(), weight.into_primitive(), bias.into_primitive(), stride, pad, act))
+            }
+        }
+    }
+
+    fn drive_conv2d_backward(
+        _x: FloatTensor<Self>,
+        _weight: FloatTensor<Self>,
+        _y: FloatTensor<Self>,
+        _dy: FloatTensor<Self>,
+        _stride: usize,
+        _pad: usize,
+        _act: u8,
+        _need_dx: bool,
+    ) -> (FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>) {
+        unreachable!("drive's convolution has no second derivative; only its own backward pass calls this, below autodiff")
+    }
+
+    fn drive_batch_norm(x: FloatTensor<Self>, gamma: FloatTensor<Self>, beta: FloatTensor<Self>, epsilon: f64) -> (FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>) {
+        let wrap = <Autodiff<B, C> as AutodiffBackend>::from_inner;
+        match BatchNormBackward.prepare::<C>([x.node(), gamma.node(), beta.node()]).compute_bound().stateful() {
+            OpsKind::Tracked(mut prep) => {
+                let x_state = prep.checkpoint(&x);
+                let g_state = prep.checkpoint(&gamma);
+                let (y, mean, var) = B::drive_batch_norm(x.into_primitive(), gamma.into_primitive(), beta.into_primitive(), epsilon);
+                let y = prep.finish((x_state, g_state, mean.clone(), var.clone(), epsilon), y);
+                (y, wrap(mean), wrap(var))
+            }
+            OpsKind::UnTracked(prep) => {
+                let (y, mean, var) = B::drive_batch_norm(x.into_primitive(), gamma.into_primitive(), beta.into_primitive(), epsilon);
+                (prep.finish(y), wrap(mean), wrap(var))
+            }
+        }
+    }
+
+    fn drive_batch_norm_backward(
+        _x: FloatTensor<Self>,
+        _gamma: FloatTensor<Self>,
+        _mean: FloatTensor<Self>,
+        _variance: FloatTensor<Self>,
+        _dy: FloatTensor<Self>,
+        _epsilon: f64,
+    ) -> (FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>) {
+        unreachable!("drive's BatchNorm has no second derivative; only its own backward pass calls this, below autodiff")
+    }
+}

@@ -1,0 +1,183 @@
+//! The operations on burn's flex backend: tensors in, f32 slices to the
+//! kernels, tensors out. Batches are split over rayon's pool (the
+//! `--threads` pool burn runs on), one image at a time per thread.
+
+use std::sync::OnceLock;
+
+use burn::backend::Flex;
+use burn::backend::flex::FlexTensor;
+use burn::backend::TensorMetadata;
+use burn::tensor::{Shape, TensorData};
+use rayon::prelude::*;
+
+use super::{DriveOps, kernel_act};
+use crate::kernels::conv_grad::{InputGrad, weight_grad};
+use crate::kernels::{ConvIo, ConvShape, Isa, Layout, PackedConv, norm};
+
+fn isa() -> Isa {
+    static ISA: OnceLock<Isa> = OnceLock::new();
+    *ISA.get_or_init(Isa::detect)
+}
+
+/// A tensor's values, contiguous (copied only if it is a strided view).
+fn values(t: &FlexTensor) -> std::borrow::Cow<'_, [f32]> {
+    match t.as_slice::<f32>() {
+        Some(s) => std::borrow::Cow::Borrowed(s),
+        None => std::borrow::Cow::Owned(t.to_contiguous().as_slice::<f32>().expect("contiguous f32 tensor").to_vec()),
+    }
+}
+
+fn tensor(v: Vec<f32>, shape: impl Into<Shape>) -> FlexTensor {
+    FlexTensor::from_data(TensorData::new(v, shape.into()))
+}
+
+fn dims4(t: &FlexTensor) -> [usize; 4] {
+    let s = t.shape();
+    [s[0], s[1], s[2], s[3]]
+}
+
+/// The tile the training convolutions use: two output blocks when they pair up.
+fn tile(cout: usize, lanes: usize) -> (usize, usize) {
+    let nb = if cout.div_ceil(lanes) % 2 == 0 { 2 } else { 1 };
+    *crate::kernels::conv::tile_shapes_for_lanes(lanes).iter().rev().find(|t| t.0 == nb).expect("tile")
+}
+
+/// An image's `[C][H][W]` in the kernels' input layout: all channels of a
+/// pixel together (one block), with a zero halo for the padding.
+fn input_layout(c: usize, h: usize, w: usize, halo: usize) -> Layout {
+    Layout::blocked(c, c, h, w, halo)
+}
+
+impl DriveOps for Flex {
+    fn drive_conv2d(x: FlexTensor, weight: FlexTensor, bias: FlexTensor, stride: usize, pad: usize, act: u8) -> FlexTensor {
+        let [n, cin, h, w] = dims4(&x);
+        let [cout, _, kh, kw] = dims4(&weight);
+        let shape = ConvShape { cin, cout, kh, kw, stride, pad };
+        let (oh, ow) = shape.out(h, w);
+        let (xs, ws, bs) = (values(&x), values(&weight), values(&bias));
+        let lanes = isa().lanes();
+        let xl = input_layout(cin, h, w, pad);
+        let conv = PackedConv::new(shape, &ws, Some(&bs), kernel_act(act), None, &xl, lanes, tile(cout, lanes));
+        let yl = conv.out_layout(h, w, 0);
+        let mut out = vec![0f32; n * cout * oh * ow];
+        out.par_chunks_mut(cout * oh * ow).enumerate().for_each_init(
+            || (vec![0f32; xl.len()], vec![0f32; yl.len()]),
+            |(xb, yb), (i, o)| {
+                xl.from_nchw(&xs[i * cin * h * w..(i + 1) * cin * h * w], xb);
+                let io = ConvIo::new(&shape, xb, &xl, yb, &yl, 0);
+                // SAFETY: buffers of the layouts the conv was packed for; ISA detected.
+                unsafe { conv.run(isa(), &io, 0..conv.items(oh)) };
+                yl.to_nchw_into(yb, o);
+            },
+        );
+        tensor(out, [n, cout, oh, ow])
+    }
+
+    fn drive_conv2d_backward(
+        x: FlexTensor,
+        weight: FlexTensor,
+        y: FlexTensor,
+        dy: FlexTensor,
+        stride: usize,
+        pad: usize,
+        act: u8,
+        need_dx: bool,
+    ) -> (FlexTensor, FlexTensor, FlexTensor) {
+        let [n, cin, h, w] = dims4(&x);
+        let [cout, _, kh, kw] = dims4(&weight);
+        let shape = ConvShape { cin, cout, kh, kw, stride, pad };
+        let (oh, ow) = shape.out(h, w);
+        let (xs, ws, ys, gs) = (values(&x), values(&weight), values(&y), values(&dy));
+        let isa = isa();
+        let lanes = isa.lanes();
+        let zl = Layout::blocked(cout, lanes, oh, ow, InputGrad::halo_needed(&shape, h, w));
+        let xl = input_layout(cin, h, w, pad);
+        let dxl = Layout::blocked(cin, lanes, h, w, 0);
+        let ig = need_dx.then(|| InputGrad::new(&shape, &ws, &zl, lanes, h, w));
+        let (img_x, img_y) = (cin * h * w, cout * oh * ow);
+        let mut dx = if need_dx { vec![0f32; n * img_x] } else { Vec::new() };
+        let nw = cout * cin * kh * kw;
+        let per_image = |i: usize, zb: &mut Vec<f32>, xb: &mut Vec<f32>, dxb: &mut Vec<f32>, acc: &mut (Vec<f32>, Vec<f32>), dx_out: Option<&mut [f32]>| {
+            // dz = dy * act'(y), straight into the blocked layout.
+            let z = grad_through_act(act, &ys[i * img_y..(i + 1) * img_y], &gs[i * img_y..(i + 1) * img_y]);
+            zl.from_nchw(&z, zb);
+            xl.from_nchw(&xs[i * img_x..(i + 1) * img_x], xb);
+            // SAFETY: buffers of the layouts the kernels were built for; ISA detected.
+            unsafe { weight_grad(isa, &shape, xb, &xl, zb, &zl, &mut acc.0, &mut acc.1) };
+            if let (Some(ig), Some(o)) = (&ig, dx_out) {
+                unsafe { ig.run(isa, zb, &zl, dxb, &dxl) };
+                dxl.to_nchw_into(dxb, o);
+            }
+        };
+        let scratch = || (vec![0f32; zl.len()], vec![0f32; xl.len()], vec![0f32; if need_dx { dxl.len() } else { 0 }], (vec![0f32; nw], vec![0f32; cout]));
+        let (dw, db) = if need_dx {
+            dx.par_chunks_mut(img_x)
+                .enumerate()
+                .fold(scratch, |mut s, (i, o)| {
+                    per_image(i, &mut s.0, &mut s.1, &mut s.2, &mut s.3, Some(o));
+                    s
+                })
+                .map(|s| s.3)
+                .reduce(|| (vec![0f32; nw], vec![0f32; cout]), add_pair)
+        } else {
+            (0..n)
+                .into_par_iter()
+                .fold(scratch, |mut s, i| {
+                    per_image(i, &mut s.0, &mut s.1, &mut s.2, &mut s.3, None);
+                    s
+                })
+                .map(|s| s.3)
+                .reduce(|| (vec![0f32; nw], vec![0f32; cout]), add_pair)
+        };
+        let dx = if need_dx { tensor(dx, [n, cin, h, w]) } else { tensor(vec![0f32; 0], [0, cin, h, w]) };
+        (dx, tensor(dw, [cout, cin, kh, kw]), tensor(db, [cout]))
+    }
+
+    fn drive_batch_norm(x: FlexTensor, gamma: FlexTensor, beta: FlexTensor, epsilon: f64) -> (FlexTensor, FlexTensor, FlexTensor) {
+        let shape = x.shape();
+        let (n, c) = (shape[0], shape[1]);
+        let hw = shape.num_elements() / (n * c).max(1);
+        let (xs, g, b) = (values(&x), values(&gamma), values(&beta));
+        let (mean, var) = norm::batch_stats(&xs, n, c, hw);
+        let y = norm::normalize(&xs, n, c, hw, &mean, &var, &g, &b, epsilon);
+        (tensor(y, shape), tensor(mean, [c]), tensor(var, [c]))
+    }
+
+    fn drive_batch_norm_backward(
+        x: FlexTensor,
+        gamma: FlexTensor,
+        mean: FlexTensor,
+        variance: FlexTensor,
+        dy: FlexTensor,
+        epsilon: f64,
+    ) -> (FlexTensor, FlexTensor, FlexTensor) {
+        let shape = x.shape();
+        let (n, c) = (shape[0], shape[1]);
+        let hw = shape.num_elements() / (n * c).max(1);
+        let (xs, g, m, v, d) = (values(&x), values(&gamma), values(&mean), values(&variance), values(&dy));
+        let (dx, dg, db) = norm::backward(&xs, &d, n, c, hw, &m, &v, &g, epsilon);
+        (tensor(dx, shape), tensor(dg, [c]), tensor(db, [c]))
+    }
+}
+
+fn add_pair(mut a: (Vec<f32>, Vec<f32>), b: (Vec<f32>, Vec<f32>)) -> (Vec<f32>, Vec<f32>) {
+    for (x, y) in a.0.iter_mut().zip(&b.0) {
+        *x += y;
+    }
+    for (x, y) in a.1.iter_mut().zip(&b.1) {
+        *x += y;
+    }
+    a
+}
+
+/// The gradient before the activation, from the activation's output `y`
+/// and the gradient after it: ReLU passes where y > 0, ELU scales by
+/// y + 1 where y <= 0, sigmoid by y (1 - y).
+fn grad_through_act(act: u8, y: &[f32], dy: &[f32]) -> Vec<f32> {
+    match act {
+        1 => y.iter().zip(dy).map(|(y, g)| if *y > 0.0 { *g } else { 0.0 }).collect(),
+        2 => y.iter().zip(dy).map(|(y, g)| if *y > 0.0 { *g } else { g * (y + 1.0) }).collect(),
+        3 => y.iter().zip(dy).map(|(y, g)| g * y * (1.0 - y)).collect(),
+        _ => dy.to_vec(),
+    }
+}

@@ -1,0 +1,135 @@
+//! drive's kernels ([`crate::kernels`]) as burn operations, for training
+//! and batched evaluation on the flex backend: convolution fused with its
+//! activation, and BatchNorm with batch statistics, each with a
+//! hand-written backward pass. Registered through burn's backend extension
+//! (`#[backend_extension(Flex, Autodiff)]`); the nets call [`conv2d_act`]
+//! and [`batch_norm`], which fall back to burn's stock ops on any other
+//! device (`--device ndarray` is the cross-check) or when
+//! [`set_enabled(false)`](set_enabled) (the tests' stock path).
+//!
+//! Inside an operation tensors are burn's NCHW; each image is converted to
+//! the kernels' layout in thread-local scratch, so a layer never holds a
+//! second copy of the whole batch.
+
+mod autodiff;
+mod flex;
+
+use std::sync::atomic::{AtomicBool, Ordering};
+
+use burn::backend::tensor::FloatTensor;
+use burn::backend::{Backend, Dispatch, backend_extension};
+use burn::nn::conv::Conv2d;
+use burn::nn::{BatchNorm, PaddingConfig2d};
+use burn::tensor::{Device, Tensor};
+
+use crate::kernels::Act;
+
+#[backend_extension(Flex, Autodiff)]
+pub trait DriveOps: Backend {
+    /// `act(conv(x, weight) + bias)`: `[N, cin, H, W]` -> `[N, cout, OH, OW]`,
+    /// square kernel, equal strides and padding. `act`: see [`act_code`].
+    fn drive_conv2d(x: FloatTensor<Self>, weight: FloatTensor<Self>, bias: FloatTensor<Self>, stride: usize, pad: usize, act: u8) -> FloatTensor<Self>;
+
+    /// Gradients `(dx, dweight, dbias)` of [`DriveOps::drive_conv2d`] given
+    /// its output `y` and the gradient `dy` there; `dx` is empty unless `need_dx`.
+    #[allow(clippy::too_many_arguments)]
+    fn drive_conv2d_backward(
+        x: FloatTensor<Self>,
+        weight: FloatTensor<Self>,
+        y: FloatTensor<Self>,
+        dy: FloatTensor<Self>,
+        stride: usize,
+        pad: usize,
+        act: u8,
+        need_dx: bool,
+    ) -> (FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>);
+
+    /// BatchNorm with the batch's statistics: `(output, mean, biased variance)`.
+    fn drive_batch_norm(x: FloatTensor<Self>, gamma: FloatTensor<Self>, beta: FloatTensor<Self>, epsilon: f64) -> (FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>);
+
+    /// Gradients `(dx, dgamma, dbeta)` of [`DriveOps::drive_batch_norm`].
+    fn drive_batch_norm_backward(
+        x: FloatTensor<Self>,
+        gamma: FloatTensor<Self>,
+        mean: FloatTensor<Self>,
+        variance: FloatTensor<Self>,
+        dy: FloatTensor<Self>,
+        epsilon: f64,
+    ) -> (FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>);
+}
+
+static ENABLED: AtomicBool = AtomicBool::new(true);
+
+/// Turns drive's fast operations on or off for the whole process (tests
+/// compare the two paths on the same weights). `DRIVE_STOCK_OPS=1` starts
+/// with them off.
+pub fn set_enabled(on: bool) {
+    ENABLED.store(on, Ordering::SeqCst);
+}
+
+/// Whether tensors on `device` take drive's operations.
+pub fn enabled(device: &Device) -> bool {
+    static ENV: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+    let env_off = *ENV.get_or_init(|| std::env::var_os("DRIVE_STOCK_OPS").is_some_and(|v| v != "0"));
+    !env_off && ENABLED.load(Ordering::SeqCst) && *device == Device::flex()
+}
+
+/// The activation as the operations encode it.
+pub fn act_code(a: Act) -> u8 {
+    match a {
+        Act::None => 0,
+        Act::Relu => 1,
+        Act::Elu => 2,
+        Act::Sigmoid => 3,
+    }
+}
+
+fn kernel_act(code: u8) -> Act {
+    match code {
+        1 => Act::Relu,
+        2 => Act::Elu,
+        3 => Act::Sigmoid,
+        _ => Act::None,
+    }
+}
+
+/// `conv`'s stride and padding if the fast operation covers it.
+fn conv_geometry(conv: &Conv2d) -> Option<(usize, usize)> {
+    let [kh, kw] = conv.kernel_size;
+    let pad = match conv.padding {
+        PaddingConfig2d::Explicit(t, l, b, r) if t == l && l == b && b == r => t,
+        PaddingConfig2d::Valid => 0,
+        _ => return None,
+    };
+    let ok = kh == kw && conv.stride[0] == conv.stride[1] && conv.dilation == [1, 1] && conv.groups == 1 && conv.bias.is_some();
+    ok.then_some((conv.stride[0], pad))
+}
+
+/// `act(conv(x))` on drive's kernels, or `Err(x)` back where they do not
+/// apply (another device, the stock path, a convolution they do not cover).
+pub fn conv2d_act(x: Tensor<4>, conv: &Conv2d, act: Act) -> Result<Tensor<4>, Tensor<4>> {
+    let (Some((stride, pad)), Some(bias)) = (conv_geometry(conv), conv.bias.as_ref()) else { return Err(x) };
+    if !enabled(&x.device()) {
+        return Err(x);
+    }
+    let y = Dispatch::drive_conv2d(x.into_dispatch(), conv.weight.val().into_dispatch(), bias.val().into_dispatch(), stride, pad, act_code(act));
+    Ok(Tensor::from_dispatch(y))
+}
+
+/// `bn` on `x`: in training (an autodiff device and a layer in training
+/// mode) with the batch's statistics on drive's kernels, updating the
+/// running statistics exactly as burn's BatchNorm does; otherwise burn's own.
+pub fn batch_norm<const D: usize>(bn: &BatchNorm, x: Tensor<D>) -> Tensor<D> {
+    let device = x.device();
+    if !(enabled(&device) && device.is_autodiff() && bn.training.is_enabled()) {
+        return bn.forward(x);
+    }
+    let (y, mean, var) = Dispatch::drive_batch_norm(x.into_dispatch(), bn.gamma.val().into_dispatch(), bn.beta.val().into_dispatch(), bn.epsilon);
+    let (y, mean, var) = (Tensor::<D>::from_dispatch(y), Tensor::<1>::from_dispatch(mean), Tensor::<1>::from_dispatch(var));
+    let m = bn.momentum;
+    let running_mean = bn.running_mean.value_sync().to_device(&device).mul_scalar(1.0 - m).add(mean.detach().mul_scalar(m));
+    let running_var = bn.running_var.value_sync().to_device(&device).mul_scalar(1.0 - m).add(var.detach().mul_scalar(m));
+    bn.running_mean.update(running_mean.detach());
+    bn.running_var.update(running_var.detach());
+    y
+}

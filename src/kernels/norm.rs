@@ -1,0 +1,160 @@
+//! BatchNorm in training mode over `[N][C][H*W]` slices: batch statistics
+//! (mean and biased variance, as burn's `batch_norm_train` returns them)
+//! in two passes, the normalisation in one, and the backward pass in two.
+//! Parallel over channels; each plane is a contiguous run, summed in
+//! 16 independent lanes (which vectorises) and combined in f64.
+
+use rayon::prelude::*;
+
+/// Sum of a slice in 16 lanes, combined in f64.
+fn sum(v: &[f32]) -> f64 {
+    let mut acc = [0f32; 16];
+    let chunks = v.chunks_exact(16);
+    let rest = chunks.remainder();
+    for c in chunks {
+        for (a, x) in acc.iter_mut().zip(c) {
+            *a += x;
+        }
+    }
+    acc.iter().map(|&a| a as f64).sum::<f64>() + rest.iter().map(|&x| x as f64).sum::<f64>()
+}
+
+fn sum_sq_dev(v: &[f32], mean: f32) -> f64 {
+    let mut acc = [0f32; 16];
+    let chunks = v.chunks_exact(16);
+    let rest = chunks.remainder();
+    for c in chunks {
+        for (a, x) in acc.iter_mut().zip(c) {
+            let d = x - mean;
+            *a += d * d;
+        }
+    }
+    acc.iter().map(|&a| a as f64).sum::<f64>() + rest.iter().map(|&x| ((x - mean) * (x - mean)) as f64).sum::<f64>()
+}
+
+fn dot_dev(dy: &[f32], x: &[f32], mean: f32) -> f64 {
+    let mut acc = [0f32; 16];
+    let (dc, xc) = (dy.chunks_exact(16), x.chunks_exact(16));
+    let (dr, xr) = (dc.remainder(), xc.remainder());
+    for (d, x) in dc.zip(xc) {
+        for ((a, g), v) in acc.iter_mut().zip(d).zip(x) {
+            *a += g * (v - mean);
+        }
+    }
+    acc.iter().map(|&a| a as f64).sum::<f64>() + dr.iter().zip(xr).map(|(g, v)| (g * (v - mean)) as f64).sum::<f64>()
+}
+
+/// The planes of channel `c`.
+fn planes(x: &[f32], n: usize, c: usize, hw: usize, ch: usize) -> impl Iterator<Item = &[f32]> {
+    (0..n).map(move |i| &x[(i * c + ch) * hw..(i * c + ch + 1) * hw])
+}
+
+/// Per-channel mean and biased variance of `x` (`[n][c][hw]`).
+pub fn batch_stats(x: &[f32], n: usize, c: usize, hw: usize) -> (Vec<f32>, Vec<f32>) {
+    assert_eq!(x.len(), n * c * hw);
+    let m = (n * hw) as f64;
+    let stats: Vec<(f32, f32)> = (0..c)
+        .into_par_iter()
+        .map(|ch| {
+            let mean = (planes(x, n, c, hw, ch).map(sum).sum::<f64>() / m) as f32;
+            let var = planes(x, n, c, hw, ch).map(|p| sum_sq_dev(p, mean)).sum::<f64>() / m;
+            (mean, var as f32)
+        })
+        .collect();
+    stats.into_iter().unzip()
+}
+
+/// `(x - mean) / sqrt(var + eps) * gamma + beta`.
+#[allow(clippy::too_many_arguments)]
+pub fn normalize(x: &[f32], n: usize, c: usize, hw: usize, mean: &[f32], var: &[f32], gamma: &[f32], beta: &[f32], eps: f64) -> Vec<f32> {
+    let mut y = vec![0f32; x.len()];
+    y.par_chunks_mut(hw).zip(x.par_chunks(hw)).enumerate().for_each(|(i, (yo, xi))| {
+        let ch = i % c;
+        let s = gamma[ch] / (var[ch] as f64 + eps).sqrt() as f32;
+        let t = beta[ch] - mean[ch] * s;
+        for (o, v) in yo.iter_mut().zip(xi) {
+            *o = v * s + t;
+        }
+    });
+    let _ = n;
+    y
+}
+
+/// Gradients `(dx, dgamma, dbeta)` of [`normalize`] with batch statistics.
+#[allow(clippy::too_many_arguments)]
+pub fn backward(x: &[f32], dy: &[f32], n: usize, c: usize, hw: usize, mean: &[f32], var: &[f32], gamma: &[f32], eps: f64) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
+    assert!(x.len() == n * c * hw && dy.len() == x.len());
+    let m = (n * hw) as f64;
+    // Per channel: sum(dy) and sum(dy * (x - mean)).
+    let sums: Vec<(f64, f64)> = (0..c)
+        .into_par_iter()
+        .map(|ch| {
+            let sd: f64 = planes(dy, n, c, hw, ch).map(sum).sum();
+            let sdx: f64 = planes(dy, n, c, hw, ch).zip(planes(x, n, c, hw, ch)).map(|(d, v)| dot_dev(d, v, mean[ch])).sum();
+            (sd, sdx)
+        })
+        .collect();
+    let inv: Vec<f64> = var.iter().map(|v| 1.0 / (*v as f64 + eps).sqrt()).collect();
+    let dbeta: Vec<f32> = sums.iter().map(|s| s.0 as f32).collect();
+    let dgamma: Vec<f32> = sums.iter().zip(&inv).map(|(s, i)| (s.1 * i) as f32).collect();
+    // dx = gamma * inv / m * (m dy - sum(dy) - xhat * sum(dy xhat))
+    let mut dx = vec![0f32; x.len()];
+    dx.par_chunks_mut(hw).zip(dy.par_chunks(hw).zip(x.par_chunks(hw))).enumerate().for_each(|(i, (o, (d, v)))| {
+        let ch = i % c;
+        let k = (gamma[ch] as f64 * inv[ch]) as f32;
+        let mean_dy = (sums[ch].0 / m) as f32;
+        let proj = (sums[ch].1 * inv[ch] * inv[ch] / m) as f32; // mean(dy xhat) / std
+        let mu = mean[ch];
+        for ((o, g), xv) in o.iter_mut().zip(d).zip(v) {
+            *o = k * (g - mean_dy - (xv - mu) * proj);
+        }
+    });
+    (dx, dgamma, dbeta)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn statistics_normalisation_and_gradients_match_plain_formulas() {
+        let (n, c, hw) = (3, 5, 37);
+        let x: Vec<f32> = (0..n * c * hw).map(|i| ((i * 7919) % 1009) as f32 / 100.0 - 4.0).collect();
+        let dy: Vec<f32> = (0..n * c * hw).map(|i| ((i * 104729) % 997) as f32 / 997.0 - 0.5).collect();
+        let gamma: Vec<f32> = (0..c).map(|i| 0.5 + i as f32 * 0.3).collect();
+        let beta: Vec<f32> = (0..c).map(|i| i as f32 * 0.1 - 0.2).collect();
+        let eps = 1e-5;
+        let (mean, var) = batch_stats(&x, n, c, hw);
+        let y = normalize(&x, n, c, hw, &mean, &var, &gamma, &beta, eps);
+        let (dx, dg, db) = backward(&x, &dy, n, c, hw, &mean, &var, &gamma, eps);
+        let m = (n * hw) as f64;
+        for ch in 0..c {
+            let vals: Vec<f64> = (0..n).flat_map(|i| (0..hw).map(move |k| (i, k))).map(|(i, k)| x[(i * c + ch) * hw + k] as f64).collect();
+            let mu = vals.iter().sum::<f64>() / m;
+            let var_ = vals.iter().map(|v| (v - mu) * (v - mu)).sum::<f64>() / m;
+            assert!((mean[ch] as f64 - mu).abs() < 1e-5 && (var[ch] as f64 - var_).abs() < 1e-4 * var_.max(1.0));
+            let sd = (var_ + eps).sqrt();
+            // Finite differences of L = sum(dy * y) with respect to one x and gamma.
+            let loss = |xs: &[f32], g: &[f32]| -> f64 {
+                let (mn, vr) = batch_stats(xs, n, c, hw);
+                normalize(xs, n, c, hw, &mn, &vr, g, &beta, eps).iter().zip(&dy).map(|(a, b)| (*a as f64) * (*b as f64)).sum()
+            };
+            let idx = (n - 1) * c * hw + ch * hw + 3;
+            let h = 1e-2f32;
+            let (mut xp, mut xm) = (x.clone(), x.clone());
+            xp[idx] += h;
+            xm[idx] -= h;
+            let num = (loss(&xp, &gamma) - loss(&xm, &gamma)) / (2.0 * h as f64);
+            assert!((dx[idx] as f64 - num).abs() < 2e-3 * (1.0 + num.abs()), "dx {} vs {num}", dx[idx]);
+            let (mut gp, mut gm) = (gamma.clone(), gamma.clone());
+            gp[ch] += h;
+            gm[ch] -= h;
+            let num = (loss(&x, &gp) - loss(&x, &gm)) / (2.0 * h as f64);
+            assert!((dg[ch] as f64 - num).abs() < 2e-3 * (1.0 + num.abs()), "dgamma {} vs {num}", dg[ch]);
+            let want_db: f64 = (0..n).flat_map(|i| (0..hw).map(move |k| (i * c + ch) * hw + k)).map(|j| dy[j] as f64).sum();
+            assert!((db[ch] as f64 - want_db).abs() < 1e-4);
+            let yi = y[idx] as f64;
+            assert!((yi - ((x[idx] as f64 - mu) / sd * gamma[ch] as f64 + beta[ch] as f64)).abs() < 1e-4);
+        }
+    }
+}

@@ -1,0 +1,233 @@
+//! drive's fast operations (src/fast, on src/kernels) against burn's stock
+//! operations on the same inputs and weights: the fused convolution and
+//! BatchNorm, values and gradients; each whole net's output and one
+//! training step's gradients; and a 100-step training run.
+//!
+//! Rounding sets the tolerances, measured: burn's two stock backends
+//! (flex and ndarray) give Nvidia*'s gradients 1.2e-2 apart at batch 4
+//! (a BatchNorm1d over four samples amplifies rounding) and 2.8e-3 at
+//! batch 8, where the fast path is 1.6e-5 from stock flex. And training
+//! is chaotic: jittering the stock path's input by 1e-6 moves FCN's loss
+//! after 100 steps by about 25%, so the long run is checked against the
+//! spread of jittered stock runs, not against one of them.
+
+use std::path::PathBuf;
+use std::sync::{Arc, Mutex};
+
+use burn::module::{Module, ModuleVisitor, Param};
+use burn::nn::conv::Conv2dConfig;
+use burn::nn::{BatchNormConfig, PaddingConfig2d};
+use burn::optim::{AdamConfig, GradientsParams};
+use burn::tensor::Gradients;
+use burn::tensor::{Device, Distribution, Tensor};
+use drive::fast;
+use drive::models::{Act, ModelConfig, ModelKind, Net};
+use drive::models::blocks::conv_act;
+use drive::runs::config::DataConfig;
+use drive::runs::dataset::Dataset;
+use drive::runs::loader::Loader;
+use drive::topics::TopicMap;
+
+/// The fast/stock switch and burn's random generator are process-wide:
+/// each test holds this for its whole body, so no other test's random
+/// draws land between its seeding and its use.
+static SERIAL: Mutex<()> = Mutex::new(());
+
+fn serial() -> std::sync::MutexGuard<'static, ()> {
+    SERIAL.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+/// `f` on the fast path, then on the stock path.
+fn both<T>(mut f: impl FnMut() -> T) -> (T, T) {
+    fast::set_enabled(true);
+    let a = f();
+    fast::set_enabled(false);
+    let b = f();
+    fast::set_enabled(true);
+    (a, b)
+}
+
+fn vals<const D: usize>(t: Tensor<D>) -> Vec<f32> {
+    t.into_data().convert::<f32>().try_to_vec::<f32>().unwrap()
+}
+
+/// Largest difference relative to the largest reference value.
+fn rel(a: &[f32], b: &[f32]) -> f32 {
+    assert_eq!(a.len(), b.len(), "sizes differ");
+    let scale = b.iter().fold(0f32, |m, v| m.max(v.abs())).max(1e-6);
+    a.iter().zip(b).fold(0f32, |m, (x, y)| m.max((x - y).abs())) / scale
+}
+
+#[test]
+fn fused_convolution_matches_burn_in_values_and_gradients() {
+    let _serial = serial();
+    let dev = Device::flex().autodiff();
+    // (batch, cin, h, w, cout, k, stride, pad, act): odd sizes, stride 2, padding, batch 1 and 32.
+    let cases = [
+        (1, 36, 13, 21, 16, 3, 2, 0, Act::Relu),
+        (32, 6, 9, 11, 12, 3, 1, 1, Act::Elu),
+        (2, 24, 15, 19, 36, 5, 2, 0, Act::Relu),
+        (3, 20, 5, 5, 12, 3, 2, 1, Act::Sigmoid),
+        (4, 16, 6, 9, 4, 1, 1, 0, Act::Elu),
+        (32, 16, 7, 10, 24, 3, 1, 1, Act::Elu),
+    ];
+    for (i, (n, cin, h, w, cout, k, s, p, act)) in cases.into_iter().enumerate() {
+        dev.seed(i as u64);
+        let conv = Conv2dConfig::new([cin, cout], [k, k])
+            .with_stride([s, s])
+            .with_padding(PaddingConfig2d::Explicit(p, p, p, p))
+            .init(&dev);
+        let x0 = Tensor::<4>::random([n, cin, h, w], Distribution::Uniform(-1.0, 1.0), &dev);
+        let (oh, ow) = ((h + 2 * p - k) / s + 1, (w + 2 * p - k) / s + 1);
+        let r = Tensor::<4>::random([n, cout, oh, ow], Distribution::Uniform(-1.0, 1.0), &dev);
+        let run = || {
+            let x = x0.clone().detach().require_grad();
+            let y = conv_act(&conv, act, x.clone());
+            let g = (y.clone() * r.clone()).sum().backward();
+            let grad = |t: Tensor<4>| vals(t.grad(&g).unwrap());
+            (vals(y), grad(x), vals(conv.weight.val().grad(&g).unwrap()), vals(conv.bias.as_ref().unwrap().val().grad(&g).unwrap()))
+        };
+        let (f, st) = both(run);
+        for (what, a, b) in [("output", &f.0, &st.0), ("dx", &f.1, &st.1), ("dweight", &f.2, &st.2), ("dbias", &f.3, &st.3)] {
+            let e = rel(a, b);
+            assert!(e < 1e-4, "case {i} ({n}x{cin}x{h}x{w} -> {cout}, k{k} s{s} p{p} {act:?}): {what} off by {e:e}");
+        }
+    }
+}
+
+#[test]
+fn batch_norm_matches_burn_in_values_gradients_and_running_statistics() {
+    let _serial = serial();
+    let dev = Device::flex().autodiff();
+    for (i, shape) in [[1usize, 5, 7, 9], [32, 12, 3, 5], [6, 24, 1, 1]].into_iter().enumerate() {
+        dev.seed(10 + i as u64);
+        let c = shape[1];
+        let x0 = Tensor::<4>::random(shape, Distribution::Uniform(-2.0, 3.0), &dev);
+        let r = Tensor::<4>::random(shape, Distribution::Uniform(-1.0, 1.0), &dev);
+        let run = || {
+            let bn = BatchNormConfig::new(c).init(&dev);
+            let bn = bn.clone();
+            let x = x0.clone().detach().require_grad();
+            let y = fast::batch_norm(&bn, x.clone());
+            let g = (y.clone() * r.clone()).sum().backward();
+            let bn = bn.valid();
+            (vals(y), vals(x.grad(&g).unwrap()), vals(bn.running_mean.value()), vals(bn.running_var.value()))
+        };
+        let (f, st) = both(run);
+        for (what, a, b) in [("output", &f.0, &st.0), ("dx", &f.1, &st.1), ("running mean", &f.2, &st.2), ("running var", &f.3, &st.3)] {
+            let e = rel(a, b);
+            assert!(e < 1e-4, "shape {shape:?}: {what} off by {e:e}");
+        }
+    }
+}
+
+/// Every parameter's gradient, flattened, in module order.
+struct GradsOf<'a> {
+    grads: &'a Gradients,
+    out: Vec<(String, Vec<f32>)>,
+    path: Vec<String>,
+}
+
+impl ModuleVisitor for GradsOf<'_> {
+    fn enter_module(&mut self, name: &str, _: &str) {
+        self.path.push(name.to_string());
+    }
+    fn exit_module(&mut self, _: &str, _: &str) {
+        self.path.pop();
+    }
+    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+        if let Some(g) = param.val().grad(self.grads) {
+            self.out.push((self.path.join("."), vals(g)));
+        }
+    }
+}
+
+#[test]
+fn every_net_gives_burns_outputs_and_training_gradients() {
+    let _serial = serial();
+    let dev = Device::flex().autodiff();
+    for kind in ModelKind::ALL {
+        let batch = if kind == ModelKind::Frfcn { 2 } else { 8 };
+        dev.seed(41);
+        let x = Tensor::<4>::random([batch, 36, 94, 168], Distribution::Uniform(-0.5, 0.5), &dev);
+        let y = Tensor::<3>::random([batch, 12, 2], Distribution::Uniform(0.0, 1.0), &dev);
+        let step = || {
+            // The same weights and dropout masks on both paths (a fresh net,
+            // whose BatchNorm statistics this step then updates once).
+            dev.seed(42);
+            let net = ModelConfig::new(kind).init(&dev);
+            dev.seed(7);
+            let loss = (net.forward(x.clone()) - y.clone()).powi_scalar(2).mean();
+            let g = loss.backward();
+            let mut v = GradsOf { grads: &g, out: Vec::new(), path: Vec::new() };
+            net.visit(&mut v);
+            let infer = vals(net.valid().forward(x.clone().inner()));
+            (v.out, infer)
+        };
+        let ((gf, of), (gs, os)) = both(step);
+        assert!(rel(&of, &os) < 1e-4, "{kind}: inference outputs off by {:e}", rel(&of, &os));
+        assert_eq!(gf.len(), gs.len(), "{kind}: the same parameters get gradients");
+        for ((name, a), (_, b)) in gf.iter().zip(&gs) {
+            let e = rel(a, b);
+            assert!(e < 1e-3, "{kind}: gradient of {name} off by {e:e}");
+        }
+    }
+}
+
+#[test]
+fn a_hundred_training_steps_end_where_the_stock_path_ends() {
+    let _serial = serial();
+    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
+    let files = vec![root.join("data-fixtures/run-000-day-ccw.mcap"), root.join("data-fixtures/run-001-night-cw.mcap")];
+    let ds = Arc::new(Dataset::open(&files, &TopicMap::default(), &DataConfig::default()).unwrap());
+    let samples = ds.samples_of(&[0, 1]);
+    let loader = Loader::new(ds);
+    let dev = Device::flex().autodiff();
+    let (steps, batch) = (100, 8);
+    let batches: Vec<_> = (0..steps)
+        .map(|s| {
+            let picked: Vec<_> = (0..batch).map(|j| samples[(s * 37 + j * 101) % samples.len()]).collect();
+            loader.batch(&picked)
+        })
+        .collect();
+    // Where training ends: the final net's loss on 64 fixed windows, in
+    // inference mode (a single batch's training loss is too noisy to compare).
+    let eval: Vec<_> = (0..64).map(|j| samples[(j * 53 + 11) % samples.len()]).collect();
+    let eval = loader.batch(&eval);
+    let infer = Device::flex();
+    let ex = Tensor::<4>::from_data(burn::tensor::TensorData::new(eval.x.clone(), [eval.len(), 36, 94, 168]), &infer);
+    let ey = Tensor::<3>::from_data(burn::tensor::TensorData::new(eval.y.clone(), [eval.len(), 12, 2]), &infer);
+    let train = |jitter: f32| {
+        dev.seed(3);
+        let mut net: Net = ModelConfig::new(ModelKind::Fcn).init(&dev);
+        let mut opt = AdamConfig::new().with_epsilon(1e-8).init();
+        let mut losses = Vec::new();
+        for (s, b) in batches.iter().enumerate() {
+            dev.seed(1000 + s as u64);
+            let n = b.len();
+            let xs: Vec<f32> = b.x.iter().map(|v| v + jitter).collect();
+            let x = Tensor::<4>::from_data(burn::tensor::TensorData::new(xs, [n, 36, 94, 168]), &dev);
+            let y = Tensor::<3>::from_data(burn::tensor::TensorData::new(b.y.clone(), [n, 12, 2]), &dev);
+            let loss = (net.forward(x) - y).powi_scalar(2).mean();
+            losses.push(loss.clone().into_scalar::<f32>());
+            let g = GradientsParams::from_grads(loss.backward(), &net);
+            net = opt.step(1e-3, net, g);
+        }
+        let end = (net.valid().forward(ex.clone()) - ey.clone()).powi_scalar(2).mean().into_scalar::<f32>();
+        (losses, end)
+    };
+    let (fast_run, stock_run) = both(|| train(0.0));
+    fast::set_enabled(false);
+    let jittered: Vec<f32> = [1e-6f32, -1e-6].iter().map(|&j| train(j).1).collect();
+    fast::set_enabled(true);
+    let (f, s) = (&fast_run.0, &stock_run.0);
+    assert!((f[0] - s[0]).abs() < 1e-5 * s[0], "the first step sees the same loss: {} vs {}", f[0], s[0]);
+    // One Adam step later, still the same; from the third step on, a 1e-6
+    // jitter of the input alone moves the stock path's batch losses by 1-8%.
+    assert!((f[1] - s[1]).abs() < 1e-3 * s[1], "after one step: fast {} vs stock {}", f[1], s[1]);
+    let stock_ends: Vec<f32> = jittered.iter().copied().chain([stock_run.1]).collect();
+    let (lo, hi) = stock_ends.iter().fold((f32::MAX, 0f32), |(a, b), &v| (a.min(v), b.max(v)));
+    let end = fast_run.1;
+    assert!(end.is_finite() && end < 0.5 * f[0], "the fast path learns: first batch {} -> {end} on 64 held windows", f[0]);
+    assert!((0.95 * lo..=1.05 * hi).contains(&end), "after {steps} steps the fast path ends at {end}, outside the stock runs' {stock_ends:?} (+-5%)");
+}
