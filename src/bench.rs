@@ -147,12 +147,29 @@ pub struct TrainBenchResult {
     /// Training samples per second: batch / median step time.
     pub samples_per_s: f64,
     pub median_step_ms: f64,
+    /// Peak resident memory while this net trained (Linux; None elsewhere).
+    pub peak_rss_mb: Option<f64>,
+}
+
+/// Starts a new peak-RSS measurement (Linux: resets the process's high-water mark).
+fn reset_peak_rss() {
+    #[cfg(target_os = "linux")]
+    let _ = std::fs::write("/proc/self/clear_refs", "5");
+}
+
+/// The process's peak resident memory since the last reset, in MB.
+fn peak_rss_mb() -> Option<f64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
+    let kb: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kb / 1024.0)
 }
 
 /// One Adam step (the paper's: lr 1e-3, epsilon 1e-8) on a random batch of
 /// `batch` windows, timed: forward, MSE, backward, update.
 pub fn train_step(kind: ModelKind, batch: usize, opts: &BenchOptions) -> TrainBenchResult {
     use burn::optim::{AdamConfig, GradientsParams};
+    reset_peak_rss();
     let device = opts.device.clone().autodiff();
     let mut net: Option<Net> = Some(ModelConfig::new(kind).init(&device));
     let mut optim = AdamConfig::new().with_epsilon(1e-8).init();
@@ -172,5 +189,6 @@ pub fn train_step(kind: ModelKind, batch: usize, opts: &BenchOptions) -> TrainBe
         iters: opts.iters,
         samples_per_s: batch as f64 / step.as_secs_f64(),
         median_step_ms: step.as_secs_f64() * 1e3,
+        peak_rss_mb: peak_rss_mb(),
     }
 }

@@ -76,13 +76,14 @@ pub fn run(args: Args, device: DeviceKind, threads: usize) -> Result<()> {
 fn run_train(args: &Args, kinds: Vec<ModelKind>, opts: &BenchOptions, threads: usize, out: &mut impl Write) -> Result<()> {
     if !args.json {
         writeln!(out, "training steps (Adam, batch {}), device {}, {threads} threads, median of {} steps", args.batch, opts.device_name, opts.iters)?;
-        writeln!(out, "{:<11} {:>12} {:>10}", "model", "samples/s", "ms/step")?;
+        writeln!(out, "{:<11} {:>12} {:>10} {:>14}", "model", "samples/s", "ms/step", "peak RSS MB")?;
     }
     let mut results = Vec::new();
     for kind in kinds {
         let r = bench::train_step(kind, args.batch.max(1), opts);
         if !args.json {
-            writeln!(out, "{:<11} {:>12.1} {:>10.1}", r.model, r.samples_per_s, r.median_step_ms)?;
+            let rss = r.peak_rss_mb.map_or("-".to_string(), |m| format!("{m:.0}"));
+            writeln!(out, "{:<11} {:>12.1} {:>10.1} {:>14}", r.model, r.samples_per_s, r.median_step_ms, rss)?;
         }
         results.push(r);
     }

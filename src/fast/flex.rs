@@ -97,36 +97,40 @@ impl DriveOps for Flex {
         let (img_x, img_y) = (cin * h * w, cout * oh * ow);
         let mut dx = if need_dx { vec![0f32; n * img_x] } else { Vec::new() };
         let nw = cout * cin * kh * kw;
-        let per_image = |i: usize, zb: &mut Vec<f32>, xb: &mut Vec<f32>, dxb: &mut Vec<f32>, acc: &mut (Vec<f32>, Vec<f32>), dx_out: Option<&mut [f32]>| {
-            // dz = dy * act'(y), straight into the blocked layout.
-            let z = grad_through_act(act, &ys[i * img_y..(i + 1) * img_y], &gs[i * img_y..(i + 1) * img_y]);
-            zl.from_nchw(&z, zb);
+        let per_image = |i: usize, (zb, xb, dxb, dzn): &mut (Vec<f32>, Vec<f32>, Vec<f32>, Vec<f32>), acc: &mut (Vec<f32>, Vec<f32>), dx_out: Option<&mut [f32]>| {
+            // dz = dy * act'(y), then the weight gradient from it and, blocked, the input gradient.
+            let (yi, gi) = (&ys[i * img_y..(i + 1) * img_y], &gs[i * img_y..(i + 1) * img_y]);
+            grad_through_act(act, yi, gi, dzn);
             xl.from_nchw(&xs[i * img_x..(i + 1) * img_x], xb);
             // SAFETY: buffers of the layouts the kernels were built for; ISA detected.
-            unsafe { weight_grad(isa, &shape, xb, &xl, zb, &zl, &mut acc.0, &mut acc.1) };
+            unsafe { weight_grad(isa, &shape, xb, &xl, dzn, &mut acc.0, &mut acc.1) };
             if let (Some(ig), Some(o)) = (&ig, dx_out) {
+                zl.from_nchw(dzn, zb);
                 unsafe { ig.run(isa, zb, &zl, dxb, &dxl) };
                 dxl.to_nchw_into(dxb, o);
             }
         };
-        let scratch = || (vec![0f32; zl.len()], vec![0f32; xl.len()], vec![0f32; if need_dx { dxl.len() } else { 0 }], (vec![0f32; nw], vec![0f32; cout]));
+        let scratch = || {
+            let bufs = (vec![0f32; if need_dx { zl.len() } else { 0 }], vec![0f32; xl.len()], vec![0f32; if need_dx { dxl.len() } else { 0 }], vec![0f32; img_y]);
+            (bufs, (vec![0f32; nw], vec![0f32; cout]))
+        };
         let (dw, db) = if need_dx {
             dx.par_chunks_mut(img_x)
                 .enumerate()
                 .fold(scratch, |mut s, (i, o)| {
-                    per_image(i, &mut s.0, &mut s.1, &mut s.2, &mut s.3, Some(o));
+                    per_image(i, &mut s.0, &mut s.1, Some(o));
                     s
                 })
-                .map(|s| s.3)
+                .map(|s| s.1)
                 .reduce(|| (vec![0f32; nw], vec![0f32; cout]), add_pair)
         } else {
             (0..n)
                 .into_par_iter()
                 .fold(scratch, |mut s, i| {
-                    per_image(i, &mut s.0, &mut s.1, &mut s.2, &mut s.3, None);
+                    per_image(i, &mut s.0, &mut s.1, None);
                     s
                 })
-                .map(|s| s.3)
+                .map(|s| s.1)
                 .reduce(|| (vec![0f32; nw], vec![0f32; cout]), add_pair)
         };
         let dx = if need_dx { tensor(dx, [n, cin, h, w]) } else { tensor(vec![0f32; 0], [0, cin, h, w]) };
@@ -160,6 +164,33 @@ impl DriveOps for Flex {
     }
 }
 
+/// The gradient before the activation, into `out`, from its output `y`
+/// and the gradient `dy` after it: ReLU passes it where y > 0, ELU scales
+/// it by y + 1 where y <= 0, sigmoid by y (1 - y).
+fn grad_through_act(act: u8, y: &[f32], dy: &[f32], out: &mut [f32]) {
+    assert!(y.len() == dy.len() && out.len() == dy.len());
+    // Branch-free selects over equal-length slices, so the loops vectorise.
+    match act {
+        1 => {
+            for i in 0..out.len() {
+                out[i] = if y[i] > 0.0 { dy[i] } else { 0.0 };
+            }
+        }
+        2 => {
+            for i in 0..out.len() {
+                let d = if y[i] > 0.0 { 1.0 } else { y[i] + 1.0 };
+                out[i] = dy[i] * d;
+            }
+        }
+        3 => {
+            for i in 0..out.len() {
+                out[i] = dy[i] * y[i] * (1.0 - y[i]);
+            }
+        }
+        _ => out.copy_from_slice(dy),
+    }
+}
+
 fn add_pair(mut a: (Vec<f32>, Vec<f32>), b: (Vec<f32>, Vec<f32>)) -> (Vec<f32>, Vec<f32>) {
     for (x, y) in a.0.iter_mut().zip(&b.0) {
         *x += y;
@@ -170,14 +201,3 @@ fn add_pair(mut a: (Vec<f32>, Vec<f32>), b: (Vec<f32>, Vec<f32>)) -> (Vec<f32>, 
     a
 }
 
-/// The gradient before the activation, from the activation's output `y`
-/// and the gradient after it: ReLU passes where y > 0, ELU scales by
-/// y + 1 where y <= 0, sigmoid by y (1 - y).
-fn grad_through_act(act: u8, y: &[f32], dy: &[f32]) -> Vec<f32> {
-    match act {
-        1 => y.iter().zip(dy).map(|(y, g)| if *y > 0.0 { *g } else { 0.0 }).collect(),
-        2 => y.iter().zip(dy).map(|(y, g)| if *y > 0.0 { *g } else { g * (y + 1.0) }).collect(),
-        3 => y.iter().zip(dy).map(|(y, g)| g * y * (1.0 - y)).collect(),
-        _ => dy.to_vec(),
-    }
-}

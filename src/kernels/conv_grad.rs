@@ -139,101 +139,173 @@ impl InputGrad {
 }
 
 /// Adds one image's weight and bias gradients to `dw` (`[cout][cin][kh][kw]`)
-/// and `db` (`[cout]`): `x` is the convolution's input (layout `xl`, halo
-/// at least the padding), `dz` the gradient at its pre-activation output
-/// (layout `dzl`, blocks of the ISA's lanes).
+/// and `db` (`[cout]`). `x` is the convolution's input with all channels of
+/// a pixel together (one block, halo at least the padding), `dz` the
+/// gradient at its pre-activation output as plain `[cout][OH][OW]`.
+///
+/// A register tile is an outer product per output pixel: `CT` output
+/// channels (broadcast gradient values) times `CV` input vectors (chunks of
+/// a pixel's channels, or the taps of a kernel row when the channels fit
+/// one vector), so each load feeds several FMAs.
 ///
 /// # Safety
-/// Live buffers of the given layouts; `isa` supported by the CPU.
-pub unsafe fn weight_grad(isa: Isa, shape: &ConvShape, x: &[f32], xl: &Layout, dz: &[f32], dzl: &Layout, dw: &mut [f32], db: &mut [f32]) {
-    assert!(xl.halo >= shape.pad && x.len() >= xl.len() && dz.len() >= dzl.len());
+/// `x` a live buffer of layout `xl`; `isa` supported by the CPU.
+pub unsafe fn weight_grad(isa: Isa, shape: &ConvShape, x: &[f32], xl: &Layout, dz: &[f32], dw: &mut [f32], db: &mut [f32]) {
+    let (oh, ow) = shape.out(xl.h, xl.w);
+    assert!(xl.halo >= shape.pad && x.len() >= xl.len() && xl.blocks.len() == 1 && xl.lanes >= shape.cin);
+    assert_eq!(dz.len(), shape.cout * oh * ow, "dz is [cout][OH][OW]");
     assert_eq!(dw.len(), shape.cout * shape.cin * shape.kh * shape.kw);
+    for (co, d) in db.iter_mut().enumerate() {
+        *d += super::norm::sum(&dz[co * oh * ow..(co + 1) * oh * ow]) as f32;
+    }
     match isa {
         #[cfg(target_arch = "x86_64")]
-        Isa::Avx512 => wgrad_avx512(shape, x, xl, dz, dzl, dw, db),
+        Isa::Avx512 => wgrad_avx512(shape, x, xl, dz, dw),
         #[cfg(target_arch = "x86_64")]
-        Isa::Avx2 => wgrad_avx2(shape, x, xl, dz, dzl, dw, db),
-        _ => wgrad::<Portable>(shape, x, xl, dz, dzl, dw, db),
+        Isa::Avx2 => wgrad_avx2(shape, x, xl, dz, dw),
+        _ => wgrad::<Portable, 4>(shape, x, xl, dz, dw),
     }
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
-unsafe fn wgrad_avx512(shape: &ConvShape, x: &[f32], xl: &Layout, dz: &[f32], dzl: &Layout, dw: &mut [f32], db: &mut [f32]) {
-    wgrad::<super::simd::Avx512>(shape, x, xl, dz, dzl, dw, db)
+unsafe fn wgrad_avx512(shape: &ConvShape, x: &[f32], xl: &Layout, dz: &[f32], dw: &mut [f32]) {
+    wgrad::<super::simd::Avx512, 8>(shape, x, xl, dz, dw)
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
-unsafe fn wgrad_avx2(shape: &ConvShape, x: &[f32], xl: &Layout, dz: &[f32], dzl: &Layout, dw: &mut [f32], db: &mut [f32]) {
-    wgrad::<super::simd::Avx2>(shape, x, xl, dz, dzl, dw, db)
+unsafe fn wgrad_avx2(shape: &ConvShape, x: &[f32], xl: &Layout, dz: &[f32], dw: &mut [f32]) {
+    wgrad::<super::simd::Avx2, 4>(shape, x, xl, dz, dw)
 }
 
-/// Input lanes per register tile.
-const Q: usize = 12;
+/// One column of a weight-gradient tile: the input vector at `offset`
+/// (floats from the tap-(0, 0) pixel), for channels `ci0..` and tap `(ky, kx)`.
+#[derive(Clone, Copy)]
+struct Column {
+    offset: usize,
+    ci0: usize,
+    ky: usize,
+    kx: usize,
+}
 
 #[inline(always)]
-unsafe fn wgrad<V: Simd>(shape: &ConvShape, x: &[f32], xl: &Layout, dz: &[f32], dzl: &Layout, dw: &mut [f32], db: &mut [f32]) {
-    debug_assert_eq!(dzl.lanes, V::L);
-    let ConvShape { cin, kh, kw, stride, pad, .. } = *shape;
+unsafe fn wgrad<V: Simd, const CT: usize>(shape: &ConvShape, x: &[f32], xl: &Layout, dz: &[f32], dw: &mut [f32]) {
+    let ConvShape { cin, cout, kh, kw, stride, pad } = *shape;
     let (oh, ow) = shape.out(xl.h, xl.w);
     let o = xl.halo - pad;
-    let xp = x.as_ptr();
-    let dzp = dz.as_ptr();
-    for (cb, cblk) in dzl.blocks.iter().enumerate() {
-        if cblk.valid == 0 {
-            continue;
-        }
-        // Bias: the sum of the block's gradient vectors.
-        let mut bsum = V::zero();
-        for oy in 0..oh {
-            let row = dzp.add(dzl.at(cb, oy, 0));
-            for ox in 0..ow {
-                bsum = V::add(bsum, V::load(row.add(ox * V::L)));
-            }
-        }
-        let mut lanes = vec![0f32; V::L];
-        bsum.store(lanes.as_mut_ptr());
-        for l in 0..cblk.valid {
-            db[cblk.first + l] += lanes[l];
-        }
-        for (xb, xblk) in xl.blocks.iter().enumerate() {
-            for ky in 0..kh {
-                for kx in 0..kw {
-                    let mut l0 = 0;
-                    while l0 < xblk.valid {
-                        // Row sums first, then the image's total: two short
-                        // chains of additions instead of one of OH * OW.
-                        let mut total = [V::zero(); Q];
-                        for oy in 0..oh {
-                            let zrow = dzp.add(dzl.at(cb, oy, 0));
-                            let xrow = xp.add(xb * xl.block_stride() + (oy * stride + ky + o) * xl.row() + (kx + o) * xl.lanes + l0);
-                            let mut acc = [V::zero(); Q];
-                            for ox in 0..ow {
-                                let g = V::load(zrow.add(ox * V::L));
-                                let xv = xrow.add(ox * stride * xl.lanes);
-                                for (q, a) in acc.iter_mut().enumerate() {
-                                    *a = V::fma(V::splat(*xv.add(q)), g, *a);
-                                }
-                            }
-                            for (t, a) in total.iter_mut().zip(&acc) {
-                                *t = V::add(*t, *a);
-                            }
-                        }
-                        for (q, a) in total.iter().enumerate().take(xblk.valid - l0) {
-                            a.store(lanes.as_mut_ptr());
-                            let ci = xblk.first + l0 + q;
-                            for l in 0..cblk.valid {
-                                let co = cblk.first + l;
-                                dw[((co * cin + ci) * kh + ky) * kw + kx] += lanes[l];
-                            }
-                        }
-                        l0 += Q;
-                    }
-                }
+    let x0 = x.as_ptr().add(o * xl.row() + o * xl.lanes);
+    let (x_oy, x_ox) = (stride * xl.row(), stride * xl.lanes);
+    // Columns: every (tap, chunk of V::L channels).
+    let chunks = cin.div_ceil(V::L);
+    let mut cols = Vec::with_capacity(kh * kw * chunks);
+    for ky in 0..kh {
+        for kx in 0..kw {
+            for c in 0..chunks {
+                cols.push(Column { offset: ky * xl.row() + kx * xl.lanes + c * V::L, ci0: c * V::L, ky, kx });
             }
         }
     }
+    let mut lanes = vec![0f32; V::L];
+    let mut co0 = 0;
+    while co0 < cout {
+        // Tiles of CT output channels, then of 4, then single ones.
+        let ct = if cout - co0 >= CT { CT } else if cout - co0 >= 4 { 4 } else { 1 };
+        let mut j = 0;
+        while j < cols.len() {
+            let cv = 3.min(cols.len() - j);
+            let tile = pad3(&cols[j..j + cv]);
+            let acc: Vec<[V; 3]> = match ct {
+                c if c == CT => tile_sum::<V, CT>(x0, x_oy, x_ox, dz, co0, oh, ow, &tile, cv).to_vec(),
+                4 => tile_sum::<V, 4>(x0, x_oy, x_ox, dz, co0, oh, ow, &tile, cv).to_vec(),
+                _ => tile_sum::<V, 1>(x0, x_oy, x_ox, dz, co0, oh, ow, &tile, cv).to_vec(),
+            };
+            for (i, row) in acc.iter().enumerate().take(ct) {
+                for (c, col) in tile.iter().enumerate().take(cv) {
+                    row[c].store(lanes.as_mut_ptr());
+                    for (l, v) in lanes.iter().enumerate().take(cin.saturating_sub(col.ci0).min(V::L)) {
+                        let ci = col.ci0 + l;
+                        dw[(((co0 + i) * cin + ci) * kh + col.ky) * kw + col.kx] += v;
+                    }
+                }
+            }
+            j += cv;
+        }
+        co0 += ct;
+    }
+}
+
+/// A tile of up to three columns, padded to three with repeats of the first.
+fn pad3(t: &[Column]) -> [Column; 3] {
+    std::array::from_fn(|i| t[i.min(t.len() - 1)])
+}
+
+/// `CT` output channels from `co0` times `cv` (1 to 3) columns, summed
+/// over every output pixel (row sums first, then their total: short
+/// addition chains).
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+unsafe fn tile_sum<V: Simd, const CT: usize>(
+    x0: *const f32,
+    x_oy: usize,
+    x_ox: usize,
+    dz: &[f32],
+    co0: usize,
+    oh: usize,
+    ow: usize,
+    cols: &[Column; 3],
+    cv: usize,
+) -> [[V; 3]; CT] {
+    match cv {
+        3 => tile_cv::<V, CT, 3>(x0, x_oy, x_ox, dz, co0, oh, ow, cols),
+        2 => tile_cv::<V, CT, 2>(x0, x_oy, x_ox, dz, co0, oh, ow, cols),
+        _ => tile_cv::<V, CT, 1>(x0, x_oy, x_ox, dz, co0, oh, ow, cols),
+    }
+}
+
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+unsafe fn tile_cv<V: Simd, const CT: usize, const CV: usize>(
+    x0: *const f32,
+    x_oy: usize,
+    x_ox: usize,
+    dz: &[f32],
+    co0: usize,
+    oh: usize,
+    ow: usize,
+    cols: &[Column; 3],
+) -> [[V; 3]; CT] {
+    let mut total = [[V::zero(); 3]; CT];
+    let plane = oh * ow;
+    let dzp = dz.as_ptr().add(co0 * plane);
+    let mut offs = [0usize; CV];
+    for (o, c) in offs.iter_mut().zip(cols) {
+        *o = c.offset;
+    }
+    for oy in 0..oh {
+        let mut acc = [[V::zero(); CV]; CT];
+        let xr = x0.add(oy * x_oy);
+        let zr = dzp.add(oy * ow);
+        for ox in 0..ow {
+            let xp = xr.add(ox * x_ox);
+            let mut xv = [V::zero(); CV];
+            for (v, o) in xv.iter_mut().zip(&offs) {
+                *v = V::load(xp.add(*o));
+            }
+            for (i, a) in acc.iter_mut().enumerate() {
+                let d = V::splat(*zr.add(i * plane + ox));
+                for (av, xvv) in a.iter_mut().zip(&xv) {
+                    *av = V::fma(d, *xvv, *av);
+                }
+            }
+        }
+        for (t, a) in total.iter_mut().zip(&acc) {
+            for (tv, av) in t.iter_mut().zip(a) {
+                *tv = V::add(*tv, *av);
+            }
+        }
+    }
+    total
 }
 
 #[cfg(test)]
@@ -292,16 +364,14 @@ mod tests {
         for (i, (a, b)) in dx.iter().zip(&rdx).enumerate() {
             assert!((*a as f64 - b).abs() < 1e-4 * (1.0 + b.abs()), "{isa:?} {s:?} dx[{i}] {a} vs {b}");
         }
-        // Weight and bias gradients.
-        let xl = if nhwc { Layout::blocked(s.cin, s.cin, h, w, s.pad.max(1)) } else { Layout::blocked(s.cin, lanes, h, w, s.pad.max(1)) };
+        // Weight and bias gradients, from the input with a pixel's channels together.
+        let _ = nhwc;
+        let xl = Layout::blocked(s.cin, s.cin, h, w, s.pad.max(1));
         let mut xb = vec![0f32; xl.len()];
         xl.from_nchw(&x, &mut xb);
-        let zl = Layout::blocked(s.cout, lanes, oh, ow, 0);
-        let mut zb = vec![0f32; zl.len()];
-        zl.from_nchw(&g, &mut zb);
         let mut dw = vec![0f32; wt.len()];
         let mut db = vec![0f32; s.cout];
-        unsafe { weight_grad(isa, &s, &xb, &xl, &zb, &zl, &mut dw, &mut db) };
+        unsafe { weight_grad(isa, &s, &xb, &xl, &g, &mut dw, &mut db) };
         for (i, (a, b)) in dw.iter().zip(&rdw).enumerate() {
             assert!((*a as f64 - b).abs() < 1e-3 * (1.0 + b.abs()), "{isa:?} {s:?} dw[{i}] {a} vs {b}");
         }

@@ -91,16 +91,21 @@ impl Layout {
 
     /// As [`Layout::to_nchw`], into `out` (`C * H * W` floats).
     pub fn to_nchw_into(&self, buf: &[f32], out: &mut [f32]) {
-        let (h, w) = (self.h, self.w);
+        let (h, w, lanes) = (self.h, self.w, self.lanes);
         assert_eq!(out.len(), self.channels() * h * w, "output size");
+        assert_eq!(self.nchw_len(), out.len(), "channels are not 0..C");
+        assert!(buf.len() >= self.len(), "buffer smaller than its layout");
         for (b, blk) in self.blocks.iter().enumerate() {
             for l in 0..blk.valid {
                 let c = blk.first + l;
                 for y in 0..h {
-                    let base = self.at(b, y, 0) + l;
                     let row = &mut out[(c * h + y) * w..(c * h + y + 1) * w];
-                    for (x, o) in row.iter_mut().enumerate() {
-                        *o = buf[base + x * self.lanes];
+                    // SAFETY: the row's reads end at `at(b, y, w-1) + l < len()` (checked above).
+                    unsafe {
+                        let s = buf.as_ptr().add(self.at(b, y, 0) + l);
+                        for (x, o) in row.iter_mut().enumerate() {
+                            *o = *s.add(x * lanes);
+                        }
                     }
                 }
             }
@@ -109,14 +114,37 @@ impl Layout {
 
     /// Writes logical `[C][H][W]` into a buffer in this layout (halo and unused lanes untouched).
     pub fn from_nchw(&self, src: &[f32], buf: &mut [f32]) {
-        let (h, w) = (self.h, self.w);
-        for c in 0..self.channels() {
-            let (b, l) = self.locate(c);
+        assert!(src.len() >= self.nchw_len(), "source smaller than [C][H][W]");
+        // SAFETY: every index `from_nchw_with` asks for is below C * H * W.
+        self.from_nchw_with(buf, |i| unsafe { *src.get_unchecked(i) });
+    }
+
+    /// Floats of the logical `[C][H][W]` tensor.
+    pub fn nchw_len(&self) -> usize {
+        self.blocks.iter().map(|b| b.first + b.valid).max().unwrap_or(0) * self.h * self.w
+    }
+
+    /// As [`Layout::from_nchw`] with each value computed from its NCHW index
+    /// (below [`Layout::nchw_len`]), e.g. a gradient times an activation's
+    /// derivative in the same pass. Pixel-major: each pixel's lanes are
+    /// written as one run, reading the channel planes as parallel streams.
+    #[inline]
+    pub fn from_nchw_with(&self, buf: &mut [f32], value: impl Fn(usize) -> f32) {
+        let (h, w, hw, lanes) = (self.h, self.w, self.h * self.w, self.lanes);
+        assert!(buf.len() >= self.len(), "buffer smaller than its layout");
+        for (b, blk) in self.blocks.iter().enumerate() {
             for y in 0..h {
-                let base = self.at(b, y, 0) + l;
-                let row = &src[(c * h + y) * w..(c * h + y + 1) * w];
-                for (x, v) in row.iter().enumerate() {
-                    buf[base + x * self.lanes] = *v;
+                let base = self.at(b, y, 0);
+                let i0 = blk.first * hw + y * w;
+                // SAFETY: `base + w * lanes <= len()` (checked above): the row lies in the buffer.
+                unsafe {
+                    let d = buf.as_mut_ptr().add(base);
+                    for x in 0..w {
+                        let px = d.add(x * lanes);
+                        for l in 0..blk.valid {
+                            *px.add(l) = value(i0 + x + l * hw);
+                        }
+                    }
                 }
             }
         }

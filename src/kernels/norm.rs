@@ -7,7 +7,7 @@
 use rayon::prelude::*;
 
 /// Sum of a slice in 16 lanes, combined in f64.
-fn sum(v: &[f32]) -> f64 {
+pub fn sum(v: &[f32]) -> f64 {
     let mut acc = [0f32; 16];
     let chunks = v.chunks_exact(16);
     let rest = chunks.remainder();
