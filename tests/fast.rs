@@ -22,7 +22,8 @@ use burn::tensor::Gradients;
 use burn::tensor::{Device, Distribution, Tensor};
 use drive::fast;
 use drive::models::{Act, ModelConfig, ModelKind, Net};
-use drive::models::blocks::conv_act;
+use drive::models::Trace;
+use drive::models::blocks::{Dropout2d, Pool, conv_act};
 use drive::runs::config::DataConfig;
 use drive::runs::dataset::Dataset;
 use drive::runs::loader::Loader;
@@ -119,6 +120,46 @@ fn batch_norm_matches_burn_in_values_gradients_and_running_statistics() {
             assert!(e < 1e-4, "shape {shape:?}: {what} off by {e:e}");
         }
     }
+}
+
+#[test]
+fn ceil_mode_pools_and_dropout_match_burn() {
+    let _serial = serial();
+    let dev = Device::flex().autodiff();
+    // Odd sizes put the ceil-mode windows over the edge; batch 1 and 32.
+    for (i, shape) in [[1usize, 3, 23, 41], [32, 5, 46, 83], [2, 4, 11, 20]].into_iter().enumerate() {
+        for pool in [Pool::max(), Pool::avg()] {
+            dev.seed(20 + i as u64);
+            let x0 = Tensor::<4>::random(shape, Distribution::Uniform(-1.0, 1.0), &dev);
+            let run = || {
+                let x = x0.clone().detach().require_grad();
+                let y = pool.forward(x.clone(), &mut Trace::off(), "pool");
+                let r = Tensor::<4>::ones(y.dims(), &dev).mul_scalar(0.5) + y.clone();
+                let g = (y.clone() * r).sum().backward();
+                (vals(y), vals(x.grad(&g).unwrap()))
+            };
+            let (f, st) = both(run);
+            assert!(rel(&f.0, &st.0) < 1e-6, "{shape:?} {pool:?}: output off by {:e}", rel(&f.0, &st.0));
+            assert!(rel(&f.1, &st.1) < 1e-5, "{shape:?} {pool:?}: dx off by {:e}", rel(&f.1, &st.1));
+        }
+    }
+    // Dropout: the same units dropped on both paths for a seeded generator,
+    // its gradient the same mask, and about the right share kept.
+    let d = Dropout2d::new(0.5);
+    let x0 = Tensor::<4>::random([8, 16, 5, 7], Distribution::Uniform(0.5, 1.0), &dev);
+    let run = || {
+        dev.seed(99);
+        let x = x0.clone().detach().require_grad();
+        let y = d.forward(x.clone());
+        let g = y.clone().sum().backward();
+        (vals(y), vals(x.grad(&g).unwrap()))
+    };
+    let (f, st) = both(run);
+    assert_eq!(rel(&f.0, &st.0), 0.0);
+    assert_eq!(rel(&f.1, &st.1), 0.0);
+    let kept = f.1.chunks(35).filter(|c| c.iter().all(|v| *v == 2.0)).count();
+    assert!(f.1.chunks(35).all(|c| c.iter().all(|v| *v == c[0])), "whole channels");
+    assert!((40..=88).contains(&kept), "{kept} of 128 channels kept");
 }
 
 /// Every parameter's gradient, flattened, in module order.

@@ -98,7 +98,7 @@ def torch_net(d, n, threads, iters, train_iters):
         opt.step()
 
     if train_iters:
-        r["train_samples_per_s"] = median_rate(step, train_iters, 1, per_call=32.0)
+        r["train_samples_per_s"] = median_rate(step, train_iters, 2, per_call=32.0)
     return r, torch.__version__
 
 
@@ -111,7 +111,7 @@ def drive_net(drive, n, threads, iters, train_iters, train):
     r = bench("--iters", str(iters), "--warmup", "10")
     res = {"fps": r["fps"], "streaming_fps": r.get("streaming_fps"), "engine": r.get("engine"), "isa": r.get("isa")}
     if train:
-        t = bench("--train", "--iters", str(train_iters), "--warmup", "1")
+        t = bench("--train", "--iters", str(train_iters), "--warmup", "2")
         res["train_samples_per_s"] = t["samples_per_s"]
         res["train_peak_rss_mb"] = t.get("peak_rss_mb")
     return res
@@ -143,14 +143,14 @@ def main():
     for n in NETS:
         dr, orr, tr = [], [], []
         for k in range(a.rounds):
-            # Training is slow: measured once per net (first round), inference every round.
-            dr.append(drive_net(a.drive, n, a.threads, a.iters, a.train_iters, train=not a.no_torch and k == 0))
+            dr.append(drive_net(a.drive, n, a.threads, a.iters, a.train_iters, train=not a.no_torch))
             orr.append(ort_net(a.dir, n, a.threads, a.iters))
             if not a.no_torch:
-                t, torch_version = torch_net(a.dir, n, a.threads, a.iters, a.train_iters if k == 0 else 0)
+                t, torch_version = torch_net(a.dir, n, a.threads, a.iters, a.train_iters)
                 tr.append(t)
             print(f"  {n} round {k + 1}: drive {dr[-1]['fps']:.1f} fps, ORT {orr[-1]['fps']:.1f} fps"
-                  + (f", torch {tr[-1]['fps']:.1f} fps" if tr else ""), file=sys.stderr)
+                  + (f", torch {tr[-1]['fps']:.1f} fps; training drive {dr[-1]['train_samples_per_s']:.1f}, "
+                     f"torch {tr[-1]['train_samples_per_s']:.1f} samples/s" if tr else ""), file=sys.stderr)
         d = {key: med(dr, key) for key in ("fps", "streaming_fps", "train_samples_per_s", "train_peak_rss_mb")}
         o = {key: med(orr, key) for key in ("fps", "streaming_fps")}
         t = {key: med(tr, key) for key in ("fps", "streaming_fps", "train_samples_per_s", "max_abs_diff_vs_onnx")}

@@ -62,7 +62,70 @@ impl<B: Backend + DriveOps> Backward<B, 3> for BatchNormBackward {
     }
 }
 
+#[derive(Debug)]
+struct PoolBackward;
+
+impl<B: Backend + DriveOps> Backward<B, 1> for PoolBackward {
+    type State = (NodeId, B::FloatTensorPrimitive, u8, usize, usize);
+
+    fn backward(self, ops: Ops<Self::State, 1>, grads: &mut Gradients, checkpointer: &mut Checkpointer) {
+        let [node_x] = ops.parents;
+        let dy = grads.consume::<B>(&ops.node);
+        let (x_state, y, kind, k, stride) = ops.state;
+        if let Some(node) = node_x {
+            let x = checkpointer.retrieve_node_output::<B::FloatTensorPrimitive>(x_state);
+            grads.register::<B>(node.id, B::drive_pool2d_backward(x, y, dy, kind, k, stride));
+        }
+    }
+}
+
+#[derive(Debug)]
+struct DropoutBackward;
+
+impl<B: Backend + DriveOps> Backward<B, 1> for DropoutBackward {
+    type State = (f64, u64, usize);
+
+    fn backward(self, ops: Ops<Self::State, 1>, grads: &mut Gradients, _checkpointer: &mut Checkpointer) {
+        let [node_x] = ops.parents;
+        let dy = grads.consume::<B>(&ops.node);
+        let (keep, seed, group) = ops.state;
+        if let Some(node) = node_x {
+            // The same mask, from the same seed.
+            grads.register::<B>(node.id, B::drive_dropout(dy, keep, seed, group));
+        }
+    }
+}
+
 impl<B: Backend + DriveOps, C: CheckpointStrategy> DriveOps for Autodiff<B, C> {
+    fn drive_pool2d(x: FloatTensor<Self>, kind: u8, k: usize, stride: usize) -> FloatTensor<Self> {
+        match PoolBackward.prepare::<C>([x.node()]).compute_bound().stateful() {
+            OpsKind::Tracked(mut prep) => {
+                let x_state = prep.checkpoint(&x);
+                let y = B::drive_pool2d(x.into_primitive(), kind, k, stride);
+                prep.finish((x_state, y.clone(), kind, k, stride), y)
+            }
+            OpsKind::UnTracked(prep) => prep.finish(B::drive_pool2d(x.into_primitive(), kind, k, stride)),
+        }
+    }
+
+    fn drive_pool2d_backward(
+        _x: FloatTensor<Self>,
+        _y: FloatTensor<Self>,
+        _dy: FloatTensor<Self>,
+        _kind: u8,
+        _k: usize,
+        _stride: usize,
+    ) -> FloatTensor<Self> {
+        unreachable!("drive's pooling has no second derivative; only its own backward pass calls this, below autodiff")
+    }
+
+    fn drive_dropout(x: FloatTensor<Self>, keep: f64, seed: u64, group: usize) -> FloatTensor<Self> {
+        match DropoutBackward.prepare::<C>([x.node()]).compute_bound().stateful() {
+            OpsKind::Tracked(prep) => prep.finish((keep, seed, group), B::drive_dropout(x.into_primitive(), keep, seed, group)),
+            OpsKind::UnTracked(prep) => prep.finish(B::drive_dropout(x.into_primitive(), keep, seed, group)),
+        }
+    }
+
     fn drive_conv2d(x: FloatTensor<Self>, weight: FloatTensor<Self>, bias: FloatTensor<Self>, stride: usize, pad: usize, act: u8) -> FloatTensor<Self> {
         match ConvBackward.prepare::<C>([x.node(), weight.node(), bias.node()]).compute_bound().stateful() {
             OpsKind::Tracked(mut prep) => {

@@ -12,7 +12,8 @@ use rayon::prelude::*;
 
 use super::{DriveOps, kernel_act};
 use crate::kernels::conv_grad::{InputGrad, weight_grad};
-use crate::kernels::{ConvIo, ConvShape, Isa, Layout, PackedConv, norm};
+use crate::kernels::pool::{pool_planes, pool_planes_backward};
+use crate::kernels::{ConvIo, ConvShape, Isa, Layout, PackedConv, Pool, PoolKind, norm};
 
 fn isa() -> Isa {
     static ISA: OnceLock<Isa> = OnceLock::new();
@@ -147,6 +148,24 @@ impl DriveOps for Flex {
         (tensor(y, shape), tensor(mean, [c]), tensor(var, [c]))
     }
 
+    fn drive_pool2d(x: FlexTensor, kind: u8, k: usize, stride: usize) -> FlexTensor {
+        let [n, c, h, w] = dims4(&x);
+        let p = pool_of(kind, k, stride);
+        let (oh, ow) = p.out(h, w);
+        tensor(pool_planes(&p, &values(&x), n * c, h, w), [n, c, oh, ow])
+    }
+
+    fn drive_pool2d_backward(x: FlexTensor, y: FlexTensor, dy: FlexTensor, kind: u8, k: usize, stride: usize) -> FlexTensor {
+        let [n, c, h, w] = dims4(&x);
+        let p = pool_of(kind, k, stride);
+        tensor(pool_planes_backward(&p, &values(&x), &values(&y), &values(&dy), n * c, h, w), [n, c, h, w])
+    }
+
+    fn drive_dropout(x: FlexTensor, keep: f64, seed: u64, group: usize) -> FlexTensor {
+        let shape = x.shape();
+        tensor(crate::kernels::dropout::apply(&values(&x), keep, seed, group), shape)
+    }
+
     fn drive_batch_norm_backward(
         x: FlexTensor,
         gamma: FlexTensor,
@@ -189,6 +208,10 @@ fn grad_through_act(act: u8, y: &[f32], dy: &[f32], out: &mut [f32]) {
         }
         _ => out.copy_from_slice(dy),
     }
+}
+
+fn pool_of(kind: u8, k: usize, stride: usize) -> Pool {
+    Pool { kind: if kind == 0 { PoolKind::Max } else { PoolKind::Avg }, k, stride }
 }
 
 fn add_pair(mut a: (Vec<f32>, Vec<f32>), b: (Vec<f32>, Vec<f32>)) -> (Vec<f32>, Vec<f32>) {

@@ -47,6 +47,18 @@ pub trait DriveOps: Backend {
     /// BatchNorm with the batch's statistics: `(output, mean, biased variance)`.
     fn drive_batch_norm(x: FloatTensor<Self>, gamma: FloatTensor<Self>, beta: FloatTensor<Self>, epsilon: f64) -> (FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>);
 
+    /// A `k` x `k` pool with stride `stride`, no padding, ceil-mode output
+    /// size, over `[N, C, H, W]`: `kind` 0 max, 1 average (over the cells inside).
+    fn drive_pool2d(x: FloatTensor<Self>, kind: u8, k: usize, stride: usize) -> FloatTensor<Self>;
+
+    /// The input gradient of [`DriveOps::drive_pool2d`] given its input, output and output gradient.
+    fn drive_pool2d_backward(x: FloatTensor<Self>, y: FloatTensor<Self>, dy: FloatTensor<Self>, kind: u8, k: usize, stride: usize) -> FloatTensor<Self>;
+
+    /// `x * mask / keep` with the mask a function of `seed` and the index of
+    /// each run of `group` elements (1: element-wise, H*W: whole channels).
+    /// Its own gradient: the same mask on the output gradient.
+    fn drive_dropout(x: FloatTensor<Self>, keep: f64, seed: u64, group: usize) -> FloatTensor<Self>;
+
     /// Gradients `(dx, dgamma, dbeta)` of [`DriveOps::drive_batch_norm`].
     fn drive_batch_norm_backward(
         x: FloatTensor<Self>,
@@ -114,6 +126,40 @@ pub fn conv2d_act(x: Tensor<4>, conv: &Conv2d, act: Act) -> Result<Tensor<4>, Te
     }
     let y = Dispatch::drive_conv2d(x.into_dispatch(), conv.weight.val().into_dispatch(), bias.val().into_dispatch(), stride, pad, act_code(act));
     Ok(Tensor::from_dispatch(y))
+}
+
+/// A ceil-mode pool on drive's kernels, or `Err(x)` back where they do not apply.
+pub fn pool2d(x: Tensor<4>, kind: crate::kernels::PoolKind, k: usize, stride: usize) -> Result<Tensor<4>, Tensor<4>> {
+    if !enabled(&x.device()) {
+        return Err(x);
+    }
+    let code = match kind {
+        crate::kernels::PoolKind::Max => 0,
+        crate::kernels::PoolKind::Avg => 1,
+    };
+    Ok(Tensor::from_dispatch(Dispatch::drive_pool2d(x.into_dispatch(), code, k, stride)))
+}
+
+/// Dropout with probability `prob` (whole channels of an `[N, C, H, W]`
+/// tensor when `channels`), on drive's hashed masks everywhere: one fused
+/// operation on flex, burn's ops with the same mask elsewhere (and on the
+/// stock path), so both paths drop the same units for a seeded generator.
+/// Only called in training; the mask's seed is drawn from burn's generator.
+pub fn dropout<const D: usize>(x: Tensor<D>, prob: f64, channels: bool) -> Tensor<D> {
+    let device = x.device();
+    let draw = Tensor::<1>::random([2], burn::tensor::Distribution::Uniform(0.0, 16_777_216.0), &device.clone().without_autodiff());
+    let v = draw.into_data().convert::<f32>().try_to_vec::<f32>().unwrap_or_default();
+    let seed = v.iter().fold(0u64, |s, r| (s << 24) ^ *r as u64);
+    let dims = x.dims();
+    let group: usize = if channels { dims[2..].iter().product() } else { 1 };
+    let keep = 1.0 - prob;
+    if enabled(&device) {
+        return Tensor::from_dispatch(Dispatch::drive_dropout(x.into_dispatch(), keep, seed, group));
+    }
+    let n = dims.iter().product::<usize>();
+    let mask = crate::kernels::dropout::apply(&vec![1f32; n], keep, seed, group);
+    // A constant on the input's device: no gradient flows into the mask.
+    x * Tensor::<D>::from_data(burn::tensor::TensorData::new(mask, dims), &device)
 }
 
 /// `bn` on `x`: in training (an autodiff device and a layer in training

@@ -6,6 +6,7 @@
 
 pub mod conv;
 pub mod conv_grad;
+pub mod dropout;
 pub mod layout;
 pub mod norm;
 pub mod pool;

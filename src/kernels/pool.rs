@@ -131,3 +131,64 @@ mod tests {
         }
     }
 }
+
+/// Training: the same pool over plain `[planes][H][W]` (burn's NCHW), one
+/// plane at a time. Returns the `[planes][OH][OW]` output.
+pub fn pool_planes(p: &Pool, x: &[f32], planes: usize, h: usize, w: usize) -> Vec<f32> {
+    use rayon::prelude::*;
+    let (oh, ow) = p.out(h, w);
+    let mut y = vec![0f32; planes * oh * ow];
+    y.par_chunks_mut(oh * ow).zip(x.par_chunks(h * w)).for_each(|(yo, xi)| {
+        for oy in 0..oh {
+            let (y0, y1) = (oy * p.stride, (oy * p.stride + p.k).min(h));
+            for ox in 0..ow {
+                let (x0, x1) = (ox * p.stride, (ox * p.stride + p.k).min(w));
+                let cells = (y0..y1).flat_map(|iy| (x0..x1).map(move |ix| xi[iy * w + ix]));
+                yo[oy * ow + ox] = match p.kind {
+                    PoolKind::Max => cells.fold(f32::NEG_INFINITY, f32::max),
+                    PoolKind::Avg => cells.sum::<f32>() / ((y1 - y0) * (x1 - x0)) as f32,
+                };
+            }
+        }
+    });
+    y
+}
+
+/// The gradient of [`pool_planes`]: average pooling spreads each output's
+/// gradient over its window; max pooling sends it to the window's first
+/// cell equal to the output (recomputed from `x` and `y`, so no indices
+/// are kept between the passes; ties only occur among ReLU zeros, whose
+/// gradient the ReLU stops anyway).
+pub fn pool_planes_backward(p: &Pool, x: &[f32], y: &[f32], dy: &[f32], planes: usize, h: usize, w: usize) -> Vec<f32> {
+    use rayon::prelude::*;
+    let (oh, ow) = p.out(h, w);
+    let mut dx = vec![0f32; planes * h * w];
+    dx.par_chunks_mut(h * w).enumerate().for_each(|(pl, d)| {
+        let (xi, yo, g) = (&x[pl * h * w..(pl + 1) * h * w], &y[pl * oh * ow..(pl + 1) * oh * ow], &dy[pl * oh * ow..(pl + 1) * oh * ow]);
+        for oy in 0..oh {
+            let (y0, y1) = (oy * p.stride, (oy * p.stride + p.k).min(h));
+            for ox in 0..ow {
+                let (x0, x1) = (ox * p.stride, (ox * p.stride + p.k).min(w));
+                let gv = g[oy * ow + ox];
+                match p.kind {
+                    PoolKind::Avg => {
+                        let share = gv / ((y1 - y0) * (x1 - x0)) as f32;
+                        for iy in y0..y1 {
+                            for v in &mut d[iy * w + x0..iy * w + x1] {
+                                *v += share;
+                            }
+                        }
+                    }
+                    PoolKind::Max => {
+                        let m = yo[oy * ow + ox];
+                        let hit = (y0..y1).flat_map(|iy| (x0..x1).map(move |ix| iy * w + ix)).find(|&i| xi[i] == m);
+                        if let Some(i) = hit {
+                            d[i] += gv;
+                        }
+                    }
+                }
+            }
+        }
+    });
+    dx
+}

@@ -5,9 +5,9 @@
 use burn::module::{Flag, Module, Param};
 use burn::nn::conv::{Conv2d, Conv2dConfig};
 use burn::nn::pool::{AvgPool2d, AvgPool2dConfig, MaxPool2d, MaxPool2dConfig};
-use burn::nn::{BatchNorm, BatchNormConfig, Linear, LinearConfig, PaddingConfig2d};
+use burn::nn::{BatchNorm, BatchNormConfig, Dropout, Linear, LinearConfig, PaddingConfig2d};
 use burn::tensor::activation::{relu, sigmoid};
-use burn::tensor::{Device, Distribution, Tensor};
+use burn::tensor::{Device, Tensor};
 use serde::{Deserialize, Serialize};
 
 use super::trace::Trace;
@@ -155,14 +155,32 @@ impl Pool {
     }
 
     pub fn forward(&self, x: Tensor<4>, trace: &mut Trace, name: &str) -> Tensor<4> {
-        let y = match self {
-            Pool::Max(p) => p.forward(x),
-            Pool::Avg(p) => p.forward(x),
+        use crate::kernels::PoolKind;
+        let (kind, k, s, ceil, pad) = match self {
+            Pool::Max(p) => (PoolKind::Max, p.kernel_size, p.stride, p.ceil_mode, &p.padding),
+            Pool::Avg(p) => (PoolKind::Avg, p.kernel_size, p.stride, p.ceil_mode, &p.padding),
+        };
+        let plain = ceil && k[0] == k[1] && s[0] == s[1] && matches!(pad, PaddingConfig2d::Valid);
+        let fast = if plain { crate::fast::pool2d(x, kind, k[0], s[0]) } else { Err(x) };
+        let y = match (fast, self) {
+            (Ok(y), _) => y,
+            (Err(x), Pool::Max(p)) => p.forward(x),
+            (Err(x), Pool::Avg(p)) => p.forward(x),
         };
         let [_, c, h, w] = y.dims();
         trace.record(name, &[c, h, w], 0);
         y
     }
+}
+
+/// burn's element-wise `Dropout` module on drive's masks (one pass and no
+/// generator call per element on flex); active, like burn's, only on an
+/// autodiff device in training mode.
+pub fn dropout<const D: usize>(d: &Dropout, x: Tensor<D>) -> Tensor<D> {
+    if !d.training.is_enabled() || !x.device().is_autodiff() || d.prob == 0.0 {
+        return x;
+    }
+    crate::fast::dropout(x, d.prob, false)
 }
 
 /// Channel dropout (PyTorch's `Dropout2d`): burn has only element-wise
@@ -185,9 +203,6 @@ impl Dropout2d {
         if !self.training.is_enabled() || !x.device().is_autodiff() || self.prob == 0.0 {
             return x;
         }
-        let [b, c, _, _] = x.dims();
-        let keep = 1.0 - self.prob;
-        let mask = Tensor::<4>::random([b, c, 1, 1], Distribution::Bernoulli(keep), &x.device());
-        x * mask / keep
+        crate::fast::dropout(x, self.prob, true)
     }
 }

@@ -6,7 +6,7 @@ use burn::module::Module;
 use burn::nn::{Dropout, DropoutConfig};
 use burn::tensor::{Device, Tensor};
 
-use super::blocks::{Act, ConvAct, Dropout2d, Pool};
+use super::blocks::{Act, ConvAct, Dropout2d, Pool, dropout};
 use super::trace::Trace;
 
 #[derive(Module, Debug)]
@@ -58,7 +58,7 @@ impl Fcn {
 
     /// `[B, 36, 94, 168]` -> `[B, 12, 2]`.
     pub fn forward(&self, x: Tensor<4>, t: &mut Trace) -> Tensor<3> {
-        let x = self.drop1.forward(self.c1.forward(x, t, "c1")); // 16 x 46 x 83
+        let x = dropout(&self.drop1, self.c1.forward(x, t, "c1")); // 16 x 46 x 83
         let x = self.c2.forward(x, t, "c2"); // 16 x 46 x 83
         let x = self.pool3.forward(self.c3.forward(x, t, "c3"), t, "pool3"); // 24 x 23 x 41
         let x = self.c4.forward(x, t, "c4"); // 24 x 23 x 41

@@ -15,7 +15,7 @@ use burn::nn::{BatchNorm, BatchNormConfig, Dropout, DropoutConfig, Linear, Linea
 use burn::tensor::activation::sigmoid;
 use burn::tensor::{Device, Tensor};
 
-use super::blocks::{Act, ConvAct, elu};
+use super::blocks::{Act, ConvAct, dropout, elu};
 use super::squeezefcn::{FireBody, SqueezeHead};
 use super::trace::Trace;
 use super::{FRAMES, STEPS};
@@ -80,7 +80,7 @@ impl StepHead {
     /// `[R, 64]` -> `[R, 2]`.
     fn forward(&self, x: Tensor<2>, t: &mut Trace) -> Tensor<2> {
         let [rows, _] = x.dims();
-        let x = self.drop.forward(crate::fast::batch_norm(&self.bn1, x));
+        let x = dropout(&self.drop, crate::fast::batch_norm(&self.bn1, x));
         let x = crate::fast::batch_norm(&self.bn2, elu(self.fc1.forward(x)));
         t.record("step_head", &[2], (rows * (HIDDEN * 24 + 24 * 2)) as u64);
         sigmoid(self.fc2.forward(x))

@@ -7,7 +7,7 @@ use burn::nn::{Dropout, DropoutConfig};
 use burn::tensor::{Device, Tensor};
 
 use super::STEPS;
-use super::blocks::{Act, ConvAct, Dropout2d, LinearAct};
+use super::blocks::{Act, ConvAct, Dropout2d, LinearAct, dropout};
 use super::trace::Trace;
 
 #[derive(Module, Debug)]
@@ -54,9 +54,9 @@ impl Nvidia {
         let x = self.c5.forward(x, t, "c5"); // 64 x 2 x 6
         let [b, c, h, w] = x.dims();
         let x = x.reshape([b, c * h * w]); // 768, channel-major
-        let x = self.fc1.forward(self.drop_fc1.forward(x), t, "fc1"); // 250
-        let x = self.fc2.forward(self.drop_fc2.forward(x), t, "fc2"); // 100
-        let x = self.fc3.forward(self.drop_fc3.forward(x), t, "fc3"); // 24
+        let x = self.fc1.forward(dropout(&self.drop_fc1, x), t, "fc1"); // 250
+        let x = self.fc2.forward(dropout(&self.drop_fc2, x), t, "fc2"); // 100
+        let x = self.fc3.forward(dropout(&self.drop_fc3, x), t, "fc3"); // 24
         x.reshape([b, STEPS, 2])
     }
 }
