@@ -16,7 +16,7 @@ use std::sync::{Arc, Mutex};
 
 use burn::module::{Module, ModuleVisitor, Param};
 use burn::nn::conv::Conv2dConfig;
-use burn::nn::{BatchNormConfig, PaddingConfig2d};
+use burn::nn::{BatchNormConfig, LstmConfig, LstmState, PaddingConfig2d};
 use burn::optim::{AdamConfig, GradientsParams};
 use burn::tensor::Gradients;
 use burn::tensor::{Device, Distribution, Tensor};
@@ -160,6 +160,48 @@ fn ceil_mode_pools_and_dropout_match_burn() {
     let kept = f.1.chunks(35).filter(|c| c.iter().all(|v| *v == 2.0)).count();
     assert!(f.1.chunks(35).all(|c| c.iter().all(|v| *v == c[0])), "whole channels");
     assert!((40..=88).contains(&kept), "{kept} of 128 channels kept");
+}
+
+#[test]
+fn lstm_matches_burn_in_values_and_gradients() {
+    let _serial = serial();
+    let dev = Device::flex().autodiff();
+    for (i, (b, t, din, h, with_state)) in [(3usize, 6usize, 32usize, 64usize, false), (32, 12, 1, 64, true), (1, 5, 7, 9, true)].into_iter().enumerate() {
+        dev.seed(30 + i as u64);
+        let l = LstmConfig::new(din, h, true).init(&dev);
+        let x0 = Tensor::<3>::random([b, t, din], Distribution::Uniform(-1.0, 1.0), &dev);
+        let s0 = (
+            Tensor::<2>::random([b, h], Distribution::Uniform(-1.0, 1.0), &dev),
+            Tensor::<2>::random([b, h], Distribution::Uniform(-1.0, 1.0), &dev),
+        );
+        let r = Tensor::<3>::random([b, t, h], Distribution::Uniform(-1.0, 1.0), &dev);
+        let run = || {
+            let x = x0.clone().detach().require_grad();
+            let (c, hh) = (s0.0.clone().detach().require_grad(), s0.1.clone().detach().require_grad());
+            let state = with_state.then(|| LstmState::new(c.clone(), hh.clone()));
+            let (y, st) = match fast::lstm(&l, x.clone(), state) {
+                Ok(v) => v,
+                Err((x, s)) => l.forward(x, s),
+            };
+            let loss = (y.clone() * r.clone()).sum() + st.hidden.clone().sum() * 0.5 + st.cell.clone().sum() * 0.25;
+            let g = loss.backward();
+            let mut v = GradsOf { grads: &g, out: Vec::new(), path: Vec::new() };
+            l.visit(&mut v);
+            let mut all = vec![vals(y), vals(st.cell), vals(x.grad(&g).unwrap())];
+            if with_state {
+                all.push(vals(c.grad(&g).unwrap()));
+                all.push(vals(hh.grad(&g).unwrap()));
+            }
+            all.extend(v.out.into_iter().map(|p| p.1));
+            all
+        };
+        let (f, st) = both(run);
+        assert_eq!(f.len(), st.len());
+        for (k, (a, bb)) in f.iter().zip(&st).enumerate() {
+            let e = rel(a, bb);
+            assert!(e < 1e-4, "case {i}: tensor {k} (outputs, input and state gradients, then weights) off by {e:e}");
+        }
+    }
 }
 
 /// Every parameter's gradient, flattened, in module order.

@@ -96,7 +96,62 @@ impl<B: Backend + DriveOps> Backward<B, 1> for DropoutBackward {
     }
 }
 
+#[derive(Debug)]
+struct LstmBackward;
+
+impl<B: Backend + DriveOps> Backward<B, 6> for LstmBackward {
+    type State = ([NodeId; 5], B::FloatTensorPrimitive, B::FloatTensorPrimitive);
+
+    fn backward(self, ops: Ops<Self::State, 6>, grads: &mut Gradients, checkpointer: &mut Checkpointer) {
+        let dout = grads.consume::<B>(&ops.node);
+        let (ids, out, cache) = ops.state;
+        let [x, h0, c0, w_ih, w_hh] = ids.map(|id| checkpointer.retrieve_node_output::<B::FloatTensorPrimitive>(id));
+        let (dx, dh0, dc0, dwi, dwh, db) = B::drive_lstm_backward(x, h0, c0, w_ih, w_hh, out, cache, dout);
+        for (node, g) in ops.parents.into_iter().zip([dx, dh0, dc0, dwi, dwh, db]) {
+            if let Some(node) = node {
+                grads.register::<B>(node.id, g);
+            }
+        }
+    }
+}
+
 impl<B: Backend + DriveOps, C: CheckpointStrategy> DriveOps for Autodiff<B, C> {
+    fn drive_lstm(
+        x: FloatTensor<Self>,
+        h0: FloatTensor<Self>,
+        c0: FloatTensor<Self>,
+        w_ih: FloatTensor<Self>,
+        w_hh: FloatTensor<Self>,
+        b: FloatTensor<Self>,
+    ) -> (FloatTensor<Self>, FloatTensor<Self>) {
+        let wrap = <Autodiff<B, C> as AutodiffBackend>::from_inner;
+        match LstmBackward.prepare::<C>([x.node(), h0.node(), c0.node(), w_ih.node(), w_hh.node(), b.node()]).compute_bound().stateful() {
+            OpsKind::Tracked(mut prep) => {
+                let ids = [prep.checkpoint(&x), prep.checkpoint(&h0), prep.checkpoint(&c0), prep.checkpoint(&w_ih), prep.checkpoint(&w_hh)];
+                let (out, cache) = B::drive_lstm(x.into_primitive(), h0.into_primitive(), c0.into_primitive(), w_ih.into_primitive(), w_hh.into_primitive(), b.into_primitive());
+                let y = prep.finish((ids, out.clone(), cache.clone()), out);
+                (y, wrap(cache))
+            }
+            OpsKind::UnTracked(prep) => {
+                let (out, cache) = B::drive_lstm(x.into_primitive(), h0.into_primitive(), c0.into_primitive(), w_ih.into_primitive(), w_hh.into_primitive(), b.into_primitive());
+                (prep.finish(out), wrap(cache))
+            }
+        }
+    }
+
+    fn drive_lstm_backward(
+        _x: FloatTensor<Self>,
+        _h0: FloatTensor<Self>,
+        _c0: FloatTensor<Self>,
+        _w_ih: FloatTensor<Self>,
+        _w_hh: FloatTensor<Self>,
+        _out: FloatTensor<Self>,
+        _cache: FloatTensor<Self>,
+        _dout: FloatTensor<Self>,
+    ) -> (FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>) {
+        unreachable!("drive's LSTM has no second derivative; only its own backward pass calls this, below autodiff")
+    }
+
     fn drive_pool2d(x: FloatTensor<Self>, kind: u8, k: usize, stride: usize) -> FloatTensor<Self> {
         match PoolBackward.prepare::<C>([x.node()]).compute_bound().stateful() {
             OpsKind::Tracked(mut prep) => {

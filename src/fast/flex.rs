@@ -13,7 +13,7 @@ use rayon::prelude::*;
 use super::{DriveOps, kernel_act};
 use crate::kernels::conv_grad::{InputGrad, weight_grad};
 use crate::kernels::pool::{pool_planes, pool_planes_backward};
-use crate::kernels::{ConvIo, ConvShape, Isa, Layout, PackedConv, Pool, PoolKind, norm};
+use crate::kernels::{ConvIo, ConvShape, Isa, Layout, PackedConv, Pool, PoolKind, lstm, norm};
 
 fn isa() -> Isa {
     static ISA: OnceLock<Isa> = OnceLock::new();
@@ -164,6 +164,57 @@ impl DriveOps for Flex {
     fn drive_dropout(x: FlexTensor, keep: f64, seed: u64, group: usize) -> FlexTensor {
         let shape = x.shape();
         tensor(crate::kernels::dropout::apply(&values(&x), keep, seed, group), shape)
+    }
+
+    fn drive_lstm(x: FlexTensor, h0: FlexTensor, c0: FlexTensor, w_ih: FlexTensor, w_hh: FlexTensor, b: FlexTensor) -> (FlexTensor, FlexTensor) {
+        let (sx, sh) = (x.shape(), h0.shape());
+        let (batch, t, din, hid) = (sx[0], sx[1], sx[2], sh[1]);
+        let f = lstm::forward(&values(&x), &values(&h0), &values(&c0), &values(&w_ih), &values(&w_hh), &values(&b), batch, t, din, hid);
+        let mut out = Vec::with_capacity(batch * (t + 2) * hid);
+        for bi in 0..batch {
+            out.extend_from_slice(&f.y[bi * t * hid..(bi + 1) * t * hid]);
+            out.extend_from_slice(&f.h[bi * hid..(bi + 1) * hid]);
+            out.extend_from_slice(&f.c[bi * hid..(bi + 1) * hid]);
+        }
+        let cache_len = f.cache.len();
+        (tensor(out, [batch, t + 2, hid]), tensor(f.cache, [cache_len]))
+    }
+
+    fn drive_lstm_backward(
+        x: FlexTensor,
+        h0: FlexTensor,
+        c0: FlexTensor,
+        w_ih: FlexTensor,
+        w_hh: FlexTensor,
+        out: FlexTensor,
+        cache: FlexTensor,
+        dout: FlexTensor,
+    ) -> (FlexTensor, FlexTensor, FlexTensor, FlexTensor, FlexTensor, FlexTensor) {
+        let (sx, sh) = (x.shape(), h0.shape());
+        let (batch, t, din, hid) = (sx[0], sx[1], sx[2], sh[1]);
+        let (o, d) = (values(&out), values(&dout));
+        // Unpack [B, T + 2, H]: the hidden states, then the final h and c.
+        let unpack = |v: &[f32]| {
+            let (mut y, mut hh, mut cc) = (Vec::with_capacity(batch * t * hid), Vec::new(), Vec::new());
+            for r in v.chunks((t + 2) * hid) {
+                y.extend_from_slice(&r[..t * hid]);
+                hh.extend_from_slice(&r[t * hid..(t + 1) * hid]);
+                cc.extend_from_slice(&r[(t + 1) * hid..]);
+            }
+            (y, hh, cc)
+        };
+        let ((y, hn, cn), (dy, dh, dc)) = (unpack(&o), unpack(&d));
+        let f = lstm::Forward { y, h: hn, c: cn, cache: values(&cache).into_owned() };
+        let (wi, wh) = (values(&w_ih), values(&w_hh));
+        let g = lstm::backward(&values(&x), &values(&h0), &values(&c0), &wi, &wh, &f, &dy, &dh, &dc, batch, t, din, hid);
+        (
+            tensor(g.dx, [batch, t, din]),
+            tensor(g.dh0, [batch, hid]),
+            tensor(g.dc0, [batch, hid]),
+            tensor(g.dw_ih, [din, 4 * hid]),
+            tensor(g.dw_hh, [hid, 4 * hid]),
+            tensor(g.db, [4 * hid]),
+        )
     }
 
     fn drive_batch_norm_backward(

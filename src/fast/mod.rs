@@ -19,7 +19,8 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use burn::backend::tensor::FloatTensor;
 use burn::backend::{Backend, Dispatch, backend_extension};
 use burn::nn::conv::Conv2d;
-use burn::nn::{BatchNorm, PaddingConfig2d};
+use burn::nn::activation::Activation;
+use burn::nn::{BatchNorm, Lstm, LstmState, PaddingConfig2d};
 use burn::tensor::{Device, Tensor};
 
 use crate::kernels::Act;
@@ -58,6 +59,34 @@ pub trait DriveOps: Backend {
     /// each run of `group` elements (1: element-wise, H*W: whole channels).
     /// Its own gradient: the same mask on the output gradient.
     fn drive_dropout(x: FloatTensor<Self>, keep: f64, seed: u64, group: usize) -> FloatTensor<Self>;
+
+    /// A one-layer LSTM, `x [B, T, In]` from `(h0, c0) [B, H]`, weights
+    /// stacked i, f, g, o (`w_ih [In, 4H]`, `w_hh [H, 4H]`, `b [4H]`).
+    /// Returns `[B, T + 2, H]` (the T hidden states, then the final hidden
+    /// and cell state) and the gates and cells the backward pass needs.
+    #[allow(clippy::too_many_arguments)]
+    fn drive_lstm(
+        x: FloatTensor<Self>,
+        h0: FloatTensor<Self>,
+        c0: FloatTensor<Self>,
+        w_ih: FloatTensor<Self>,
+        w_hh: FloatTensor<Self>,
+        b: FloatTensor<Self>,
+    ) -> (FloatTensor<Self>, FloatTensor<Self>);
+
+    /// Gradients `(dx, dh0, dc0, dw_ih, dw_hh, db)` of [`DriveOps::drive_lstm`]
+    /// given its output, cache and the gradient of its output.
+    #[allow(clippy::too_many_arguments)]
+    fn drive_lstm_backward(
+        x: FloatTensor<Self>,
+        h0: FloatTensor<Self>,
+        c0: FloatTensor<Self>,
+        w_ih: FloatTensor<Self>,
+        w_hh: FloatTensor<Self>,
+        out: FloatTensor<Self>,
+        cache: FloatTensor<Self>,
+        dout: FloatTensor<Self>,
+    ) -> (FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>);
 
     /// Gradients `(dx, dgamma, dbeta)` of [`DriveOps::drive_batch_norm`].
     fn drive_batch_norm_backward(
@@ -160,6 +189,40 @@ pub fn dropout<const D: usize>(x: Tensor<D>, prob: f64, channels: bool) -> Tenso
     let mask = crate::kernels::dropout::apply(&vec![1f32; n], keep, seed, group);
     // A constant on the input's device: no gradient flows into the mask.
     x * Tensor::<D>::from_data(burn::tensor::TensorData::new(mask, dims), &device)
+}
+
+/// A one-layer, batch-first LSTM of burn's on drive's kernels (all four
+/// gates in one product per step, the input projection of every step in
+/// one), or `Err` with the arguments back where they do not apply (off
+/// flex, clipping, reversed input, coupled gates).
+#[allow(clippy::type_complexity)]
+pub fn lstm(l: &Lstm, x: Tensor<3>, state: Option<LstmState<2>>) -> Result<(Tensor<3>, LstmState<2>), (Tensor<3>, Option<LstmState<2>>)> {
+    let Some(forget) = l.forget_gate.as_ref() else { return Err((x, state)) };
+    let standard = matches!(
+        (&l.gate_activation, &l.cell_activation, &l.hidden_activation),
+        (Activation::Sigmoid(_), Activation::Tanh(_), Activation::Tanh(_))
+    );
+    if !enabled(&x.device()) || !l.batch_first || l.reverse || l.clip.is_some() || !standard {
+        return Err((x, state));
+    }
+    let [b, t, _] = x.dims();
+    let h = l.d_hidden;
+    let device = x.device();
+    let (c0, h0) = match state {
+        Some(s) => (s.cell, s.hidden),
+        None => (Tensor::zeros([b, h], &device), Tensor::zeros([b, h], &device)),
+    };
+    let gates = [&l.input_gate, forget, &l.cell_gate, &l.output_gate];
+    let w_ih = Tensor::cat(gates.iter().map(|g| g.input_transform.weight.val()).collect(), 1);
+    let w_hh = Tensor::cat(gates.iter().map(|g| g.hidden_transform.weight.val()).collect(), 1);
+    let bias = |lin: &burn::nn::Linear| lin.bias.as_ref().map_or_else(|| Tensor::zeros([h], &device), |p| p.val());
+    let bs = Tensor::cat(gates.iter().map(|g| bias(&g.input_transform) + bias(&g.hidden_transform)).collect(), 0);
+    let (out, _cache) = Dispatch::drive_lstm(x.into_dispatch(), h0.into_dispatch(), c0.into_dispatch(), w_ih.into_dispatch(), w_hh.into_dispatch(), bs.into_dispatch());
+    let out = Tensor::<3>::from_dispatch(out);
+    let y = out.clone().slice([0..b, 0..t, 0..h]);
+    let hn = out.clone().slice([0..b, t..t + 1, 0..h]).reshape([b, h]);
+    let cn = out.slice([0..b, t + 1..t + 2, 0..h]).reshape([b, h]);
+    Ok((y, LstmState::new(cn, hn)))
 }
 
 /// `bn` on `x`: in training (an autodiff device and a layer in training

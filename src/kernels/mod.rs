@@ -8,6 +8,7 @@ pub mod conv;
 pub mod conv_grad;
 pub mod dropout;
 pub mod layout;
+pub mod lstm;
 pub mod norm;
 pub mod pool;
 pub mod simd;

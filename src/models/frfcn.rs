@@ -118,10 +118,10 @@ impl Frfcn {
     pub fn predict(&self, emb: Tensor<3>, t: &mut Trace) -> Tensor<3> {
         let [b, frames, din] = emb.dims();
         let device = emb.device();
-        let (_, state) = self.encoder.forward(emb, None);
+        let (_, state) = crate::fast::lstm(&self.encoder, emb, None).unwrap_or_else(|(x, s)| self.encoder.forward(x, s));
         t.record("encoder", &[HIDDEN], (b * frames * 4 * (din * HIDDEN + HIDDEN * HIDDEN)) as u64);
         let zeros = Tensor::<3>::zeros([b, STEPS, 1], &device);
-        let (out, _) = self.decoder.forward(zeros, Some(state));
+        let (out, _) = crate::fast::lstm(&self.decoder, zeros, Some(state)).unwrap_or_else(|(x, s)| self.decoder.forward(x, s));
         t.record("decoder", &[STEPS, HIDDEN], (b * STEPS * 4 * (HIDDEN + HIDDEN * HIDDEN)) as u64);
         self.head
             .forward(out.reshape([b * STEPS, HIDDEN]), t)
