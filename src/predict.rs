@@ -26,7 +26,8 @@ use crate::ros::msgs;
 use crate::runs::config::DataConfig;
 use crate::runs::decode;
 use crate::runs::index::RunIndex;
-use crate::runs::mcap_read::{self, ChunkReader};
+use crate::runs::mcap_read;
+use crate::runs::recording::RecordingReader;
 use crate::topics::TopicMap;
 
 pub const STEERING_TOPIC: &str = "/drive/predicted/steering";
@@ -84,11 +85,11 @@ pub fn run(o: &Options) -> Result<Report> {
         None => checkpoint_topics(&o.checkpoint, &meta)?,
     };
     let cfg = crate::train::run::checkpoint_experiment(&o.checkpoint)?.map_or_else(DataConfig::default, |e| e.data);
-    if !o.data.is_file() {
-        bail!("{}: not a recording (give one .mcap file)", o.data.display());
+    if !o.data.is_file() && !crate::runs::recording::is_bag(&o.data) {
+        bail!("{}: not a recording (give one .mcap file or a rosbag2 bag folder)", o.data.display());
     }
     let index = RunIndex::build(&o.data, &map, &cfg)?;
-    let mut reader = ChunkReader::open(&index.scan, 4)?;
+    let mut reader = RecordingReader::open(&index.scans, 4)?;
     let stride = cfg.stride.max(1);
     let mut pilots: Vec<Pilot> = match &o.engine {
         // One compiled plan, one fork per phase (each phase has its own frame history).
@@ -160,7 +161,7 @@ fn progress_bar(on: bool, len: usize) -> ProgressBar {
     pb
 }
 
-fn frame_images(index: &RunIndex, reader: &mut ChunkReader, i: usize) -> Result<(image::RgbImage, image::RgbImage)> {
+fn frame_images(index: &RunIndex, reader: &mut RecordingReader, i: usize) -> Result<(image::RgbImage, image::RgbImage)> {
     let f = &index.frames[i];
     let left = decode::image(index.left_decoder, &reader.fetch(f.left)?).context("left camera")?.0;
     let right = decode::image(index.right_decoder, &reader.fetch(f.right)?).context("right camera")?.0;
@@ -194,7 +195,7 @@ fn write_to(report: &Report, tmp: &Path) -> Result<()> {
         .map(String::as_str)
         .collect();
     let file = File::create(tmp).with_context(|| format!("creating {}", tmp.display()))?;
-    let profile = if index.scan.profile.is_empty() { "ros2" } else { index.scan.profile.as_str() };
+    let profile = index.scans.iter().map(|s| s.profile.as_str()).find(|p| !p.is_empty()).unwrap_or("ros2");
     let mut w = WriteOptions::new()
         .profile(profile)
         .library(concat!("drive ", env!("CARGO_PKG_VERSION"), " predict"))
@@ -232,36 +233,39 @@ fn write_to(report: &Report, tmp: &Path) -> Result<()> {
         }
         Ok(())
     };
-    // Channels of the recording, re-declared as they are first met.
-    let mut channels: HashMap<u16, u16> = HashMap::new();
+    // Channels of the recording, re-declared as they are first met (by
+    // topic: each file of a bag folder declares its own channel ids).
+    let mut channels: HashMap<String, u16> = HashMap::new();
     let mut failed: Option<anyhow::Error> = None;
-    mcap_read::scan(&report.recording, |m| {
-        if failed.is_some() || !keep.contains(&m.channel.topic.as_str()) {
-            return;
-        }
-        let r = (|| -> Result<()> {
-            let id = match channels.get(&m.channel.id) {
-                Some(id) => *id,
-                None => {
-                    let schema = match &m.channel.schema {
-                        Some(s) => w.add_schema(&s.name, &s.encoding, &s.data)?,
-                        None => 0,
-                    };
-                    let id = w.add_channel(schema, &m.channel.topic, &m.channel.message_encoding, &none)?;
-                    channels.insert(m.channel.id, id);
-                    id
-                }
-            };
-            put_predictions(&mut w, m.log_time, &mut seq)?;
-            seq += 1;
-            let h = MessageHeader { channel_id: id, sequence: seq, log_time: m.log_time, publish_time: m.log_time };
-            w.write_to_known_channel(&h, m.data)?;
-            Ok(())
-        })();
-        if let Err(e) = r {
-            failed = Some(e);
-        }
-    })?;
+    for file in &index.files {
+        mcap_read::scan(file, |m| {
+            if failed.is_some() || !keep.contains(&m.channel.topic.as_str()) {
+                return;
+            }
+            let r = (|| -> Result<()> {
+                let id = match channels.get(&m.channel.topic) {
+                    Some(id) => *id,
+                    None => {
+                        let schema = match &m.channel.schema {
+                            Some(s) => w.add_schema(&s.name, &s.encoding, &s.data)?,
+                            None => 0,
+                        };
+                        let id = w.add_channel(schema, &m.channel.topic, &m.channel.message_encoding, &none)?;
+                        channels.insert(m.channel.topic.clone(), id);
+                        id
+                    }
+                };
+                put_predictions(&mut w, m.log_time, &mut seq)?;
+                seq += 1;
+                let h = MessageHeader { channel_id: id, sequence: seq, log_time: m.log_time, publish_time: m.log_time };
+                w.write_to_known_channel(&h, m.data)?;
+                Ok(())
+            })();
+            if let Err(e) = r {
+                failed = Some(e);
+            }
+        })?;
+    }
     if let Some(e) = failed {
         return Err(e.context(format!("writing {}", tmp.display())));
     }

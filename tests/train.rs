@@ -27,6 +27,7 @@ fn options(out: &Path, stop: Option<usize>, resume: bool) -> Options {
         train: TrainConfig { epochs: 3, batch: 8, seed: 4, ..TrainConfig::default() },
         data: DataConfig { samples_per_epoch: Some(24), val_min: 16, ..DataConfig::default() },
         data_path: Some(fixtures()),
+        val_data_path: None,
     };
     Options {
         exp,

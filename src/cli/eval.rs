@@ -4,9 +4,8 @@ use anyhow::{Result, bail};
 use drive::device::DeviceKind;
 use drive::eval::{compare, offline};
 use drive::models::ModelKind;
-use drive::train::config::Experiment;
 
-use super::train::{interrupt_flag, protocol};
+use super::train::{ProtocolFlags, interrupt_flag};
 
 #[derive(clap::Args, Debug)]
 #[command(after_help = "Without --checkpoint: the paper's experiment. Each net is trained under the same \
@@ -24,24 +23,8 @@ pub struct Args {
     /// Nets to compare.
     #[arg(long, value_enum, value_delimiter = ',', default_value = "fcn,squeezefcn,frfcn,nvidia")]
     models: Vec<ModelKind>,
-    /// Recorded runs: an MCAP file or folder [default: the built-in data set].
-    #[arg(long, value_name = "DIR")]
-    data: Option<PathBuf>,
-    /// Experiment preset (configs/paper.toml); the flags below override it.
-    #[arg(long, value_name = "TOML")]
-    config: Option<PathBuf>,
-    /// Topic map for --data (default: configs/topics.toml, built in).
-    #[arg(long, value_name = "TOML")]
-    topics: Option<PathBuf>,
-    /// Sparse sampling: only this fixed share of the training windows is ever drawn (Table 2: 0.1).
-    #[arg(long, value_name = "F")]
-    sparse: Option<f64>,
-    /// Epochs per net [default: 30, or the preset's].
-    #[arg(long)]
-    epochs: Option<usize>,
-    /// Fixed samples per epoch instead of the preset's fraction [default without --config: 128].
-    #[arg(long, value_name = "N")]
-    samples_per_epoch: Option<usize>,
+    #[command(flatten)]
+    protocol: ProtocolFlags,
     /// Train every net with seeds 1..=N and report mean and spread.
     #[arg(long, default_value_t = 1, value_name = "N")]
     seeds: u64,
@@ -67,7 +50,7 @@ pub fn run(a: Args, device: DeviceKind) -> Result<()> {
     if a.seeds == 0 {
         bail!("--seeds must be at least 1");
     }
-    let (train, data) = protocol(a.config.as_ref(), a.epochs, a.sparse, a.samples_per_epoch, a.topics.as_ref())?;
+    let (train, data) = a.protocol.protocol()?;
     let mut models: Vec<ModelKind> = Vec::new();
     for m in &a.models {
         if !models.contains(m) {
@@ -78,7 +61,7 @@ pub fn run(a: Args, device: DeviceKind) -> Result<()> {
     let plan = compare::Plan {
         models,
         seeds: (1..=a.seeds).collect(),
-        base: Experiment { model: ModelKind::Frfcn, train, data, data_path: a.data.clone() },
+        base: a.protocol.experiment(ModelKind::Frfcn, train, data),
         out: out.clone(),
         device,
         interrupt: interrupt_flag(),
@@ -99,13 +82,14 @@ pub fn run(a: Args, device: DeviceKind) -> Result<()> {
 }
 
 fn run_offline(a: &Args, checkpoint: PathBuf, device: DeviceKind) -> Result<()> {
-    if a.sparse.is_some() || a.epochs.is_some() || a.seeds != 1 || a.config.is_some() || a.samples_per_epoch.is_some() {
-        bail!("--checkpoint scores a trained net; --sparse, --epochs, --seeds, --config and --samples-per-epoch are for comparing nets");
+    let p = &a.protocol;
+    if p.sparse.is_some() || p.epochs.is_some() || a.seeds != 1 || p.config.is_some() || p.samples_per_epoch.is_some() || p.split.is_some() || p.val_data.is_some() {
+        bail!("--checkpoint scores a trained net; --sparse, --epochs, --seeds, --config, --samples-per-epoch, --split and --val-data are for comparing nets");
     }
     let o = offline::Options {
         checkpoint,
-        data: a.data.clone(),
-        topics: a.topics.clone(),
+        data: a.protocol.data.clone(),
+        topics: a.protocol.topics.clone(),
         max_windows: a.max_windows,
         plot: a.plot.clone(),
         device,

@@ -9,7 +9,7 @@ use drive::topics::TopicMap;
 
 #[derive(clap::Args, Debug)]
 pub struct Args {
-    /// An MCAP file, or a folder searched for *.mcap.
+    /// An MCAP file, a rosbag2 bag folder (metadata.yaml and its split files: one recording), or a folder searched for both.
     #[arg(value_name = "FILE_OR_DIR")]
     path: PathBuf,
     /// Topic map (TOML) naming the cameras and controls [default: configs/topics.toml, built in].
@@ -82,6 +82,13 @@ fn print_report(out: &mut impl Write, r: &FileReport) -> Result<()> {
         r.duration_s,
         if r.complete { "" } else { " (INCOMPLETE)" }
     )?;
+    if r.files.len() > 1 || r.files.first().is_some_and(|f| f.path != r.path) {
+        writeln!(out, "  rosbag2 bag folder, one recording in {} file(s), in order:", r.files.len())?;
+        for f in &r.files {
+            let name = std::path::Path::new(&f.path).file_name().map_or(f.path.clone(), |n| n.to_string_lossy().to_string());
+            writeln!(out, "    {name}: {} bytes, {} messages{}", f.bytes, f.messages, if f.complete { "" } else { " (INCOMPLETE)" })?;
+        }
+    }
     if !r.metadata.is_empty() {
         writeln!(out, "  metadata records: {}", r.metadata.join(", "))?;
     }

@@ -5,7 +5,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use anyhow::Result;
 use drive::device::DeviceKind;
 use drive::models::ModelKind;
-use drive::runs::config::DataConfig;
+use drive::runs::config::{DataConfig, SplitRule};
 use drive::train::config::{self, Experiment, TrainConfig};
 use drive::train::run::{self, Options};
 
@@ -18,26 +18,8 @@ pub struct Args {
     /// Net to train.
     #[arg(long, value_enum)]
     model: ModelKind,
-    /// Recorded runs: an MCAP file or a folder of them [default: the built-in data set,
-    /// synthesized once into the cache folder].
-    #[arg(long, value_name = "DIR")]
-    data: Option<PathBuf>,
-    /// Experiment preset with [train] and [data] tables (configs/paper.toml,
-    /// configs/paper-sparse.toml); flags below override it.
-    #[arg(long, value_name = "TOML")]
-    config: Option<PathBuf>,
-    /// Topic map for --data (default: configs/topics.toml, built in).
-    #[arg(long, value_name = "TOML")]
-    topics: Option<PathBuf>,
-    /// Number of epochs [default: 30, or the config's].
-    #[arg(long)]
-    epochs: Option<usize>,
-    /// Sparse sampling: only this fixed share of training windows is ever drawn (the paper's 0.1).
-    #[arg(long, value_name = "F")]
-    sparse: Option<f64>,
-    /// Fixed samples per epoch instead of the config's fraction [default without --config: 128].
-    #[arg(long, value_name = "N")]
-    samples_per_epoch: Option<usize>,
+    #[command(flatten)]
+    protocol: ProtocolFlags,
     /// Seed for the split, the epochs' samples, initialisation and dropout.
     #[arg(long)]
     seed: Option<u64>,
@@ -69,55 +51,96 @@ pub(crate) fn interrupt_flag() -> Arc<AtomicBool> {
     interrupt
 }
 
-/// The protocol from a preset and the flags on top of it (shared with `drive eval`).
-pub(crate) fn protocol(
-    config: Option<&PathBuf>,
-    epochs: Option<usize>,
-    sparse: Option<f64>,
-    samples_per_epoch: Option<usize>,
-    topics: Option<&PathBuf>,
-) -> Result<(TrainConfig, DataConfig)> {
-    let (mut train, mut data) = match config {
-        Some(p) => config::load(p)?,
-        None => (TrainConfig::default(), config::default_data()),
-    };
-    if let Some(e) = epochs {
-        anyhow::ensure!(e > 0, "--epochs must be at least 1");
-        train.epochs = e;
+/// The data and protocol flags `drive train` and `drive eval` share.
+#[derive(clap::Args, Debug)]
+pub(crate) struct ProtocolFlags {
+    /// Recordings: an MCAP file, a rosbag2 bag folder, or a folder of them [default: the
+    /// built-in data set, synthesized once into the cache folder].
+    #[arg(long, value_name = "DIR")]
+    pub data: Option<PathBuf>,
+    /// Validate on exactly these recordings (file, bag folder or folder); nothing of --data is held out.
+    #[arg(long, value_name = "DIR")]
+    pub val_data: Option<PathBuf>,
+    /// How validation is held out of --data: whole runs, the last 20% of every segment
+    /// (time), or auto: runs when there are two usable runs, else time.
+    #[arg(long, value_enum)]
+    pub split: Option<SplitRule>,
+    /// Experiment preset with [train] and [data] tables (configs/paper.toml,
+    /// configs/paper-sparse.toml); flags override it.
+    #[arg(long, value_name = "TOML")]
+    pub config: Option<PathBuf>,
+    /// Topic map for --data (default: configs/topics.toml, built in).
+    #[arg(long, value_name = "TOML")]
+    pub topics: Option<PathBuf>,
+    /// Number of epochs [default: 30, or the config's].
+    #[arg(long)]
+    pub epochs: Option<usize>,
+    /// Sparse sampling: only this fixed share of training windows is ever drawn (the paper's 0.1).
+    #[arg(long, value_name = "F")]
+    pub sparse: Option<f64>,
+    /// Fixed samples per epoch instead of the config's fraction [default without --config: 128].
+    #[arg(long, value_name = "N")]
+    pub samples_per_epoch: Option<usize>,
+}
+
+impl ProtocolFlags {
+    /// Whether any flag that changes the protocol was given (a resumed run keeps its own).
+    pub fn any(&self) -> bool {
+        self.data.is_some() || self.val_data.is_some() || self.split.is_some() || self.config.is_some() || self.topics.is_some() || self.sparse.is_some() || self.samples_per_epoch.is_some()
     }
-    if let Some(t) = topics {
-        train.topics = Some(t.clone());
+
+    /// The protocol from a preset and the flags on top of it.
+    pub fn protocol(&self) -> Result<(TrainConfig, DataConfig)> {
+        let (mut train, mut data) = match &self.config {
+            Some(p) => config::load(p)?,
+            None => (TrainConfig::default(), config::default_data()),
+        };
+        if let Some(e) = self.epochs {
+            anyhow::ensure!(e > 0, "--epochs must be at least 1");
+            train.epochs = e;
+        }
+        if let Some(t) = &self.topics {
+            train.topics = Some(t.clone());
+        }
+        if let Some(f) = self.sparse {
+            anyhow::ensure!(f > 0.0 && f <= 1.0, "--sparse must be in (0, 1], got {f}");
+            data.sparse = Some(f);
+        }
+        if self.samples_per_epoch.is_some() {
+            data.samples_per_epoch = self.samples_per_epoch;
+        }
+        if let Some(r) = self.split {
+            data.split = r;
+        }
+        Ok((train, data))
     }
-    if let Some(f) = sparse {
-        anyhow::ensure!(f > 0.0 && f <= 1.0, "--sparse must be in (0, 1], got {f}");
-        data.sparse = Some(f);
+
+    /// The experiment for `model` under these flags.
+    pub fn experiment(&self, model: ModelKind, train: TrainConfig, data: DataConfig) -> Experiment {
+        Experiment { model, train, data, data_path: self.data.clone(), val_data_path: self.val_data.clone() }
     }
-    if samples_per_epoch.is_some() {
-        data.samples_per_epoch = samples_per_epoch;
-    }
-    Ok((train, data))
 }
 
 pub fn run(a: Args, device: DeviceKind) -> Result<()> {
     drive::device::keep_freed_memory();
-    let (mut train, data) = protocol(a.config.as_ref(), a.epochs, a.sparse, a.samples_per_epoch, a.topics.as_ref())?;
+    let (mut train, data) = a.protocol.protocol()?;
     if let Some(s) = a.seed {
         train.seed = s;
     }
     if a.clip.is_some() {
         train.grad_clip_norm = a.clip;
     }
-    if a.resume && (a.data.is_some() || a.config.is_some() || a.seed.is_some() || a.sparse.is_some() || a.samples_per_epoch.is_some() || a.clip.is_some() || a.topics.is_some()) {
+    if a.resume && (a.protocol.any() || a.seed.is_some() || a.clip.is_some()) {
         eprintln!("drive: note: --resume continues the saved run as it was set up; only --epochs is taken from the command line");
     }
     let out = a.out.clone().unwrap_or_else(|| PathBuf::from("out").join(a.model.name()));
     let interrupt = interrupt_flag();
     let opts = Options {
-        exp: Experiment { model: a.model, train, data, data_path: a.data.clone() },
+        exp: a.protocol.experiment(a.model, train, data),
         out: out.clone(),
         device,
         resume: a.resume,
-        resume_epochs: if a.resume { a.epochs } else { None },
+        resume_epochs: if a.resume { a.protocol.epochs } else { None },
         force: a.force,
         progress: true,
         interrupt,

@@ -513,7 +513,7 @@ mod tests {
         let plan = Plan {
             models: vec![ModelKind::Fcn, ModelKind::Nvidia],
             seeds: vec![1],
-            base: Experiment { model: ModelKind::Fcn, train: Default::default(), data: Default::default(), data_path: None },
+            base: Experiment { model: ModelKind::Fcn, train: Default::default(), data: Default::default(), data_path: None, val_data_path: None },
             out: PathBuf::new(),
             device: DeviceKind::Flex,
             interrupt: Arc::new(AtomicBool::new(false)),

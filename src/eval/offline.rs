@@ -18,10 +18,10 @@ use crate::models::Net;
 use crate::runs::config::DataConfig;
 use crate::runs::dataset::{Dataset, Sample, find_runs};
 use crate::runs::loader::Loader;
-use crate::runs::split::split;
 use crate::sim;
 use crate::topics::TopicMap;
-use crate::train::run::{DEFAULT_DATA, checkpoint_experiment};
+use crate::train::config::Experiment;
+use crate::train::run::{DEFAULT_DATA, checkpoint_experiment, open_data};
 
 pub struct Options {
     pub checkpoint: PathBuf,
@@ -180,41 +180,56 @@ pub fn run(o: &Options) -> Result<Report> {
         (None, None) => resolve_data(None, o.progress)?,
     };
     let is_training_data = train_data.as_ref().is_some_and(|t| same_path(t, &data));
-    let files = find_runs(&data)?;
-    if files.is_empty() {
-        bail!("{}: no .mcap runs found", data.display());
-    }
-    let ds = Arc::new(Dataset::open(&files, &map, &cfg)?);
-    for (p, why) in &ds.rejected {
-        eprintln!("drive: warning: skipping {}: {why}", p.display());
-    }
 
-    let (held, held_out, mean, baseline_from) = if is_training_data {
-        let sp = split(&ds, seed);
-        if sp.val_runs.is_empty() {
-            bail!("{}: the training split has no validation runs to evaluate on", data.display());
-        }
-        let mean = mean_targets(&ds, &sp.train_pool);
-        (sp.val_runs, format!("the validation runs of the checkpoint's training split (seed {seed})"), mean, "the training runs of that split".to_string())
-    } else {
-        let all: Vec<u32> = (0..ds.runs.len() as u32).collect();
-        let (mean, from) = match (&trained, &train_data) {
-            (Some(_), Some(t)) if find_runs(t).is_ok_and(|f| !f.is_empty()) => {
-                let tds = Dataset::open(&find_runs(t)?, &map, &cfg)?;
-                let sp = split(&tds, seed);
-                (mean_targets(&tds, &sp.train_pool), format!("the checkpoint's training runs in {}", t.display()))
+    // Scored on the held-out windows of the training split (whole runs, time
+    // blocks or --val-data, as it was trained), or on every window of other data.
+    let (ds, held, held_out, mean, baseline_from) = match (&trained, is_training_data) {
+        (Some(e), true) => {
+            let exp = Experiment { data: cfg.clone(), ..e.clone() };
+            let (_, ds, sp) = open_data(&exp, &map, o.progress)?;
+            if sp.held_out.is_empty() {
+                bail!("{}: the training split holds nothing out to evaluate on ({})", data.display(), sp.describe);
             }
-            _ => (
-                mean_targets(&ds, &ds.samples_of(&all)),
-                "these runs themselves (the checkpoint does not say what it was trained on; this baseline is optimistic)".to_string(),
-            ),
-        };
-        (all, "every run in the data".to_string(), mean, from)
+            let mean = mean_targets(&ds, &sp.train_pool);
+            let held: Vec<Sample> = sp.held_out.iter().copied().filter(|s| !s.flip).collect();
+            let what = match (e.val_data_path.is_some(), sp.rule) {
+                (true, _) => "the --val-data recordings",
+                (false, crate::runs::config::SplitRule::Time) => "the held-out time blocks",
+                _ => "the validation runs",
+            };
+            (ds, held, format!("{what} of the checkpoint's training split (seed {seed}; {})", sp.describe), mean, "the training windows of that split".to_string())
+        }
+        _ => {
+            let files = find_runs(&data)?;
+            if files.is_empty() {
+                bail!("{}: no .mcap recordings found", data.display());
+            }
+            let ds = Arc::new(Dataset::open(&files, &map, &cfg)?);
+            for (p, why) in &ds.rejected {
+                eprintln!("drive: warning: skipping {}: {why}", p.display());
+            }
+            let all: Vec<u32> = (0..ds.runs.len() as u32).collect();
+            let (mean, from) = match (&trained, &train_data) {
+                (Some(e), Some(t)) if find_runs(t).is_ok_and(|f| !f.is_empty()) => {
+                    let exp = Experiment { data: cfg.clone(), ..e.clone() };
+                    let (_, tds, sp) = open_data(&exp, &map, false)?;
+                    (mean_targets(&tds, &sp.train_pool), format!("the checkpoint's training windows in {}", t.display()))
+                }
+                _ => (
+                    mean_targets(&ds, &ds.samples_of(&all)),
+                    "these runs themselves (the checkpoint does not say what it was trained on; this baseline is optimistic)".to_string(),
+                ),
+            };
+            let held = ds.samples_of(&all).into_iter().filter(|s| !s.flip).collect();
+            (ds, held, "every run in the data".to_string(), mean, from)
+        }
     };
 
-    // Unmirrored windows at 10 Hz (every third), thinned evenly to at most max_windows.
-    let mut samples: Vec<Sample> =
-        held.iter().flat_map(|&r| ds.runs[r as usize].index.windows.iter().step_by(3).map(move |&end| Sample { run: r, end, flip: false })).collect();
+    // Unmirrored windows at 10 Hz (every third of each run's), thinned evenly to at most max_windows.
+    let mut samples: Vec<Sample> = Vec::new();
+    for chunk in held.chunk_by(|a, b| a.run == b.run) {
+        samples.extend(chunk.iter().step_by(3).copied());
+    }
     if samples.is_empty() {
         bail!("no windows in the held-out runs of {}: see `drive inspect`", data.display());
     }
@@ -239,7 +254,7 @@ pub fn run(o: &Options) -> Result<Report> {
         base.add(&mean32, &want);
     }
     if let Some(png) = &o.plot {
-        plot_run(png, &net, &loader, &ds, held[0], &dev)?;
+        plot_run(png, &net, &loader, &ds, held[0].run, &dev)?;
     }
     Ok(Report {
         checkpoint: o.checkpoint.display().to_string(),
@@ -247,7 +262,11 @@ pub fn run(o: &Options) -> Result<Report> {
         params: meta.params,
         data: data.display().to_string(),
         held_out,
-        runs: held.iter().map(|&r| ds.runs[r as usize].index.path.display().to_string()).collect(),
+        runs: {
+            let mut r: Vec<u32> = held.iter().map(|s| s.run).collect();
+            r.dedup();
+            r.iter().map(|&r| ds.runs[r as usize].index.path.display().to_string()).collect()
+        },
         windows: preds.len(),
         net: acc.errors(),
         mean_baseline: base.errors(),

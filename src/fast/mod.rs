@@ -212,6 +212,18 @@ pub fn lstm(l: &Lstm, x: Tensor<3>, state: Option<LstmState<2>>) -> Result<(Tens
         Some(s) => (s.cell, s.hidden),
         None => (Tensor::zeros([b, h], &device), Tensor::zeros([b, h], &device)),
     };
+    // burn initialises parameters lazily, on first use, from one generator:
+    // touch them in the order burn's own LSTM does (input, forget, output,
+    // cell gate; input then hidden transform; weight then bias), so both
+    // paths start from the same weights.
+    for g in [&l.input_gate, forget, &l.output_gate, &l.cell_gate] {
+        for lin in [&g.input_transform, &g.hidden_transform] {
+            let _ = lin.weight.val();
+            if let Some(b) = &lin.bias {
+                let _ = b.val();
+            }
+        }
+    }
     let gates = [&l.input_gate, forget, &l.cell_gate, &l.output_gate];
     let w_ih = Tensor::cat(gates.iter().map(|g| g.input_transform.weight.val()).collect(), 1);
     let w_hh = Tensor::cat(gates.iter().map(|g| g.hidden_transform.weight.val()).collect(), 1);

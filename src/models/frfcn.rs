@@ -78,7 +78,7 @@ impl StepHead {
     }
 
     /// `[R, 64]` -> `[R, 2]`.
-    fn forward(&self, x: Tensor<2>, t: &mut Trace) -> Tensor<2> {
+    pub fn forward(&self, x: Tensor<2>, t: &mut Trace) -> Tensor<2> {
         let [rows, _] = x.dims();
         let x = dropout(&self.drop, crate::fast::batch_norm(&self.bn1, x));
         let x = crate::fast::batch_norm(&self.bn2, elu(self.fc1.forward(x)));

@@ -30,6 +30,12 @@ pub struct DataConfig {
     pub val_runs: Option<usize>,
     /// Share of runs held out when `val_runs` is not set.
     pub val_run_fraction: f64,
+    /// How validation is held out: whole runs (`runs`), the last part of
+    /// every segment (`time`), or `auto`: runs when there are enough (two
+    /// usable runs), else time blocks, so a single recording trains.
+    pub split: SplitRule,
+    /// `time` split: the share of each segment, at its end, held out.
+    pub val_time_fraction: f64,
     /// Share of the validation runs' windows in the fixed validation sample.
     pub val_fraction: f64,
     /// At least this many validation windows (small data sets), if there are that many.
@@ -62,6 +68,8 @@ impl Default for DataConfig {
             flip: true,
             val_runs: None,
             val_run_fraction: 0.2,
+            split: SplitRule::Auto,
+            val_time_fraction: 0.2,
             val_fraction: 0.01,
             val_min: 64,
             val_balanced: false,
@@ -72,6 +80,18 @@ impl Default for DataConfig {
             prefetch: 2,
         }
     }
+}
+
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum SplitRule {
+    /// Whole runs when there are at least two usable runs, else time blocks.
+    #[default]
+    Auto,
+    /// Whole runs held out (protocol.md).
+    Runs,
+    /// The last part of every segment held out, one window span apart from training.
+    Time,
 }
 
 impl DataConfig {

@@ -4,12 +4,12 @@
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
 
-use anyhow::{Context, Result, bail};
+use anyhow::{Result, bail};
 use rayon::prelude::*;
 
 use super::config::DataConfig;
 use super::index::RunIndex;
-use super::mcap_read::ChunkReader;
+use super::recording::{self, RecordingReader};
 use crate::topics::TopicMap;
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
@@ -22,7 +22,7 @@ pub struct Sample {
 
 pub struct Run {
     pub index: RunIndex,
-    pub reader: Mutex<ChunkReader>,
+    pub reader: Mutex<RecordingReader>,
 }
 
 pub struct Dataset {
@@ -32,32 +32,10 @@ pub struct Dataset {
     pub rejected: Vec<(PathBuf, String)>,
 }
 
-/// The `.mcap` files at `path`: the file itself, or every one below a folder
-/// (sorted, hidden names skipped), so the run order is stable.
+/// The recordings at `path`: a file, a rosbag2 bag folder, or every
+/// `.mcap` file and bag folder below a folder (see [`recording::find`]).
 pub fn find_runs(path: &Path) -> Result<Vec<PathBuf>> {
-    if path.is_file() {
-        return Ok(vec![path.to_path_buf()]);
-    }
-    if !path.is_dir() {
-        bail!("{}: no such file or folder", path.display());
-    }
-    let mut out = Vec::new();
-    let mut stack = vec![path.to_path_buf()];
-    while let Some(dir) = stack.pop() {
-        for e in std::fs::read_dir(&dir).with_context(|| format!("listing {}", dir.display()))? {
-            let p = e?.path();
-            if p.file_name().is_some_and(|n| n.to_string_lossy().starts_with('.')) {
-                continue;
-            }
-            if p.is_dir() {
-                stack.push(p);
-            } else if p.extension().is_some_and(|x| x == "mcap") {
-                out.push(p);
-            }
-        }
-    }
-    out.sort();
-    Ok(out)
+    recording::find(path)
 }
 
 impl Dataset {
@@ -70,7 +48,7 @@ impl Dataset {
         let mut rejected = Vec::new();
         for (p, r) in built {
             match r.and_then(|index| {
-                let reader = ChunkReader::open(&index.scan, 4)?;
+                let reader = RecordingReader::open(&index.scans, 4)?;
                 Ok(Run { index, reader: Mutex::new(reader) })
             }) {
                 Ok(run) => runs.push(run),

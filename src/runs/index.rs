@@ -12,14 +12,15 @@ use serde::Serialize;
 
 use super::config::DataConfig;
 use super::decode::{self, Decoder};
-use super::mcap_read::{self, MsgLoc, Scan};
+use super::mcap_read::{self, Scan};
+use super::recording::{self, FileLoc};
 use crate::topics::TopicMap;
 
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Frame {
     pub t_ns: u64,
-    pub left: MsgLoc,
-    pub right: MsgLoc,
+    pub left: FileLoc,
+    pub right: FileLoc,
     /// Scaled to [0, 1] by the topic map.
     pub steering: f32,
     pub motor: f32,
@@ -58,8 +59,11 @@ impl Segment {
 }
 
 pub struct RunIndex {
+    /// The recording: an MCAP file or a rosbag2 bag folder.
     pub path: PathBuf,
-    pub scan: Scan,
+    /// Its files in time order, and what one pass over each found.
+    pub files: Vec<PathBuf>,
+    pub scans: Vec<Scan>,
     /// All paired frames in time order (usable or not).
     pub frames: Vec<Frame>,
     pub segments: Vec<Segment>,
@@ -93,22 +97,23 @@ impl Series {
     }
 }
 
-fn channel_decoder(scan: &Scan, topic: &str, role: &str, want_image: bool) -> Result<Decoder> {
-    let ch = scan.channels.values().find(|c| c.topic == topic);
+fn channel_decoder(path: &Path, scans: &[Scan], topic: &str, role: &str, want_image: bool) -> Result<Decoder> {
+    let ch = scans.iter().flat_map(|s| s.channels.values()).find(|c| c.topic == topic);
     let Some(ch) = ch else {
-        let mut topics: Vec<&str> = scan.channels.values().map(|c| c.topic.as_str()).collect();
+        let mut topics: Vec<&str> = scans.iter().flat_map(|s| s.channels.values()).map(|c| c.topic.as_str()).collect();
         topics.sort();
+        topics.dedup();
         bail!(
-            "{}: no {role} topic '{topic}' (the file has: {}); point the topic map at the right topic",
-            scan.path.display(),
+            "{}: no {role} topic '{topic}' (the recording has: {}); point the topic map at the right topic",
+            path.display(),
             if topics.is_empty() { "no channels".to_string() } else { topics.join(", ") }
         );
     };
-    let d = decode::decoder_for(ch).map_err(|e| anyhow::anyhow!("{}: {role}: {e}", scan.path.display()))?;
+    let d = decode::decoder_for(ch).map_err(|e| anyhow::anyhow!("{}: {role}: {e}", path.display()))?;
     if d.is_image() != want_image {
         bail!(
             "{}: {role} topic '{topic}' carries {}, not {}",
-            scan.path.display(),
+            path.display(),
             ch.schema_name(),
             if want_image { "images" } else { "numbers" }
         );
@@ -117,11 +122,15 @@ fn channel_decoder(scan: &Scan, topic: &str, role: &str, want_image: bool) -> Re
 }
 
 impl RunIndex {
+    /// Indexes a recording: one MCAP file, or a bag folder's files in
+    /// order as one timeline (a segment runs on across a file boundary when
+    /// the gap allows). In a bag folder a split file that is missing or
+    /// cannot be read is a warning naming it, and the others still count.
     pub fn build(path: &Path, map: &TopicMap, cfg: &DataConfig) -> Result<Self> {
-        // First pass: who is who. Cheap: channels are declared before their messages,
-        // so the scan below can dispatch as it goes.
-        let mut left: Vec<(u64, MsgLoc)> = Vec::new();
-        let mut right: Vec<(u64, MsgLoc)> = Vec::new();
+        let (files, mut file_warnings) = recording::files(path)?;
+        // Channels are declared before their messages, so the scans dispatch as they go.
+        let mut left: Vec<(u64, FileLoc)> = Vec::new();
+        let mut right: Vec<(u64, FileLoc)> = Vec::new();
         let mut series: HashMap<String, Series> = HashMap::new();
         let roles: Vec<(&str, &str)> = [
             ("steering", map.steering.topic.as_str()),
@@ -132,38 +141,56 @@ impl RunIndex {
         .collect();
         let fields: HashMap<&str, &str> =
             [("steering", map.steering.field.as_str()), ("motor", map.motor.field.as_str()), ("state", "data")].into();
-        let scan = mcap_read::scan(path, |m| {
-            let topic = m.channel.topic.as_str();
-            if topic == map.left.topic {
-                left.push((m.log_time, m.loc));
-            } else if topic == map.right.topic {
-                right.push((m.log_time, m.loc));
-            }
-            for (role, t) in &roles {
-                if topic == *t {
-                    let s = series.entry(role.to_string()).or_insert_with(|| Series {
-                        decoder: decode::decoder_for(m.channel),
-                        field: fields[role].to_string(),
-                        points: Vec::new(),
-                        errors: 0,
-                        first_error: None,
-                    });
-                    match s.decoder.clone().map_err(anyhow::Error::msg).and_then(|d| decode::scalar(d, &s.field, m.data)) {
-                        Ok(v) => s.points.push((m.log_time, v)),
-                        Err(e) => {
-                            s.errors += 1;
-                            s.first_error.get_or_insert_with(|| format!("{e:#}"));
+        let mut scans = Vec::new();
+        let mut kept_files = Vec::new();
+        for file in &files {
+            let fi = scans.len() as u16;
+            let scanned = mcap_read::scan(file, |m| {
+                let topic = m.channel.topic.as_str();
+                let at = FileLoc { file: fi, loc: m.loc };
+                if topic == map.left.topic {
+                    left.push((m.log_time, at));
+                } else if topic == map.right.topic {
+                    right.push((m.log_time, at));
+                }
+                for (role, t) in &roles {
+                    if topic == *t {
+                        let s = series.entry(role.to_string()).or_insert_with(|| Series {
+                            decoder: decode::decoder_for(m.channel),
+                            field: fields[role].to_string(),
+                            points: Vec::new(),
+                            errors: 0,
+                            first_error: None,
+                        });
+                        match s.decoder.clone().map_err(anyhow::Error::msg).and_then(|d| decode::scalar(d, &s.field, m.data)) {
+                            Ok(v) => s.points.push((m.log_time, v)),
+                            Err(e) => {
+                                s.errors += 1;
+                                s.first_error.get_or_insert_with(|| format!("{e:#}"));
+                            }
                         }
                     }
                 }
+            });
+            match scanned {
+                Ok(scan) => {
+                    scans.push(scan);
+                    kept_files.push(file.clone());
+                }
+                // A lone file that cannot be read is an error; one split file of a bag is a warning.
+                Err(e) if files.len() == 1 => return Err(e),
+                Err(e) => file_warnings.push(format!("{}: {e:#}; the bag's other files are read", file.display())),
             }
-        })?;
-        let left_decoder = channel_decoder(&scan, &map.left.topic, "left camera", true)?;
-        let right_decoder = channel_decoder(&scan, &map.right.topic, "right camera", true)?;
-        for (role, topic) in &roles {
-            channel_decoder(&scan, topic, role, false)?;
         }
-        let mut warnings = Vec::new();
+        if scans.is_empty() {
+            bail!("{}: none of its {} file(s) could be read: {}", path.display(), files.len(), file_warnings.join("; "));
+        }
+        let left_decoder = channel_decoder(path, &scans, &map.left.topic, "left camera", true)?;
+        let right_decoder = channel_decoder(path, &scans, &map.right.topic, "right camera", true)?;
+        for (role, topic) in &roles {
+            channel_decoder(path, &scans, topic, role, false)?;
+        }
+        let mut warnings = file_warnings;
         for (role, s) in &mut series {
             if s.errors > 0 {
                 warnings.push(format!(
@@ -274,12 +301,16 @@ impl RunIndex {
         report.usable_frames = segments.iter().map(Segment::len).sum();
         report.segments = segments.len();
         report.windows = windows.len();
-        for p in &scan.problems {
-            warnings.push(p.to_string());
+        for scan in &scans {
+            let name = if scans.len() > 1 { format!("{}: ", scan.path.display()) } else { String::new() };
+            for p in &scan.problems {
+                warnings.push(format!("{name}{p}"));
+            }
         }
         Ok(Self {
             path: path.to_path_buf(),
-            scan,
+            files: kept_files,
+            scans,
             frames,
             segments,
             windows,

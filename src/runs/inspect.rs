@@ -2,6 +2,7 @@
 
 use std::collections::BTreeMap;
 use std::path::Path;
+use std::sync::Arc;
 
 use anyhow::Result;
 use serde::Serialize;
@@ -9,7 +10,8 @@ use serde::Serialize;
 use super::config::DataConfig;
 use super::decode::{self, Decoder};
 use super::index::{DropReport, RunIndex};
-use super::mcap_read;
+use super::mcap_read::{self, ChannelInfo};
+use super::recording;
 use crate::topics::TopicMap;
 
 #[derive(Clone, Debug, Serialize)]
@@ -49,9 +51,21 @@ pub struct ControlReport {
     pub scaled_max: f64,
 }
 
+/// One file of a recording (a bag folder has several).
+#[derive(Clone, Debug, Serialize)]
+pub struct PartReport {
+    pub path: String,
+    pub bytes: u64,
+    pub messages: usize,
+    pub complete: bool,
+}
+
 #[derive(Clone, Debug, Serialize)]
 pub struct FileReport {
+    /// The recording: an MCAP file or a rosbag2 bag folder.
     pub path: String,
+    /// Its files in time order, each with its size and messages.
+    pub files: Vec<PartReport>,
     pub bytes: u64,
     pub profile: String,
     pub library: String,
@@ -87,48 +101,74 @@ struct Acc {
     range: Option<[f64; 2]>,
 }
 
-/// Two passes over the file: one for the per-topic statistics, one by
+/// Two passes over the recording: one for the per-topic statistics, one by
 /// [`RunIndex::build`] for what training would see. inspect is a diagnosis
 /// command, so it keeps the index code unchanged rather than threading
-/// report hooks through it.
+/// report hooks through it. Topics are merged by name across the files of a
+/// bag folder (each file declares its own channels).
 pub fn inspect(path: &Path, map: &TopicMap, cfg: &DataConfig) -> Result<FileReport> {
-    let mut acc: BTreeMap<u16, Acc> = BTreeMap::new();
-    let mut decoders: BTreeMap<u16, Result<Decoder, String>> = BTreeMap::new();
-    let scan = mcap_read::scan(path, |m| {
-        let d = decoders.entry(m.channel.id).or_insert_with(|| decode::decoder_for(m.channel)).clone();
-        let a = acc.entry(m.channel.id).or_default();
-        a.count += 1;
-        if let Some(l) = a.last {
-            a.max_gap = a.max_gap.max(m.log_time.saturating_sub(l));
-        }
-        a.first = Some(a.first.map_or(m.log_time, |f| f.min(m.log_time)));
-        a.last = Some(m.log_time);
-        match d {
-            Ok(d) if d.is_image() => {
-                if a.first_payload.is_none() {
-                    a.first_payload = Some(m.data.to_vec());
-                }
+    let (files, file_warnings) = recording::files(path)?;
+    let mut acc: BTreeMap<String, Acc> = BTreeMap::new();
+    let mut decoders: BTreeMap<String, Result<Decoder, String>> = BTreeMap::new();
+    let mut channels: BTreeMap<String, Arc<ChannelInfo>> = BTreeMap::new();
+    let mut scans = Vec::new();
+    let mut problems: Vec<String> = file_warnings;
+    let mut parts = Vec::new();
+    for file in &files {
+        let mut messages = 0usize;
+        let scanned = mcap_read::scan(file, |m| {
+            messages += 1;
+            let topic = &m.channel.topic;
+            channels.entry(topic.clone()).or_insert_with(|| m.channel.clone());
+            let d = decoders.entry(topic.clone()).or_insert_with(|| decode::decoder_for(m.channel)).clone();
+            let a = acc.entry(topic.clone()).or_default();
+            a.count += 1;
+            if let Some(l) = a.last {
+                a.max_gap = a.max_gap.max(m.log_time.saturating_sub(l));
             }
-            Ok(d) if d != Decoder::Json => {
-                if let Ok(v) = decode::scalar(d, "data", m.data) {
-                    if v.is_finite() {
-                        let r = a.range.get_or_insert([v, v]);
-                        r[0] = r[0].min(v);
-                        r[1] = r[1].max(v);
+            a.first = Some(a.first.map_or(m.log_time, |f| f.min(m.log_time)));
+            a.last = Some(m.log_time);
+            match d {
+                Ok(d) if d.is_image() => {
+                    if a.first_payload.is_none() {
+                        a.first_payload = Some(m.data.to_vec());
                     }
                 }
+                Ok(d) if d != Decoder::Json => {
+                    if let Ok(v) = decode::scalar(d, "data", m.data) {
+                        if v.is_finite() {
+                            let r = a.range.get_or_insert([v, v]);
+                            r[0] = r[0].min(v);
+                            r[1] = r[1].max(v);
+                        }
+                    }
+                }
+                _ => {}
             }
-            _ => {}
+        });
+        match scanned {
+            Ok(scan) => {
+                for ch in scan.channels.values() {
+                    channels.entry(ch.topic.clone()).or_insert_with(|| ch.clone());
+                }
+                let name = if files.len() > 1 { format!("{}: ", file.display()) } else { String::new() };
+                problems.extend(scan.problems.iter().map(|p| format!("{name}{p}")));
+                parts.push(PartReport { path: file.display().to_string(), bytes: scan.file_len, messages, complete: scan.complete });
+                scans.push(scan);
+            }
+            Err(e) if files.len() == 1 => return Err(e),
+            Err(e) => problems.push(format!("{}: {e:#}; the bag's other files are read", file.display())),
         }
-    })?;
+    }
+    if scans.is_empty() {
+        anyhow::bail!("{}: none of its {} file(s) could be read", path.display(), files.len());
+    }
     let t0 = acc.values().filter_map(|a| a.first).min();
     let t1 = acc.values().filter_map(|a| a.last).max();
     let secs = |t: u64| (t - t0.unwrap_or(0)) as f64 / 1e9;
-    let mut channels: Vec<_> = scan.channels.values().collect();
-    channels.sort_by(|a, b| a.topic.cmp(&b.topic).then(a.id.cmp(&b.id)));
     let mut topics = Vec::new();
-    for ch in channels {
-        let a = acc.remove(&ch.id).unwrap_or_default();
+    for (topic, ch) in &channels {
+        let a = acc.remove(topic).unwrap_or_default();
         let dec = decode::decoder_for(ch);
         let image = match (&dec, &a.first_payload) {
             (Ok(d), Some(p)) if d.is_image() => Some(match decode::image(*d, p) {
@@ -142,7 +182,7 @@ pub fn inspect(path: &Path, map: &TopicMap, cfg: &DataConfig) -> Result<FileRepo
             _ => None,
         };
         topics.push(TopicReport {
-            topic: ch.topic.clone(),
+            topic: topic.clone(),
             schema: ch.schema_name().to_string(),
             encoding: ch.message_encoding.clone(),
             count: a.count,
@@ -173,7 +213,6 @@ pub fn inspect(path: &Path, map: &TopicMap, cfg: &DataConfig) -> Result<FileRepo
             }
         }
     }
-    let mut problems: Vec<String> = scan.problems.iter().map(|p| p.to_string()).collect();
     for t in &topics {
         if let Some(ImageReport { error: Some(e), .. }) = &t.image {
             problems.push(format!("topic {}: first image does not decode: {e}", t.topic));
@@ -197,20 +236,22 @@ pub fn inspect(path: &Path, map: &TopicMap, cfg: &DataConfig) -> Result<FileRepo
         }
         Err(e) => Err(format!("{e:#}")),
     };
+    let first = &scans[0];
     Ok(FileReport {
         path: path.display().to_string(),
-        bytes: scan.file_len,
-        profile: scan.profile.clone(),
-        library: scan.library.clone(),
-        complete: scan.complete,
+        bytes: parts.iter().map(|p| p.bytes).sum(),
+        files: parts,
+        profile: first.profile.clone(),
+        library: first.library.clone(),
+        complete: scans.iter().all(|s| s.complete),
         messages: topics.iter().map(|t| t.count).sum(),
         duration_s: match (t0, t1) {
             (Some(a), Some(b)) => (b - a) as f64 / 1e9,
             _ => 0.0,
         },
-        channels: scan.channels.len(),
+        channels: topics.len(),
         topics,
-        metadata: scan.metadata.iter().map(|(n, _)| n.clone()).collect(),
+        metadata: scans.iter().flat_map(|s| s.metadata.iter().map(|(n, _)| n.clone())).collect(),
         controls,
         training,
         problems,

@@ -3,6 +3,7 @@
 
 pub mod decode;
 pub mod mcap_read;
+pub mod recording;
 pub mod config;
 pub mod index;
 pub mod dataset;

@@ -6,7 +6,7 @@ use rand::seq::SliceRandom;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-use super::config::DataConfig;
+use super::config::{DataConfig, SplitRule};
 use super::dataset::{Dataset, Sample};
 use crate::sim::synth::splitmix;
 
@@ -16,18 +16,56 @@ fn rng(seed: u64, tag: u64) -> ChaCha8Rng {
 
 #[derive(Clone, Debug)]
 pub struct Split {
+    /// The rule that made it and, in words, what it held out.
+    pub rule: SplitRule,
+    pub describe: String,
     pub train_runs: Vec<u32>,
+    /// Runs validation draws from (whole runs, or the runs whose ends were held out).
     pub val_runs: Vec<u32>,
     /// What epochs may draw from (all training samples, or the sparse pool).
     pub train_pool: Vec<Sample>,
+    /// Every held-out window (with mirrored twins when flips are on).
+    pub held_out: Vec<Sample>,
     /// The fixed validation sample.
     pub val: Vec<Sample>,
 }
 
+/// Runs with at least one window: the only ones either side can use.
+fn usable(ds: &Dataset) -> Vec<u32> {
+    (0..ds.runs.len() as u32).filter(|&r| !ds.runs[r as usize].index.windows.is_empty()).collect()
+}
+
+/// The train/validation split `ds.cfg.split` asks for (see [`SplitRule`]).
 pub fn split(ds: &Dataset, seed: u64) -> Split {
+    match ds.cfg.split {
+        SplitRule::Runs => split_runs(ds, seed),
+        SplitRule::Time => split_time(ds, seed),
+        SplitRule::Auto if usable(ds).len() >= 2 => split_runs(ds, seed),
+        SplitRule::Auto => split_time(ds, seed),
+    }
+}
+
+/// Validation on given recordings (`--val-data`): runs `val_runs` of `ds`
+/// validate, every window of the others trains.
+pub fn split_given(ds: &Dataset, val_runs: &[u32], seed: u64) -> Split {
     let cfg = &ds.cfg;
-    // Runs without a single window can serve neither side.
-    let mut order: Vec<u32> = (0..ds.runs.len() as u32).filter(|&r| !ds.runs[r as usize].index.windows.is_empty()).collect();
+    let all = usable(ds);
+    let val_runs: Vec<u32> = all.iter().copied().filter(|r| val_runs.contains(r)).collect();
+    let train_runs: Vec<u32> = all.iter().copied().filter(|r| !val_runs.contains(r)).collect();
+    let mut train_pool = ds.samples_of(&train_runs);
+    if let Some(f) = cfg.sparse {
+        let mut r = rng(seed, 2);
+        train_pool.retain(|_| r.random_bool(f.clamp(0.0, 1.0)));
+    }
+    let held_out = ds.samples_of(&val_runs);
+    let val = validation_sample(ds, &held_out, cfg, seed);
+    let describe = format!("--val-data: {} recording(s) for training, {} given for validation", train_runs.len(), val_runs.len());
+    Split { rule: SplitRule::Runs, describe, train_runs, val_runs, train_pool, held_out, val }
+}
+
+fn split_runs(ds: &Dataset, seed: u64) -> Split {
+    let cfg = &ds.cfg;
+    let mut order = usable(ds);
     let n = order.len();
     order.shuffle(&mut rng(seed, 1));
     let k = match cfg.val_runs {
@@ -45,8 +83,61 @@ pub fn split(ds: &Dataset, seed: u64) -> Split {
         let mut r = rng(seed, 2);
         train_pool.retain(|_| r.random_bool(f.clamp(0.0, 1.0)));
     }
-    let val = validation_sample(ds, &ds.samples_of(&val_runs), cfg, seed);
-    Split { train_runs, val_runs, train_pool, val }
+    let held_out = ds.samples_of(&val_runs);
+    let val = validation_sample(ds, &held_out, cfg, seed);
+    let describe = format!("whole runs held out: {} for training, {} for validation", train_runs.len(), val_runs.len());
+    Split { rule: SplitRule::Runs, describe, train_runs, val_runs, train_pool, held_out, val }
+}
+
+/// Time blocks: the last `val_time_fraction` of every segment validates,
+/// the rest trains, and a full window span (inputs and targets) of unused
+/// frames lies between the two, so no training window shares a frame or a
+/// target with a validation window, nor comes right up to one.
+fn split_time(ds: &Dataset, seed: u64) -> Split {
+    let cfg = &ds.cfg;
+    let (back, ahead) = cfg.reach();
+    let span = back + ahead + 1;
+    let flips: &[bool] = if cfg.flip { &[false, true] } else { &[false] };
+    let (mut train, mut held) = (Vec::new(), Vec::new());
+    let runs = usable(ds);
+    for &r in &runs {
+        let index = &ds.runs[r as usize].index;
+        for seg in &index.segments {
+            let cut = seg.end + 1 - ((seg.len() as f64 * cfg.val_time_fraction).round() as usize).min(seg.len());
+            for &end in &index.windows {
+                let e = end as usize;
+                if e < seg.start || e > seg.end {
+                    continue;
+                }
+                let target = if e + ahead < cut {
+                    Some(&mut train)
+                } else if e >= cut + span + back {
+                    Some(&mut held)
+                } else {
+                    None
+                };
+                if let Some(v) = target {
+                    v.extend(flips.iter().map(|&flip| Sample { run: r, end, flip }));
+                }
+            }
+        }
+    }
+    train.sort();
+    held.sort();
+    if let Some(f) = cfg.sparse {
+        let mut rr = rng(seed, 2);
+        train.retain(|_| rr.random_bool(f.clamp(0.0, 1.0)));
+    }
+    let val = validation_sample(ds, &held, cfg, seed);
+    let mut val_runs: Vec<u32> = held.iter().map(|s| s.run).collect();
+    val_runs.dedup();
+    let describe = format!(
+        "time blocks held out: the last {:.0}% of every segment of {} run(s) validates, {} frames apart from training",
+        cfg.val_time_fraction * 100.0,
+        runs.len(),
+        span
+    );
+    Split { rule: SplitRule::Time, describe, train_runs: runs, val_runs, train_pool: train, held_out: held, val }
 }
 
 /// `val_fraction` of the candidates, at least `val_min`; balanced over a

@@ -57,6 +57,9 @@ pub struct Experiment {
     pub data: DataConfig,
     /// Recorded runs (a folder or file); None = the built-in default data set.
     pub data_path: Option<PathBuf>,
+    /// Validation on exactly these recordings instead of holding some of `data_path` out.
+    #[serde(default)]
+    pub val_data_path: Option<PathBuf>,
 }
 
 #[derive(Deserialize, Default)]

@@ -24,9 +24,10 @@ use crate::checkpoint::{self, Meta};
 use crate::device::DeviceKind;
 use crate::fsutil::write_atomic;
 use crate::models::{ModelConfig, Net};
+use crate::runs::config::SplitRule;
 use crate::runs::dataset::{Dataset, Sample, find_runs};
 use crate::runs::loader::Loader;
-use crate::runs::split::{Split, epoch_samples, split};
+use crate::runs::split::{Split, epoch_samples, split, split_given};
 use crate::sim::{self, synth::splitmix};
 use crate::topics::TopicMap;
 
@@ -249,6 +250,64 @@ fn save(dir: &Path, net: &Net, exp: &Experiment, map: &TopicMap, optim: &ModuleO
     })
 }
 
+/// The recordings an experiment trains and validates on, indexed, and its
+/// split: `--val-data` if given, else [`split`] by the data config's rule.
+pub fn open_data(exp: &Experiment, map: &TopicMap, progress: bool) -> Result<(PathBuf, Arc<Dataset>, Split)> {
+    let data_dir = match &exp.data_path {
+        Some(p) => p.clone(),
+        None => sim::default_dataset(&sim::synth::cache_dir(), DEFAULT_DATA, &sim::synth::default_options(), progress)?,
+    };
+    let files = find_runs(&data_dir)?;
+    if files.is_empty() {
+        bail!("{}: no .mcap recordings found", data_dir.display());
+    }
+    let val_files = match &exp.val_data_path {
+        Some(v) => {
+            let f = find_runs(v)?;
+            if f.is_empty() {
+                bail!("--val-data {}: no .mcap recordings found", v.display());
+            }
+            if let Some(both) = f.iter().find(|p| files.contains(p)) {
+                bail!("--val-data and --data share {}: a recording cannot train and validate", both.display());
+            }
+            f
+        }
+        None => Vec::new(),
+    };
+    let all: Vec<PathBuf> = files.iter().chain(&val_files).cloned().collect();
+    let ds = Arc::new(Dataset::open(&all, map, &exp.data)?);
+    for (p, why) in &ds.rejected {
+        eprintln!("drive: warning: skipping {}: {why}", p.display());
+    }
+    let seed = exp.train.seed;
+    let sp = if val_files.is_empty() {
+        split(&ds, seed)
+    } else {
+        let val_ids: Vec<u32> = (0..ds.runs.len() as u32).filter(|&r| val_files.contains(&ds.runs[r as usize].index.path)).collect();
+        split_given(&ds, &val_ids, seed)
+    };
+    if sp.train_pool.is_empty() {
+        bail!("no training windows in {} ({} recordings; {}): see `drive inspect {}`", data_dir.display(), ds.runs.len(), sp.describe, data_dir.display());
+    }
+    if sp.val.is_empty() {
+        match (&exp.val_data_path, sp.rule) {
+            (Some(v), _) => bail!("no validation windows in --val-data {}: see `drive inspect {}`", v.display(), v.display()),
+            (None, SplitRule::Runs) => bail!(
+                "no validation windows: holding out whole runs needs at least 2 usable runs (found {}); \
+                 use --split time to hold out the end of each segment, or --val-data",
+                ds.runs.len()
+            ),
+            (None, _) => bail!(
+                "no validation windows: the last {:.0}% of each segment is too short to hold a window after the gap ({}); \
+                 record longer runs, or pass --val-data",
+                exp.data.val_time_fraction * 100.0,
+                sp.describe
+            ),
+        }
+    }
+    Ok((data_dir, ds, sp))
+}
+
 fn batch_seed(seed: u64, epoch: usize, batch: usize) -> u64 {
     splitmix(seed ^ splitmix(((epoch as u64) << 32) | batch as u64))
 }
@@ -275,28 +334,13 @@ pub fn train(opts: &Options) -> Result<Summary> {
     let seed = exp.train.seed;
 
     // Data.
-    let data_dir = match &exp.data_path {
-        Some(p) => p.clone(),
-        None => sim::default_dataset(&sim::synth::cache_dir(), DEFAULT_DATA, &sim::synth::default_options(), opts.progress)?,
-    };
     let map = match &exp.train.topics {
         Some(p) => TopicMap::load(p)?,
         None => TopicMap::default(),
     };
-    let files = find_runs(&data_dir)?;
-    if files.is_empty() {
-        bail!("{}: no .mcap runs found", data_dir.display());
-    }
-    let ds = Arc::new(Dataset::open(&files, &map, &exp.data)?);
-    for (p, why) in &ds.rejected {
-        eprintln!("drive: warning: skipping {}: {why}", p.display());
-    }
-    let sp = split(&ds, seed);
-    if sp.train_pool.is_empty() {
-        bail!("no training windows in {} ({} runs): see `drive inspect {}`", data_dir.display(), ds.runs.len(), data_dir.display());
-    }
-    if sp.val.is_empty() {
-        bail!("no validation windows: validation needs at least 2 usable runs (found {})", ds.runs.len());
+    let (data_dir, ds, sp) = open_data(&exp, &map, opts.progress)?;
+    if opts.progress {
+        eprintln!("drive: split: {}", sp.describe);
     }
     let loader = Arc::new(Loader::new(ds.clone()));
     let (steps, stride) = (exp.data.steps_out, exp.data.stride);
