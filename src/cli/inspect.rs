@@ -21,9 +21,22 @@ pub struct Args {
     /// Print a JSON array of per-file reports.
     #[arg(long)]
     json: bool,
+    /// Instead of the report, print a topic map proposed from what the recording holds
+    /// (commented TOML: `drive inspect bag --draft-topics > my.toml`, check it, then
+    /// `drive train --data bag --topics my.toml`).
+    #[arg(long, conflicts_with = "json")]
+    draft_topics: bool,
 }
 
 pub fn run(a: Args) -> Result<()> {
+    if a.draft_topics {
+        let recs = find_runs(&a.path)?;
+        let [one] = recs.as_slice() else {
+            bail!("--draft-topics drafts from one recording; {} holds {}", a.path.display(), recs.len());
+        };
+        print!("{}", drive::runs::draft::draft_topics(one)?);
+        return Ok(());
+    }
     let map = match &a.topics {
         Some(p) => TopicMap::load(p)?,
         None => TopicMap::default(),

@@ -34,6 +34,15 @@ pub struct Args {
     /// JPEG quality, 1-100.
     #[arg(long, default_value_t = 85)]
     quality: u8,
+    /// Write each run as a rosbag2 bag folder (metadata.yaml and NAME_0.mcap, NAME_1.mcap, ...)
+    /// split every this many seconds, as `ros2 bag record --max-bag-duration` does.
+    #[arg(long, value_name = "SECONDS")]
+    split_every: Option<f32>,
+    /// Record the topics and units of this topic map [default: configs/topics.toml]; controls
+    /// that are `drive.*` fields of one topic are written as AckermannDriveStamped, and a map
+    /// without a [state] gets no mode topic.
+    #[arg(long, value_name = "TOML")]
+    topics: Option<PathBuf>,
     /// Instead of recording, write a PNG contact sheet of left/right frames, one row per condition.
     #[arg(long, value_name = "PNG")]
     preview: Option<PathBuf>,
@@ -65,11 +74,22 @@ pub fn run(a: Args) -> Result<()> {
         width: a.width,
         height: a.height,
         jpeg_quality: a.quality,
+        split_every_s: a.split_every,
+        topics: match &a.topics {
+            Some(p) => drive::topics::TopicMap::load(p)?,
+            None => drive::topics::TopicMap::default(),
+        },
     };
     let t = Instant::now();
     let files = sim::synth(&opts, &out, true)?;
     let secs = t.elapsed().as_secs_f64();
-    let bytes: u64 = files.iter().filter_map(|f| std::fs::metadata(f).ok()).map(|m| m.len()).sum();
+    let size = |p: &PathBuf| -> u64 {
+        match std::fs::read_dir(p) {
+            Ok(d) => d.filter_map(|e| e.ok()?.metadata().ok()).map(|m| m.len()).sum(),
+            Err(_) => std::fs::metadata(p).map_or(0, |m| m.len()),
+        }
+    };
+    let bytes: u64 = files.iter().map(size).sum();
     let frames = (opts.seconds * 30.0).round() as f64 * files.len() as f64;
     for f in &files {
         println!("{}", f.display());

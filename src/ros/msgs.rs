@@ -12,6 +12,15 @@ pub const UINT8: &str = "std_msgs/msg/UInt8";
 pub const COMPRESSED_IMAGE_SCHEMA: &str = include_str!("schemas/CompressedImage.msg");
 pub const IMU_SCHEMA: &str = include_str!("schemas/Imu.msg");
 pub const FLOAT32_SCHEMA: &str = "float32 data\n";
+pub const ACKERMANN: &str = "ackermann_msgs/msg/AckermannDriveStamped";
+/// As rosbag2 records it: the message, then each type it uses.
+pub const ACKERMANN_SCHEMA: &str = "std_msgs/Header header\nAckermannDrive drive\n\n\
+================================================================================\nMSG: ackermann_msgs/AckermannDrive\n\
+float32 steering_angle\nfloat32 steering_angle_velocity\nfloat32 speed\nfloat32 acceleration\nfloat32 jerk\n\n\
+================================================================================\nMSG: std_msgs/Header\n\
+builtin_interfaces/Time stamp\nstring frame_id\n\n\
+================================================================================\nMSG: builtin_interfaces/Time\n\
+int32 sec\nuint32 nanosec\n";
 pub const UINT8_SCHEMA: &str = "uint8 data\n";
 
 /// `builtin_interfaces/Time`.
@@ -122,6 +131,16 @@ impl Imu {
 pub fn encode_f32(v: f32) -> Vec<u8> {
     let mut w = CdrWriter::with_capacity(4);
     w.f32(v);
+    w.finish()
+}
+
+/// `ackermann_msgs/msg/AckermannDriveStamped` with a steering angle and a speed.
+pub fn encode_ackermann(header: &Header, steering_angle: f32, speed: f32) -> Vec<u8> {
+    let mut w = CdrWriter::with_capacity(48);
+    header.write(&mut w);
+    for v in [steering_angle, 0.0, speed, 0.0, 0.0] {
+        w.f32(v);
+    }
     w.finish()
 }
 

@@ -15,6 +15,7 @@ pub enum Decoder {
     CompressedImage,
     RawImage,
     Float32,
+    Float64,
     UInt8,
     Int32,
     Ackermann,
@@ -38,6 +39,7 @@ pub fn decoder_for(ch: &ChannelInfo) -> Result<Decoder, String> {
         ("cdr", "sensor_msgs/msg/CompressedImage") => Decoder::CompressedImage,
         ("cdr", "sensor_msgs/msg/Image") => Decoder::RawImage,
         ("cdr", "std_msgs/msg/Float32") => Decoder::Float32,
+        ("cdr", "std_msgs/msg/Float64") => Decoder::Float64,
         ("cdr", "std_msgs/msg/UInt8") => Decoder::UInt8,
         ("cdr", "std_msgs/msg/Int32") => Decoder::Int32,
         ("cdr", "ackermann_msgs/msg/AckermannDriveStamped") => Decoder::Ackermann,
@@ -59,13 +61,14 @@ pub fn decoder_for(ch: &ChannelInfo) -> Result<Decoder, String> {
 /// as `drive.steering_angle` for Ackermann and JSON messages.
 pub fn scalar(d: Decoder, field: &str, payload: &[u8]) -> Result<f64> {
     match d {
-        Decoder::Float32 | Decoder::UInt8 | Decoder::Int32 => {
+        Decoder::Float32 | Decoder::Float64 | Decoder::UInt8 | Decoder::Int32 => {
             if field != "data" {
                 bail!("std_msgs messages have only the field 'data', not '{field}'");
             }
             let mut r = CdrReader::new(payload)?;
             Ok(match d {
                 Decoder::Float32 => r.f32()? as f64,
+                Decoder::Float64 => r.f64()?,
                 Decoder::UInt8 => r.u8()? as f64,
                 _ => r.i32()? as f64,
             })

@@ -2,6 +2,7 @@
 //! frame alignment, segments and windows, splits, and the batch loader.
 
 pub mod decode;
+pub mod draft;
 pub mod mcap_read;
 pub mod recording;
 pub mod config;

@@ -22,12 +22,18 @@ pub const MODE_IDLE: u8 = 0;
 pub const MODE_HUMAN: u8 = 1;
 pub const MODE_AUTONOMOUS: u8 = 2;
 
+/// How the controls go out: one std_msgs Float32 topic each, or both in
+/// one `AckermannDriveStamped` (a map whose fields are `drive.*`).
+enum Controls {
+    Float { steering: u16, motor: u16 },
+    Ackermann { channel: u16 },
+}
+
 struct Channels {
     left: u16,
     right: u16,
-    steering: u16,
-    motor: u16,
-    mode: u16,
+    controls: Controls,
+    mode: Option<u16>,
     imu: u16,
     wheel: u16,
 }
@@ -47,6 +53,9 @@ pub struct TickMessages<'a> {
 pub struct RunWriter {
     writer: Writer<BufWriter<File>>,
     ch: Channels,
+    topics: TopicMap,
+    /// Messages written per topic, for a bag folder's metadata.
+    pub counts: BTreeMap<String, (String, usize)>,
     seq: u32,
     tmp: PathBuf,
     path: PathBuf,
@@ -70,22 +79,47 @@ impl RunWriter {
         let uint8 = w.add_schema(msgs::UINT8, "ros2msg", msgs::UINT8_SCHEMA.as_bytes())?;
         let imu = w.add_schema(msgs::IMU, "ros2msg", msgs::IMU_SCHEMA.as_bytes())?;
         let meta = BTreeMap::from([("offered_qos_profiles".to_string(), QOS.to_string())]);
-        let mut chan = |schema, topic: &str| w.add_channel(schema, topic, "cdr", &meta);
+        let mut counts = BTreeMap::new();
+        let mut chan = |w: &mut Writer<BufWriter<File>>, schema, topic: &str, ty: &str| {
+            counts.insert(topic.to_string(), (ty.to_string(), 0usize));
+            w.add_channel(schema, topic, "cdr", &meta)
+        };
+        // Channel ids in a fixed order (cameras first): the same options give the same bytes.
+        let left = chan(&mut w, image, &topics.left.topic, msgs::COMPRESSED_IMAGE)?;
+        let right = chan(&mut w, image, &topics.right.topic, msgs::COMPRESSED_IMAGE)?;
+        let ackermann = topics.steering.field.starts_with("drive.") && topics.motor.field.starts_with("drive.") && topics.steering.topic == topics.motor.topic;
+        let controls = if ackermann {
+            let schema = w.add_schema(msgs::ACKERMANN, "ros2msg", msgs::ACKERMANN_SCHEMA.as_bytes())?;
+            Controls::Ackermann { channel: chan(&mut w, schema, &topics.steering.topic, msgs::ACKERMANN)? }
+        } else {
+            Controls::Float {
+                steering: chan(&mut w, float, &topics.steering.topic, msgs::FLOAT32)?,
+                motor: chan(&mut w, float, &topics.motor.topic, msgs::FLOAT32)?,
+            }
+        };
         let ch = Channels {
-            left: chan(image, &topics.left.topic)?,
-            right: chan(image, &topics.right.topic)?,
-            steering: chan(float, &topics.steering.topic)?,
-            motor: chan(float, &topics.motor.topic)?,
-            mode: chan(uint8, topics.state.as_ref().map_or("/car/mode", |s| &s.topic))?,
-            imu: chan(imu, topics.imu.as_ref().map_or("/imu/data", |s| &s.topic))?,
-            wheel: chan(float, topics.wheel_speed.as_ref().map_or("/car/wheel_speed", |s| &s.topic))?,
+            left,
+            right,
+            controls,
+            // A map without a state topic gets none (as a car that logs no mode).
+            mode: match &topics.state {
+                Some(s) => Some(chan(&mut w, uint8, &s.topic, msgs::UINT8)?),
+                None => None,
+            },
+            imu: chan(&mut w, imu, topics.imu.as_ref().map_or("/imu/data", |s| &s.topic), msgs::IMU)?,
+            wheel: chan(&mut w, float, topics.wheel_speed.as_ref().map_or("/car/wheel_speed", |s| &s.topic), msgs::FLOAT32)?,
         };
         w.write_metadata(&Metadata { name: "drive.synth".into(), metadata })?;
-        Ok(Self { writer: w, ch, seq: 0, tmp, path: path.to_path_buf() })
+        Ok(Self { writer: w, ch, topics: topics.clone(), counts, seq: 0, tmp, path: path.to_path_buf() })
     }
 
     fn put(&mut self, channel_id: u16, t: u64, data: &[u8]) -> Result<()> {
         self.seq += 1;
+        if let Some(topic) = self.writer_topic(channel_id) {
+            if let Some(c) = self.counts.get_mut(&topic) {
+                c.1 += 1;
+            }
+        }
         let h = MessageHeader { channel_id, sequence: self.seq, log_time: t, publish_time: t };
         self.writer.write_to_known_channel(&h, data)?;
         Ok(())
@@ -98,11 +132,56 @@ impl RunWriter {
         self.put(ch, stamp_ns, &img.encode())
     }
 
+    fn writer_topic(&self, channel_id: u16) -> Option<String> {
+        let t = &self.topics;
+        let ch = &self.ch;
+        let named = |id: u16| -> Option<String> {
+            if id == ch.left {
+                return Some(t.left.topic.clone());
+            }
+            if id == ch.right {
+                return Some(t.right.topic.clone());
+            }
+            match ch.controls {
+                Controls::Float { steering, .. } if steering == id => return Some(t.steering.topic.clone()),
+                Controls::Float { motor, .. } if motor == id => return Some(t.motor.topic.clone()),
+                Controls::Ackermann { channel } if channel == id => return Some(t.steering.topic.clone()),
+                _ => {}
+            }
+            if Some(id) == ch.mode {
+                return t.state.as_ref().map(|s| s.topic.clone());
+            }
+            if id == ch.imu {
+                return Some(t.imu.as_ref().map_or("/imu/data".into(), |s| s.topic.clone()));
+            }
+            if id == ch.wheel {
+                return Some(t.wheel_speed.as_ref().map_or("/car/wheel_speed".into(), |s| s.topic.clone()));
+            }
+            None
+        };
+        named(channel_id)
+    }
+
     /// The controls and state of one tick, and the optional sensors.
+    /// `steering` and `motor` are on the 0..99 command scale; they are
+    /// written in the topic map's units (`min + cmd / 99 * (max - min)`).
     pub fn write_controls(&mut self, t: u64, steering: f32, motor: f32, mode: u8, imu: &Imu, wheel_speed: f32) -> Result<()> {
-        self.put(self.ch.steering, t, &msgs::encode_f32(steering))?;
-        self.put(self.ch.motor, t, &msgs::encode_f32(motor))?;
-        self.put(self.ch.mode, t, &msgs::encode_u8(mode))?;
+        // min + cmd * ((max - min) / 99): exactly cmd for the built-in 0..99 map.
+        let units = |c: &crate::topics::ControlTopic, v: f32| (c.min + v as f64 * ((c.max - c.min) / 99.0)) as f32;
+        let (s, m) = (units(&self.topics.steering, steering), units(&self.topics.motor, motor));
+        match self.ch.controls {
+            Controls::Float { steering, motor } => {
+                self.put(steering, t, &msgs::encode_f32(s))?;
+                self.put(motor, t, &msgs::encode_f32(m))?;
+            }
+            Controls::Ackermann { channel } => {
+                let header = Header { stamp: Time::from_nanos(t), frame_id: "base_link".into() };
+                self.put(channel, t, &msgs::encode_ackermann(&header, s, m))?;
+            }
+        }
+        if let Some(ch) = self.ch.mode {
+            self.put(ch, t, &msgs::encode_u8(mode))?;
+        }
         self.put(self.ch.imu, t, &imu.encode())?;
         self.put(self.ch.wheel, t, &msgs::encode_f32(wheel_speed))
     }

@@ -62,6 +62,14 @@ pub struct SynthOptions {
     pub width: usize,
     pub height: usize,
     pub jpeg_quality: u8,
+    /// Write each run as a rosbag2 bag folder split into files of this many
+    /// seconds (`NAME/metadata.yaml`, `NAME/NAME_0.mcap`, ...), as rosbag2's
+    /// `--max-bag-duration` does.
+    pub split_every_s: Option<f32>,
+    /// The topics and units to record in (default: configs/topics.toml). A
+    /// map whose controls are `drive.*` fields of one topic records them as
+    /// `ackermann_msgs/msg/AckermannDriveStamped`.
+    pub topics: TopicMap,
 }
 
 impl Default for SynthOptions {
@@ -74,6 +82,8 @@ impl Default for SynthOptions {
             width: 168,
             height: 94,
             jpeg_quality: 85,
+            split_every_s: None,
+            topics: TopicMap::default(),
         }
     }
 }
@@ -102,6 +112,9 @@ impl SynthOptions {
         }
         if !(self.seconds > 0.0) {
             bail!("--seconds must be positive");
+        }
+        if self.split_every_s.is_some_and(|s| !(s > 0.0)) {
+            bail!("--split-every must be positive");
         }
         Ok(())
     }
@@ -219,13 +232,38 @@ fn metadata(spec: &RunSpec, scene: &Scene, expert_cruise: f32) -> BTreeMap<Strin
     ])
 }
 
-/// Records one run to `dir`. `progress` advances by one per frame.
-pub fn synth_run(spec: &RunSpec, dir: &Path, topics: &TopicMap, progress: &ProgressBar) -> Result<PathBuf> {
+/// Records one run to `dir` (one MCAP file, or a bag folder split every
+/// `split_every_s` seconds). `progress` advances by one per frame.
+pub fn synth_run(spec: &RunSpec, dir: &Path, topics: &TopicMap, split_every_s: Option<f32>, progress: &ProgressBar) -> Result<PathBuf> {
     let scene = spec.scene();
     let ticks = simulate(spec, &scene.track);
     let renderer = StereoRenderer::new(spec.rig);
     let cruise = Expert::new(spec.seed).cruise_speed();
-    let mut w = RunWriter::create(&dir.join(spec.file_name()), topics, metadata(spec, &scene, cruise))?;
+    let meta = metadata(spec, &scene, cruise);
+    let name = spec.file_name();
+    let stem = name.trim_end_matches(".mcap").to_string();
+    let per_file = split_every_s.map(|s| ((s * HZ).round() as usize).max(1));
+    // A bag folder is written under a temporary name and renamed when whole.
+    let (target, folder) = match per_file {
+        None => (dir.join(&name), None),
+        Some(_) => {
+            let tmp = dir.join(format!(".{stem}.tmp-{}", std::process::id()));
+            let _ = std::fs::remove_dir_all(&tmp);
+            std::fs::create_dir_all(&tmp).with_context(|| format!("creating {}", tmp.display()))?;
+            (tmp.join(format!("{stem}_0.mcap")), Some(tmp))
+        }
+    };
+    let mut w = RunWriter::create(&target, topics, meta.clone())?;
+    let mut parts: Vec<String> = Vec::new();
+    let mut counts: BTreeMap<String, (String, usize)> = BTreeMap::new();
+    let mut finish = |w: RunWriter, parts: &mut Vec<String>| -> Result<()> {
+        for (t, (ty, n)) in &w.counts {
+            counts.entry(t.clone()).or_insert_with(|| (ty.clone(), 0)).1 += n;
+        }
+        let p = w.finish()?;
+        parts.push(p.file_name().map(|n| n.to_string_lossy().to_string()).unwrap_or_default());
+        Ok(())
+    };
     let start = spec.start_ns();
     // Render in parallel a batch at a time, write in order: memory stays bounded for long runs.
     for (b, batch) in ticks.chunks(64).enumerate() {
@@ -236,6 +274,12 @@ pub fn synth_run(spec: &RunSpec, dir: &Path, topics: &TopicMap, progress: &Progr
             .collect();
         for (i, (tick, [l, r])) in batch.iter().zip(&frames).enumerate() {
             let k = (b * 64 + i) as u64;
+            if let (Some(n), Some(f)) = (per_file, &folder) {
+                if k > 0 && k as usize % n == 0 {
+                    let next = RunWriter::create(&f.join(format!("{stem}_{}.mcap", k as usize / n)), topics, meta.clone())?;
+                    finish(std::mem::replace(&mut w, next), &mut parts)?;
+                }
+            }
             let stamp_ns = start + k * 1_000_000_000 / HZ as u64;
             w.write_tick(&TickMessages {
                 stamp_ns,
@@ -250,14 +294,25 @@ pub fn synth_run(spec: &RunSpec, dir: &Path, topics: &TopicMap, progress: &Progr
         }
         progress.inc(batch.len() as u64);
     }
-    w.finish()
+    finish(w, &mut parts)?;
+    let Some(tmp) = folder else { return Ok(target) };
+    let duration = ticks.len().saturating_sub(1) as u64 * 1_000_000_000 / HZ as u64;
+    let topic_counts: Vec<(String, String, usize)> = counts.iter().map(|(t, (ty, n))| (t.clone(), ty.clone(), *n)).collect();
+    let total = topic_counts.iter().map(|c| c.2).sum();
+    let yaml = crate::runs::recording::metadata_yaml(&parts, start, duration, &topic_counts, total);
+    crate::fsutil::write_atomic(&tmp.join(crate::runs::recording::BAG_METADATA), yaml.as_bytes())?;
+    let bag = dir.join(&stem);
+    if bag.exists() {
+        std::fs::remove_dir_all(&bag).with_context(|| format!("replacing {}", bag.display()))?;
+    }
+    std::fs::rename(&tmp, &bag).with_context(|| format!("renaming {} to {}", tmp.display(), bag.display()))?;
+    Ok(bag)
 }
 
 /// Records `opts.runs` runs into `dir` (created if missing), one MCAP file each.
 pub fn synth(opts: &SynthOptions, dir: &Path, show_progress: bool) -> Result<Vec<PathBuf>> {
     opts.check()?;
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
-    let topics = TopicMap::default();
     let frames_per_run = (opts.seconds * HZ).round() as u64;
     let pb = if show_progress { ProgressBar::new(frames_per_run * opts.runs as u64) } else { ProgressBar::hidden() };
     pb.set_style(
@@ -269,7 +324,7 @@ pub fn synth(opts: &SynthOptions, dir: &Path, show_progress: bool) -> Result<Vec
     for i in 0..opts.runs {
         let spec = opts.run(i);
         pb.set_message(format!("run {}/{} ({})", i + 1, opts.runs, spec.condition.name()));
-        out.push(synth_run(&spec, dir, &topics, &pb)?);
+        out.push(synth_run(&spec, dir, &opts.topics, opts.split_every_s, &pb)?);
     }
     pb.finish_and_clear();
     Ok(out)

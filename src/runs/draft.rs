@@ -1,0 +1,255 @@
+//! `drive inspect RECORDING --draft-topics`: a topic map proposed from what
+//! a recording holds, as commented TOML for the user to check. Cameras are
+//! paired by name (left/right, compressed before raw, rectified before
+//! not), controls come from AckermannDriveStamped or from numeric topics
+//! and JSON fields with steering- and speed-like names, ranges from what
+//! the recording shows. Every choice says why, and what else was there.
+
+use std::collections::BTreeMap;
+use std::fmt::Write as _;
+use std::path::Path;
+
+use anyhow::{Result, bail};
+
+use super::decode::{self, Decoder};
+use super::{mcap_read, recording};
+
+/// What the scan learns about one topic.
+#[derive(Default)]
+struct Seen {
+    schema: String,
+    decoder: Option<Decoder>,
+    count: usize,
+    /// Numeric fields (`data`, `drive.speed`, JSON paths) and their ranges.
+    fields: BTreeMap<String, [f64; 2]>,
+}
+
+fn widen(r: &mut [f64; 2], v: f64) {
+    r[0] = r[0].min(v);
+    r[1] = r[1].max(v);
+}
+
+/// Numeric leaves of a JSON value, as dotted paths (arrays are skipped).
+fn json_leaves(v: &serde_json::Value, prefix: &str, out: &mut Vec<(String, f64)>) {
+    match v {
+        serde_json::Value::Number(n) => {
+            if let Some(x) = n.as_f64() {
+                out.push((prefix.to_string(), x));
+            }
+        }
+        serde_json::Value::Object(m) => {
+            for (k, v) in m {
+                let p = if prefix.is_empty() { k.clone() } else { format!("{prefix}.{k}") };
+                json_leaves(v, &p, out);
+            }
+        }
+        _ => {}
+    }
+}
+
+fn scan(path: &Path) -> Result<BTreeMap<String, Seen>> {
+    let (files, _) = recording::files(path)?;
+    let mut seen: BTreeMap<String, Seen> = BTreeMap::new();
+    for f in &files {
+        mcap_read::scan(f, |m| {
+            let s = seen.entry(m.channel.topic.clone()).or_default();
+            if s.count == 0 {
+                s.schema = m.channel.schema_name().to_string();
+                s.decoder = decode::decoder_for(m.channel).ok();
+            }
+            s.count += 1;
+            match s.decoder {
+                Some(Decoder::Ackermann) => {
+                    for field in ["drive.steering_angle", "drive.speed"] {
+                        if let Ok(v) = decode::scalar(Decoder::Ackermann, field, m.data) {
+                            widen(s.fields.entry(field.into()).or_insert([v, v]), v);
+                        }
+                    }
+                }
+                Some(d @ (Decoder::Float32 | Decoder::Float64 | Decoder::UInt8 | Decoder::Int32)) => {
+                    if let Ok(v) = decode::scalar(d, "data", m.data) {
+                        if v.is_finite() {
+                            widen(s.fields.entry("data".into()).or_insert([v, v]), v);
+                        }
+                    }
+                }
+                // JSON: the first 500 messages are enough to see the fields and their ranges.
+                Some(Decoder::Json) if s.count <= 500 => {
+                    if let Ok(v) = serde_json::from_slice::<serde_json::Value>(m.data) {
+                        let mut leaves = Vec::new();
+                        json_leaves(&v, "", &mut leaves);
+                        for (p, x) in leaves {
+                            widen(s.fields.entry(p).or_insert([x, x]), x);
+                        }
+                    }
+                }
+                _ => {}
+            }
+        })?;
+    }
+    Ok(seen)
+}
+
+/// `topic` with its left/right word swapped for the other side, if it has one.
+fn partner(topic: &str) -> Option<String> {
+    let lower = topic.to_ascii_lowercase();
+    for (a, b) in [("left", "right"), ("/l/", "/r/"), ("_l/", "_r/"), ("cam0", "cam1"), ("camera0", "camera1")] {
+        if let Some(i) = lower.find(a) {
+            let mut t = topic.to_string();
+            t.replace_range(i..i + a.len(), b);
+            return Some(t);
+        }
+    }
+    None
+}
+
+/// Preference among camera pairs: more frames, then compressed, then rectified.
+fn camera_rank(topic: &str, count: usize) -> (usize, bool, bool) {
+    (count, topic.contains("compressed"), topic.contains("rect"))
+}
+
+fn matches_any(name: &str, words: &[&str]) -> bool {
+    let n = name.to_ascii_lowercase();
+    words.iter().any(|w| n.contains(w))
+}
+
+const STEERING: &[&str] = &["steer", "angle"];
+const SPEED: &[&str] = &["speed", "throttle", "motor", "velocity", "vel"];
+const STATE: &[&str] = &["mode", "state", "autonom", "enable"];
+
+/// A control: topic, field and observed range.
+struct Control {
+    topic: String,
+    field: String,
+    range: [f64; 2],
+    why: String,
+}
+
+fn pick_control(seen: &BTreeMap<String, Seen>, words: &[&str], ackermann_field: &str) -> (Option<Control>, Vec<String>) {
+    let mut cands: Vec<(usize, Control)> = Vec::new();
+    for (topic, s) in seen {
+        for (field, range) in &s.fields {
+            let (score, why) = if s.decoder == Some(Decoder::Ackermann) {
+                if field != ackermann_field {
+                    continue;
+                }
+                (3, format!("{} of the AckermannDriveStamped on {topic}", field))
+            } else if matches_any(field, words) || (field == "data" && matches_any(topic, words)) {
+                let what = if field == "data" { format!("{} on {topic}", s.schema) } else { format!("JSON field {field} on {topic}") };
+                (if field == "data" { 2 } else { 1 }, format!("{what}, named like it"))
+            } else {
+                continue;
+            };
+            cands.push((score * 1_000_000 + s.count.min(999_999), Control { topic: topic.clone(), field: field.clone(), range: *range, why }));
+        }
+    }
+    cands.sort_by(|a, b| b.0.cmp(&a.0));
+    let others = cands.iter().skip(1).map(|(_, c)| format!("{} {}", c.topic, c.field)).collect();
+    (cands.into_iter().next().map(|c| c.1), others)
+}
+
+/// The proposed topic map for the recording at `path`, as TOML.
+pub fn draft_topics(path: &Path) -> Result<String> {
+    let seen = scan(path)?;
+    let images: Vec<(&String, &Seen)> = seen.iter().filter(|(_, s)| s.decoder.is_some_and(Decoder::is_image)).collect();
+    let mut pairs: Vec<(&String, String, usize)> = images
+        .iter()
+        .filter_map(|(t, s)| {
+            let other = partner(t)?;
+            let o = seen.get(&other).filter(|o| o.decoder.is_some_and(Decoder::is_image))?;
+            Some((*t, other, s.count.min(o.count)))
+        })
+        .collect();
+    pairs.sort_by(|a, b| camera_rank(b.0, b.2).cmp(&camera_rank(a.0, a.2)));
+    let Some((left, right, frames)) = pairs.first().cloned() else {
+        let names: Vec<&str> = images.iter().map(|(t, _)| t.as_str()).collect();
+        bail!(
+            "{}: no left/right pair of image topics to draft a topic map from (image topics: {})",
+            path.display(),
+            if names.is_empty() { "none".to_string() } else { names.join(", ") }
+        );
+    };
+    let (steer, steer_others) = pick_control(&seen, STEERING, "drive.steering_angle");
+    let (motor, motor_others) = pick_control(&seen, SPEED, "drive.speed");
+    let (Some(steer), Some(motor)) = (steer, motor) else {
+        bail!(
+            "{}: no steering and speed topics to draft from (looked for AckermannDriveStamped, and numbers or JSON fields named like {} / {})",
+            path.display(),
+            STEERING.join("|"),
+            SPEED.join("|")
+        );
+    };
+    let mut t = String::new();
+    let _ = writeln!(t, "# Topic map drafted by `drive inspect --draft-topics` from {}.", path.display());
+    let _ = writeln!(t, "# Check every choice below; the comments say why each was made and what else there was.\n");
+    let _ = writeln!(t, "# Cameras: the left/right pair with the most frames ({frames}), compressed and rectified preferred.");
+    for (l, r, n) in pairs.iter().skip(1) {
+        let _ = writeln!(t, "# Other pair: {l} / {r} ({n} frames)");
+    }
+    let _ = writeln!(t, "[left]\ntopic = {:?}\n\n[right]\ntopic = {:?}\n", left, right);
+    let round = |v: f64| (v * 1e4).round() / 1e4;
+    let control = |t: &mut String, name: &str, c: &Control, others: &[String], motor: bool| {
+        let [lo, hi] = c.range;
+        let (mut min, mut max) = if hi > lo { (lo, hi) } else { (lo - 1.0, lo + 1.0) };
+        let _ = writeln!(t, "# {name}: {}.", c.why);
+        let _ = writeln!(t, "# min and max come from the range this recording shows ({} .. {}); [0, 1] is what the nets learn.", round(lo), round(hi));
+        if hi <= lo {
+            let _ = writeln!(t, "# The value never changes here, so the range is widened by 1 each way: set the real one.");
+        }
+        if !motor && lo < 0.0 && hi > 0.0 {
+            // Mirrored training windows take steering s to 1 - s: straight ahead must be 0.5.
+            let m = lo.abs().max(hi.abs());
+            (min, max) = (-m, m);
+            let _ = writeln!(t, "# Signed values: made symmetric (+-{}) so 0 (straight ahead) maps to 0.5, as mirrored windows need.", round(m));
+        } else if !motor {
+            let _ = writeln!(t, "# Mirrored windows take s to 1 - s: the middle of min..max must be straight ahead; adjust if it is not.");
+        }
+        let (min, max) = (round(min), round(max));
+        for o in others.iter().take(4) {
+            let _ = writeln!(t, "# Also seen: {o}");
+        }
+        let _ = writeln!(t, "[{name}]\ntopic = {:?}\nfield = {:?}\nmin = {min}\nmax = {max}", c.topic, c.field);
+        if motor {
+            let _ = writeln!(t, "# Frames at or below this count as standing still (5% of the range above its minimum).");
+            let _ = writeln!(t, "moving_above = {}", round(min + 0.05 * (max - min)));
+        }
+        let _ = writeln!(t);
+    };
+    control(&mut t, "steering", &steer, &steer_others, false);
+    control(&mut t, "motor", &motor, &motor_others, true);
+    let state = seen.iter().find(|(topic, s)| {
+        matches!(s.decoder, Some(Decoder::UInt8 | Decoder::Int32)) && matches_any(topic, STATE) && !matches_any(topic, SPEED)
+    });
+    match state {
+        Some((topic, s)) => {
+            let hi = s.fields.get("data").map_or(1, |r| r[1] as i64);
+            let _ = writeln!(t, "# Driving state: {topic} ({}), values up to {hi}. Which value means a person is driving is", s.schema);
+            let _ = writeln!(t, "# a guess (the largest seen): only frames in these states train.");
+            let _ = writeln!(t, "[state]\ntopic = {topic:?}\ndriving = [{hi}]\n");
+        }
+        None => {
+            let _ = writeln!(t, "# No driving-state topic found: every moving frame counts as driving.\n");
+        }
+    }
+    if let Some((topic, _)) = seen.iter().find(|(_, s)| s.decoder == Some(Decoder::Imu)) {
+        let _ = writeln!(t, "[imu]\ntopic = {topic:?}\n");
+    }
+    if let Some((topic, _)) = seen.iter().find(|(topic, s)| matches!(s.decoder, Some(Decoder::Float32 | Decoder::Float64)) && matches_any(topic, &["wheel"])) {
+        let _ = writeln!(t, "[wheel_speed]\ntopic = {topic:?}\n");
+    }
+    Ok(t)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn camera_names_pair_up() {
+        assert_eq!(partner("/zed/zed_node/left/image_rect_color/compressed").as_deref(), Some("/zed/zed_node/right/image_rect_color/compressed"));
+        assert_eq!(partner("/stereo/cam0/image_raw").as_deref(), Some("/stereo/cam1/image_raw"));
+        assert_eq!(partner("/front/image"), None);
+        assert!(camera_rank("/a/compressed", 10) > camera_rank("/a/raw", 10));
+        assert!(camera_rank("/a/raw", 11) > camera_rank("/a/compressed", 10));
+    }
+}
