@@ -192,6 +192,15 @@ fn a_drafted_topic_map_trains_a_zed_ackermann_bag_without_edits() {
         drive(&["train", "--model", "fcn", "--data", s(&bag), "--topics", s(&toml), "--epochs", "2", "--samples-per-epoch", "16", "--out", s(&out)]);
     assert!(ok, "{err}");
     assert!(err.contains("time blocks held out") && stdout.contains("min validation loss"), "{err}\n{stdout}");
+    // Offline errors come in the bag's units: radians and m/s from the drafted map.
+    let (ok, json, err) = drive(&["eval", "--checkpoint", s(&out.join("best")), "--data", s(&bag), "--json"]);
+    assert!(ok, "{err}");
+    let r: serde_json::Value = serde_json::from_str(&json).unwrap();
+    assert_eq!(r["steering"]["what"], "drive.steering_angle of /drive");
+    assert_eq!(r["steering"]["min"].as_f64().unwrap(), drafted.steering.min);
+    assert_eq!(r["motor"]["max"].as_f64().unwrap(), drafted.motor.max);
+    let (ok, text, err) = drive(&["eval", "--checkpoint", s(&out.join("best")), "--data", s(&bag)]);
+    assert!(ok && text.contains("errors in recorded units: steering = drive.steering_angle of /drive"), "{err}\n{text}");
     // A recording without a camera pair is a clear error.
     let (ok, _, err) = drive(&["inspect", s(&root().join("../shared/data/real/rosbag2_talker.mcap")), "--draft-topics"]);
     assert!(!ok && err.contains("no left/right pair of image topics"), "{err}");

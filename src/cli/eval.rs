@@ -105,28 +105,33 @@ fn run_offline(a: &Args, checkpoint: PathBuf, device: DeviceKind) -> Result<()> 
         return Ok(());
     }
     println!("\n{} ({}, {} params) on {} held-out windows from {} run(s): {}", r.checkpoint, r.model, r.params, r.windows, r.runs.len(), r.held_out);
-    println!("  errors in command units (0..99; divide by 99 for the training scale)");
+    println!(
+        "  errors in recorded units: steering = {} ({:.4}..{:.4}), motor = {} ({:.4}..{:.4})",
+        r.steering.what, r.steering.min, r.steering.max, r.motor.what, r.motor.min, r.motor.max
+    );
     println!("  {:<22} {:>10} {:>16}", "", "net", "training mean");
     println!("  {:<22} {:>10.6} {:>16.6}", "MSE, 12x2 (0..1 scale)", r.net.mse, r.mean_baseline.mse);
-    let u = 99.0;
-    for (label, f) in [
-        ("steering RMSE, step 0", (|e: &offline::StepErr| e.rmse_steering) as fn(&offline::StepErr) -> f64),
-        ("steering MAE, step 0", |e| e.mae_steering),
-        ("motor RMSE, step 0", |e| e.rmse_motor),
-        ("motor MAE, step 0", |e| e.mae_motor),
+    let (us, um) = (r.steering.span(), r.motor.span());
+    // Two decimals for wide scales (0..99), four for radians or m/s.
+    let fmt = |v: f64, span: f64, w: usize| if span.abs() >= 10.0 { format!("{v:>w$.2}") } else { format!("{v:>w$.4}") };
+    for (label, f, span) in [
+        ("steering RMSE, step 0", (|e: &offline::StepErr| e.rmse_steering) as fn(&offline::StepErr) -> f64, us),
+        ("steering MAE, step 0", |e| e.mae_steering, us),
+        ("motor RMSE, step 0", |e| e.rmse_motor, um),
+        ("motor MAE, step 0", |e| e.mae_motor, um),
     ] {
-        println!("  {:<22} {:>10.2} {:>16.2}", label, f(&r.net.step0) * u, f(&r.mean_baseline.step0) * u);
+        println!("  {:<22} {} {}", label, fmt(f(&r.net.step0) * span, span, 10), fmt(f(&r.mean_baseline.step0) * span, span, 16));
     }
     println!("\n  per step (0 = now, 11 = 1.1 s ahead): RMSE steering / motor, net vs training mean");
     for (n, b) in r.net.per_step.iter().zip(&r.mean_baseline.per_step) {
         println!(
-            "  step {:>2} ({:.1} s)  {:>6.2} / {:>5.2}   vs {:>6.2} / {:>5.2}",
+            "  step {:>2} ({:.1} s)  {} / {}   vs {} / {}",
             n.step,
             n.step as f64 * 0.1,
-            n.rmse_steering * u,
-            n.rmse_motor * u,
-            b.rmse_steering * u,
-            b.rmse_motor * u
+            fmt(n.rmse_steering * us, us, 7),
+            fmt(n.rmse_motor * um, um, 7),
+            fmt(b.rmse_steering * us, us, 7),
+            fmt(b.rmse_motor * um, um, 7)
         );
     }
     println!("  training mean from {}", r.baseline_from);

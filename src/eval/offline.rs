@@ -33,7 +33,7 @@ pub struct Options {
     pub progress: bool,
 }
 
-/// Errors of one output step, in target units (commands / 99).
+/// Errors of one output step on the training scale (0..1; see [`Units`]).
 #[derive(Clone, Debug, Serialize)]
 pub struct StepErr {
     pub step: usize,
@@ -64,6 +64,32 @@ pub struct Report {
     pub net: Errors,
     pub mean_baseline: Errors,
     pub baseline_from: String,
+    /// The topic map's controls, whose ranges turn the 0..1 errors above
+    /// into the recording's own units (radians, m/s, 0..99, ...).
+    pub steering: Units,
+    pub motor: Units,
+}
+
+#[derive(Clone, Debug, Serialize)]
+pub struct Units {
+    /// `field` of `topic`, as the topic map names it.
+    pub what: String,
+    pub min: f64,
+    pub max: f64,
+}
+
+impl Units {
+    fn of(c: &crate::topics::ControlTopic) -> Self {
+        Units { what: format!("{} of {}", c.field, c.topic), min: c.min, max: c.max }
+    }
+    /// An error on the 0..1 training scale, in recorded units.
+    pub fn span(&self) -> f64 {
+        self.max - self.min
+    }
+    /// A 0..1 value in recorded units.
+    pub fn value(&self, v: f64) -> f64 {
+        self.min + v * self.span()
+    }
 }
 
 fn resolve_data(p: Option<&PathBuf>, progress: bool) -> Result<PathBuf> {
@@ -165,10 +191,9 @@ pub fn run(o: &Options) -> Result<Report> {
     let trained = checkpoint_experiment(&o.checkpoint)?;
     let cfg: DataConfig = trained.as_ref().map_or_else(DataConfig::default, |e| DataConfig { samples_per_epoch: None, ..e.data.clone() });
     let seed = trained.as_ref().map_or(1, |e| e.train.seed);
-    let topics = o.topics.clone().or_else(|| trained.as_ref().and_then(|e| e.train.topics.clone()));
-    let map = match &topics {
+    let map = match &o.topics {
         Some(p) => TopicMap::load(p)?,
-        None => TopicMap::default(),
+        None => crate::pilot::checkpoint_topics(&o.checkpoint, &meta)?,
     };
     let train_data = match &trained {
         Some(e) => Some(resolve_data(e.data_path.as_ref(), o.progress)?),
@@ -254,7 +279,7 @@ pub fn run(o: &Options) -> Result<Report> {
         base.add(&mean32, &want);
     }
     if let Some(png) = &o.plot {
-        plot_run(png, &net, &loader, &ds, held[0].run, &dev)?;
+        plot_run(png, &net, &loader, &ds, held[0].run, &dev, [&Units::of(&map.steering), &Units::of(&map.motor)])?;
     }
     Ok(Report {
         checkpoint: o.checkpoint.display().to_string(),
@@ -271,11 +296,13 @@ pub fn run(o: &Options) -> Result<Report> {
         net: acc.errors(),
         mean_baseline: base.errors(),
         baseline_from,
+        steering: Units::of(&map.steering),
+        motor: Units::of(&map.motor),
     })
 }
 
-/// Predicted vs recorded step-0 steering and motor over one run, in command units.
-fn plot_run(png: &Path, net: &Net, loader: &Loader, ds: &Dataset, run: u32, dev: &burn::tensor::Device) -> Result<()> {
+/// Predicted vs recorded step-0 steering and motor over one run, in recorded units.
+fn plot_run(png: &Path, net: &Net, loader: &Loader, ds: &Dataset, run: u32, dev: &burn::tensor::Device, [su, mu]: [&Units; 2]) -> Result<()> {
     let idx = &ds.runs[run as usize].index;
     let samples: Vec<Sample> = idx.windows.iter().step_by(3).map(|&end| Sample { run, end, flip: false }).collect();
     let preds = predict(net, loader, &samples, dev, &indicatif::ProgressBar::hidden())?;
@@ -284,17 +311,18 @@ fn plot_run(png: &Path, net: &Net, loader: &Loader, ds: &Dataset, run: u32, dev:
         .iter()
         .map(|(s, p)| {
             let f = &idx.frames[s.end as usize];
-            ((f.t_ns - t0) as f64 / 1e9, [f.steering as f64 * 99.0, p[0] as f64 * 99.0, f.motor as f64 * 99.0, p[1] as f64 * 99.0])
+            ((f.t_ns - t0) as f64 / 1e9, [su.value(f.steering as f64), su.value(p[0] as f64), mu.value(f.motor as f64), mu.value(p[1] as f64)])
         })
         .collect();
     let name = idx.path.file_name().map_or("run".into(), |n| n.to_string_lossy().to_string());
     let tmp = png.with_extension("tmp.png");
-    draw_tubplot(BitMapBackend::new(&tmp, (1100, 640)).into_drawing_area(), &name, &pts)?;
+    let titles = [format!("steering: {}", su.what), format!("motor: {}", mu.what)];
+    draw_tubplot(BitMapBackend::new(&tmp, (1100, 640)).into_drawing_area(), &name, &titles, &pts)?;
     std::fs::rename(&tmp, png).with_context(|| format!("renaming {} to {}", tmp.display(), png.display()))?;
     Ok(())
 }
 
-fn draw_tubplot<DB: DrawingBackend>(root: DrawingArea<DB, plotters::coord::Shift>, name: &str, pts: &[(f64, [f64; 4])]) -> Result<()>
+fn draw_tubplot<DB: DrawingBackend>(root: DrawingArea<DB, plotters::coord::Shift>, name: &str, titles: &[String; 2], pts: &[(f64, [f64; 4])]) -> Result<()>
 where
     DB::ErrorType: 'static,
 {
@@ -315,9 +343,11 @@ where
         out
     };
     let areas = root.split_evenly((2, 1));
-    for (a, (title, rec, pred)) in areas.iter().zip([("steering (49 = straight)", 0, 1), ("motor (49 = stop)", 2, 3)]) {
-        let lo = pts.iter().map(|p| p.1[rec].min(p.1[pred])).fold(f64::MAX, f64::min) - 2.0;
-        let hi = pts.iter().map(|p| p.1[rec].max(p.1[pred])).fold(f64::MIN, f64::max) + 2.0;
+    for (a, (title, rec, pred)) in areas.iter().zip([(&titles[0], 0, 1), (&titles[1], 2, 3)]) {
+        let lo = pts.iter().map(|p| p.1[rec].min(p.1[pred])).fold(f64::MAX, f64::min);
+        let hi = pts.iter().map(|p| p.1[rec].max(p.1[pred])).fold(f64::MIN, f64::max);
+        let pad = ((hi - lo) * 0.05).max(1e-6);
+        let (lo, hi) = (lo - pad, hi + pad);
         let mut chart = ChartBuilder::on(a)
             .caption(format!("{name}: {title}"), ("sans-serif", 18))
             .margin(10)

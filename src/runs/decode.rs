@@ -147,7 +147,15 @@ pub fn compressed(data: &[u8], format: &str) -> Result<RgbImage> {
     } else {
         bail!("image format '{format}' is not supported (jpeg, png)");
     };
-    let img = image::load_from_memory_with_format(data, kind).with_context(|| format!("decoding {} bytes of {format}", data.len()))?;
+    // A damaged header can claim any size; the limits turn that into an error
+    // instead of a giant allocation (8192 px a side covers any car camera).
+    let mut limits = image::Limits::default();
+    limits.max_image_width = Some(8192);
+    limits.max_image_height = Some(8192);
+    limits.max_alloc = Some(256 << 20);
+    let mut reader = image::ImageReader::with_format(std::io::Cursor::new(data), kind);
+    reader.limits(limits);
+    let img = reader.decode().with_context(|| format!("decoding {} bytes of {format}", data.len()))?;
     Ok(img.to_rgb8())
 }
 

@@ -186,7 +186,8 @@ pub fn inspect(path: &Path, map: &TopicMap, cfg: &DataConfig) -> Result<FileRepo
             schema: ch.schema_name().to_string(),
             encoding: ch.message_encoding.clone(),
             count: a.count,
-            rate_hz: span.filter(|_| a.count > 1).map(|s| (a.count - 1) as f64 / s),
+            // Messages written in one burst (the span under 10 ms) have no meaningful rate.
+            rate_hz: span.filter(|&s| a.count > 1 && s >= 0.01).map(|s| (a.count - 1) as f64 / s),
             first_s: a.first.map(secs),
             last_s: a.last.map(secs),
             max_gap_s: (a.count > 1).then(|| a.max_gap as f64 / 1e9),

@@ -11,16 +11,19 @@
 
 use std::collections::HashMap;
 use std::fs::File;
+use std::io::Read;
 use std::os::unix::fs::FileExt;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
 use anyhow::{Context, Result, bail};
-use mcap::records::{Record, op};
+use super::mcap_records::{self, Record, op};
 
 const MAGIC: &[u8; 8] = b"\x89MCAP0\r\n";
 /// Records larger than this are treated as corruption rather than allocated.
 const RECORD_LIMIT: u64 = 1 << 31;
+/// Buffers are reserved up front only this far; beyond it they grow as data arrives.
+const PREALLOC_LIMIT: u64 = 64 << 20;
 
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub struct SchemaInfo {
@@ -119,17 +122,31 @@ fn read_exact_at(f: &File, buf: &mut [u8], offset: u64, path: &Path) -> Result<(
     f.read_exact_at(buf, offset).with_context(|| format!("{}: reading {} bytes at offset {offset}", path.display(), buf.len()))
 }
 
-fn decompress(compression: &str, data: &[u8], size: usize) -> Result<Vec<u8>> {
+/// Decompresses a chunk. The output grows with what the stream really holds
+/// (never preallocated from the header's claim, which a damaged file can set
+/// to anything) and must match the declared size exactly.
+fn decompress(compression: &str, data: &[u8], size: u64) -> Result<Vec<u8>> {
+    if size > RECORD_LIMIT {
+        bail!("chunk claims {size} uncompressed bytes (limit {RECORD_LIMIT})");
+    }
+    let mut out = Vec::with_capacity(size.min(PREALLOC_LIMIT) as usize);
     match compression {
-        "" => Ok(data.to_vec()),
-        "zstd" => zstd::bulk::decompress(data, size).context("zstd"),
+        "" => out.extend_from_slice(data),
+        "zstd" => {
+            let mut dec = zstd::stream::read::Decoder::new(data).context("zstd")?;
+            std::io::copy(&mut (&mut dec).take(size + 1), &mut out).context("zstd")?;
+        }
         "lz4" => {
-            let mut out = Vec::with_capacity(size);
-            std::io::copy(&mut lz4::Decoder::new(data).context("lz4")?, &mut out).context("lz4")?;
-            Ok(out)
+            let mut dec = lz4::Decoder::new(data).context("lz4")?;
+            std::io::copy(&mut (&mut dec).take(size + 1), &mut out).context("lz4")?;
         }
         other => bail!("compression '{other}' is not supported"),
     }
+    if out.len() as u64 != size {
+        let got = if out.len() as u64 > size { format!("more than {size}") } else { out.len().to_string() };
+        bail!("chunk declares {size} uncompressed bytes but holds {got}");
+    }
+    Ok(out)
 }
 
 /// Walks the records inside a decompressed chunk, or a file's top level.
@@ -194,38 +211,37 @@ pub fn scan(path: &Path, mut on_message: impl FnMut(&ScannedMessage)) -> Result<
                       data: &[u8],
                       loc: MsgLoc|
      -> Option<ScanProblem> {
-        let rec = match mcap::parse_record(opcode, data) {
+        let rec = match mcap_records::parse(opcode, data) {
             Ok(r) => r,
-            Err(e) => return Some(ScanProblem::BadRecord { offset: record_at, why: e.to_string() }),
+            Err(why) => return Some(ScanProblem::BadRecord { offset: record_at, why }),
         };
         match rec {
-            Record::Header(h) => {
-                s.profile = h.profile;
-                s.library = h.library;
+            Record::Header { profile, library } => {
+                s.profile = profile;
+                s.library = library;
             }
-            Record::Schema { header, data } => {
-                schemas.insert(header.id, Arc::new(SchemaInfo { name: header.name, encoding: header.encoding, data: data.into_owned() }));
+            Record::Schema { id, name, encoding, data } => {
+                schemas.insert(id, Arc::new(SchemaInfo { name, encoding, data: data.to_vec() }));
             }
-            Record::Channel(c) => pending.push((c.id, c.schema_id, c.topic, c.message_encoding)),
-            Record::Metadata(m) => s.metadata.push((m.name, m.metadata)),
-            Record::Message { header, data } => {
+            Record::Channel { id, schema_id, topic, message_encoding } => pending.push((id, schema_id, topic, message_encoding)),
+            Record::Metadata { name, metadata } => s.metadata.push((name, metadata)),
+            Record::Message { channel_id, log_time, data } => {
                 for (id, schema_id, topic, enc) in pending.drain(..) {
                     let schema = schemas.get(&schema_id).cloned();
                     s.channels.entry(id).or_insert_with(|| Arc::new(ChannelInfo { id, topic, message_encoding: enc, schema }));
                 }
-                match s.channels.get(&header.channel_id) {
+                match s.channels.get(&channel_id) {
                     Some(ch) => {
                         let ch = ch.clone();
                         let body_loc = match loc {
-                            // The payload starts after the message header (2+4+8+8 bytes).
                             MsgLoc::Chunk { chunk, offset, .. } => {
-                                MsgLoc::Chunk { chunk, offset: offset + 22, len: data.len() as u32 }
+                                MsgLoc::Chunk { chunk, offset: offset + mcap_records::MESSAGE_HEADER_LEN as u32, len: data.len() as u32 }
                             }
-                            MsgLoc::File { offset, .. } => MsgLoc::File { offset: offset + 22, len: data.len() as u32 },
+                            MsgLoc::File { offset, .. } => MsgLoc::File { offset: offset + mcap_records::MESSAGE_HEADER_LEN, len: data.len() as u32 },
                         };
-                        on_message(&ScannedMessage { channel: &ch, log_time: header.log_time, loc: body_loc, data: &data });
+                        on_message(&ScannedMessage { channel: &ch, log_time, loc: body_loc, data });
                     }
-                    None => *undeclared.entry(header.channel_id).or_default() += 1,
+                    None => *undeclared.entry(channel_id).or_default() += 1,
                 }
             }
             _ => {}
@@ -325,23 +341,23 @@ fn preread_summary(f: &File, file_len: u64, schemas: &mut HashMap<u16, Arc<Schem
     if f.read_exact_at(&mut buf, start).is_err() {
         return;
     }
-    records(&buf, |_, opcode, data| match mcap::parse_record(opcode, data) {
-        Ok(Record::Schema { header, data }) => {
-            schemas.insert(header.id, Arc::new(SchemaInfo { name: header.name, encoding: header.encoding, data: data.into_owned() }));
+    records(&buf, |_, opcode, data| match mcap_records::parse(opcode, data) {
+        Ok(Record::Schema { id, name, encoding, data }) => {
+            schemas.insert(id, Arc::new(SchemaInfo { name, encoding, data: data.to_vec() }));
         }
-        Ok(Record::Channel(c)) => pending.push((c.id, c.schema_id, c.topic, c.message_encoding)),
+        Ok(Record::Channel { id, schema_id, topic, message_encoding }) => pending.push((id, schema_id, topic, message_encoding)),
         _ => {}
     });
 }
 
 /// Parses a chunk record body, decompresses it and checks its CRC.
 fn open_chunk(body: &[u8], chunk_offset: u64) -> std::result::Result<Vec<u8>, ScanProblem> {
-    let rec = mcap::parse_record(op::CHUNK, body).map_err(|e| ScanProblem::BadRecord { offset: chunk_offset, why: e.to_string() })?;
-    let Record::Chunk { header, data } = rec else { unreachable!("parsed as a chunk") };
+    let rec = mcap_records::parse(op::CHUNK, body).map_err(|why| ScanProblem::BadRecord { offset: chunk_offset, why })?;
+    let Record::Chunk(header) = rec else { unreachable!("parsed as a chunk") };
     if !matches!(header.compression.as_str(), "" | "zstd" | "lz4") {
         return Err(ScanProblem::UnsupportedCompression { chunk_offset, compression: header.compression });
     }
-    let out = decompress(&header.compression, &data, header.uncompressed_size as usize)
+    let out = decompress(&header.compression, header.records, header.uncompressed_size)
         .map_err(|e| ScanProblem::BadRecord { offset: chunk_offset, why: format!("decompressing: {e:#}") })?;
     if header.uncompressed_crc != 0 {
         let found = crc32fast::hash(&out);

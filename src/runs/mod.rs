@@ -4,6 +4,7 @@
 pub mod decode;
 pub mod draft;
 pub mod mcap_read;
+pub mod mcap_records;
 pub mod recording;
 pub mod config;
 pub mod index;
