@@ -32,7 +32,7 @@ fn s(p: &Path) -> &str {
 fn small_eval(out: &Path) -> (bool, String, String) {
     drive(&[
         "--threads", "2", "eval", "--data", &fixtures(), "--models", "fcn,nvidia", "--epochs", "3", "--samples-per-epoch", "16",
-        "--out", s(out),
+        "--sim-trials", "1", "--sim-seconds", "4", "--out", s(out),
     ])
 }
 
@@ -59,10 +59,21 @@ fn eval_writes_the_table_reuses_runs_and_refuses_a_changed_setup() {
     let md = std::fs::read_to_string(out.join("report.md")).unwrap();
     assert!(md.contains("| parameters | **91044** | 372022 |"), "{md}");
 
-    // Same command again: both runs are reused, the report is the same.
+    // Table 3: each net's best checkpoint drove both passes, beside the baselines.
+    assert!(stdout.contains("Table 3 (closed loop, 1 tracks x 2 directions x 4 s") && stdout.contains("mixed pass"), "{stdout}");
+    assert!(md.contains("## Table 3: closed loop") && md.contains("| straight (motor 64) |"), "{md}");
+    for f in ["closed-loop/day/fcn-seed1.json", "closed-loop/mixed/nvidia-seed1.json", "closed-loop/day/expert.json"] {
+        assert!(out.join(f).is_file(), "missing {f}");
+    }
+    let t3 = &report["closed_loop"]["passes"][0];
+    assert_eq!(t3["nets"]["fcn"]["per_seed"][0][1]["trials"], 2, "{t3}");
+    assert_eq!(err.matches("closed loop, day pass").count(), 2, "{err}");
+
+    // Same command again: both runs and all drives are reused, the report is the same.
     let (ok, again, err) = small_eval(&out);
     assert!(ok, "{err}");
     assert_eq!(err.matches("reusing the finished run").count(), 2, "{err}");
+    assert!(!err.contains("closed loop, day pass"), "drove again:\n{err}");
     assert_eq!(again, stdout);
 
     // A different setup in the same folder is refused, naming what changed.
@@ -191,4 +202,43 @@ fn streaming_frfcn_pilot_sends_the_windowed_commands() {
     stream.reset();
     let (car, f) = &frames[0];
     assert_eq!(stream.act(0, car, &track, Some(f)).unwrap(), None);
+}
+
+#[test]
+fn tables_train_both_samplings_stop_on_patience_and_check_the_claims() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("tables");
+    let (ok, stdout, err) = drive(&[
+        "--threads", "2", "eval", "--tables", "--data", &fixtures(), "--models", "frfcn,nvidia", "--seeds", "2", "--epochs", "4",
+        "--samples-per-epoch", "8", "--patience", "1", "--sim-trials", "1", "--sim-seconds", "4", "--out", s(&out),
+    ]);
+    assert!(ok, "{err}");
+    assert!(stdout.contains("Table 1 (full sampling)") && stdout.contains("Table 2 (sparse sampling") && stdout.contains("Table 3"), "{stdout}");
+    assert!(stdout.contains("The paper's claims at these seeds"), "{stdout}");
+    for f in ["report.md", "report.json", "full/report.md", "sparse/report.md", "full/frfcn/seed2/best/weights.bpk", "sparse/nvidia/seed1/summary.json", "full/closed-loop/day/frfcn-seed2.json"] {
+        assert!(out.join(f).is_file(), "missing {f}");
+    }
+    // Sparse runs drive nothing: Table 3 is over the full-sampling nets.
+    assert!(!out.join("sparse/closed-loop").exists());
+    let r: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
+    assert_eq!(r["sparse"]["sparse"], 0.1);
+    let claims = r["claims"].as_array().unwrap();
+    let tables: Vec<&str> = claims.iter().map(|c| c["table"].as_str().unwrap()).collect();
+    assert!(tables.contains(&"1") && tables.contains(&"2") && tables.contains(&"3"), "{claims:?}");
+    for c in claims {
+        assert!(["reproduced", "not_reproduced", "not_distinguishable"].contains(&c["verdict"].as_str().unwrap()), "{c}");
+    }
+    // Patience 1: a run ends one epoch after its best, or at the cap of 4.
+    for run in r["full"]["runs"].as_array().unwrap().iter().chain(r["sparse"]["runs"].as_array().unwrap()) {
+        let trained = run["epochs_trained"].as_u64().unwrap();
+        let best = run["conv"]["min_epoch"].as_u64().unwrap();
+        let stopped = run["stopped"].as_str().unwrap();
+        if stopped.starts_with("patience") {
+            assert_eq!(trained, best + 1, "{run}");
+        } else {
+            assert_eq!((trained, stopped), (4, "the epoch cap (4)"), "{run}");
+        }
+    }
+    let md = std::fs::read_to_string(out.join("report.md")).unwrap();
+    assert!(md.starts_with("# drive eval: the paper's Tables 1, 2 and 3") && md.contains("](full/loss.png)") && md.contains("](sparse/loss.png)"), "{md}");
 }

@@ -35,6 +35,7 @@ fn options(out: &Path, stop: Option<usize>, resume: bool) -> Options {
         device: DeviceKind::Flex,
         resume,
         resume_epochs: None,
+        resume_patience: None,
         force: false,
         progress: false,
         interrupt: Arc::new(AtomicBool::new(false)),

@@ -2,7 +2,7 @@ use std::path::PathBuf;
 
 use anyhow::{Result, bail};
 use drive::device::DeviceKind;
-use drive::eval::{compare, offline};
+use drive::eval::{claims, closed, compare, offline};
 use drive::models::ModelKind;
 
 use super::train::{ProtocolFlags, interrupt_flag};
@@ -10,9 +10,13 @@ use super::train::{ProtocolFlags, interrupt_flag};
 #[derive(clap::Args, Debug)]
 #[command(after_help = "Without --checkpoint: the paper's experiment. Each net is trained under the same \
 protocol (data, split, epochs, seeds) into OUT/NET/seedK, then the convergence figures are printed as the \
-paper's Table 1 (full sampling) or Table 2 (--sparse 0.1) and written to OUT/report.md, OUT/report.json and \
-OUT/loss.png (every net's validation curve). Finished runs in OUT are reused and interrupted ones resumed, \
-so Ctrl-C and rerunning the same command picks up where it stopped.\n\n\
+paper's Table 1 (full sampling) or Table 2 (--sparse 0.1), each net's best checkpoint of each seed drives \
+the closed-loop protocol of `drive sim` (a day pass and a mixed-lighting pass: Table 3, unless --no-sim), and \
+all is written to OUT/report.md, OUT/report.json and OUT/loss.png (every net's validation curve). With \
+--tables: Tables 1 and 3 in OUT/full, Table 2 in OUT/sparse, and OUT/report.md with all three and a verdict \
+on each of the paper's claims. Finished runs and drives in OUT are reused and interrupted ones resumed, \
+so Ctrl-C and rerunning the same command picks up where it stopped. configs/tables.toml is the preset \
+for the full comparison (the large built-in data set, --patience, an epoch cap).\n\n\
 With --checkpoint: offline errors of that net on held-out runs (the validation runs of its training split, \
 or every run of --data if it was trained on other data): MSE over all 12x2 outputs, RMSE and MAE of \
 steering and motor at step 0 and per step, next to always predicting the training mean.")]
@@ -28,9 +32,22 @@ pub struct Args {
     /// Train every net with seeds 1..=N and report mean and spread.
     #[arg(long, default_value_t = 1, value_name = "N")]
     seeds: u64,
-    /// Output folder [default: out/eval, or out/eval-sparse with --sparse].
+    /// Output folder [default: out/eval, out/eval-sparse with --sparse, out/tables with --tables].
     #[arg(long, value_name = "DIR")]
     out: Option<PathBuf>,
+    /// All three tables in one run: full sampling (Table 1) and its nets driving (Table 3) in
+    /// OUT/full, sparse sampling (Table 2, --sparse or 0.1) in OUT/sparse, and the paper's claims checked.
+    #[arg(long, conflicts_with = "checkpoint")]
+    tables: bool,
+    /// Skip the closed-loop drives (Table 3).
+    #[arg(long)]
+    no_sim: bool,
+    /// Closed loop: tracks per direction (both directions are driven).
+    #[arg(long, default_value_t = 10, value_name = "N")]
+    sim_trials: usize,
+    /// Closed loop: seconds per trial.
+    #[arg(long, default_value_t = 60.0, value_name = "S")]
+    sim_seconds: f32,
     /// With --checkpoint: write predicted vs recorded steering and motor over a held-out run to this PNG.
     #[arg(long, value_name = "PNG", requires = "checkpoint")]
     plot: Option<PathBuf>,
@@ -57,34 +74,67 @@ pub fn run(a: Args, device: DeviceKind) -> Result<()> {
             models.push(*m);
         }
     }
-    let out = a.out.clone().unwrap_or_else(|| PathBuf::from(if data.sparse.is_some() { "out/eval-sparse" } else { "out/eval" }));
-    let plan = compare::Plan {
-        models,
+    if a.sim_trials == 0 || !(a.sim_seconds >= 1.0) {
+        bail!("--sim-trials must be at least 1 and --sim-seconds at least 1");
+    }
+    let closed_loop = (!a.no_sim).then(|| closed::Protocol { trials: a.sim_trials, seconds: a.sim_seconds, seed: 1 });
+    let command = std::env::args().collect::<Vec<_>>().join(" ");
+    let interrupt = interrupt_flag();
+    let plan = |out: PathBuf, data: drive::runs::config::DataConfig, closed_loop: Option<closed::Protocol>| compare::Plan {
+        models: models.clone(),
         seeds: (1..=a.seeds).collect(),
-        base: a.protocol.experiment(ModelKind::Frfcn, train, data),
-        out: out.clone(),
+        base: a.protocol.experiment(ModelKind::Frfcn, train.clone(), data),
+        out,
         device,
-        interrupt: interrupt_flag(),
+        interrupt: interrupt.clone(),
         progress: true,
-        command: std::env::args().collect::<Vec<_>>().join(" "),
+        command: command.clone(),
+        closed_loop,
     };
-    let Some(report) = compare::run(&plan)? else {
-        eprintln!("drive eval: interrupted; run the same command again to continue");
-        std::process::exit(130);
-    };
+    if a.tables {
+        let out = a.out.clone().unwrap_or_else(|| PathBuf::from("out/tables"));
+        let full = plan(out.join("full"), drive::runs::config::DataConfig { sparse: None, ..data.clone() }, closed_loop.clone());
+        let sparse = plan(out.join("sparse"), drive::runs::config::DataConfig { sparse: Some(data.sparse.unwrap_or(0.1)), ..data.clone() }, None);
+        let Some(rf) = compare::run(&full)? else { return interrupted() };
+        let Some(rs) = compare::run(&sparse)? else { return interrupted() };
+        let cl = claims::check(Some(&rf), Some(&rs));
+        let md = compare::render_tables_markdown(&command, &rf, &rs, &cl);
+        drive::fsutil::write_atomic(&out.join("report.md"), md.as_bytes())?;
+        let js = serde_json::json!({ "command": command, "claims": cl, "full": rf, "sparse": rs });
+        drive::fsutil::write_atomic(&out.join("report.json"), (serde_json::to_string_pretty(&js)? + "\n").as_bytes())?;
+        if a.json {
+            println!("{}", serde_json::to_string_pretty(&js)?);
+        } else {
+            print!("{}{}{}", compare::render_text(&rf), compare::render_text(&rs), claims::render_text(&cl));
+            println!("  wrote {}/report.md and report.json (the runs in {0}/full and {0}/sparse)", out.display());
+        }
+        return Ok(());
+    }
+    let out = a.out.clone().unwrap_or_else(|| PathBuf::from(if data.sparse.is_some() { "out/eval-sparse" } else { "out/eval" }));
+    let p = plan(out.clone(), data.clone(), closed_loop);
+    let Some(report) = compare::run(&p)? else { return interrupted() };
     if a.json {
         println!("{}", serde_json::to_string_pretty(&report)?);
     } else {
         print!("{}", compare::render_text(&report));
+        let cl = if report.sparse.is_some() { claims::check(None, Some(&report)) } else { claims::check(Some(&report), None) };
+        if a.seeds > 1 {
+            print!("{}", claims::render_text(&cl));
+        }
         println!("  wrote {}/{{report.md, report.json, loss.png}}", out.display());
     }
     Ok(())
 }
 
+fn interrupted() -> Result<()> {
+    eprintln!("drive eval: interrupted; run the same command again to continue");
+    std::process::exit(130);
+}
+
 fn run_offline(a: &Args, checkpoint: PathBuf, device: DeviceKind) -> Result<()> {
     let p = &a.protocol;
-    if p.sparse.is_some() || p.epochs.is_some() || a.seeds != 1 || p.config.is_some() || p.samples_per_epoch.is_some() || p.split.is_some() || p.val_data.is_some() {
-        bail!("--checkpoint scores a trained net; --sparse, --epochs, --seeds, --config, --samples-per-epoch, --split and --val-data are for comparing nets");
+    if p.sparse.is_some() || p.epochs.is_some() || p.patience.is_some() || a.seeds != 1 || p.config.is_some() || p.samples_per_epoch.is_some() || p.split.is_some() || p.val_data.is_some() {
+        bail!("--checkpoint scores a trained net; --sparse, --epochs, --patience, --seeds, --config, --samples-per-epoch, --split and --val-data are for comparing nets");
     }
     let o = offline::Options {
         checkpoint,

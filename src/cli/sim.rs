@@ -1,16 +1,12 @@
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::time::Instant;
 
 use anyhow::{Result, bail};
 use drive::checkpoint;
 use drive::device::DeviceKind;
-use drive::sim::closed_loop::{self, ExpertPolicy, Policy, STRAIGHT_MOTOR, StraightPolicy, Totals, Trial, TrialResult};
-use drive::pilot::Pilot;
-use drive::plan::Plan;
-use drive::sim::pilot::NetPilot;
-use drive::sim::{Condition, Rig};
-use indicatif::{ProgressBar, ProgressStyle};
-use rayon::prelude::*;
+use drive::sim::closed_loop::{self, ExpertPolicy, STRAIGHT_MOTOR, StraightPolicy, Totals, Trial, TrialResult, drive_all};
+use drive::sim::pilot::drive_net;
+use drive::sim::Condition;
 use serde_json::json;
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
@@ -60,37 +56,6 @@ pub struct Args {
     /// Print JSON (the net's totals at the top level, trials and baselines inside) instead of tables.
     #[arg(long)]
     json: bool,
-}
-
-fn record_path(base: &Path, trial: &Trial, total: usize) -> PathBuf {
-    if total == 1 {
-        return base.to_path_buf();
-    }
-    let stem = base.file_stem().map_or("drive".into(), |s| s.to_string_lossy().to_string());
-    base.with_file_name(format!("{stem}-{:02}-{}.mcap", trial.index, trial.direction()))
-}
-
-/// Drives every trial with a fresh policy from `make`, trials in parallel
-/// (each is independent and deterministic, so the order does not matter).
-fn drive_all<P: Policy>(make: &(dyn Fn(&Trial) -> P + Sync), name: &str, trials: &[Trial], record: Option<&Path>, progress: bool) -> Result<Vec<TrialResult>> {
-    let rig = Rig::new(drive::models::WIDTH, drive::models::HEIGHT);
-    let pb = if progress { ProgressBar::new(trials.len() as u64) } else { ProgressBar::hidden() };
-    pb.set_style(
-        ProgressStyle::with_template("{msg} [{bar:25}] {pos}/{len} trials eta {eta}").expect("valid template").progress_chars("=> "),
-    );
-    pb.set_message(format!("driving {name}"));
-    let out = trials
-        .par_iter()
-        .map(|t| {
-            let rec = record.map(|p| record_path(p, t, trials.len()));
-            let mut policy = make(t);
-            let r = closed_loop::drive(t, rig, &mut policy, rec.as_deref());
-            pb.inc(1);
-            r
-        })
-        .collect::<Result<Vec<_>>>();
-    pb.finish_and_clear();
-    out
 }
 
 fn fmt_opt(v: Option<f64>, prec: usize, none: &str) -> String {
@@ -143,19 +108,7 @@ pub fn run(a: Args, device: DeviceKind) -> Result<()> {
             );
         }
         let started = Instant::now();
-        // Trials run in parallel, one thread each: one compiled plan, forked per trial.
-        let proto = match device {
-            DeviceKind::Flex => Some(Plan::new(&net, 1)?),
-            _ => None,
-        };
-        let make = |_: &Trial| {
-            let pilot = match &proto {
-                Some(p) => Pilot::with_plan(p.fork(1), NetPilot::units()),
-                None => Pilot::burn(&net, NetPilot::units(), &dev),
-            };
-            NetPilot::new(&name, pilot)
-        };
-        let res = drive_all(&make, &name, &trials, a.record.as_deref(), progress)?;
+        let res = drive_net(&net, &name, &trials, device, a.record.as_deref(), progress)?;
         if !a.json {
             eprintln!(
                 "drive: {:.0} simulated seconds in {:.1} s",

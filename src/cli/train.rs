@@ -29,7 +29,7 @@ pub struct Args {
     /// Output folder [default: out/MODEL].
     #[arg(long, value_name = "DIR")]
     out: Option<PathBuf>,
-    /// Continue the run in OUT from OUT/last (same data, split and seed; --epochs may extend it).
+    /// Continue the run in OUT from OUT/last (same data, split and seed; --epochs and --patience may change).
     #[arg(long)]
     resume: bool,
     /// Start over in an OUT that already holds a run (its checkpoints are replaced).
@@ -72,9 +72,12 @@ pub(crate) struct ProtocolFlags {
     /// Topic map for --data (default: configs/topics.toml, built in).
     #[arg(long, value_name = "TOML")]
     pub topics: Option<PathBuf>,
-    /// Number of epochs [default: 30, or the config's].
+    /// Number of epochs [default: 30, or the config's]; with --patience, the cap.
     #[arg(long)]
     pub epochs: Option<usize>,
+    /// Stop early when the validation loss has not improved for N epochs (best/ keeps the best).
+    #[arg(long, value_name = "N")]
+    pub patience: Option<usize>,
     /// Sparse sampling: only this fixed share of training windows is ever drawn (the paper's 0.1).
     #[arg(long, value_name = "F")]
     pub sparse: Option<f64>,
@@ -101,6 +104,10 @@ impl ProtocolFlags {
         }
         if let Some(t) = &self.topics {
             train.topics = Some(t.clone());
+        }
+        if let Some(p) = self.patience {
+            anyhow::ensure!(p > 0, "--patience must be at least 1");
+            train.patience = Some(p);
         }
         if let Some(f) = self.sparse {
             anyhow::ensure!(f > 0.0 && f <= 1.0, "--sparse must be in (0, 1], got {f}");
@@ -131,7 +138,7 @@ pub fn run(a: Args, device: DeviceKind) -> Result<()> {
         train.grad_clip_norm = a.clip;
     }
     if a.resume && (a.protocol.any() || a.seed.is_some() || a.clip.is_some()) {
-        eprintln!("drive: note: --resume continues the saved run as it was set up; only --epochs is taken from the command line");
+        eprintln!("drive: note: --resume continues the saved run as it was set up; only --epochs and --patience are taken from the command line");
     }
     let out = a.out.clone().unwrap_or_else(|| PathBuf::from("out").join(a.model.name()));
     let interrupt = interrupt_flag();
@@ -141,6 +148,7 @@ pub fn run(a: Args, device: DeviceKind) -> Result<()> {
         device,
         resume: a.resume,
         resume_epochs: if a.resume { a.protocol.epochs } else { None },
+        resume_patience: if a.resume { a.protocol.patience } else { None },
         force: a.force,
         progress: true,
         interrupt,

@@ -32,6 +32,8 @@ pub struct Plan {
     pub progress: bool,
     /// The command line, for the report.
     pub command: String,
+    /// Drive every trained net closed loop (Table 3) under this protocol.
+    pub closed_loop: Option<super::closed::Protocol>,
 }
 
 /// One finished training run, cut to the plan's epochs.
@@ -52,6 +54,11 @@ pub struct RunResult {
     pub train_pool: usize,
     pub val_samples: usize,
     pub val_losses: Vec<f64>,
+    /// Epochs trained, and why training ended there.
+    #[serde(default)]
+    pub epochs_trained: usize,
+    #[serde(default)]
+    pub stopped: String,
 }
 
 /// A table row: how to read one figure off a run.
@@ -94,9 +101,12 @@ pub fn run_dir(out: &Path, model: ModelKind, seed: u64) -> PathBuf {
     out.join(model.name()).join(format!("seed{seed}"))
 }
 
+/// Whether a saved run can be reused or resumed: the same setup, except
+/// that the epoch cap and the patience may change.
 fn same_setup(a: &Experiment, b: &Experiment) -> bool {
     let mut a = a.clone();
     a.train.epochs = b.train.epochs;
+    a.train.patience = b.train.patience;
     &a == b
 }
 
@@ -117,7 +127,7 @@ fn differences(old: &Experiment, new: &Experiment) -> Vec<String> {
     let mut d: Vec<String> = a
         .iter()
         .zip(&b)
-        .filter(|((k, x), (_, y))| x != y && k != "train.epochs")
+        .filter(|((k, x), (_, y))| x != y && k != "train.epochs" && k != "train.patience")
         .map(|((k, x), (_, y))| format!("{k}: {x} -> {y}"))
         .collect();
     if d.is_empty() {
@@ -145,7 +155,7 @@ fn one(plan: &Plan, model: ModelKind, seed: u64, k: usize, total: usize) -> Resu
                     differences(old, &exp).join(", ")
                 );
             }
-            let done = history.len() >= epochs && !partial;
+            let done = (history.len() >= epochs || run::out_of_patience(history, exp.train.patience).is_some()) && !partial;
             (!done, done && dir.join("summary.json").exists())
         }
     };
@@ -160,6 +170,7 @@ fn one(plan: &Plan, model: ModelKind, seed: u64, k: usize, total: usize) -> Resu
             device: plan.device,
             resume,
             resume_epochs: Some(epochs),
+            resume_patience: exp.train.patience,
             force: false,
             progress: plan.progress,
             interrupt: plan.interrupt.clone(),
@@ -194,6 +205,8 @@ fn one(plan: &Plan, model: ModelKind, seed: u64, k: usize, total: usize) -> Resu
         val_runs: summary.val_runs,
         train_pool: summary.train_pool,
         val_samples: summary.val_samples,
+        epochs_trained: losses.len(),
+        stopped: summary.stopped.clone(),
         val_losses: losses,
     }))
 }
@@ -207,7 +220,7 @@ pub struct Cell {
     pub of: usize,
 }
 
-fn cell(values: &[Option<f64>]) -> Cell {
+pub fn cell(values: &[Option<f64>]) -> Cell {
     let v: Vec<f64> = values.iter().flatten().copied().filter(|x| x.is_finite()).collect();
     let n = v.len();
     let mean = (n > 0).then(|| v.iter().sum::<f64>() / n as f64);
@@ -237,6 +250,8 @@ pub struct Report {
     pub not_learned: Vec<String>,
     pub paper_table: &'static str,
     pub runs: Vec<RunResult>,
+    /// Table 3: the trained nets driving closed loop, if the plan asked for it.
+    pub closed_loop: Option<super::closed::Table3>,
 }
 
 pub fn run(plan: &Plan) -> Result<Option<Report>> {
@@ -256,7 +271,13 @@ pub fn run(plan: &Plan) -> Result<Option<Report>> {
             }
         }
     }
-    let report = build(plan, runs);
+    let mut report = build(plan, runs);
+    if let Some(p) = &plan.closed_loop {
+        match super::closed::table(&plan.out, &report.runs, &report.models, p, plan.device, &plan.interrupt, plan.progress)? {
+            Some(t) => report.closed_loop = Some(t),
+            None => return Ok(None),
+        }
+    }
     write(plan, &report)?;
     Ok(Some(report))
 }
@@ -305,7 +326,21 @@ fn build(plan: &Plan, runs: Vec<RunResult>) -> Report {
         not_learned,
         paper_table: if b.data.sparse.is_some() { "Table 2 (sparse sampling, 10%)" } else { "Table 1 (full sampling)" },
         runs,
+        closed_loop: None,
     }
+}
+
+/// A cell times `scale`, with `digits` decimals and a unit after each figure.
+pub fn fmt_scaled(c: &Cell, scale: f64, digits: usize, unit: &str) -> String {
+    let Some(m) = c.mean else { return "missing".into() };
+    let mut s = format!("{:.digits$}{unit}", m * scale);
+    if let Some(sd) = c.std {
+        let _ = write!(s, " ± {:.digits$}{unit}", sd * scale);
+    }
+    if c.n < c.of {
+        let _ = write!(s, " ({}/{})", c.n, c.of);
+    }
+    s
 }
 
 fn fmt_cell(c: &Cell, digits: usize) -> String {
@@ -404,6 +439,9 @@ pub fn render_text(r: &Report) -> String {
         }
         s.push('\n');
     }
+    if let Some(t) = &r.closed_loop {
+        s.push_str(&super::closed::render_text(t));
+    }
     s
 }
 
@@ -445,12 +483,44 @@ pub fn render_markdown(r: &Report) -> String {
         let vals: Vec<String> = r.models.iter().map(|n| paper_cell(r, i, n)).collect();
         let _ = writeln!(s, "| {} | {} |", m.label, vals.join(" | "));
     }
-    let _ = writeln!(s, "\n![validation loss by epoch](loss.png)\n\n## Runs\n");
-    let _ = writeln!(s, "| net | seed | folder | wall time | training samples/s | reused |");
-    let _ = writeln!(s, "|---|---:|---|---:|---:|---|");
-    for x in &r.runs {
-        let _ = writeln!(s, "| {} | {} | `{}` | {:.1} min | {:.1} | {} |", x.model, x.seed, x.dir, x.wall_s / 60.0, x.samples_per_s, if x.reused { "yes" } else { "no" });
+    if let Some(t) = &r.closed_loop {
+        let _ = writeln!(s, "\n## Table 3: closed loop\n\n{}", super::closed::render_markdown(t));
     }
+    let _ = writeln!(s, "\n![validation loss by epoch](loss.png)\n\n## Runs\n");
+    let _ = writeln!(s, "| net | seed | folder | epochs | stopped by | wall time | training samples/s | reused |");
+    let _ = writeln!(s, "|---|---:|---|---:|---|---:|---:|---|");
+    for x in &r.runs {
+        let _ = writeln!(
+            s,
+            "| {} | {} | `{}` | {} | {} | {:.1} min | {:.1} | {} |",
+            x.model,
+            x.seed,
+            x.dir,
+            x.epochs_trained,
+            if x.stopped.is_empty() { "-" } else { &x.stopped },
+            x.wall_s / 60.0,
+            x.samples_per_s,
+            if x.reused { "yes" } else { "no" }
+        );
+    }
+    s
+}
+
+/// The report of `drive eval --tables`: the claims' verdicts first, then
+/// the full-sampling report (Tables 1 and 3) and the sparse one (Table 2),
+/// their headings one level down and their plots linked in their folders.
+pub fn render_tables_markdown(command: &str, full: &Report, sparse: &Report, claims: &[super::claims::Claim]) -> String {
+    let demote = |md: String, dir: &str| -> String {
+        md.lines()
+            .filter(|l| !l.starts_with("Command: "))
+            .map(|l| if l.starts_with('#') { format!("#{l}") } else { l.replace("](loss.png)", &format!("]({dir}/loss.png)")) })
+            .collect::<Vec<_>>()
+            .join("\n")
+    };
+    let mut s = String::new();
+    let _ = writeln!(s, "# drive eval: the paper's Tables 1, 2 and 3\n\nCommand: `{command}`\n\n## The paper's claims\n");
+    s.push_str(&super::claims::render_markdown(claims));
+    let _ = writeln!(s, "\n{}\n\n{}", demote(render_markdown(full), "full"), demote(render_markdown(sparse), "sparse"));
     s
 }
 
@@ -505,6 +575,8 @@ mod tests {
             train_pool: 1,
             val_samples: 1,
             val_losses: losses.to_vec(),
+            epochs_trained: losses.len(),
+            stopped: String::new(),
         }
     }
 
@@ -519,6 +591,7 @@ mod tests {
             interrupt: Arc::new(AtomicBool::new(false)),
             progress: false,
             command: String::new(),
+            closed_loop: None,
         };
         // nvidia's loss only rises from epoch 1 and stays above the mean predictor's 0.003;
         // fcn's falls below it and bottoms out at epoch 4.

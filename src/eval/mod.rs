@@ -2,5 +2,7 @@
 //! (`compare`), and offline errors of one checkpoint on held-out runs
 //! (`offline`). Closed-loop driving lives in `sim::closed_loop`.
 
+pub mod claims;
+pub mod closed;
 pub mod compare;
 pub mod offline;

@@ -21,7 +21,7 @@ use crate::runs::loader::Loader;
 use crate::sim;
 use crate::topics::TopicMap;
 use crate::train::config::Experiment;
-use crate::train::run::{DEFAULT_DATA, checkpoint_experiment, open_data};
+use crate::train::run::{checkpoint_experiment, open_data};
 
 pub struct Options {
     pub checkpoint: PathBuf,
@@ -92,10 +92,10 @@ impl Units {
     }
 }
 
-fn resolve_data(p: Option<&PathBuf>, progress: bool) -> Result<PathBuf> {
+fn resolve_data(p: Option<&PathBuf>, builtin: crate::runs::config::Builtin, progress: bool) -> Result<PathBuf> {
     match p {
         Some(p) => Ok(p.clone()),
-        None => sim::default_dataset(&sim::synth::cache_dir(), DEFAULT_DATA, &sim::synth::default_options(), progress),
+        None => sim::synth::builtin_dataset(builtin, progress),
     }
 }
 
@@ -196,13 +196,13 @@ pub fn run(o: &Options) -> Result<Report> {
         None => crate::pilot::checkpoint_topics(&o.checkpoint, &meta)?,
     };
     let train_data = match &trained {
-        Some(e) => Some(resolve_data(e.data_path.as_ref(), o.progress)?),
+        Some(e) => Some(resolve_data(e.data_path.as_ref(), e.data.builtin, o.progress)?),
         None => None,
     };
     let data = match (&o.data, &train_data) {
         (Some(d), _) => d.clone(),
         (None, Some(t)) => t.clone(),
-        (None, None) => resolve_data(None, o.progress)?,
+        (None, None) => resolve_data(None, Default::default(), o.progress)?,
     };
     let is_training_data = train_data.as_ref().is_some_and(|t| same_path(t, &data));
 

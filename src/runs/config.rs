@@ -52,6 +52,9 @@ pub struct DataConfig {
     pub cache_frames: usize,
     /// Batches prepared ahead of the one training.
     pub prefetch: usize,
+    /// The built-in data set used when no recordings are given: `default`
+    /// (quick) or `large` (for the tables: epochs of a few hundred windows).
+    pub builtin: Builtin,
 }
 
 impl Default for DataConfig {
@@ -78,8 +81,20 @@ impl Default for DataConfig {
             sparse: None,
             cache_frames: 4096,
             prefetch: 2,
+            builtin: Builtin::Default,
         }
     }
+}
+
+/// The built-in data sets (`src/sim/synth.rs`, `builtin_options`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum Builtin {
+    /// 16 runs x 60 s (182 MB): quick; 0.1% of its training windows is 45.
+    #[default]
+    Default,
+    /// 24 runs x 300 s: 0.1% of its training windows is a few hundred.
+    Large,
 }
 
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]

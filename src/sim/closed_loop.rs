@@ -10,9 +10,11 @@
 //! look (the expert, straight ahead) cost nothing to render.
 
 use std::collections::BTreeMap;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
+use indicatif::{ProgressBar, ProgressStyle};
+use rayon::prelude::*;
 use serde::Serialize;
 
 use super::car::{Car, DT, HZ, MOTOR_STOP, STEER_CENTRE};
@@ -156,7 +158,7 @@ pub struct TrialResult {
 }
 
 /// Totals over trials, as Table 3 reports them.
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, Serialize, serde::Deserialize)]
 pub struct Totals {
     pub policy: String,
     pub trials: usize,
@@ -334,4 +336,36 @@ mod tests {
         assert!((tot.autonomy - (200.0 - 24.0) / 200.0).abs() < 1e-12);
         assert!((tot.mean_offset_m - 0.2).abs() < 1e-12);
     }
+}
+
+/// The file a trial's drive is recorded to: `base` itself for one trial, else STEM-NN-DIR.mcap.
+pub fn record_path(base: &Path, trial: &Trial, total: usize) -> PathBuf {
+    if total == 1 {
+        return base.to_path_buf();
+    }
+    let stem = base.file_stem().map_or("drive".into(), |s| s.to_string_lossy().to_string());
+    base.with_file_name(format!("{stem}-{:02}-{}.mcap", trial.index, trial.direction()))
+}
+
+/// Drives every trial with a fresh policy from `make`, trials in parallel
+/// (each is independent and deterministic, so the order does not matter).
+pub fn drive_all<P: Policy>(make: &(dyn Fn(&Trial) -> P + Sync), name: &str, trials: &[Trial], record: Option<&Path>, progress: bool) -> Result<Vec<TrialResult>> {
+    let rig = Rig::new(crate::models::WIDTH, crate::models::HEIGHT);
+    let pb = if progress { ProgressBar::new(trials.len() as u64) } else { ProgressBar::hidden() };
+    pb.set_style(
+        ProgressStyle::with_template("{msg} [{bar:25}] {pos}/{len} trials eta {eta}").expect("valid template").progress_chars("=> "),
+    );
+    pb.set_message(format!("driving {name}"));
+    let out = trials
+        .par_iter()
+        .map(|t| {
+            let rec = record.map(|p| record_path(p, t, trials.len()));
+            let mut policy = make(t);
+            let r = drive(t, rig, &mut policy, rec.as_deref());
+            pb.inc(1);
+            r
+        })
+        .collect::<Result<Vec<_>>>();
+    pb.finish_and_clear();
+    out
 }

@@ -4,12 +4,17 @@
 //! type a car's control loop uses, so the simulator drives the nets exactly
 //! as a car would (F-RFCN streaming).
 
+use std::path::Path;
+
 use anyhow::Result;
 
 use super::car::Car;
-use super::closed_loop::{Frames, Policy};
+use super::closed_loop::{self, Frames, Policy, Trial, TrialResult};
 use super::track::Track;
+use crate::device::DeviceKind;
+use crate::models::Net;
 use crate::pilot::Pilot;
+use crate::plan::Plan;
 use crate::topics::TopicMap;
 
 /// Ticks between the frames a net sees: the windows' stride (30 Hz / 3 = 10 FPS).
@@ -50,4 +55,22 @@ impl Policy for NetPilot {
     fn reset(&mut self) {
         self.pilot.reset();
     }
+}
+
+/// Drives `trials` with `net`, trials in parallel, one thread each: on
+/// flex one compiled inference plan, forked per trial; else burn's ops.
+pub fn drive_net(net: &Net, name: &str, trials: &[Trial], device: DeviceKind, record: Option<&Path>, progress: bool) -> Result<Vec<TrialResult>> {
+    let dev = device.device();
+    let proto = match device {
+        DeviceKind::Flex => Some(Plan::new(net, 1)?),
+        _ => None,
+    };
+    let make = |_: &Trial| {
+        let pilot = match &proto {
+            Some(p) => Pilot::with_plan(p.fork(1), NetPilot::units()),
+            None => Pilot::burn(net, NetPilot::units(), &dev),
+        };
+        NetPilot::new(name, pilot)
+    };
+    closed_loop::drive_all(&make, name, trials, record, progress)
 }

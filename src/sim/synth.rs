@@ -374,6 +374,29 @@ pub fn default_options() -> SynthOptions {
     }
 }
 
+/// A built-in data set: its cache folder name and how it is synthesized.
+pub fn builtin_options(b: crate::runs::config::Builtin) -> (&'static str, SynthOptions) {
+    match b {
+        crate::runs::config::Builtin::Default => ("default-v1", default_options()),
+        crate::runs::config::Builtin::Large => (
+            "large-v1",
+            SynthOptions {
+                runs: 24,
+                seconds: 300.0,
+                seed: 2027,
+                conditions: vec![Condition::Day, Condition::Day, Condition::Dusk, Condition::Night],
+                ..SynthOptions::default()
+            },
+        ),
+    }
+}
+
+/// The built-in data set `b`, synthesized into the cache folder on first use.
+pub fn builtin_dataset(b: crate::runs::config::Builtin, show_progress: bool) -> Result<PathBuf> {
+    let (name, opts) = builtin_options(b);
+    default_dataset(&cache_dir(), name, &opts, show_progress)
+}
+
 /// Where the default data set lives: `$DRIVE_CACHE`, else `$XDG_CACHE_HOME/drive`, else `~/.cache/drive`.
 pub fn cache_dir() -> PathBuf {
     if let Some(d) = std::env::var_os("DRIVE_CACHE") {
@@ -396,7 +419,7 @@ pub fn default_dataset(cache: &Path, name: &str, opts: &SynthOptions, show_progr
     }
     if show_progress {
         eprintln!(
-            "drive: synthesizing the default data set into {} ({} runs x {} s, once)",
+            "drive: synthesizing the built-in data set {name} into {} ({} runs x {} s, once)",
             dir.display(),
             opts.runs,
             opts.seconds

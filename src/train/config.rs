@@ -29,6 +29,9 @@ pub struct TrainConfig {
     pub rate_start_k: f64,
     /// Topic map for --data (default: configs/topics.toml, built in).
     pub topics: Option<PathBuf>,
+    /// Stop when the validation loss has not improved for this many epochs
+    /// (`epochs` stays the cap). None: always train `epochs` epochs.
+    pub patience: Option<usize>,
 }
 
 impl Default for TrainConfig {
@@ -45,6 +48,7 @@ impl Default for TrainConfig {
             fcn_activation: Act::Relu,
             rate_start_k: 2.0,
             topics: None,
+            patience: None,
         }
     }
 }

@@ -32,7 +32,6 @@ use crate::sim::{self, synth::splitmix};
 use crate::topics::TopicMap;
 
 /// Name of the built-in default data set in the cache folder.
-pub const DEFAULT_DATA: &str = "default-v1";
 const OPTIM: &str = "optimizer.bpk";
 const STATE: &str = "train.json";
 
@@ -43,6 +42,8 @@ pub struct Options {
     pub resume: bool,
     /// With `resume`: a new epoch budget (otherwise the saved run's).
     pub resume_epochs: Option<usize>,
+    /// With `resume`: a new patience (otherwise the saved run's).
+    pub resume_patience: Option<usize>,
     /// Start over even if OUT already holds a training run.
     pub force: bool,
     pub progress: bool,
@@ -113,7 +114,17 @@ pub struct Summary {
     pub seed: u64,
     pub wall_s: f64,
     pub interrupted: bool,
+    /// Why training ended: the epoch cap, patience, or an interruption.
+    #[serde(default)]
+    pub stopped: String,
     pub data: String,
+}
+
+/// Whether patience `p` has run out: no improvement in the `p` epochs since the best.
+pub fn out_of_patience(history: &[EpochRow], p: Option<usize>) -> Option<(usize, usize)> {
+    let p = p?;
+    let (best, _) = history.iter().map(|r| (r.epoch, r.val_loss)).min_by(|a, b| a.1.total_cmp(&b.1))?;
+    (history.len() >= best + p).then_some((best, p))
 }
 
 /// How far the run saved in `out` got: its setup, the epochs it finished,
@@ -255,7 +266,7 @@ fn save(dir: &Path, net: &Net, exp: &Experiment, map: &TopicMap, optim: &ModuleO
 pub fn open_data(exp: &Experiment, map: &TopicMap, progress: bool) -> Result<(PathBuf, Arc<Dataset>, Split)> {
     let data_dir = match &exp.data_path {
         Some(p) => p.clone(),
-        None => sim::default_dataset(&sim::synth::cache_dir(), DEFAULT_DATA, &sim::synth::default_options(), progress)?,
+        None => sim::synth::builtin_dataset(exp.data.builtin, progress)?,
     };
     let files = find_runs(&data_dir)?;
     if files.is_empty() {
@@ -329,6 +340,9 @@ pub fn train(opts: &Options) -> Result<Summary> {
         if let Some(e) = opts.resume_epochs {
             exp.train.epochs = e.max(saved.history.len());
         }
+        if opts.resume_patience.is_some() {
+            exp.train.patience = opts.resume_patience;
+        }
     }
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let seed = exp.train.seed;
@@ -386,7 +400,14 @@ pub fn train(opts: &Options) -> Result<Summary> {
     let elapsed0 = state.elapsed_s;
     let mut interrupted = false;
     let first = state.partial.as_ref().map_or(state.history.len() + 1, |p| p.epoch);
+    let mut patience_ran_out = None;
     'epochs: for epoch in first..=exp.train.epochs {
+        if state.partial.is_none() {
+            if let Some(hit) = out_of_patience(&state.history, exp.train.patience) {
+                patience_ran_out = Some(hit);
+                break;
+            }
+        }
         let samples = epoch_samples(&sp, &exp.data, seed, epoch);
         let batch = exp.train.batch.max(1);
         let n_batches = samples.len().div_ceil(batch);
@@ -485,6 +506,17 @@ pub fn train(opts: &Options) -> Result<Summary> {
         }
     }
 
+    if !interrupted && patience_ran_out.is_none() {
+        patience_ran_out = out_of_patience(&state.history, exp.train.patience);
+    }
+    let stopped = match (interrupted, patience_ran_out) {
+        (true, _) => "interrupted".to_string(),
+        (false, Some((best, p))) => format!("patience: no improvement in the {p} epochs after epoch {best}"),
+        (false, None) => format!("the epoch cap ({})", exp.train.epochs),
+    };
+    if opts.progress && patience_ran_out.is_some() && !interrupted {
+        eprintln!("drive: stopped: {stopped}; best/ holds epoch {}", patience_ran_out.map_or(0, |h| h.0));
+    }
     let losses: Vec<f64> = state.history.iter().map(|r| r.val_loss).collect();
     let c = metrics::paper(&losses, exp.train.rate_start_k);
     let total_samples: usize = state.history.iter().map(|r| r.samples).sum();
@@ -513,6 +545,7 @@ pub fn train(opts: &Options) -> Result<Summary> {
         seed,
         wall_s: state.elapsed_s,
         interrupted,
+        stopped,
         data: data_dir.display().to_string(),
     };
     write_atomic(&out.join("summary.json"), (serde_json::to_string_pretty(&summary)? + "\n").as_bytes())?;
@@ -541,6 +574,31 @@ pub fn print_summary(w: &mut impl Write, s: &Summary) -> std::io::Result<()> {
     )?;
     if s.interrupted {
         writeln!(w, "  interrupted: continue with --resume")?;
+    } else if !s.stopped.is_empty() {
+        writeln!(w, "  stopped by {}", s.stopped)?;
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn rows(losses: &[f64]) -> Vec<EpochRow> {
+        losses
+            .iter()
+            .enumerate()
+            .map(|(i, &l)| EpochRow { epoch: i + 1, train_loss: None, val_loss: l, val_rmse_steering: 0.0, val_rmse_motor: 0.0, samples: 0, samples_per_s: 0.0, wall_s: 0.0 })
+            .collect()
+    }
+
+    #[test]
+    fn patience_runs_out_p_epochs_after_the_first_best() {
+        // Best at epoch 2 (the first of two equal minima); epochs 3 and 4 do not improve.
+        let h = rows(&[0.5, 0.2, 0.3, 0.2]);
+        assert_eq!(out_of_patience(&h, Some(2)), Some((2, 2)));
+        assert_eq!(out_of_patience(&h, Some(3)), None);
+        assert_eq!(out_of_patience(&h, None), None);
+        assert_eq!(out_of_patience(&rows(&[]), Some(1)), None);
+    }
 }
