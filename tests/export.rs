@@ -242,7 +242,7 @@ fn the_documented_pytorch_layout_is_the_exported_one() {
         "# PyTorch layout of `drive export --safetensors`\n\n\
          Every tensor of each net's safetensors file, in forward order: the names are a PyTorch\n\
          module's `state_dict` keys when its attributes are named like drive's layers (see the\n\
-         README's \"Put it on the car\" for the rules). f32 unless marked i64. Generated from the\n\
+         rules in deploy.md, \"Weights for PyTorch\"). f32 unless marked i64. Generated from the\n\
          exporter by `DRIVE_BLESS_DOCS=1 cargo test --release --test export documented`; the test\n\
          fails when this file and the exporter disagree.\n",
     );

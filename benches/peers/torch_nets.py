@@ -1,6 +1,6 @@
 """The four nets in PyTorch, written from shared/spec/models.md, with
 attribute names that make their state_dict keys the names drive's
-`export --safetensors` writes (README, "Put it on the car"; every key:
+`export --safetensors` writes (docs/deploy.md, "Weights for PyTorch"; every key:
 docs/pytorch-layout.md). Load with `load(name, "net.safetensors")`.
 """
 import torch

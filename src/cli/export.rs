@@ -16,7 +16,7 @@ LSTM. The checkpoint's model.json and the topic map's control ranges (value = mi
 are in the file's metadata_props.\n\n\
 --streaming (frfcn) also writes OUT.embed.onnx (`frame` [N, 6, 94, 168] -> `embedding` [N, 32], once per new \
 frame) and OUT.head.onnx (`embeddings` [N, 6, 32], the last six, oldest first -> `commands` [N, 12, 2]).\n\n\
---safetensors writes the weights under PyTorch state_dict names (see the README's \"Put it on the car\").")]
+--safetensors writes the weights under PyTorch state_dict names (docs/deploy.md, \"Weights for PyTorch\").")]
 pub struct Args {
     /// The trained checkpoint (a folder with model.json and weights.bpk).
     #[arg(long, value_name = "DIR")]

@@ -49,7 +49,7 @@ pub enum Command {
     Inspect(inspect::Args),
     /// Train a net on recorded runs (or on the built-in default data).
     Train(train::Args),
-    /// Compare nets as the paper's Tables 1 and 2, or score one checkpoint offline.
+    /// Compare nets as the paper's Tables 1, 2 and 3, or score one checkpoint offline.
     Eval(eval::Args),
     /// Let a trained net drive the built-in track in closed loop (the paper's Table 3).
     Sim(sim::Args),

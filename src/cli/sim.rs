@@ -17,7 +17,7 @@ enum Directions {
 }
 
 #[derive(clap::Args, Debug)]
-#[command(after_help = "The protocol of the paper's Table 3 (shared/spec/sim.md): the net sends its step-0 \
+#[command(after_help = "The protocol of the paper's Table 3 (docs/sim.md): the net sends its step-0 \
 prediction at 10 Hz, built from the last 6 frames at 10 FPS; a failure is both front wheels off the path; \
 the car is then put back at rest on the centre line at the nearest point and the clock runs on. \
 autonomy = (t - 6 n) / t for n failures in t seconds. The tracks come from their own seeds, not the \

@@ -181,7 +181,7 @@ pub fn render_markdown(t: &Table3) -> String {
     let p = &t.protocol;
     let _ = writeln!(
         s,
-        "Closed loop (`drive sim`'s protocol, shared/spec/sim.md): {} tracks x both directions x {} s, seed {}, each net's best checkpoint; \
+        "Closed loop (`drive sim`'s protocol, docs/sim.md): {} tracks x both directions x {} s, seed {}, each net's best checkpoint; \
          autonomy = (t - 6 n) / t. With several seeds: mean ± sample standard deviation over seeds; \
          \"(k/n)\" after a per-failure figure: only k of n seeds failed at all. Read autonomy beside the mean speed: a net that crawls fails less.\n",
         p.trials, p.seconds, p.seed

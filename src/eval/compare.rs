@@ -454,7 +454,7 @@ pub fn render_markdown(r: &Report) -> String {
     let _ = writeln!(
         s,
         "Protocol: {} epochs of {} each, seed(s) {}, data: {}{}. {} training runs ({} windows with flips in the pool), {} validation runs ({} validation samples). \
-         Rates follow shared/spec/protocol.md: r and sigma_r from the first epoch s with l_s <= 2 l* to the minimum, r_div and sigma_r,div after it.\n",
+         Rates follow the paper's section 6.1 (docs/train.md): r and sigma_r from the first epoch s with l_s <= 2 l* to the minimum, r_div and sigma_r,div after it.\n",
         r.epochs,
         r.samples_per_epoch,
         r.seeds.iter().map(|x| x.to_string()).collect::<Vec<_>>().join(", "),

@@ -1,7 +1,7 @@
 //! The four nets as ONNX graphs: the layer groups of
 //! [`crate::models::lower`] as ONNX nodes, plus F-RFCN's recurrent half.
 //! Value and weight names are the burn module paths, which are also the
-//! PyTorch `state_dict` names (see the README).
+//! PyTorch `state_dict` names (docs/deploy.md).
 
 use anyhow::Result;
 

@@ -103,7 +103,7 @@ pub enum SplitRule {
     /// Whole runs when there are at least two usable runs, else time blocks.
     #[default]
     Auto,
-    /// Whole runs held out (protocol.md).
+    /// Whole runs held out, as the paper does.
     Runs,
     /// The last part of every segment held out, one window span apart from training.
     Time,
