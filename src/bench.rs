@@ -119,7 +119,7 @@ fn run_plan(kind: ModelKind, opts: &BenchOptions) -> anyhow::Result<BenchResult>
         std::hint::black_box(plan.forward(&x));
     });
     let streaming = (kind == ModelKind::Frfcn).then(|| {
-        let frame = &x[..6 * HEIGHT * WIDTH];
+        let frame = &x[..crate::facts::STEREO_CHANNELS * HEIGHT * WIDTH];
         let mut emb: Vec<[f32; 32]> = (0..FRAMES).map(|_| plan.embed(frame)).collect();
         time(opts.iters, opts.warmup, || {
             emb.remove(0);

@@ -1,22 +1,29 @@
 //! drive: end-to-end driving nets for RC cars, after Hou, Hornauer and
 //! Zipser's "Fast Recurrent Fully Convolutional Networks for Direct
 //! Perception in Autonomous Driving". The data flow is the module list:
-//! recorded runs -> windows -> [`models`] -> training -> evaluation.
+//! recorded runs -> windows -> [`models`] -> training -> evaluation, with
+//! the simulator beside evaluation and the car-side modules last.
 
-pub mod bench;
-pub mod checkpoint;
+// Shared facts and plumbing, used by every layer.
 pub mod device;
-pub mod eval;
-pub mod export;
-pub mod fast;
+pub mod facts;
 pub mod fsutil;
-pub mod kernels;
-pub mod models;
-pub mod pilot;
-pub mod plan;
-pub mod predict;
+// Recordings: ROS 2 messages, the topic map, runs and their windows.
 pub mod ros;
-pub mod runs;
-pub mod sim;
 pub mod topics;
+pub mod runs;
+// The nets, and the kernels and operations they run on.
+pub mod kernels;
+pub mod fast;
+pub mod models;
+pub mod checkpoint;
+// Training, then evaluation and the simulated track it drives.
 pub mod train;
+pub mod sim;
+pub mod eval;
+// On the car: the inference plan, the pilot, predictions, export, speed.
+pub mod plan;
+pub mod pilot;
+pub mod predict;
+pub mod export;
+pub mod bench;

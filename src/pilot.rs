@@ -36,7 +36,7 @@ use crate::runs::loader::{pixel_lut, write_planes};
 use crate::topics::TopicMap;
 
 /// Floats in one stereo frame as the nets take it: left RGB planes, then right.
-const STEREO: usize = 6 * HEIGHT * WIDTH;
+const STEREO: usize = crate::facts::STEREO_CHANNELS * HEIGHT * WIDTH;
 
 /// What the net says once it has six frames.
 #[derive(Clone, Debug, PartialEq)]

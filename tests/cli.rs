@@ -132,6 +132,24 @@ fn train_from_the_command_line_then_resume_errors_are_clear() {
 }
 
 #[test]
+fn a_config_cannot_change_the_window_the_nets_take() {
+    // frames_in = 8 once reached the first convolution and panicked there.
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = dir.path().join("bad.toml");
+    std::fs::write(&cfg, "[data]\nframes_in = 8\n").unwrap();
+    let data = format!("{}/data-fixtures", env!("CARGO_MANIFEST_DIR"));
+    let out = dir.path().join("t");
+    for cmd in [&["train", "--model", "fcn"][..], &["eval", "--models", "fcn"]] {
+        let rest = ["--data", &data, "--config", cfg.to_str().unwrap(), "--epochs", "1", "--out", out.to_str().unwrap()];
+        let (ok, _, err) = drive(&[cmd, &rest[..]].concat());
+        assert!(!ok && err.contains("bad.toml") && err.contains("frames_in = 8") && !err.contains("panicked"), "{cmd:?}: {err}");
+    }
+    let (ok, _, err) = drive(&["inspect", &data, "--config", cfg.to_str().unwrap()]);
+    assert!(!ok && err.contains("frames_in = 8"), "{err}");
+    assert!(!out.exists());
+}
+
+#[test]
 fn a_trained_checkpoint_carries_its_topic_map_into_the_export() {
     let dir = tempfile::tempdir().unwrap();
     // The built-in map with another steering range: the export must use this one.

@@ -253,7 +253,7 @@ pub fn run(o: &Options) -> Result<Report> {
     // Unmirrored windows at 10 Hz (every third of each run's), thinned evenly to at most max_windows.
     let mut samples: Vec<Sample> = Vec::new();
     for chunk in held.chunk_by(|a, b| a.run == b.run) {
-        samples.extend(chunk.iter().step_by(3).copied());
+        samples.extend(chunk.iter().step_by(crate::facts::FRAME_STRIDE).copied());
     }
     if samples.is_empty() {
         bail!("no windows in the held-out runs of {}: see `drive inspect`", data.display());
@@ -304,7 +304,7 @@ pub fn run(o: &Options) -> Result<Report> {
 /// Predicted vs recorded step-0 steering and motor over one run, in recorded units.
 fn plot_run(png: &Path, net: &Net, loader: &Loader, ds: &Dataset, run: u32, dev: &burn::tensor::Device, [su, mu]: [&Units; 2]) -> Result<()> {
     let idx = &ds.runs[run as usize].index;
-    let samples: Vec<Sample> = idx.windows.iter().step_by(3).map(|&end| Sample { run, end, flip: false }).collect();
+    let samples: Vec<Sample> = idx.windows.iter().step_by(crate::facts::FRAME_STRIDE).map(|&end| Sample { run, end, flip: false }).collect();
     let preds = predict(net, loader, &samples, dev, &indicatif::ProgressBar::hidden())?;
     let t0 = idx.frames.first().map_or(0, |f| f.t_ns);
     let pts: Vec<(f64, [f64; 4])> = preds

@@ -26,15 +26,7 @@ pub use nvidia::Nvidia;
 pub use squeezefcn::SqueezeFcn;
 pub use trace::Trace;
 
-/// Frames in one input window (10 FPS, oldest first).
-pub const FRAMES: usize = 6;
-/// Future (steering, motor) pairs predicted; step 0 is the command for now.
-pub const STEPS: usize = 12;
-/// Image size per camera, as the nets see it.
-pub const HEIGHT: usize = 94;
-pub const WIDTH: usize = 168;
-/// 6 frames x 2 cameras x RGB, stacked on channels: `6*frame + 3*camera + colour`.
-pub const CHANNELS: usize = FRAMES * 2 * 3;
+pub use crate::facts::{CHANNELS, FRAMES, HEIGHT, STEPS, WIDTH};
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "lowercase")]

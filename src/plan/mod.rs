@@ -254,7 +254,7 @@ impl Plan {
     /// One window `[36][94][168]` (pixels `u8 / 255 - 0.5`) -> twelve (steering, motor).
     pub fn forward(&mut self, x: &[f32]) -> [[f32; 2]; STEPS] {
         assert_eq!(x.len(), CHANNELS * HEIGHT * WIDTH, "a window is [36][94][168]");
-        let frames: Vec<&[f32]> = x.chunks(6 * HEIGHT * WIDTH).collect();
+        let frames: Vec<&[f32]> = x.chunks(crate::facts::STEREO_CHANNELS * HEIGHT * WIDTH).collect();
         self.forward_frames(&frames)
     }
 
@@ -275,7 +275,7 @@ impl Plan {
     /// F-RFCN: one stereo frame `[6][94][168]` -> its embedding.
     pub fn embed(&mut self, frame: &[f32]) -> [f32; EMBED] {
         assert!(self.recurrent.is_some(), "embed is F-RFCN's per-frame half");
-        assert_eq!(frame.len(), 6 * HEIGHT * WIDTH, "a stereo frame is [6][94][168]");
+        assert_eq!(frame.len(), crate::facts::STEREO_CHANNELS * HEIGHT * WIDTH, "a stereo frame is [6][94][168]");
         let planes: Vec<&[f32]> = frame.chunks(HEIGHT * WIDTH).collect();
         self.load_input(&planes);
         self.run_steps();

@@ -7,9 +7,11 @@ use serde::{Deserialize, Serialize};
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct DataConfig {
-    /// Input frames per window (oldest first).
+    /// Input frames per window (oldest first). The nets take exactly
+    /// `facts::FRAMES` (6): a config may state it, not change it.
     pub frames_in: usize,
     /// Target steps per window; step 0 is the command at the newest frame.
+    /// The nets predict exactly `facts::STEPS` (12).
     pub steps_out: usize,
     /// Frame stride inside a window: 3 at 30 Hz recording = 10 FPS.
     pub stride: usize,
@@ -60,9 +62,9 @@ pub struct DataConfig {
 impl Default for DataConfig {
     fn default() -> Self {
         Self {
-            frames_in: 6,
-            steps_out: 12,
-            stride: 3,
+            frames_in: crate::facts::FRAMES,
+            steps_out: crate::facts::STEPS,
+            stride: crate::facts::FRAME_STRIDE,
             min_segment_frames: 110,
             max_gap_s: 0.3,
             min_motor: 0.53,
@@ -110,6 +112,21 @@ pub enum SplitRule {
 }
 
 impl DataConfig {
+    /// What the nets fix: windows of `facts::FRAMES` frames in and
+    /// `facts::STEPS` steps out, a stride of at least one frame.
+    pub fn check(&self) -> anyhow::Result<()> {
+        use crate::facts::{FRAMES, STEPS};
+        anyhow::ensure!(
+            self.frames_in == FRAMES && self.steps_out == STEPS,
+            "frames_in = {}, steps_out = {}: the four nets take {FRAMES} frames and predict {STEPS} steps; \
+             leave both out or set them to {FRAMES} and {STEPS}",
+            self.frames_in,
+            self.steps_out
+        );
+        anyhow::ensure!(self.stride >= 1, "stride = 0: the frames of a window must be at least one recorded frame apart");
+        Ok(())
+    }
+
     /// Frame offsets of the inputs relative to the window's newest frame.
     pub fn input_offsets(&self) -> impl Iterator<Item = isize> + '_ {
         (0..self.frames_in).map(move |i| -(((self.frames_in - 1 - i) * self.stride) as isize))
@@ -132,8 +149,10 @@ pub fn load_data_config(path: &std::path::Path) -> anyhow::Result<DataConfig> {
     use anyhow::Context;
     let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
     let table: toml::Table = toml::from_str(&text).with_context(|| format!("parsing {}", path.display()))?;
-    match table.get("data") {
-        Some(v) => v.clone().try_into().with_context(|| format!("{}: [data]", path.display())),
-        None => Ok(DataConfig::default()),
-    }
+    let cfg: DataConfig = match table.get("data") {
+        Some(v) => v.clone().try_into().with_context(|| format!("{}: [data]", path.display()))?,
+        None => DataConfig::default(),
+    };
+    cfg.check().with_context(|| format!("{}: [data]", path.display()))?;
+    Ok(cfg)
 }

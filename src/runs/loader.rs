@@ -14,7 +14,7 @@ use rayon::prelude::*;
 
 use super::dataset::{Dataset, Sample};
 use super::decode;
-use crate::models::{HEIGHT, WIDTH};
+use crate::facts::{HEIGHT, STEREO_CHANNELS, WIDTH};
 
 const FRAME_BYTES: usize = HEIGHT * WIDTH * 3;
 
@@ -88,7 +88,7 @@ impl Loader {
     }
 
     pub fn channels(&self) -> usize {
-        self.ds.cfg.frames_in * 6
+        self.ds.cfg.frames_in * STEREO_CHANNELS
     }
 
     pub fn steps(&self) -> usize {

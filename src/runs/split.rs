@@ -8,7 +8,7 @@ use rand_chacha::ChaCha8Rng;
 
 use super::config::{DataConfig, SplitRule};
 use super::dataset::{Dataset, Sample};
-use crate::sim::synth::splitmix;
+use crate::facts::splitmix;
 
 fn rng(seed: u64, tag: u64) -> ChaCha8Rng {
     ChaCha8Rng::seed_from_u64(splitmix(seed ^ splitmix(tag)))

@@ -3,6 +3,8 @@
 //! with 49 straight ahead (above 49 turns left), motor 0..99 with 49 stop
 //! (above 49 forward; below brakes).
 
+use crate::facts::COMMAND_MAX;
+
 pub const HZ: f32 = 30.0;
 pub const DT: f32 = 1.0 / HZ;
 pub const WHEELBASE: f32 = 0.30;
@@ -40,7 +42,7 @@ pub fn steer_angle(cmd: f32) -> f32 {
 
 /// Front-wheel angle -> steering command (inverse of [`steer_angle`]).
 pub fn steer_command(angle: f32) -> f32 {
-    (STEER_CENTRE + angle / MAX_STEER_RAD * 50.0).clamp(0.0, 99.0)
+    (STEER_CENTRE + angle / MAX_STEER_RAD * 50.0).clamp(0.0, COMMAND_MAX)
 }
 
 pub fn speed_for_motor(cmd: f32) -> f32 {
@@ -48,7 +50,7 @@ pub fn speed_for_motor(cmd: f32) -> f32 {
 }
 
 pub fn motor_for_speed(v: f32) -> f32 {
-    (MOTOR_STOP + v / MAX_SPEED * 50.0).clamp(0.0, 99.0)
+    (MOTOR_STOP + v / MAX_SPEED * 50.0).clamp(0.0, COMMAND_MAX)
 }
 
 impl Car {
@@ -87,7 +89,7 @@ mod tests {
     fn full_left_turns_on_the_kinematic_radius() {
         let mut car = Car::default();
         for _ in 0..300 {
-            car.step(99.0, motor_for_speed(1.0));
+            car.step(COMMAND_MAX, motor_for_speed(1.0));
         }
         // Steady state: yaw rate = v / L * tan(25 deg).
         let want = car.v / WHEELBASE * MAX_STEER_RAD.tan();

@@ -21,7 +21,8 @@ use super::car::{Car, DT, HZ, MOTOR_STOP, STEER_CENTRE};
 use super::expert::Expert;
 use super::record::{MODE_AUTONOMOUS, MODE_IDLE, RunWriter, TickMessages};
 use super::render::{Condition, Look, Rig, Scene};
-use super::synth::{StereoRenderer, splitmix};
+use super::synth::StereoRenderer;
+use crate::facts::splitmix;
 use super::track::{Shape, Track};
 use crate::ros::msgs::{Header, Imu, Time};
 use crate::topics::TopicMap;
@@ -248,7 +249,7 @@ pub fn drive(trial: &Trial, rig: Rig, policy: &mut dyn Policy, record: Option<&P
             _ => None,
         };
         if let Some(c) = policy.act(since_start, &car, track, frames.as_ref())? {
-            cmd = Some((c.0.clamp(0.0, 99.0), c.1.clamp(0.0, 99.0)));
+            cmd = Some((c.0.clamp(0.0, crate::facts::COMMAND_MAX), c.1.clamp(0.0, crate::facts::COMMAND_MAX)));
         }
         let (steering, motor) = cmd.unwrap_or((STEER_CENTRE, MOTOR_STOP));
         if let (Some(w), Some([l, r])) = (writer.as_mut(), &jpegs) {
@@ -350,7 +351,7 @@ pub fn record_path(base: &Path, trial: &Trial, total: usize) -> PathBuf {
 /// Drives every trial with a fresh policy from `make`, trials in parallel
 /// (each is independent and deterministic, so the order does not matter).
 pub fn drive_all<P: Policy>(make: &(dyn Fn(&Trial) -> P + Sync), name: &str, trials: &[Trial], record: Option<&Path>, progress: bool) -> Result<Vec<TrialResult>> {
-    let rig = Rig::new(crate::models::WIDTH, crate::models::HEIGHT);
+    let rig = Rig::new(crate::facts::WIDTH, crate::facts::HEIGHT);
     let pb = if progress { ProgressBar::new(trials.len() as u64) } else { ProgressBar::hidden() };
     pb.set_style(
         ProgressStyle::with_template("{msg} [{bar:25}] {pos}/{len} trials eta {eta}").expect("valid template").progress_chars("=> "),

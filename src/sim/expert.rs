@@ -106,7 +106,7 @@ impl Expert {
         // Smooth human-like wobble: an OU process with a ~0.5 s time constant.
         let gauss = self.rng.random_range(-1.0f32..1.0) + self.rng.random_range(-1.0f32..1.0);
         self.noise += -self.noise * DT / 0.5 + gauss * 2.2 * (DT / 0.5).sqrt();
-        let steering = (steer_command(angle) + self.noise).clamp(0.0, 99.0);
+        let steering = (steer_command(angle) + self.noise).clamp(0.0, crate::facts::COMMAND_MAX);
 
         // Slow down for the sharpest curve within the next 2 m.
         let ahead = (2.0 * track.points_per_metre()) as isize;

@@ -167,7 +167,7 @@ impl RunWriter {
     /// written in the topic map's units (`min + cmd / 99 * (max - min)`).
     pub fn write_controls(&mut self, t: u64, steering: f32, motor: f32, mode: u8, imu: &Imu, wheel_speed: f32) -> Result<()> {
         // min + cmd * ((max - min) / 99): exactly cmd for the built-in 0..99 map.
-        let units = |c: &crate::topics::ControlTopic, v: f32| (c.min + v as f64 * ((c.max - c.min) / 99.0)) as f32;
+        let units = |c: &crate::topics::ControlTopic, v: f32| (c.min + v as f64 * ((c.max - c.min) / crate::facts::COMMAND_MAX as f64)) as f32;
         let (s, m) = (units(&self.topics.steering, steering), units(&self.topics.motor, motor));
         match self.ch.controls {
             Controls::Float { steering, motor } => {

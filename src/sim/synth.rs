@@ -2,6 +2,7 @@
 //! and written as MCAP. Deterministic: the same options give the same bytes
 //! (no wall-clock time, fixed stamps, seeded everything).
 
+use crate::facts::splitmix;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
@@ -118,13 +119,6 @@ impl SynthOptions {
         }
         Ok(())
     }
-}
-
-pub fn splitmix(mut x: u64) -> u64 {
-    x = x.wrapping_add(0x9e37_79b9_7f4a_7c15);
-    x = (x ^ (x >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
-    x = (x ^ (x >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
-    x ^ (x >> 31)
 }
 
 /// One 30 Hz tick: the car as the cameras see it, and the expert's command for it.

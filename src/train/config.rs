@@ -85,5 +85,7 @@ pub fn default_data() -> DataConfig {
 pub fn load(path: &Path) -> Result<(TrainConfig, DataConfig)> {
     let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
     let f: File = toml::from_str(&text).with_context(|| format!("parsing {}", path.display()))?;
-    Ok((f.train.unwrap_or_default(), f.data.unwrap_or_default()))
+    let data = f.data.unwrap_or_default();
+    data.check().with_context(|| format!("{}: [data]", path.display()))?;
+    Ok((f.train.unwrap_or_default(), data))
 }

@@ -28,7 +28,8 @@ use crate::runs::config::SplitRule;
 use crate::runs::dataset::{Dataset, Sample, find_runs};
 use crate::runs::loader::Loader;
 use crate::runs::split::{Split, epoch_samples, split, split_given};
-use crate::sim::{self, synth::splitmix};
+use crate::facts::splitmix;
+use crate::sim;
 use crate::topics::TopicMap;
 
 /// Name of the built-in default data set in the cache folder.
