@@ -68,8 +68,9 @@ pub struct EpochRow {
     pub wall_s: f64,
 }
 
+/// Where a run interrupted inside an epoch stopped, so that it resumes there.
 #[derive(Clone, Debug, Serialize, Deserialize)]
-struct Partial {
+struct MidEpoch {
     epoch: usize,
     next_batch: usize,
     loss_sum: f64,
@@ -85,7 +86,17 @@ struct State {
     mean_baseline_loss: f64,
     elapsed_s: f64,
     batches_done: usize,
-    partial: Option<Partial>,
+    #[serde(rename = "partial")]
+    mid_epoch: Option<MidEpoch>,
+}
+
+impl State {
+    /// The training state saved in a checkpoint folder (`best/`, `last/`).
+    fn load(dir: &Path) -> Result<State> {
+        let path = dir.join(STATE);
+        let text = std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?;
+        serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))
+    }
 }
 
 #[derive(Clone, Debug, Serialize, Deserialize)]
@@ -131,25 +142,21 @@ pub fn out_of_patience(history: &[EpochRow], p: Option<usize>) -> Option<(usize,
 /// How far the run saved in `out` got: its setup, the epochs it finished,
 /// and whether it stopped inside an epoch. None if `out` holds no run.
 pub fn saved_progress(out: &Path) -> Result<Option<(Experiment, Vec<EpochRow>, bool)>> {
-    let path = out.join("last").join(STATE);
-    if !path.exists() {
+    let last = out.join("last");
+    if !last.join(STATE).exists() {
         return Ok(None);
     }
-    let text = std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?;
-    let s: State = serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))?;
-    Ok(Some((s.experiment, s.history, s.partial.is_some())))
+    let s = State::load(&last)?;
+    Ok(Some((s.experiment, s.history, s.mid_epoch.is_some())))
 }
 
 /// The setup a checkpoint was trained under, if it carries its training
 /// state (`best/` and `last/` do; a bare weights + model.json folder does not).
 pub fn checkpoint_experiment(dir: &Path) -> Result<Option<Experiment>> {
-    let path = dir.join(STATE);
-    if !path.exists() {
+    if !dir.join(STATE).exists() {
         return Ok(None);
     }
-    let text = std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?;
-    let s: State = serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))?;
-    Ok(Some(s.experiment))
+    Ok(Some(State::load(dir)?.experiment))
 }
 
 fn adam(exp: &Experiment) -> ModuleOptimizer {
@@ -325,30 +332,9 @@ fn batch_seed(seed: u64, epoch: usize, batch: usize) -> u64 {
 }
 
 pub fn train(opts: &Options) -> Result<Summary> {
-    let mut exp = opts.exp.clone();
+    let (exp, resumed) = experiment_to_run(opts)?;
     let out = &opts.out;
-    let last = out.join("last");
-    if !opts.resume && !opts.force && last.join(STATE).exists() {
-        bail!("{} already holds a training run: --resume continues it, --force starts over (and replaces it)", out.display());
-    }
-    if opts.resume {
-        if !last.join(STATE).exists() {
-            bail!("--resume: {} has no checkpoint to resume from", last.display());
-        }
-        let saved: State = serde_json::from_str(&std::fs::read_to_string(last.join(STATE))?)?;
-        // The run goes on as it was set up; only the epoch budget may change.
-        exp = saved.experiment.clone();
-        if let Some(e) = opts.resume_epochs {
-            exp.train.epochs = e.max(saved.history.len());
-        }
-        if opts.resume_patience.is_some() {
-            exp.train.patience = opts.resume_patience;
-        }
-    }
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
-    let seed = exp.train.seed;
-
-    // Data.
     let map = match &exp.train.topics {
         Some(p) => TopicMap::load(p)?,
         None => TopicMap::default(),
@@ -357,38 +343,156 @@ pub fn train(opts: &Options) -> Result<Summary> {
     if opts.progress {
         eprintln!("drive: split: {}", sp.describe);
     }
-    let loader = Arc::new(Loader::new(ds.clone()));
-    let (steps, stride) = (exp.data.steps_out, exp.data.stride);
+    let run = Run {
+        opts,
+        loader: Arc::new(Loader::new(ds.clone())),
+        train_dev: opts.device.device().autodiff(),
+        infer_dev: opts.device.device(),
+        last: out.join("last"),
+        started: Instant::now(),
+        elapsed0: resumed.as_ref().map_or(0.0, |s| s.elapsed_s),
+        exp,
+        map,
+        sp,
+    };
+    let (mut net, mut optim, mut state) = run.start(resumed, &ds)?;
+    let params = net.trainable_params();
+    run.announce(params, &data_dir, &state);
 
-    // Model and optimizer, fresh or resumed.
-    let train_dev = opts.device.device().autodiff();
-    let infer_dev = opts.device.device();
-    let cfg = ModelConfig { kind: exp.model, fcn_activation: exp.train.fcn_activation };
-    let (mut net, mut optim, mut state) = if opts.resume {
-        let (net, _) = checkpoint::load(&last, &train_dev)?;
-        let optim = adam(&exp).load(last.join(OPTIM)).map_err(|e| anyhow::anyhow!("loading {}: {e:?}", last.join(OPTIM).display()))?;
-        let state: State = serde_json::from_str(&std::fs::read_to_string(last.join(STATE))?)?;
-        (net, optim, state)
-    } else {
-        train_dev.seed(seed);
-        let net = cfg.init(&train_dev);
+    let first = state.mid_epoch.as_ref().map_or(state.history.len() + 1, |p| p.epoch);
+    let mut end = End::Cap;
+    for epoch in first..=run.exp.train.epochs {
+        if state.mid_epoch.is_none() {
+            if let Some(hit) = out_of_patience(&state.history, run.exp.train.patience) {
+                end = End::Patience(hit);
+                break;
+            }
+        }
+        let (n, stats) = run.train_epoch(net, &mut optim, &mut state, epoch)?;
+        net = n;
+        let Some(stats) = stats else {
+            end = End::Interrupted;
+            break;
+        };
+        run.end_epoch(&net, &optim, &mut state, epoch, stats)?;
+        if run.should_stop(&state) && epoch < run.exp.train.epochs {
+            end = End::Interrupted;
+            break;
+        }
+    }
+    if matches!(end, End::Cap) {
+        if let Some(hit) = out_of_patience(&state.history, run.exp.train.patience) {
+            end = End::Patience(hit);
+        }
+    }
+    let stopped = end.describe(run.exp.train.epochs);
+    if let (true, End::Patience((best, _))) = (opts.progress, &end) {
+        eprintln!("drive: stopped: {stopped}; best/ holds epoch {best}");
+    }
+    let summary = run.summary(&state, params, &data_dir, matches!(end, End::Interrupted), stopped);
+    write_atomic(&out.join("summary.json"), (serde_json::to_string_pretty(&summary)? + "\n").as_bytes())?;
+    Ok(summary)
+}
+
+/// The experiment `train` runs: the options' own, or with `--resume` the
+/// saved run's (only the epoch budget and patience may change), with the
+/// saved state.
+fn experiment_to_run(opts: &Options) -> Result<(Experiment, Option<State>)> {
+    let last = opts.out.join("last");
+    let saved = last.join(STATE).exists();
+    if !opts.resume {
+        if saved && !opts.force {
+            bail!("{} already holds a training run: --resume continues it, --force starts over (and replaces it)", opts.out.display());
+        }
+        return Ok((opts.exp.clone(), None));
+    }
+    if !saved {
+        bail!("--resume: {} has no checkpoint to resume from", last.display());
+    }
+    let state = State::load(&last)?;
+    let mut exp = state.experiment.clone();
+    if let Some(e) = opts.resume_epochs {
+        exp.train.epochs = e.max(state.history.len());
+    }
+    if opts.resume_patience.is_some() {
+        exp.train.patience = opts.resume_patience;
+    }
+    Ok((exp, Some(state)))
+}
+
+/// How the epoch loop ended.
+enum End {
+    Cap,
+    /// (best epoch, patience)
+    Patience((usize, usize)),
+    Interrupted,
+}
+
+impl End {
+    fn describe(&self, epochs: usize) -> String {
+        match self {
+            End::Interrupted => "interrupted".to_string(),
+            End::Patience((best, p)) => format!("patience: no improvement in the {p} epochs after epoch {best}"),
+            End::Cap => format!("the epoch cap ({epochs})"),
+        }
+    }
+}
+
+/// One epoch's training figures, before validation.
+struct EpochStats {
+    loss_sum: f64,
+    count: usize,
+    train_s: f64,
+}
+
+/// What a training run holds fixed from its first epoch to its last.
+struct Run<'a> {
+    opts: &'a Options,
+    exp: Experiment,
+    map: TopicMap,
+    sp: Split,
+    loader: Arc<Loader>,
+    train_dev: Device,
+    infer_dev: Device,
+    last: PathBuf,
+    started: Instant,
+    /// Training time before this process (a resumed run's).
+    elapsed0: f64,
+}
+
+impl Run<'_> {
+    /// The net, optimizer and state: fresh from the seed, or as saved in `last/`.
+    fn start(&self, resumed: Option<State>, ds: &Dataset) -> Result<(Net, ModuleOptimizer, State)> {
+        if let Some(state) = resumed {
+            let (net, _) = checkpoint::load(&self.last, &self.train_dev)?;
+            let path = self.last.join(OPTIM);
+            let optim = adam(&self.exp).load(&path).map_err(|e| anyhow::anyhow!("loading {}: {e:?}", path.display()))?;
+            return Ok((net, optim, state));
+        }
+        self.train_dev.seed(self.exp.train.seed);
+        let cfg = ModelConfig { kind: self.exp.model, fcn_activation: self.exp.train.fcn_activation };
+        let net = cfg.init(&self.train_dev);
         let state = State {
-            experiment: exp.clone(),
+            experiment: self.exp.clone(),
             history: Vec::new(),
             best: None,
-            mean_baseline_loss: mean_baseline(&ds, &sp, steps, stride),
+            mean_baseline_loss: mean_baseline(ds, &self.sp, self.exp.data.steps_out, self.exp.data.stride),
             elapsed_s: 0.0,
             batches_done: 0,
-            partial: None,
+            mid_epoch: None,
         };
-        (net, adam(&exp), state)
-    };
-    let params = net.trainable_params();
-    if opts.progress {
+        Ok((net, adam(&self.exp), state))
+    }
+
+    fn announce(&self, params: usize, data_dir: &Path, state: &State) {
+        if !self.opts.progress {
+            return;
+        }
+        let sp = &self.sp;
         eprintln!(
             "drive: training {} ({params} params) on {}: {} train runs ({} samples in the pool), {} validation runs ({} samples); \
              predicting the training mean scores {:.5}",
-            exp.model,
+            self.exp.model,
             data_dir.display(),
             sp.train_runs.len(),
             sp.train_pool.len(),
@@ -397,44 +501,47 @@ pub fn train(opts: &Options) -> Result<Summary> {
             state.mean_baseline_loss
         );
     }
-    let started = Instant::now();
-    let elapsed0 = state.elapsed_s;
-    let mut interrupted = false;
-    let first = state.partial.as_ref().map_or(state.history.len() + 1, |p| p.epoch);
-    let mut patience_ran_out = None;
-    'epochs: for epoch in first..=exp.train.epochs {
-        if state.partial.is_none() {
-            if let Some(hit) = out_of_patience(&state.history, exp.train.patience) {
-                patience_ran_out = Some(hit);
-                break;
-            }
-        }
-        let samples = epoch_samples(&sp, &exp.data, seed, epoch);
-        let batch = exp.train.batch.max(1);
-        let n_batches = samples.len().div_ceil(batch);
-        let (start_batch, mut loss_sum, mut count, mut train_s) = match state.partial.take() {
-            Some(p) if p.epoch == epoch => (p.next_batch, p.loss_sum, p.count, p.train_s),
-            _ => (0, 0.0, 0, 0.0),
-        };
-        let pb = if opts.progress { ProgressBar::new(n_batches as u64) } else { ProgressBar::hidden() };
+
+    fn should_stop(&self, state: &State) -> bool {
+        self.opts.interrupt.load(Ordering::SeqCst) || self.opts.stop_after_batches.is_some_and(|k| state.batches_done >= k)
+    }
+
+    fn progress_bar(&self, epoch: usize, n_batches: usize, start_batch: usize) -> ProgressBar {
+        let pb = if self.opts.progress { ProgressBar::new(n_batches as u64) } else { ProgressBar::hidden() };
         pb.set_style(
             ProgressStyle::with_template("epoch {prefix} [{bar:25}] {pos}/{len} batches {msg} eta {eta}")
                 .expect("valid template")
                 .progress_chars("=> "),
         );
-        pb.set_prefix(format!("{epoch}/{}", exp.train.epochs));
+        pb.set_prefix(format!("{epoch}/{}", self.exp.train.epochs));
         pb.set_position(start_batch as u64);
+        pb
+    }
+
+    /// The Adam steps of one epoch, from where a saved run stopped inside
+    /// it if it did. None for the figures: interrupted, and `last/` saved
+    /// mid-epoch.
+    fn train_epoch(&self, mut net: Net, optim: &mut ModuleOptimizer, state: &mut State, epoch: usize) -> Result<(Net, Option<EpochStats>)> {
+        let (exp, seed) = (&self.exp, self.exp.train.seed);
+        let samples = epoch_samples(&self.sp, &exp.data, seed, epoch);
+        let batch = exp.train.batch.max(1);
+        let n_batches = samples.len().div_ceil(batch);
+        let (start_batch, mut s) = match state.mid_epoch.take() {
+            Some(p) if p.epoch == epoch => (p.next_batch, EpochStats { loss_sum: p.loss_sum, count: p.count, train_s: p.train_s }),
+            _ => (0, EpochStats { loss_sum: 0.0, count: 0, train_s: 0.0 }),
+        };
+        let pb = self.progress_bar(epoch, n_batches, start_batch);
         let t_epoch = Instant::now();
         let rest = samples.get(start_batch * batch..).unwrap_or(&[]).to_vec();
-        for (i, b) in loader.batches(rest, batch).into_iter().enumerate() {
+        for (i, b) in self.loader.batches(rest, batch).into_iter().enumerate() {
             let bi = start_batch + i;
-            for (s, why) in &b.skipped {
-                pb.suspend(|| eprintln!("drive: warning: skipped window (run {}, frame {}): {why}", s.run, s.end));
+            for (w, why) in &b.skipped {
+                pb.suspend(|| eprintln!("drive: warning: skipped window (run {}, frame {}): {why}", w.run, w.end));
             }
             if !b.is_empty() {
                 let n = b.len();
-                train_dev.seed(batch_seed(seed, epoch, bi));
-                let (x, y) = b.into_tensors(loader.channels(), steps, &train_dev);
+                self.train_dev.seed(batch_seed(seed, epoch, bi));
+                let (x, y) = b.into_tensors(self.loader.channels(), exp.data.steps_out, &self.train_dev);
                 let loss = (net.forward(x) - y).powi_scalar(2).mean();
                 let lv: f32 = loss.clone().into_scalar();
                 if !lv.is_finite() {
@@ -442,53 +549,57 @@ pub fn train(opts: &Options) -> Result<Summary> {
                 }
                 let grads = GradientsParams::from_grads(loss.backward(), &net);
                 net = optim.step(exp.train.lr, net, grads);
-                loss_sum += lv as f64 * n as f64;
-                count += n;
-                pb.set_message(format!("loss {:.5}", loss_sum / count as f64));
+                s.loss_sum += lv as f64 * n as f64;
+                s.count += n;
+                pb.set_message(format!("loss {:.5}", s.loss_sum / s.count as f64));
             }
             pb.inc(1);
             state.batches_done += 1;
-            let stop = opts.interrupt.load(Ordering::SeqCst) || opts.stop_after_batches.is_some_and(|k| state.batches_done >= k);
-            if stop && bi + 1 < n_batches {
-                train_s += t_epoch.elapsed().as_secs_f64();
-                state.partial = Some(Partial { epoch, next_batch: bi + 1, loss_sum, count, train_s });
-                state.elapsed_s = elapsed0 + started.elapsed().as_secs_f64();
-                save(&last, &net, &exp, &map, &optim, &state)?;
+            if self.should_stop(state) && bi + 1 < n_batches {
+                s.train_s += t_epoch.elapsed().as_secs_f64();
+                state.mid_epoch = Some(MidEpoch { epoch, next_batch: bi + 1, loss_sum: s.loss_sum, count: s.count, train_s: s.train_s });
+                state.elapsed_s = self.elapsed0 + self.started.elapsed().as_secs_f64();
+                save(&self.last, &net, exp, &self.map, optim, state)?;
                 pb.finish_and_clear();
-                interrupted = true;
-                break 'epochs;
+                return Ok((net, None));
             }
         }
-        train_s += t_epoch.elapsed().as_secs_f64();
+        s.train_s += t_epoch.elapsed().as_secs_f64();
         pb.finish_and_clear();
+        Ok((net, Some(s)))
+    }
 
+    /// Validation, the epoch's row, checkpoints (best/ when it improved,
+    /// last/ always), metrics files and the loss plot.
+    fn end_epoch(&self, net: &Net, optim: &ModuleOptimizer, state: &mut State, epoch: usize, s: EpochStats) -> Result<()> {
         let t_val = Instant::now();
-        let (val_loss, rmse_s, rmse_m) = validate(&net.valid(), &loader, &sp.val, batch, &infer_dev)?;
+        let (val_loss, rmse_s, rmse_m) = validate(&net.valid(), &self.loader, &self.sp.val, self.exp.train.batch.max(1), &self.infer_dev)?;
         let row = EpochRow {
             epoch,
-            train_loss: (count > 0).then(|| loss_sum / count as f64),
+            train_loss: (s.count > 0).then(|| s.loss_sum / s.count as f64),
             val_loss,
             val_rmse_steering: rmse_s,
             val_rmse_motor: rmse_m,
-            samples: count,
-            samples_per_s: count as f64 / train_s.max(1e-9),
-            wall_s: train_s + t_val.elapsed().as_secs_f64(),
+            samples: s.count,
+            samples_per_s: s.count as f64 / s.train_s.max(1e-9),
+            wall_s: s.train_s + t_val.elapsed().as_secs_f64(),
         };
         let improved = state.best.is_none_or(|(_, b)| val_loss < b);
         if improved {
             state.best = Some((epoch, val_loss));
         }
         state.history.push(row.clone());
-        state.elapsed_s = elapsed0 + started.elapsed().as_secs_f64();
+        state.elapsed_s = self.elapsed0 + self.started.elapsed().as_secs_f64();
+        let out = &self.opts.out;
         if improved {
-            save(&out.join("best"), &net, &exp, &map, &optim, &state)?;
+            save(&out.join("best"), net, &self.exp, &self.map, optim, state)?;
         }
-        save(&last, &net, &exp, &map, &optim, &state)?;
+        save(&self.last, net, &self.exp, &self.map, optim, state)?;
         write_metrics(out, &state.history)?;
-        if let Err(e) = plot(out, exp.model.name(), &state.history) {
-            eprintln!("drive: warning: could not draw loss.png: {e:#}");
+        if let Err(e) = plot(out, self.exp.model.name(), &state.history) {
+            eprintln!("drive: warning: could not draw {}: {e:#}", out.join("loss.png").display());
         }
-        if opts.progress {
+        if self.opts.progress {
             eprintln!(
                 "epoch {epoch:>4}  train {}  val {:.5}{}  rmse steering {:.4} motor {:.4}  {:.1} samples/s  {:.1} s",
                 row.train_loss.map_or("   none".to_string(), |l| format!("{l:.5}")),
@@ -500,57 +611,43 @@ pub fn train(opts: &Options) -> Result<Summary> {
                 row.wall_s
             );
         }
-        let stop = opts.interrupt.load(Ordering::SeqCst) || opts.stop_after_batches.is_some_and(|k| state.batches_done >= k);
-        if stop && epoch < exp.train.epochs {
-            interrupted = true;
-            break;
-        }
+        Ok(())
     }
 
-    if !interrupted && patience_ran_out.is_none() {
-        patience_ran_out = out_of_patience(&state.history, exp.train.patience);
+    fn summary(&self, state: &State, params: usize, data_dir: &Path, interrupted: bool, stopped: String) -> Summary {
+        let exp = &self.exp;
+        let losses: Vec<f64> = state.history.iter().map(|r| r.val_loss).collect();
+        let c = metrics::paper(&losses, exp.train.rate_start_k);
+        let total_samples: usize = state.history.iter().map(|r| r.samples).sum();
+        let train_secs: f64 = state.history.iter().map(|r| r.samples as f64 / r.samples_per_s.max(1e-12)).sum();
+        Summary {
+            model: exp.model.name().to_string(),
+            params,
+            epochs: state.history.len(),
+            min_loss: c.min_loss,
+            min_epoch: c.min_epoch,
+            r: c.r,
+            r_div: c.r_div,
+            sigma_r: c.sigma_r,
+            sigma_r_div: c.sigma_r_div,
+            rate_start_epoch: c.start_epoch,
+            rate_start_k: exp.train.rate_start_k,
+            rates_skipped: c.skipped,
+            authors: metrics::authors(&losses),
+            samples_per_s: total_samples as f64 / train_secs.max(1e-9),
+            mean_baseline_loss: state.mean_baseline_loss,
+            final_val_loss: losses.last().copied(),
+            train_runs: self.sp.train_runs.len(),
+            val_runs: self.sp.val_runs.len(),
+            train_pool: self.sp.train_pool.len(),
+            val_samples: self.sp.val.len(),
+            seed: exp.train.seed,
+            wall_s: state.elapsed_s,
+            interrupted,
+            stopped,
+            data: data_dir.display().to_string(),
+        }
     }
-    let stopped = match (interrupted, patience_ran_out) {
-        (true, _) => "interrupted".to_string(),
-        (false, Some((best, p))) => format!("patience: no improvement in the {p} epochs after epoch {best}"),
-        (false, None) => format!("the epoch cap ({})", exp.train.epochs),
-    };
-    if opts.progress && patience_ran_out.is_some() && !interrupted {
-        eprintln!("drive: stopped: {stopped}; best/ holds epoch {}", patience_ran_out.map_or(0, |h| h.0));
-    }
-    let losses: Vec<f64> = state.history.iter().map(|r| r.val_loss).collect();
-    let c = metrics::paper(&losses, exp.train.rate_start_k);
-    let total_samples: usize = state.history.iter().map(|r| r.samples).sum();
-    let train_secs: f64 = state.history.iter().map(|r| r.samples as f64 / r.samples_per_s.max(1e-12)).sum();
-    let summary = Summary {
-        model: exp.model.name().to_string(),
-        params,
-        epochs: state.history.len(),
-        min_loss: c.min_loss,
-        min_epoch: c.min_epoch,
-        r: c.r,
-        r_div: c.r_div,
-        sigma_r: c.sigma_r,
-        sigma_r_div: c.sigma_r_div,
-        rate_start_epoch: c.start_epoch,
-        rate_start_k: exp.train.rate_start_k,
-        rates_skipped: c.skipped,
-        authors: metrics::authors(&losses),
-        samples_per_s: total_samples as f64 / train_secs.max(1e-9),
-        mean_baseline_loss: state.mean_baseline_loss,
-        final_val_loss: losses.last().copied(),
-        train_runs: sp.train_runs.len(),
-        val_runs: sp.val_runs.len(),
-        train_pool: sp.train_pool.len(),
-        val_samples: sp.val.len(),
-        seed,
-        wall_s: state.elapsed_s,
-        interrupted,
-        stopped,
-        data: data_dir.display().to_string(),
-    };
-    write_atomic(&out.join("summary.json"), (serde_json::to_string_pretty(&summary)? + "\n").as_bytes())?;
-    Ok(summary)
 }
 
 /// The end-of-run table: the paper's metrics and, beside them, the authors' variant.
