@@ -121,196 +121,232 @@ fn channel_decoder(path: &Path, scans: &[Scan], topic: &str, role: &str, want_im
     Ok(d)
 }
 
+/// What one pass over a recording's files collects: where each camera
+/// message is, by log time, and the control and state series.
+struct Gathered {
+    left: Vec<(u64, FileLoc)>,
+    right: Vec<(u64, FileLoc)>,
+    series: HashMap<String, Series>,
+    scans: Vec<Scan>,
+    /// The files that could be read, in time order.
+    files: Vec<PathBuf>,
+    warnings: Vec<String>,
+}
+
+/// The control roles of a topic map, with their topics and fields.
+fn control_roles(map: &TopicMap) -> Vec<(&'static str, &str, &str)> {
+    [("steering", map.steering.topic.as_str(), map.steering.field.as_str()), ("motor", map.motor.topic.as_str(), map.motor.field.as_str())]
+        .into_iter()
+        .chain(map.state.as_ref().map(|s| ("state", s.topic.as_str(), "data")))
+        .collect()
+}
+
+/// One scan per file, dispatching messages as they come (channels are
+/// declared before their messages).
+fn gather(path: &Path, files: &[PathBuf], mut warnings: Vec<String>, map: &TopicMap) -> Result<Gathered> {
+    let roles = control_roles(map);
+    let mut g = Gathered { left: Vec::new(), right: Vec::new(), series: HashMap::new(), scans: Vec::new(), files: Vec::new(), warnings: Vec::new() };
+    for file in files {
+        let fi = g.scans.len() as u16;
+        let (left, right, series) = (&mut g.left, &mut g.right, &mut g.series);
+        let scanned = mcap_read::scan(file, |m| {
+            let topic = m.channel.topic.as_str();
+            let at = FileLoc { file: fi, loc: m.loc };
+            if topic == map.left.topic {
+                left.push((m.log_time, at));
+            } else if topic == map.right.topic {
+                right.push((m.log_time, at));
+            }
+            for (role, t, field) in &roles {
+                if topic == *t {
+                    let s = series.entry(role.to_string()).or_insert_with(|| Series {
+                        decoder: decode::decoder_for(m.channel),
+                        field: field.to_string(),
+                        points: Vec::new(),
+                        errors: 0,
+                        first_error: None,
+                    });
+                    s.push(m.log_time, m.data);
+                }
+            }
+        });
+        match scanned {
+            Ok(scan) => {
+                g.scans.push(scan);
+                g.files.push(file.clone());
+            }
+            // A lone file that cannot be read is an error; one split file of a bag is a warning.
+            Err(e) if files.len() == 1 => return Err(e),
+            Err(e) => warnings.push(format!("{}: {e:#}; the bag's other files are read", file.display())),
+        }
+    }
+    if g.scans.is_empty() {
+        bail!("{}: none of its {} file(s) could be read: {}", path.display(), files.len(), warnings.join("; "));
+    }
+    for (role, s) in &mut g.series {
+        if s.errors > 0 {
+            warnings.push(format!("{role}: {} message(s) could not be decoded ({})", s.errors, s.first_error.as_deref().unwrap_or("")));
+        }
+        s.points.sort_by_key(|p| p.0);
+    }
+    g.warnings = warnings;
+    Ok(g)
+}
+
+impl Series {
+    fn push(&mut self, t: u64, data: &[u8]) {
+        match self.decoder.clone().map_err(anyhow::Error::msg).and_then(|d| decode::scalar(d, &self.field, data)) {
+            Ok(v) => self.points.push((t, v)),
+            Err(e) => {
+                self.errors += 1;
+                self.first_error.get_or_insert_with(|| format!("{e:#}"));
+            }
+        }
+    }
+}
+
+/// Sorts the camera timelines, counting backwards and duplicate left
+/// timestamps, and returns the median left frame period.
+fn order_cameras(g: &mut Gathered, report: &mut DropReport) -> u64 {
+    report.left_frames = g.left.len();
+    report.right_frames = g.right.len();
+    report.backwards_timestamps = g.left.windows(2).filter(|w| w[1].0 < w[0].0).count();
+    g.left.sort_by_key(|p| p.0);
+    g.right.sort_by_key(|p| p.0);
+    let before = g.left.len();
+    g.left.dedup_by_key(|p| p.0);
+    report.duplicate_timestamps = before - g.left.len();
+    let mut dts: Vec<u64> = g.left.windows(2).map(|w| w[1].0 - w[0].0).collect();
+    dts.sort_unstable();
+    dts.get(dts.len() / 2).copied().unwrap_or(33_333_333).max(1)
+}
+
+/// Every left frame with its nearest right frame and the controls at its
+/// time, and whether it may be trained on (the drop reasons counted).
+fn pair_frames(g: &Gathered, map: &TopicMap, cfg: &DataConfig, period_ns: u64, report: &mut DropReport) -> (Vec<Frame>, Vec<bool>) {
+    let max_pair = (period_ns as f64 * cfg.max_stereo_offset) as u64;
+    let get = |role: &str| g.series.get(role);
+    let (steer_s, motor_s, state_s) = (get("steering"), get("motor"), get("state"));
+    let driving: Vec<f64> = map.state.as_ref().map(|s| s.driving.iter().map(|&v| v as f64).collect()).unwrap_or_default();
+    let tol = cfg.control_tolerance;
+    let min_motor = map.motor.moving_above.map_or(cfg.min_motor, |v| map.motor.scale(v));
+    // Cursors into the time-sorted series: every lookup goes forward.
+    let (mut steer_at, mut motor_at, mut state_at, mut right_at) = (0usize, 0usize, 0usize, 0usize);
+    let right = &g.right;
+    let mut frames = Vec::with_capacity(g.left.len());
+    let mut usable = Vec::with_capacity(g.left.len());
+    for &(t, loc) in &g.left {
+        while right_at + 1 < right.len() && right[right_at + 1].0 <= t {
+            right_at += 1;
+        }
+        let cand = [right_at, right_at + 1].into_iter().filter(|&j| j < right.len()).min_by_key(|&j| right[j].0.abs_diff(t));
+        let Some(j) = cand.filter(|&j| right[j].0.abs_diff(t) <= max_pair) else {
+            report.no_stereo_partner += 1;
+            continue;
+        };
+        let st = steer_s.and_then(|s| s.at(t, &mut steer_at));
+        let mo = motor_s.and_then(|s| s.at(t, &mut motor_at));
+        let (Some(st), Some(mo)) = (st, mo) else {
+            report.no_control_yet += 1;
+            continue;
+        };
+        let (st, mo) = (map.steering.scale(st), map.motor.scale(mo));
+        let in_range = |v: f64| v.is_finite() && v >= -tol && v <= 1.0 + tol;
+        let mut ok = true;
+        if !in_range(st) || !in_range(mo) {
+            report.bad_control += 1;
+            ok = false;
+        } else if let Some(s) = state_s {
+            if !s.at(t, &mut state_at).is_some_and(|v| driving.contains(&v)) {
+                report.not_driving += 1;
+                ok = false;
+            }
+        }
+        if ok && mo <= min_motor {
+            report.not_moving += 1;
+            ok = false;
+        }
+        frames.push(Frame {
+            t_ns: t,
+            left: loc,
+            right: right[j].1,
+            // Unusable frames keep finite placeholders; `usable` says they are not to be trained on.
+            steering: if st.is_finite() { st.clamp(0.0, 1.0) as f32 } else { 0.5 },
+            motor: if mo.is_finite() { mo.clamp(0.0, 1.0) as f32 } else { 0.0 },
+        });
+        usable.push(ok);
+    }
+    (frames, usable)
+}
+
+/// Segments (runs of usable frames with no gap, longer than the minimum)
+/// and the newest frame of every window that fits inside one.
+fn segments_and_windows(frames: &[Frame], usable: &[bool], cfg: &DataConfig, report: &mut DropReport) -> (Vec<Segment>, Vec<u32>) {
+    let max_gap = (cfg.max_gap_s * 1e9) as u64;
+    let mut segments = Vec::new();
+    let mut start: Option<usize> = None;
+    for i in 0..=frames.len() {
+        let gap = i > 0 && i < frames.len() && frames[i].t_ns - frames[i - 1].t_ns > max_gap;
+        if gap {
+            report.gaps += 1;
+        }
+        let keep = i < frames.len() && usable[i];
+        if let Some(s) = start {
+            if !keep || gap {
+                let seg = Segment { start: s, end: i - 1 };
+                if seg.len() > cfg.min_segment_frames {
+                    segments.push(seg);
+                } else {
+                    report.short_segment_frames += seg.len();
+                }
+                start = None;
+            }
+        }
+        if keep && start.is_none() {
+            start = Some(i);
+        }
+    }
+    let (back, ahead) = cfg.reach();
+    let mut windows = Vec::new();
+    for s in &segments {
+        if s.len() > back + ahead {
+            windows.extend((s.start + back..=s.end - ahead).map(|t| t as u32));
+        }
+    }
+    report.usable_frames = segments.iter().map(Segment::len).sum();
+    report.segments = segments.len();
+    report.windows = windows.len();
+    (segments, windows)
+}
+
 impl RunIndex {
     /// Indexes a recording: one MCAP file, or a bag folder's files in
     /// order as one timeline (a segment runs on across a file boundary when
     /// the gap allows). In a bag folder a split file that is missing or
     /// cannot be read is a warning naming it, and the others still count.
     pub fn build(path: &Path, map: &TopicMap, cfg: &DataConfig) -> Result<Self> {
-        let (files, mut file_warnings) = recording::files(path)?;
-        // Channels are declared before their messages, so the scans dispatch as they go.
-        let mut left: Vec<(u64, FileLoc)> = Vec::new();
-        let mut right: Vec<(u64, FileLoc)> = Vec::new();
-        let mut series: HashMap<String, Series> = HashMap::new();
-        let roles: Vec<(&str, &str)> = [
-            ("steering", map.steering.topic.as_str()),
-            ("motor", map.motor.topic.as_str()),
-        ]
-        .into_iter()
-        .chain(map.state.as_ref().map(|s| ("state", s.topic.as_str())))
-        .collect();
-        let fields: HashMap<&str, &str> =
-            [("steering", map.steering.field.as_str()), ("motor", map.motor.field.as_str()), ("state", "data")].into();
-        let mut scans = Vec::new();
-        let mut kept_files = Vec::new();
-        for file in &files {
-            let fi = scans.len() as u16;
-            let scanned = mcap_read::scan(file, |m| {
-                let topic = m.channel.topic.as_str();
-                let at = FileLoc { file: fi, loc: m.loc };
-                if topic == map.left.topic {
-                    left.push((m.log_time, at));
-                } else if topic == map.right.topic {
-                    right.push((m.log_time, at));
-                }
-                for (role, t) in &roles {
-                    if topic == *t {
-                        let s = series.entry(role.to_string()).or_insert_with(|| Series {
-                            decoder: decode::decoder_for(m.channel),
-                            field: fields[role].to_string(),
-                            points: Vec::new(),
-                            errors: 0,
-                            first_error: None,
-                        });
-                        match s.decoder.clone().map_err(anyhow::Error::msg).and_then(|d| decode::scalar(d, &s.field, m.data)) {
-                            Ok(v) => s.points.push((m.log_time, v)),
-                            Err(e) => {
-                                s.errors += 1;
-                                s.first_error.get_or_insert_with(|| format!("{e:#}"));
-                            }
-                        }
-                    }
-                }
-            });
-            match scanned {
-                Ok(scan) => {
-                    scans.push(scan);
-                    kept_files.push(file.clone());
-                }
-                // A lone file that cannot be read is an error; one split file of a bag is a warning.
-                Err(e) if files.len() == 1 => return Err(e),
-                Err(e) => file_warnings.push(format!("{}: {e:#}; the bag's other files are read", file.display())),
-            }
+        let (files, file_warnings) = recording::files(path)?;
+        let mut g = gather(path, &files, file_warnings, map)?;
+        let left_decoder = channel_decoder(path, &g.scans, &map.left.topic, "left camera", true)?;
+        let right_decoder = channel_decoder(path, &g.scans, &map.right.topic, "right camera", true)?;
+        for (role, topic, _) in control_roles(map) {
+            channel_decoder(path, &g.scans, topic, role, false)?;
         }
-        if scans.is_empty() {
-            bail!("{}: none of its {} file(s) could be read: {}", path.display(), files.len(), file_warnings.join("; "));
-        }
-        let left_decoder = channel_decoder(path, &scans, &map.left.topic, "left camera", true)?;
-        let right_decoder = channel_decoder(path, &scans, &map.right.topic, "right camera", true)?;
-        for (role, topic) in &roles {
-            channel_decoder(path, &scans, topic, role, false)?;
-        }
-        let mut warnings = file_warnings;
-        for (role, s) in &mut series {
-            if s.errors > 0 {
-                warnings.push(format!(
-                    "{role}: {} message(s) could not be decoded ({})",
-                    s.errors,
-                    s.first_error.as_deref().unwrap_or("")
-                ));
-            }
-            s.points.sort_by_key(|p| p.0);
-        }
-        let mut report = DropReport { left_frames: left.len(), right_frames: right.len(), ..DropReport::default() };
-        report.backwards_timestamps = left.windows(2).filter(|w| w[1].0 < w[0].0).count();
-        left.sort_by_key(|p| p.0);
-        right.sort_by_key(|p| p.0);
-        let before = left.len();
-        left.dedup_by_key(|p| p.0);
-        report.duplicate_timestamps = before - left.len();
-
-        let mut dts: Vec<u64> = left.windows(2).map(|w| w[1].0 - w[0].0).collect();
-        dts.sort_unstable();
-        let period_ns = dts.get(dts.len() / 2).copied().unwrap_or(33_333_333).max(1);
-        let max_pair = (period_ns as f64 * cfg.max_stereo_offset) as u64;
-        let max_gap = (cfg.max_gap_s * 1e9) as u64;
-
-        let get = |role: &str| series.get(role);
-        let (steer_s, motor_s, state_s) = (get("steering"), get("motor"), get("state"));
-        let driving: Vec<f64> = map.state.as_ref().map(|s| s.driving.iter().map(|&v| v as f64).collect()).unwrap_or_default();
-        let tol = cfg.control_tolerance;
-        let min_motor = map.motor.moving_above.map_or(cfg.min_motor, |v| map.motor.scale(v));
-        let (mut cs, mut cm, mut cst, mut rj) = (0usize, 0usize, 0usize, 0usize);
-
-        let mut frames = Vec::with_capacity(left.len());
-        let mut usable = Vec::with_capacity(left.len());
-        for &(t, loc) in &left {
-            // Nearest right frame in time.
-            while rj + 1 < right.len() && right[rj + 1].0 <= t {
-                rj += 1;
-            }
-            let cand = [rj, rj + 1].into_iter().filter(|&j| j < right.len()).min_by_key(|&j| right[j].0.abs_diff(t));
-            let Some(j) = cand.filter(|&j| right[j].0.abs_diff(t) <= max_pair) else {
-                report.no_stereo_partner += 1;
-                continue;
-            };
-            let st = steer_s.and_then(|s| s.at(t, &mut cs));
-            let mo = motor_s.and_then(|s| s.at(t, &mut cm));
-            let (Some(st), Some(mo)) = (st, mo) else {
-                report.no_control_yet += 1;
-                continue;
-            };
-            let (st, mo) = (map.steering.scale(st), map.motor.scale(mo));
-            let in_range = |v: f64| v.is_finite() && v >= -tol && v <= 1.0 + tol;
-            let mut ok = true;
-            if !in_range(st) || !in_range(mo) {
-                report.bad_control += 1;
-                ok = false;
-            } else if let Some(s) = state_s {
-                if !s.at(t, &mut cst).is_some_and(|v| driving.contains(&v)) {
-                    report.not_driving += 1;
-                    ok = false;
-                }
-            }
-            if ok && mo <= min_motor {
-                report.not_moving += 1;
-                ok = false;
-            }
-            frames.push(Frame {
-                t_ns: t,
-                left: loc,
-                right: right[j].1,
-                // Unusable frames keep finite placeholders; `usable` says they are not to be trained on.
-                steering: if st.is_finite() { st.clamp(0.0, 1.0) as f32 } else { 0.5 },
-                motor: if mo.is_finite() { mo.clamp(0.0, 1.0) as f32 } else { 0.0 },
-            });
-            usable.push(ok);
-        }
-
-        // Segments: runs of usable frames with no gap, longer than the minimum.
-        let mut segments = Vec::new();
-        let mut start: Option<usize> = None;
-        for i in 0..=frames.len() {
-            let gap = i > 0 && i < frames.len() && frames[i].t_ns - frames[i - 1].t_ns > max_gap;
-            if gap {
-                report.gaps += 1;
-            }
-            let keep = i < frames.len() && usable[i];
-            if let Some(s) = start {
-                if !keep || gap {
-                    let seg = Segment { start: s, end: i - 1 };
-                    if seg.len() > cfg.min_segment_frames {
-                        segments.push(seg);
-                    } else {
-                        report.short_segment_frames += seg.len();
-                    }
-                    start = None;
-                }
-            }
-            if keep && start.is_none() {
-                start = Some(i);
-            }
-        }
-        let (back, ahead) = cfg.reach();
-        let mut windows = Vec::new();
-        for s in &segments {
-            if s.len() > back + ahead {
-                windows.extend((s.start + back..=s.end - ahead).map(|t| t as u32));
-            }
-        }
-        report.usable_frames = segments.iter().map(Segment::len).sum();
-        report.segments = segments.len();
-        report.windows = windows.len();
-        for scan in &scans {
-            let name = if scans.len() > 1 { format!("{}: ", scan.path.display()) } else { String::new() };
+        let mut report = DropReport::default();
+        let period_ns = order_cameras(&mut g, &mut report);
+        let (frames, usable) = pair_frames(&g, map, cfg, period_ns, &mut report);
+        let (segments, windows) = segments_and_windows(&frames, &usable, cfg, &mut report);
+        let mut warnings = std::mem::take(&mut g.warnings);
+        for scan in &g.scans {
+            let name = if g.scans.len() > 1 { format!("{}: ", scan.path.display()) } else { String::new() };
             for p in &scan.problems {
                 warnings.push(format!("{name}{p}"));
             }
         }
         Ok(Self {
             path: path.to_path_buf(),
-            files: kept_files,
-            scans,
+            files: g.files,
+            scans: g.scans,
             frames,
             segments,
             windows,
