@@ -91,8 +91,9 @@ pub struct TrainingReport {
     pub dropped: DropReport,
 }
 
+/// One topic's messages so far, merged over a bag's files.
 #[derive(Default)]
-struct Acc {
+struct TopicStats {
     count: usize,
     first: Option<u64>,
     last: Option<u64>,
@@ -101,74 +102,83 @@ struct Acc {
     range: Option<[f64; 2]>,
 }
 
-/// Two passes over the recording: one for the per-topic statistics, one by
-/// [`RunIndex::build`] for what training would see. inspect is a diagnosis
-/// command, so it keeps the index code unchanged rather than threading
-/// report hooks through it. Topics are merged by name across the files of a
-/// bag folder (each file declares its own channels).
-pub fn inspect(path: &Path, map: &TopicMap, cfg: &DataConfig) -> Result<FileReport> {
+impl TopicStats {
+    fn add(&mut self, log_time: u64, data: &[u8], decoder: Result<Decoder, String>) {
+        self.count += 1;
+        if let Some(l) = self.last {
+            self.max_gap = self.max_gap.max(log_time.saturating_sub(l));
+        }
+        self.first = Some(self.first.map_or(log_time, |f| f.min(log_time)));
+        self.last = Some(log_time);
+        match decoder {
+            Ok(d) if d.is_image() => {
+                if self.first_payload.is_none() {
+                    self.first_payload = Some(data.to_vec());
+                }
+            }
+            Ok(d) if d != Decoder::Json => {
+                if let Ok(v) = decode::scalar(d, "data", data) {
+                    if v.is_finite() {
+                        let r = self.range.get_or_insert([v, v]);
+                        r[0] = r[0].min(v);
+                        r[1] = r[1].max(v);
+                    }
+                }
+            }
+            _ => {}
+        }
+    }
+}
+
+/// What the statistics pass over a recording's files found.
+struct Survey {
+    stats: BTreeMap<String, TopicStats>,
+    channels: BTreeMap<String, Arc<ChannelInfo>>,
+    scans: Vec<mcap_read::Scan>,
+    parts: Vec<PartReport>,
+    problems: Vec<String>,
+}
+
+fn survey(path: &Path) -> Result<Survey> {
     let (files, file_warnings) = recording::files(path)?;
-    let mut acc: BTreeMap<String, Acc> = BTreeMap::new();
+    let mut s = Survey { stats: BTreeMap::new(), channels: BTreeMap::new(), scans: Vec::new(), parts: Vec::new(), problems: file_warnings };
     let mut decoders: BTreeMap<String, Result<Decoder, String>> = BTreeMap::new();
-    let mut channels: BTreeMap<String, Arc<ChannelInfo>> = BTreeMap::new();
-    let mut scans = Vec::new();
-    let mut problems: Vec<String> = file_warnings;
-    let mut parts = Vec::new();
     for file in &files {
         let mut messages = 0usize;
+        let (stats, channels) = (&mut s.stats, &mut s.channels);
         let scanned = mcap_read::scan(file, |m| {
             messages += 1;
             let topic = &m.channel.topic;
             channels.entry(topic.clone()).or_insert_with(|| m.channel.clone());
             let d = decoders.entry(topic.clone()).or_insert_with(|| decode::decoder_for(m.channel)).clone();
-            let a = acc.entry(topic.clone()).or_default();
-            a.count += 1;
-            if let Some(l) = a.last {
-                a.max_gap = a.max_gap.max(m.log_time.saturating_sub(l));
-            }
-            a.first = Some(a.first.map_or(m.log_time, |f| f.min(m.log_time)));
-            a.last = Some(m.log_time);
-            match d {
-                Ok(d) if d.is_image() => {
-                    if a.first_payload.is_none() {
-                        a.first_payload = Some(m.data.to_vec());
-                    }
-                }
-                Ok(d) if d != Decoder::Json => {
-                    if let Ok(v) = decode::scalar(d, "data", m.data) {
-                        if v.is_finite() {
-                            let r = a.range.get_or_insert([v, v]);
-                            r[0] = r[0].min(v);
-                            r[1] = r[1].max(v);
-                        }
-                    }
-                }
-                _ => {}
-            }
+            stats.entry(topic.clone()).or_default().add(m.log_time, m.data, d);
         });
         match scanned {
             Ok(scan) => {
                 for ch in scan.channels.values() {
-                    channels.entry(ch.topic.clone()).or_insert_with(|| ch.clone());
+                    s.channels.entry(ch.topic.clone()).or_insert_with(|| ch.clone());
                 }
                 let name = if files.len() > 1 { format!("{}: ", file.display()) } else { String::new() };
-                problems.extend(scan.problems.iter().map(|p| format!("{name}{p}")));
-                parts.push(PartReport { path: file.display().to_string(), bytes: scan.file_len, messages, complete: scan.complete });
-                scans.push(scan);
+                s.problems.extend(scan.problems.iter().map(|p| format!("{name}{p}")));
+                s.parts.push(PartReport { path: file.display().to_string(), bytes: scan.file_len, messages, complete: scan.complete });
+                s.scans.push(scan);
             }
             Err(e) if files.len() == 1 => return Err(e),
-            Err(e) => problems.push(format!("{}: {e:#}; the bag's other files are read", file.display())),
+            Err(e) => s.problems.push(format!("{}: {e:#}; the bag's other files are read", file.display())),
         }
     }
-    if scans.is_empty() {
+    if s.scans.is_empty() {
         anyhow::bail!("{}: none of its {} file(s) could be read", path.display(), files.len());
     }
-    let t0 = acc.values().filter_map(|a| a.first).min();
-    let t1 = acc.values().filter_map(|a| a.last).max();
+    Ok(s)
+}
+
+/// One report per channel, times relative to `t0` (the first message).
+fn topic_reports(s: &mut Survey, t0: Option<u64>) -> Vec<TopicReport> {
     let secs = |t: u64| (t - t0.unwrap_or(0)) as f64 / 1e9;
     let mut topics = Vec::new();
-    for (topic, ch) in &channels {
-        let a = acc.remove(topic).unwrap_or_default();
+    for (topic, ch) in &s.channels {
+        let a = s.stats.remove(topic).unwrap_or_default();
         let dec = decode::decoder_for(ch);
         let image = match (&dec, &a.first_payload) {
             (Ok(d), Some(p)) if d.is_image() => Some(match decode::image(*d, p) {
@@ -196,55 +206,75 @@ pub fn inspect(path: &Path, map: &TopicMap, cfg: &DataConfig) -> Result<FileRepo
             range: a.range,
         });
     }
+    topics
+}
+
+/// The steering and motor ranges seen, before and after the map's scaling
+/// (plain `data` fields only: the statistics pass reads no other field).
+fn control_reports(map: &TopicMap, topics: &[TopicReport]) -> Vec<ControlReport> {
     let mut controls = Vec::new();
     for (role, c) in [("steering", &map.steering), ("motor", &map.motor)] {
         if c.field != "data" {
             continue;
         }
-        if let Some(t) = topics.iter().find(|t| t.topic == c.topic) {
-            if let Some([lo, hi]) = t.range {
-                controls.push(ControlReport {
-                    role: role.into(),
-                    topic: c.topic.clone(),
-                    raw_min: lo,
-                    raw_max: hi,
-                    scaled_min: c.scale(lo),
-                    scaled_max: c.scale(hi),
-                });
-            }
+        if let Some([lo, hi]) = topics.iter().find(|t| t.topic == c.topic).and_then(|t| t.range) {
+            controls.push(ControlReport {
+                role: role.into(),
+                topic: c.topic.clone(),
+                raw_min: lo,
+                raw_max: hi,
+                scaled_min: c.scale(lo),
+                scaled_max: c.scale(hi),
+            });
         }
     }
+    controls
+}
+
+/// What training would get, by [`RunIndex::build`]; its warnings join `problems`.
+fn training_report(path: &Path, map: &TopicMap, cfg: &DataConfig, problems: &mut Vec<String>) -> Result<TrainingReport, String> {
+    let run = RunIndex::build(path, map, cfg).map_err(|e| format!("{e:#}"))?;
+    for w in &run.warnings {
+        if !problems.contains(w) {
+            problems.push(w.clone());
+        }
+    }
+    Ok(TrainingReport {
+        frames: run.frames.len(),
+        period_s: run.period_s,
+        segments: run.segments.iter().map(|s| [s.start, s.end]).collect(),
+        windows: run.windows.len(),
+        windows_with_flips: run.windows.len() * if cfg.flip { 2 } else { 1 },
+        dropped: run.report.clone(),
+    })
+}
+
+/// Two passes over the recording: one for the per-topic statistics, one by
+/// [`RunIndex::build`] for what training would see. inspect is a diagnosis
+/// command, so it keeps the index code unchanged rather than threading
+/// report hooks through it. Topics are merged by name across the files of a
+/// bag folder (each file declares its own channels).
+pub fn inspect(path: &Path, map: &TopicMap, cfg: &DataConfig) -> Result<FileReport> {
+    let mut s = survey(path)?;
+    let t0 = s.stats.values().filter_map(|a| a.first).min();
+    let t1 = s.stats.values().filter_map(|a| a.last).max();
+    let topics = topic_reports(&mut s, t0);
+    let controls = control_reports(map, &topics);
+    let mut problems = std::mem::take(&mut s.problems);
     for t in &topics {
         if let Some(ImageReport { error: Some(e), .. }) = &t.image {
             problems.push(format!("topic {}: first image does not decode: {e}", t.topic));
         }
     }
-    let training = match RunIndex::build(path, map, cfg) {
-        Ok(run) => {
-            for w in &run.warnings {
-                if !problems.contains(w) {
-                    problems.push(w.clone());
-                }
-            }
-            Ok(TrainingReport {
-                frames: run.frames.len(),
-                period_s: run.period_s,
-                segments: run.segments.iter().map(|s| [s.start, s.end]).collect(),
-                windows: run.windows.len(),
-                windows_with_flips: run.windows.len() * if cfg.flip { 2 } else { 1 },
-                dropped: run.report.clone(),
-            })
-        }
-        Err(e) => Err(format!("{e:#}")),
-    };
-    let first = &scans[0];
+    let training = training_report(path, map, cfg, &mut problems);
+    let first = &s.scans[0];
     Ok(FileReport {
         path: path.display().to_string(),
-        bytes: parts.iter().map(|p| p.bytes).sum(),
-        files: parts,
+        bytes: s.parts.iter().map(|p| p.bytes).sum(),
+        files: s.parts,
         profile: first.profile.clone(),
         library: first.library.clone(),
-        complete: scans.iter().all(|s| s.complete),
+        complete: s.scans.iter().all(|s| s.complete),
         messages: topics.iter().map(|t| t.count).sum(),
         duration_s: match (t0, t1) {
             (Some(a), Some(b)) => (b - a) as f64 / 1e9,
@@ -252,7 +282,7 @@ pub fn inspect(path: &Path, map: &TopicMap, cfg: &DataConfig) -> Result<FileRepo
         },
         channels: topics.len(),
         topics,
-        metadata: scans.iter().flat_map(|s| s.metadata.iter().map(|(n, _)| n.clone())).collect(),
+        metadata: s.scans.iter().flat_map(|s| s.metadata.iter().map(|(n, _)| n.clone())).collect(),
         controls,
         training,
         problems,
