@@ -17,7 +17,10 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
 use anyhow::{Context, Result, bail};
-use super::mcap_records::{self, Record, op};
+use super::mcap_records::{self, RECORD_HEADER_LEN, Record, op, record_header};
+
+const HEAD: usize = RECORD_HEADER_LEN;
+const HEAD64: u64 = HEAD as u64;
 
 const MAGIC: &[u8; 8] = b"\x89MCAP0\r\n";
 /// Records larger than this are treated as corruption rather than allocated.
@@ -154,12 +157,11 @@ fn decompress(compression: &str, data: &[u8], size: u64) -> Result<Vec<u8>> {
 fn records(buf: &[u8], mut each: impl FnMut(usize, u8, &[u8])) -> Option<usize> {
     let mut pos = 0usize;
     while pos < buf.len() {
-        if buf.len() - pos < 9 {
+        let Some(head) = buf.get(pos..pos + HEAD).and_then(|h| <&[u8; HEAD]>::try_from(h).ok()) else {
             return Some(pos);
-        }
-        let opcode = buf[pos];
-        let len = u64::from_le_bytes(buf[pos + 1..pos + 9].try_into().expect("8 bytes"));
-        let start = pos + 9;
+        };
+        let (opcode, len) = record_header(head);
+        let start = pos + HEAD;
         if len > (buf.len() - start) as u64 {
             return Some(pos);
         }
@@ -168,6 +170,126 @@ fn records(buf: &[u8], mut each: impl FnMut(usize, u8, &[u8])) -> Option<usize> 
         pos = end;
     }
     None
+}
+
+/// Channel records wait here until the next message, so that a schema
+/// declared after its channel (in a chunk, say) is still attached.
+type PendingChannel = (u16, u16, String, String);
+
+/// The state of one linear pass: what has been declared so far, and the
+/// scan being filled in.
+struct Scanner {
+    s: Scan,
+    schemas: HashMap<u16, Arc<SchemaInfo>>,
+    pending: Vec<PendingChannel>,
+    undeclared: HashMap<u16, usize>,
+}
+
+impl Scanner {
+    fn declare_pending(&mut self) {
+        for (id, schema_id, topic, enc) in self.pending.drain(..) {
+            let schema = self.schemas.get(&schema_id).cloned();
+            self.s.channels.entry(id).or_insert_with(|| Arc::new(ChannelInfo { id, topic, message_encoding: enc, schema }));
+        }
+    }
+
+    /// One record, at the top level or inside a chunk (schema and channel
+    /// records may come in either). `record_at` is the file offset a problem names.
+    fn handle(&mut self, record_at: u64, opcode: u8, data: &[u8], loc: MsgLoc, on_message: &mut impl FnMut(&ScannedMessage)) {
+        let rec = match mcap_records::parse(opcode, data) {
+            Ok(r) => r,
+            Err(why) => return self.s.problems.push(ScanProblem::BadRecord { offset: record_at, why }),
+        };
+        match rec {
+            Record::Header { profile, library } => {
+                self.s.profile = profile;
+                self.s.library = library;
+            }
+            Record::Schema { id, name, encoding, data } => {
+                self.schemas.insert(id, Arc::new(SchemaInfo { name, encoding, data: data.to_vec() }));
+            }
+            Record::Channel { id, schema_id, topic, message_encoding } => self.pending.push((id, schema_id, topic, message_encoding)),
+            Record::Metadata { name, metadata } => self.s.metadata.push((name, metadata)),
+            Record::Message { channel_id, log_time, data } => {
+                self.declare_pending();
+                let Some(ch) = self.s.channels.get(&channel_id).cloned() else {
+                    *self.undeclared.entry(channel_id).or_default() += 1;
+                    return;
+                };
+                let header = mcap_records::MESSAGE_HEADER_LEN;
+                let body_loc = match loc {
+                    MsgLoc::Chunk { chunk, offset, .. } => MsgLoc::Chunk { chunk, offset: offset + header as u32, len: data.len() as u32 },
+                    MsgLoc::File { offset, .. } => MsgLoc::File { offset: offset + header, len: data.len() as u32 },
+                };
+                on_message(&ScannedMessage { channel: &ch, log_time, loc: body_loc, data });
+            }
+            _ => {}
+        }
+    }
+
+    /// A chunk record's body: decompressed, CRC-checked, its records handled.
+    fn chunk(&mut self, offset: u64, body: &[u8], on_message: &mut impl FnMut(&ScannedMessage)) {
+        let chunk_idx = self.s.chunks.len() as u32;
+        self.s.chunks.push(ChunkRef { file_offset: offset, record_len: HEAD64 + body.len() as u64 });
+        match open_chunk(body, offset) {
+            Ok(records_buf) => {
+                let overrun = records(&records_buf, |at, opcode, data| {
+                    let loc = MsgLoc::Chunk { chunk: chunk_idx, offset: at as u32, len: data.len() as u32 };
+                    self.handle(offset, opcode, data, loc, on_message);
+                });
+                if let Some(at) = overrun {
+                    self.s.problems.push(ScanProblem::BadRecord { offset, why: format!("chunk records overrun at byte {at}") });
+                }
+            }
+            Err(p) => self.s.problems.push(p),
+        }
+    }
+
+    /// The top-level records from `offset` to the footer, a cut, or a
+    /// length that overruns the file.
+    fn top_level(&mut self, f: &File, path: &Path, mut offset: u64, on_message: &mut impl FnMut(&ScannedMessage)) -> Result<()> {
+        let file_len = self.s.file_len;
+        let mut in_summary = false;
+        let mut head = [0u8; HEAD];
+        let mut body = Vec::new();
+        loop {
+            if offset + HEAD64 > file_len {
+                if !self.s.complete {
+                    // No data-end record: the recording was cut off.
+                    self.s.problems.push(ScanProblem::Truncated { offset, file_len });
+                }
+                return Ok(());
+            }
+            read_exact_at(f, &mut head, offset, path)?;
+            let (opcode, len) = record_header(&head);
+            if len > RECORD_LIMIT || offset + HEAD64 + len > file_len {
+                if !self.s.complete {
+                    self.s.problems.push(ScanProblem::Truncated { offset, file_len });
+                }
+                return Ok(());
+            }
+            if opcode == op::FOOTER {
+                return Ok(());
+            }
+            let next = offset + HEAD64 + len;
+            if opcode == op::DATA_END {
+                // The summary section follows: it may declare channels that never
+                // appeared in the data section (topics without messages).
+                self.s.complete = true;
+                in_summary = true;
+            } else if !in_summary || opcode == op::SCHEMA || opcode == op::CHANNEL {
+                body.resize(len as usize, 0);
+                read_exact_at(f, &mut body, offset + HEAD64, path)?;
+                if opcode == op::CHUNK {
+                    self.chunk(offset, &body, on_message);
+                } else {
+                    let loc = MsgLoc::File { offset: offset + HEAD64, len: len as u32 };
+                    self.handle(offset, opcode, &body, loc, on_message);
+                }
+            }
+            offset = next;
+        }
+    }
 }
 
 /// The linear pass described in the module docs. `on_message` sees every
@@ -179,7 +301,7 @@ pub fn scan(path: &Path, mut on_message: impl FnMut(&ScannedMessage)) -> Result<
     if file_len < 8 || f.read_exact_at(&mut magic, 0).is_err() || &magic != MAGIC {
         bail!("{}: not an MCAP file (no MCAP magic at byte 0)", path.display());
     }
-    let mut s = Scan {
+    let s = Scan {
         path: path.to_path_buf(),
         file_len,
         profile: String::new(),
@@ -190,149 +312,37 @@ pub fn scan(path: &Path, mut on_message: impl FnMut(&ScannedMessage)) -> Result<
         problems: Vec::new(),
         complete: false,
     };
-    let mut schemas: HashMap<u16, Arc<SchemaInfo>> = HashMap::new();
-    let mut undeclared: HashMap<u16, usize> = HashMap::new();
-    let mut pending: Vec<(u16, u16, String, String)> = Vec::new();
+    let mut sc = Scanner { s, schemas: HashMap::new(), pending: Vec::new(), undeclared: HashMap::new() };
     // Channels declared in the summary are known up front, so a damaged
     // chunk that held their first declaration costs only its own messages.
-    preread_summary(&f, file_len, &mut schemas, &mut pending);
-    let mut offset = 8u64;
-    let mut in_summary = false;
-    let mut head = [0u8; 9];
-    let mut body = Vec::new();
-
-    // Schema/channel records may come inside chunks too, so both levels share this.
-    let mut handle = |s: &mut Scan,
-                      schemas: &mut HashMap<u16, Arc<SchemaInfo>>,
-                      pending: &mut Vec<(u16, u16, String, String)>,
-                      undeclared: &mut HashMap<u16, usize>,
-                      record_at: u64,
-                      opcode: u8,
-                      data: &[u8],
-                      loc: MsgLoc|
-     -> Option<ScanProblem> {
-        let rec = match mcap_records::parse(opcode, data) {
-            Ok(r) => r,
-            Err(why) => return Some(ScanProblem::BadRecord { offset: record_at, why }),
-        };
-        match rec {
-            Record::Header { profile, library } => {
-                s.profile = profile;
-                s.library = library;
-            }
-            Record::Schema { id, name, encoding, data } => {
-                schemas.insert(id, Arc::new(SchemaInfo { name, encoding, data: data.to_vec() }));
-            }
-            Record::Channel { id, schema_id, topic, message_encoding } => pending.push((id, schema_id, topic, message_encoding)),
-            Record::Metadata { name, metadata } => s.metadata.push((name, metadata)),
-            Record::Message { channel_id, log_time, data } => {
-                for (id, schema_id, topic, enc) in pending.drain(..) {
-                    let schema = schemas.get(&schema_id).cloned();
-                    s.channels.entry(id).or_insert_with(|| Arc::new(ChannelInfo { id, topic, message_encoding: enc, schema }));
-                }
-                match s.channels.get(&channel_id) {
-                    Some(ch) => {
-                        let ch = ch.clone();
-                        let body_loc = match loc {
-                            MsgLoc::Chunk { chunk, offset, .. } => {
-                                MsgLoc::Chunk { chunk, offset: offset + mcap_records::MESSAGE_HEADER_LEN as u32, len: data.len() as u32 }
-                            }
-                            MsgLoc::File { offset, .. } => MsgLoc::File { offset: offset + mcap_records::MESSAGE_HEADER_LEN, len: data.len() as u32 },
-                        };
-                        on_message(&ScannedMessage { channel: &ch, log_time, loc: body_loc, data });
-                    }
-                    None => *undeclared.entry(channel_id).or_default() += 1,
-                }
-            }
-            _ => {}
-        }
-        None
-    };
-
-    loop {
-        if offset + 9 > file_len {
-            if !s.complete {
-                // No data-end record: the recording was cut off.
-                s.problems.push(ScanProblem::Truncated { offset, file_len });
-            }
-            break;
-        }
-        read_exact_at(&f, &mut head, offset, path)?;
-        let opcode = head[0];
-        let len = u64::from_le_bytes(head[1..9].try_into().expect("8 bytes"));
-        if len > RECORD_LIMIT || offset + 9 + len > file_len {
-            if !s.complete {
-                s.problems.push(ScanProblem::Truncated { offset, file_len });
-            }
-            break;
-        }
-        if opcode == op::FOOTER {
-            break;
-        }
-        if opcode == op::DATA_END {
-            // The summary section follows: it may declare channels that never
-            // appeared in the data section (topics without messages).
-            s.complete = true;
-            in_summary = true;
-            offset += 9 + len;
-            continue;
-        }
-        if in_summary && opcode != op::SCHEMA && opcode != op::CHANNEL {
-            offset += 9 + len;
-            continue;
-        }
-        body.resize(len as usize, 0);
-        read_exact_at(&f, &mut body, offset + 9, path)?;
-        if opcode == op::CHUNK {
-            let chunk_idx = s.chunks.len() as u32;
-            s.chunks.push(ChunkRef { file_offset: offset, record_len: 9 + len });
-            match open_chunk(&body, offset) {
-                Ok(records_buf) => {
-                    let overrun = records(&records_buf, |at, opcode, data| {
-                        let loc = MsgLoc::Chunk { chunk: chunk_idx, offset: at as u32, len: data.len() as u32 };
-                        if let Some(p) = handle(&mut s, &mut schemas, &mut pending, &mut undeclared, offset, opcode, data, loc) {
-                            s.problems.push(p);
-                        }
-                    });
-                    if let Some(at) = overrun {
-                        s.problems.push(ScanProblem::BadRecord { offset, why: format!("chunk records overrun at byte {at}") });
-                    }
-                }
-                Err(p) => s.problems.push(p),
-            }
-        } else {
-            let loc = MsgLoc::File { offset: offset + 9, len: len as u32 };
-            if let Some(p) = handle(&mut s, &mut schemas, &mut pending, &mut undeclared, offset, opcode, &body, loc) {
-                s.problems.push(p);
-            }
-        }
-        offset += 9 + len;
-    }
-    for (id, schema_id, topic, enc) in pending.drain(..) {
-        let schema = schemas.get(&schema_id).cloned();
-        s.channels.entry(id).or_insert_with(|| Arc::new(ChannelInfo { id, topic, message_encoding: enc, schema }));
-    }
-    let mut und: Vec<_> = undeclared.into_iter().collect();
+    preread_summary(&f, file_len, &mut sc.schemas, &mut sc.pending);
+    sc.top_level(&f, path, 8, &mut on_message)?;
+    sc.declare_pending();
+    let mut und: Vec<_> = sc.undeclared.into_iter().collect();
     und.sort();
     for (channel_id, count) in und {
-        s.problems.push(ScanProblem::UndeclaredChannel { channel_id, count });
+        sc.s.problems.push(ScanProblem::UndeclaredChannel { channel_id, count });
     }
-    Ok(s)
+    Ok(sc.s)
 }
 
 /// Reads the schema and channel records of a complete file's summary
 /// section (located through the footer). Any damage there is ignored: the
 /// linear pass still finds the declarations in the data section.
-fn preread_summary(f: &File, file_len: u64, schemas: &mut HashMap<u16, Arc<SchemaInfo>>, pending: &mut Vec<(u16, u16, String, String)>) {
-    const FOOTER: u64 = 9 + 20 + 8;
+fn preread_summary(f: &File, file_len: u64, schemas: &mut HashMap<u16, Arc<SchemaInfo>>, pending: &mut Vec<PendingChannel>) {
+    // The footer record (summary start, summary offset start, CRC), then the closing magic.
+    const FOOTER: u64 = HEAD64 + 20 + 8;
     if file_len < 8 + FOOTER {
         return;
     }
     let mut tail = [0u8; FOOTER as usize];
-    if f.read_exact_at(&mut tail, file_len - FOOTER).is_err() || &tail[29..] != MAGIC || tail[0] != op::FOOTER {
+    if f.read_exact_at(&mut tail, file_len - FOOTER).is_err() || &tail[HEAD + 20..] != MAGIC {
         return;
     }
-    let start = u64::from_le_bytes(tail[9..17].try_into().expect("8 bytes"));
+    if record_header(tail[..HEAD].try_into().expect("9 bytes")).0 != op::FOOTER {
+        return;
+    }
+    let start = u64::from_le_bytes(tail[HEAD..HEAD + 8].try_into().expect("8 bytes"));
     let end = file_len - FOOTER;
     if start < 8 || start >= end || end - start > RECORD_LIMIT {
         return;
@@ -409,8 +419,8 @@ impl ChunkReader {
             return Ok(data);
         }
         let c = self.chunks.get(idx as usize).with_context(|| format!("{}: no chunk {idx}", self.path.display()))?;
-        let mut body = vec![0u8; (c.record_len - 9) as usize];
-        read_exact_at(&self.file, &mut body, c.file_offset + 9, &self.path)?;
+        let mut body = vec![0u8; (c.record_len - HEAD64) as usize];
+        read_exact_at(&self.file, &mut body, c.file_offset + HEAD64, &self.path)?;
         let data = Arc::new(open_chunk(&body, c.file_offset).map_err(|p| anyhow::anyhow!("{}: {p}", self.path.display()))?);
         if self.cache.len() >= self.capacity {
             self.cache.remove(0);

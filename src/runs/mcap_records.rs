@@ -17,6 +17,15 @@ pub mod op {
     pub const DATA_END: u8 = 0x0F;
 }
 
+/// Every record opens with an opcode and the little-endian u64 length of
+/// its body.
+pub const RECORD_HEADER_LEN: usize = 9;
+
+/// A record's opcode and body length, from its first 9 bytes.
+pub fn record_header(head: &[u8; RECORD_HEADER_LEN]) -> (u8, u64) {
+    (head[0], u64::from_le_bytes(head[1..].try_into().expect("8 bytes")))
+}
+
 pub enum Record<'a> {
     Header { profile: String, library: String },
     Schema { id: u16, name: String, encoding: String, data: &'a [u8] },
