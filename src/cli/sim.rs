@@ -68,6 +68,9 @@ fn totals_json(t: &Totals, trials: &[TrialResult]) -> serde_json::Value {
     v
 }
 
+/// Each policy's totals and trials: the net's first when there is one.
+type Rows = Vec<(Totals, Vec<TrialResult>)>;
+
 pub fn run(a: Args, device: DeviceKind) -> Result<()> {
     if a.trials == 0 {
         bail!("--trials must be at least 1");
@@ -85,38 +88,12 @@ pub fn run(a: Args, device: DeviceKind) -> Result<()> {
     };
     let trials = closed_loop::trials(a.trials, &dirs, &a.conditions, a.seconds, a.seed);
     let progress = !a.json || std::io::IsTerminal::is_terminal(&std::io::stderr());
-    let dev = device.device();
-
-    let mut rows: Vec<(Totals, Vec<TrialResult>)> = Vec::new();
+    let mut rows: Rows = Vec::new();
     let mut net_desc = None;
     if let Some(ck) = &a.checkpoint {
-        let (net, meta) = checkpoint::load(ck, &dev)?;
-        let name = meta.model.kind.name().to_string();
-        net_desc = Some(json!({ "checkpoint": ck.display().to_string(), "model": name, "params": meta.params }));
-        if !a.json {
-            eprintln!(
-                "drive: {} ({}, {} params) drives {} trials ({} tracks x {}), {}, {} s each, seed {}",
-                ck.display(),
-                name,
-                meta.params,
-                trials.len(),
-                a.trials,
-                if dirs.len() == 2 { "ccw and cw" } else if dirs[0] { "cw" } else { "ccw" },
-                a.conditions.iter().map(|c| c.name()).collect::<Vec<_>>().join(","),
-                a.seconds,
-                a.seed
-            );
-        }
-        let started = Instant::now();
-        let res = drive_net(&net, &name, &trials, device, a.record.as_deref(), progress)?;
-        if !a.json {
-            eprintln!(
-                "drive: {:.0} simulated seconds in {:.1} s",
-                res.iter().map(|r| r.time_s).sum::<f64>(),
-                started.elapsed().as_secs_f64()
-            );
-        }
-        rows.push((closed_loop::totals(&name, &res), res));
+        let (desc, totals, res) = drive_checkpoint(&a, ck, &dirs, &trials, device, progress)?;
+        net_desc = Some(desc);
+        rows.push((totals, res));
     }
     if !a.no_baselines {
         let res = drive_all(&|t: &Trial| ExpertPolicy::new(t.seed), "expert", &trials, None, progress)?;
@@ -127,34 +104,78 @@ pub fn run(a: Args, device: DeviceKind) -> Result<()> {
     if rows.is_empty() {
         bail!("nothing to drive: give --checkpoint, or drop --no-baselines");
     }
-
     if a.json {
-        let mut top = if net_desc.is_some() { totals_json(&rows[0].0, &rows[0].1) } else { json!({}) };
-        if let Some(d) = &net_desc {
-            for (k, v) in d.as_object().expect("object") {
-                top[k] = v.clone();
-            }
-        }
-        top["protocol"] = json!({
-            "trials_per_direction": a.trials,
-            "directions": dirs.iter().map(|&r| if r { "cw" } else { "ccw" }).collect::<Vec<_>>(),
-            "conditions": a.conditions.iter().map(|c| c.name()).collect::<Vec<_>>(),
-            "seconds": a.seconds,
-            "seed": a.seed,
-            "intervention_s": closed_loop::INTERVENTION_S,
-            "command_hz": 10,
-        });
-        let first_baseline = usize::from(net_desc.is_some());
-        let mut b = serde_json::Map::new();
-        for (t, r) in &rows[first_baseline..] {
-            b.insert(t.policy.clone(), totals_json(t, r));
-        }
-        top["baselines"] = serde_json::Value::Object(b);
-        println!("{}", serde_json::to_string_pretty(&top)?);
-        return Ok(());
+        println!("{}", serde_json::to_string_pretty(&json_report(&a, &dirs, &rows, net_desc.as_ref()))?);
+    } else {
+        print_report(&a, &dirs, trials.len(), &rows, net_desc.is_some());
     }
+    Ok(())
+}
 
-    if net_desc.is_some() {
+/// The checkpoint's net over every trial: its description, totals and trials.
+fn drive_checkpoint(
+    a: &Args,
+    ck: &std::path::Path,
+    dirs: &[bool],
+    trials: &[Trial],
+    device: DeviceKind,
+    progress: bool,
+) -> Result<(serde_json::Value, Totals, Vec<TrialResult>)> {
+    let (net, meta) = checkpoint::load(ck, &device.device())?;
+    let name = meta.model.kind.name().to_string();
+    let desc = json!({ "checkpoint": ck.display().to_string(), "model": name, "params": meta.params });
+    if !a.json {
+        eprintln!(
+            "drive: {} ({}, {} params) drives {} trials ({} tracks x {}), {}, {} s each, seed {}",
+            ck.display(),
+            name,
+            meta.params,
+            trials.len(),
+            a.trials,
+            if dirs.len() == 2 { "ccw and cw" } else if dirs[0] { "cw" } else { "ccw" },
+            a.conditions.iter().map(|c| c.name()).collect::<Vec<_>>().join(","),
+            a.seconds,
+            a.seed
+        );
+    }
+    let started = Instant::now();
+    let res = drive_net(&net, &name, trials, device, a.record.as_deref(), progress)?;
+    if !a.json {
+        eprintln!("drive: {:.0} simulated seconds in {:.1} s", res.iter().map(|r| r.time_s).sum::<f64>(), started.elapsed().as_secs_f64());
+    }
+    Ok((desc, closed_loop::totals(&name, &res), res))
+}
+
+/// The net's totals at the top level (when there is a net), the protocol,
+/// and the baselines by name.
+fn json_report(a: &Args, dirs: &[bool], rows: &Rows, net_desc: Option<&serde_json::Value>) -> serde_json::Value {
+    let mut top = if net_desc.is_some() { totals_json(&rows[0].0, &rows[0].1) } else { json!({}) };
+    if let Some(d) = net_desc {
+        for (k, v) in d.as_object().expect("object") {
+            top[k] = v.clone();
+        }
+    }
+    top["protocol"] = json!({
+        "trials_per_direction": a.trials,
+        "directions": dirs.iter().map(|&r| if r { "cw" } else { "ccw" }).collect::<Vec<_>>(),
+        "conditions": a.conditions.iter().map(|c| c.name()).collect::<Vec<_>>(),
+        "seconds": a.seconds,
+        "seed": a.seed,
+        "intervention_s": closed_loop::INTERVENTION_S,
+        "command_hz": 10,
+    });
+    let first_baseline = usize::from(net_desc.is_some());
+    let mut b = serde_json::Map::new();
+    for (t, r) in &rows[first_baseline..] {
+        b.insert(t.policy.clone(), totals_json(t, r));
+    }
+    top["baselines"] = serde_json::Value::Object(b);
+    top
+}
+
+/// The net's trials one per line (when there is a net), then every policy's totals.
+fn print_report(a: &Args, dirs: &[bool], n_trials: usize, rows: &Rows, has_net: bool) {
+    if has_net {
         println!("\n{} per trial:", rows[0].0.policy);
         println!("  {:>5} {:>4} {:<10} {:>8} {:>8} {:>10} {:>9} {:>12} {:>9}", "trial", "dir", "condition", "track m", "time s", "distance m", "failures", "s/failure", "autonomy");
         for r in &rows[0].1 {
@@ -172,12 +193,12 @@ pub fn run(a: Args, device: DeviceKind) -> Result<()> {
             );
         }
     }
-    println!("\nTotals over {} trials of {} s ({} direction(s)):", trials.len(), a.seconds, dirs.len());
+    println!("\nTotals over {} trials of {} s ({} direction(s)):", n_trials, a.seconds, dirs.len());
     println!(
         "  {:<10} {:>8} {:>11} {:>9} {:>16} {:>19} {:>9} {:>10} {:>9}",
         "policy", "time s", "distance m", "failures", "time/failure s", "distance/failure m", "autonomy", "offset m", "speed m/s"
     );
-    for (t, _) in &rows {
+    for (t, _) in rows {
         println!(
             "  {:<10} {:>8.1} {:>11.1} {:>9} {:>16} {:>19} {:>8.1}% {:>10.3} {:>9.2}",
             t.policy,
@@ -193,7 +214,6 @@ pub fn run(a: Args, device: DeviceKind) -> Result<()> {
     }
     println!("  autonomy = (t - 6 n) / t; the paper's Table 3 (real car): F-RFCN 85%, Nvidia* 82%.");
     if let Some(p) = &a.record {
-        println!("  recorded the net's drive to {}", if trials.len() == 1 { p.display().to_string() } else { format!("{}-NN-DIR.mcap", p.with_extension("").display()) });
+        println!("  recorded the net's drive to {}", if n_trials == 1 { p.display().to_string() } else { format!("{}-NN-DIR.mcap", p.with_extension("").display()) });
     }
-    Ok(())
 }

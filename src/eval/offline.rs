@@ -129,13 +129,13 @@ fn mean_targets(ds: &Dataset, samples: &[Sample]) -> Vec<f64> {
 }
 
 /// Accumulates squared and absolute errors per output.
-struct Acc {
+struct ErrorSums {
     se: Vec<f64>,
     ae: Vec<f64>,
     rows: usize,
 }
 
-impl Acc {
+impl ErrorSums {
     fn new(n: usize) -> Self {
         Self { se: vec![0.0; n], ae: vec![0.0; n], rows: 0 }
     }
@@ -184,13 +184,83 @@ fn predict(net: &Net, loader: &Loader, samples: &[Sample], device: &burn::tensor
     Ok(out)
 }
 
+/// The windows a checkpoint is scored on, and the training mean it is compared with.
+struct HeldOut {
+    ds: Arc<Dataset>,
+    /// Unmirrored held-out windows, in run order.
+    held: Vec<Sample>,
+    /// What they are, in words.
+    what: String,
+    mean: Vec<f64>,
+    baseline_from: String,
+}
+
+/// The held-out windows of the checkpoint's own training split (whole
+/// runs, time blocks or --val-data, as it was trained).
+fn held_out_of_split(e: &Experiment, cfg: &DataConfig, map: &TopicMap, data: &Path, progress: bool) -> Result<HeldOut> {
+    let exp = Experiment { data: cfg.clone(), ..e.clone() };
+    let (_, ds, sp) = open_data(&exp, map, progress)?;
+    if sp.held_out.is_empty() {
+        bail!("{}: the training split holds nothing out to evaluate on ({})", data.display(), sp.describe);
+    }
+    let mean = mean_targets(&ds, &sp.train_pool);
+    let held: Vec<Sample> = sp.held_out.iter().copied().filter(|s| !s.flip).collect();
+    let what = match (e.val_data_path.is_some(), sp.rule) {
+        (true, _) => "the --val-data recordings",
+        (false, crate::runs::config::SplitRule::Time) => "the held-out time blocks",
+        _ => "the validation runs",
+    };
+    let what = format!("{what} of the checkpoint's training split (seed {}; {})", e.train.seed, sp.describe);
+    Ok(HeldOut { ds, held, what, mean, baseline_from: "the training windows of that split".to_string() })
+}
+
+/// Every window of other data, beside the mean of the checkpoint's
+/// training windows when they can be found.
+fn held_out_of_other_data(trained: Option<&Experiment>, train_data: Option<&PathBuf>, cfg: &DataConfig, map: &TopicMap, data: &Path) -> Result<HeldOut> {
+    let files = find_runs(data)?;
+    if files.is_empty() {
+        bail!("{}: no .mcap recordings found", data.display());
+    }
+    let ds = Arc::new(Dataset::open(&files, map, cfg)?);
+    for (p, why) in &ds.rejected {
+        eprintln!("drive: warning: skipping {}: {why}", p.display());
+    }
+    let all: Vec<u32> = (0..ds.runs.len() as u32).collect();
+    let (mean, baseline_from) = match (trained, train_data) {
+        (Some(e), Some(t)) if find_runs(t).is_ok_and(|f| !f.is_empty()) => {
+            let exp = Experiment { data: cfg.clone(), ..e.clone() };
+            let (_, tds, sp) = open_data(&exp, map, false)?;
+            (mean_targets(&tds, &sp.train_pool), format!("the checkpoint's training windows in {}", t.display()))
+        }
+        _ => (
+            mean_targets(&ds, &ds.samples_of(&all)),
+            "these runs themselves (the checkpoint does not say what it was trained on; this baseline is optimistic)".to_string(),
+        ),
+    };
+    let held = ds.samples_of(&all).into_iter().filter(|s| !s.flip).collect();
+    Ok(HeldOut { ds, held, what: "every run in the data".to_string(), mean, baseline_from })
+}
+
+/// Unmirrored windows at 10 Hz (every third of each run's), thinned evenly to at most `max`.
+fn at_10_hz(held: &[Sample], max: usize) -> Vec<Sample> {
+    let mut samples: Vec<Sample> = Vec::new();
+    for chunk in held.chunk_by(|a, b| a.run == b.run) {
+        samples.extend(chunk.iter().step_by(crate::facts::FRAME_STRIDE).copied());
+    }
+    let max = max.max(1);
+    if samples.len() > max {
+        let k = samples.len() as f64 / max as f64;
+        samples = (0..max).map(|i| samples[(i as f64 * k) as usize]).collect();
+    }
+    samples
+}
+
 pub fn run(o: &Options) -> Result<Report> {
     let dev = o.device.device();
     let (net, meta) = checkpoint::load(&o.checkpoint, &dev)?;
     let net = net.valid();
     let trained = checkpoint_experiment(&o.checkpoint)?;
     let cfg: DataConfig = trained.as_ref().map_or_else(DataConfig::default, |e| DataConfig { samples_per_epoch: None, ..e.data.clone() });
-    let seed = trained.as_ref().map_or(1, |e| e.train.seed);
     let map = match &o.topics {
         Some(p) => TopicMap::load(p)?,
         None => crate::pilot::checkpoint_topics(&o.checkpoint, &meta)?,
@@ -204,64 +274,15 @@ pub fn run(o: &Options) -> Result<Report> {
         (None, Some(t)) => t.clone(),
         (None, None) => resolve_data(None, Default::default(), o.progress)?,
     };
-    let is_training_data = train_data.as_ref().is_some_and(|t| same_path(t, &data));
-
-    // Scored on the held-out windows of the training split (whole runs, time
-    // blocks or --val-data, as it was trained), or on every window of other data.
-    let (ds, held, held_out, mean, baseline_from) = match (&trained, is_training_data) {
-        (Some(e), true) => {
-            let exp = Experiment { data: cfg.clone(), ..e.clone() };
-            let (_, ds, sp) = open_data(&exp, &map, o.progress)?;
-            if sp.held_out.is_empty() {
-                bail!("{}: the training split holds nothing out to evaluate on ({})", data.display(), sp.describe);
-            }
-            let mean = mean_targets(&ds, &sp.train_pool);
-            let held: Vec<Sample> = sp.held_out.iter().copied().filter(|s| !s.flip).collect();
-            let what = match (e.val_data_path.is_some(), sp.rule) {
-                (true, _) => "the --val-data recordings",
-                (false, crate::runs::config::SplitRule::Time) => "the held-out time blocks",
-                _ => "the validation runs",
-            };
-            (ds, held, format!("{what} of the checkpoint's training split (seed {seed}; {})", sp.describe), mean, "the training windows of that split".to_string())
-        }
-        _ => {
-            let files = find_runs(&data)?;
-            if files.is_empty() {
-                bail!("{}: no .mcap recordings found", data.display());
-            }
-            let ds = Arc::new(Dataset::open(&files, &map, &cfg)?);
-            for (p, why) in &ds.rejected {
-                eprintln!("drive: warning: skipping {}: {why}", p.display());
-            }
-            let all: Vec<u32> = (0..ds.runs.len() as u32).collect();
-            let (mean, from) = match (&trained, &train_data) {
-                (Some(e), Some(t)) if find_runs(t).is_ok_and(|f| !f.is_empty()) => {
-                    let exp = Experiment { data: cfg.clone(), ..e.clone() };
-                    let (_, tds, sp) = open_data(&exp, &map, false)?;
-                    (mean_targets(&tds, &sp.train_pool), format!("the checkpoint's training windows in {}", t.display()))
-                }
-                _ => (
-                    mean_targets(&ds, &ds.samples_of(&all)),
-                    "these runs themselves (the checkpoint does not say what it was trained on; this baseline is optimistic)".to_string(),
-                ),
-            };
-            let held = ds.samples_of(&all).into_iter().filter(|s| !s.flip).collect();
-            (ds, held, "every run in the data".to_string(), mean, from)
-        }
+    let h = match &trained {
+        Some(e) if train_data.as_ref().is_some_and(|t| same_path(t, &data)) => held_out_of_split(e, &cfg, &map, &data, o.progress)?,
+        _ => held_out_of_other_data(trained.as_ref(), train_data.as_ref(), &cfg, &map, &data)?,
     };
-
-    // Unmirrored windows at 10 Hz (every third of each run's), thinned evenly to at most max_windows.
-    let mut samples: Vec<Sample> = Vec::new();
-    for chunk in held.chunk_by(|a, b| a.run == b.run) {
-        samples.extend(chunk.iter().step_by(crate::facts::FRAME_STRIDE).copied());
-    }
+    let samples = at_10_hz(&h.held, o.max_windows);
     if samples.is_empty() {
         bail!("no windows in the held-out runs of {}: see `drive inspect`", data.display());
     }
-    if samples.len() > o.max_windows.max(1) {
-        let k = samples.len() as f64 / o.max_windows.max(1) as f64;
-        samples = (0..o.max_windows.max(1)).map(|i| samples[(i as f64 * k) as usize]).collect();
-    }
+    let ds = &h.ds;
     let loader = Loader::new(ds.clone());
     let pb = if o.progress { indicatif::ProgressBar::new(samples.len() as u64) } else { indicatif::ProgressBar::hidden() };
     pb.set_style(indicatif::ProgressStyle::with_template("predicting [{bar:25}] {pos}/{len} windows eta {eta}").expect("valid template").progress_chars("=> "));
@@ -271,31 +292,29 @@ pub fn run(o: &Options) -> Result<Report> {
         bail!("no held-out window could be read");
     }
     let n = ds.cfg.steps_out * 2;
-    let (mut acc, mut base) = (Acc::new(n), Acc::new(n));
-    let mean32: Vec<f32> = mean.iter().map(|&v| v as f32).collect();
+    let (mut errs, mut base) = (ErrorSums::new(n), ErrorSums::new(n));
+    let mean32: Vec<f32> = h.mean.iter().map(|&v| v as f32).collect();
     for (s, p) in &preds {
-        let want = targets(&ds, *s);
-        acc.add(p, &want);
+        let want = targets(ds, *s);
+        errs.add(p, &want);
         base.add(&mean32, &want);
     }
     if let Some(png) = &o.plot {
-        plot_run(png, &net, &loader, &ds, held[0].run, &dev, [&Units::of(&map.steering), &Units::of(&map.motor)])?;
+        plot_run(png, &net, &loader, ds, h.held[0].run, &dev, [&Units::of(&map.steering), &Units::of(&map.motor)])?;
     }
+    let mut runs: Vec<u32> = h.held.iter().map(|s| s.run).collect();
+    runs.dedup();
     Ok(Report {
         checkpoint: o.checkpoint.display().to_string(),
         model: meta.model.kind.name().to_string(),
         params: meta.params,
         data: data.display().to_string(),
-        held_out,
-        runs: {
-            let mut r: Vec<u32> = held.iter().map(|s| s.run).collect();
-            r.dedup();
-            r.iter().map(|&r| ds.runs[r as usize].index.path.display().to_string()).collect()
-        },
+        held_out: h.what.clone(),
+        runs: runs.iter().map(|&r| ds.runs[r as usize].index.path.display().to_string()).collect(),
         windows: preds.len(),
-        net: acc.errors(),
+        net: errs.errors(),
         mean_baseline: base.errors(),
-        baseline_from,
+        baseline_from: h.baseline_from.clone(),
         steering: Units::of(&map.steering),
         motor: Units::of(&map.motor),
     })
