@@ -185,92 +185,115 @@ pub fn write_mcap(report: &Report, out: &Path) -> Result<()> {
     std::fs::rename(&tmp, out).with_context(|| format!("renaming {} to {}", tmp.display(), out.display()))
 }
 
-fn write_to(report: &Report, tmp: &Path) -> Result<()> {
-    let index = report.index.as_ref().context("the report has no recording index")?;
-    let map = &report.topics;
-    let keep: Vec<&str> = [Some(&map.left.topic), Some(&map.right.topic), Some(&map.steering.topic), Some(&map.motor.topic)]
+/// The topics of the recording that the output copies: the topic map's.
+fn kept_topics(map: &TopicMap) -> Vec<&str> {
+    [Some(&map.left.topic), Some(&map.right.topic), Some(&map.steering.topic), Some(&map.motor.topic)]
         .into_iter()
         .chain([map.state.as_ref().map(|s| &s.topic), map.imu.as_ref().map(|t| &t.topic), map.wheel_speed.as_ref().map(|t| &t.topic)])
         .flatten()
         .map(String::as_str)
-        .collect();
-    let file = File::create(tmp).with_context(|| format!("creating {}", tmp.display()))?;
-    let profile = index.scans.iter().map(|s| s.profile.as_str()).find(|p| !p.is_empty()).unwrap_or("ros2");
-    let mut w = WriteOptions::new()
-        .profile(profile)
-        .library(concat!("drive ", env!("CARGO_PKG_VERSION"), " predict"))
-        .compression(Some(Compression::Zstd))
-        .chunk_size(Some(256 << 10))
-        .create(BufWriter::new(file))
-        .context("starting the MCAP writer")?;
-    let float = w.add_schema(msgs::FLOAT32, "ros2msg", msgs::FLOAT32_SCHEMA.as_bytes())?;
-    let none = BTreeMap::new();
-    let steer_ch = w.add_channel(float, STEERING_TOPIC, "cdr", &none)?;
-    let motor_ch = w.add_channel(float, MOTOR_TOPIC, "cdr", &none)?;
-    w.write_metadata(&Metadata {
-        name: "drive.predict".into(),
-        metadata: BTreeMap::from([
-            ("checkpoint".into(), report.checkpoint.display().to_string()),
-            ("net".into(), report.net.clone()),
-            ("recording".into(), report.recording.display().to_string()),
-            ("steering".into(), serde_json::to_string(&map.steering)?),
-            ("motor".into(), serde_json::to_string(&map.motor)?),
-        ]),
-    })?;
+        .collect()
+}
 
-    let mut seq = 0u32;
-    let mut next = 0usize;
-    let preds = &report.predictions;
-    let mut put_predictions = |w: &mut Writer<BufWriter<File>>, until: u64, seq: &mut u32| -> Result<()> {
-        while next < preds.len() && preds[next].log_time_ns <= until {
-            let p = &preds[next];
-            for (ch, v) in [(steer_ch, p.steering), (motor_ch, p.motor)] {
-                *seq += 1;
-                let h = MessageHeader { channel_id: ch, sequence: *seq, log_time: p.log_time_ns, publish_time: p.log_time_ns };
-                w.write_to_known_channel(&h, &msgs::encode_f32(v as f32))?;
+/// The output MCAP as it is written: the recording's messages in log-time
+/// order, each prediction slotted in before the first message after it.
+struct PredictionWriter<'a> {
+    w: Writer<BufWriter<File>>,
+    preds: &'a [Prediction],
+    next: usize,
+    seq: u32,
+    steer_ch: u16,
+    motor_ch: u16,
+    /// The recording's channels, re-declared as they are first met (by
+    /// topic: each file of a bag folder declares its own channel ids).
+    channels: HashMap<String, u16>,
+}
+
+impl<'a> PredictionWriter<'a> {
+    fn start(report: &'a Report, profile: &str, tmp: &Path) -> Result<Self> {
+        let file = File::create(tmp).with_context(|| format!("creating {}", tmp.display()))?;
+        let mut w = WriteOptions::new()
+            .profile(profile)
+            .library(concat!("drive ", env!("CARGO_PKG_VERSION"), " predict"))
+            .compression(Some(Compression::Zstd))
+            .chunk_size(Some(256 << 10))
+            .create(BufWriter::new(file))
+            .context("starting the MCAP writer")?;
+        let float = w.add_schema(msgs::FLOAT32, "ros2msg", msgs::FLOAT32_SCHEMA.as_bytes())?;
+        let steer_ch = w.add_channel(float, STEERING_TOPIC, "cdr", &BTreeMap::new())?;
+        let motor_ch = w.add_channel(float, MOTOR_TOPIC, "cdr", &BTreeMap::new())?;
+        let map = &report.topics;
+        w.write_metadata(&Metadata {
+            name: "drive.predict".into(),
+            metadata: BTreeMap::from([
+                ("checkpoint".into(), report.checkpoint.display().to_string()),
+                ("net".into(), report.net.clone()),
+                ("recording".into(), report.recording.display().to_string()),
+                ("steering".into(), serde_json::to_string(&map.steering)?),
+                ("motor".into(), serde_json::to_string(&map.motor)?),
+            ]),
+        })?;
+        Ok(Self { w, preds: &report.predictions, next: 0, seq: 0, steer_ch, motor_ch, channels: HashMap::new() })
+    }
+
+    /// Every prediction logged at or before `until`.
+    fn predictions_until(&mut self, until: u64) -> Result<()> {
+        while self.next < self.preds.len() && self.preds[self.next].log_time_ns <= until {
+            let p = &self.preds[self.next];
+            for (ch, v) in [(self.steer_ch, p.steering), (self.motor_ch, p.motor)] {
+                self.seq += 1;
+                let h = MessageHeader { channel_id: ch, sequence: self.seq, log_time: p.log_time_ns, publish_time: p.log_time_ns };
+                self.w.write_to_known_channel(&h, &msgs::encode_f32(v as f32))?;
             }
-            next += 1;
+            self.next += 1;
         }
         Ok(())
-    };
-    // Channels of the recording, re-declared as they are first met (by
-    // topic: each file of a bag folder declares its own channel ids).
-    let mut channels: HashMap<String, u16> = HashMap::new();
+    }
+
+    /// One message of the recording, unchanged, after the predictions before it.
+    fn copy(&mut self, m: &mcap_read::ScannedMessage) -> Result<()> {
+        let id = match self.channels.get(&m.channel.topic) {
+            Some(id) => *id,
+            None => {
+                let schema = match &m.channel.schema {
+                    Some(s) => self.w.add_schema(&s.name, &s.encoding, &s.data)?,
+                    None => 0,
+                };
+                let id = self.w.add_channel(schema, &m.channel.topic, &m.channel.message_encoding, &BTreeMap::new())?;
+                self.channels.insert(m.channel.topic.clone(), id);
+                id
+            }
+        };
+        self.predictions_until(m.log_time)?;
+        self.seq += 1;
+        let h = MessageHeader { channel_id: id, sequence: self.seq, log_time: m.log_time, publish_time: m.log_time };
+        self.w.write_to_known_channel(&h, m.data)?;
+        Ok(())
+    }
+
+    fn finish(mut self, tmp: &Path) -> Result<()> {
+        self.predictions_until(u64::MAX)?;
+        self.w.finish().with_context(|| format!("finishing {}", tmp.display()))?;
+        let file = self.w.into_inner().into_inner().map_err(|e| e.into_error());
+        file.and_then(|f| f.sync_all()).with_context(|| format!("writing {}", tmp.display()))
+    }
+}
+
+fn write_to(report: &Report, tmp: &Path) -> Result<()> {
+    let index = report.index.as_ref().context("the report has no recording index")?;
+    let keep = kept_topics(&report.topics);
+    let profile = index.scans.iter().map(|s| s.profile.as_str()).find(|p| !p.is_empty()).unwrap_or("ros2");
+    let mut pw = PredictionWriter::start(report, profile, tmp)?;
     let mut failed: Option<anyhow::Error> = None;
     for file in &index.files {
         mcap_read::scan(file, |m| {
-            if failed.is_some() || !keep.contains(&m.channel.topic.as_str()) {
-                return;
-            }
-            let r = (|| -> Result<()> {
-                let id = match channels.get(&m.channel.topic) {
-                    Some(id) => *id,
-                    None => {
-                        let schema = match &m.channel.schema {
-                            Some(s) => w.add_schema(&s.name, &s.encoding, &s.data)?,
-                            None => 0,
-                        };
-                        let id = w.add_channel(schema, &m.channel.topic, &m.channel.message_encoding, &none)?;
-                        channels.insert(m.channel.topic.clone(), id);
-                        id
-                    }
-                };
-                put_predictions(&mut w, m.log_time, &mut seq)?;
-                seq += 1;
-                let h = MessageHeader { channel_id: id, sequence: seq, log_time: m.log_time, publish_time: m.log_time };
-                w.write_to_known_channel(&h, m.data)?;
-                Ok(())
-            })();
-            if let Err(e) = r {
-                failed = Some(e);
+            if failed.is_none() && keep.contains(&m.channel.topic.as_str()) {
+                failed = pw.copy(m).err();
             }
         })?;
     }
     if let Some(e) = failed {
         return Err(e.context(format!("writing {}", tmp.display())));
     }
-    put_predictions(&mut w, u64::MAX, &mut seq)?;
-    w.finish().with_context(|| format!("finishing {}", tmp.display()))?;
-    let file = w.into_inner().into_inner().map_err(|e| e.into_error());
-    file.and_then(|f| f.sync_all()).with_context(|| format!("writing {}", tmp.display()))
+    pw.finish(tmp)
 }

@@ -105,6 +105,27 @@ fn print_report(out: &mut impl Write, r: &FileReport) -> Result<()> {
     if !r.metadata.is_empty() {
         writeln!(out, "  metadata records: {}", r.metadata.join(", "))?;
     }
+    print_topics(out, r)?;
+    for c in &r.controls {
+        writeln!(
+            out,
+            "  {} ({}): recorded {:.2}..{:.2}, scaled {:.3}..{:.3}",
+            c.role, c.topic, c.raw_min, c.raw_max, c.scaled_min, c.scaled_max
+        )?;
+    }
+    match &r.training {
+        Ok(t) => print_training(out, t)?,
+        Err(e) => writeln!(out, "  training: not usable: {e}")?,
+    }
+    for p in &r.problems {
+        writeln!(out, "  problem: {p}")?;
+    }
+    writeln!(out)?;
+    Ok(())
+}
+
+/// One line per channel: type, count, rate, largest gap, and what is known of its content.
+fn print_topics(out: &mut impl Write, r: &FileReport) -> Result<()> {
     writeln!(out, "  {:<38} {:<40} {:>6} {:>8} {:>8}  notes", "topic", "type (encoding)", "count", "rate Hz", "max gap")?;
     for t in &r.topics {
         let mut notes = Vec::new();
@@ -131,47 +152,36 @@ fn print_report(out: &mut impl Write, r: &FileReport) -> Result<()> {
             notes.join("; ")
         )?;
     }
-    for c in &r.controls {
-        writeln!(
-            out,
-            "  {} ({}): recorded {:.2}..{:.2}, scaled {:.3}..{:.3}",
-            c.role, c.topic, c.raw_min, c.raw_max, c.scaled_min, c.scaled_max
-        )?;
+    Ok(())
+}
+
+/// What training would get: frames, segments, windows, and why frames were dropped.
+fn print_training(out: &mut impl Write, t: &drive::runs::inspect::TrainingReport) -> Result<()> {
+    let d = &t.dropped;
+    writeln!(
+        out,
+        "  training: {} stereo frames at {:.1} Hz, {} segment(s) {:?}, {} windows ({} with flips)",
+        t.frames,
+        1.0 / t.period_s,
+        t.segments.len(),
+        t.segments,
+        t.windows,
+        t.windows_with_flips
+    )?;
+    let drops = [
+        ("no stereo partner", d.no_stereo_partner),
+        ("no control yet", d.no_control_yet),
+        ("bad control value", d.bad_control),
+        ("not in a driving state", d.not_driving),
+        ("not moving", d.not_moving),
+        ("in segments too short", d.short_segment_frames),
+        ("timestamps going backwards", d.backwards_timestamps),
+        ("duplicate timestamps", d.duplicate_timestamps),
+        ("time gaps", d.gaps),
+    ];
+    let listed: Vec<String> = drops.iter().filter(|(_, n)| *n > 0).map(|(w, n)| format!("{n} {w}")).collect();
+    if !listed.is_empty() {
+        writeln!(out, "  dropped frames: {}", listed.join(", "))?;
     }
-    match &r.training {
-        Ok(t) => {
-            let d = &t.dropped;
-            writeln!(
-                out,
-                "  training: {} stereo frames at {:.1} Hz, {} segment(s) {:?}, {} windows ({} with flips)",
-                t.frames,
-                1.0 / t.period_s,
-                t.segments.len(),
-                t.segments,
-                t.windows,
-                t.windows_with_flips
-            )?;
-            let drops = [
-                ("no stereo partner", d.no_stereo_partner),
-                ("no control yet", d.no_control_yet),
-                ("bad control value", d.bad_control),
-                ("not in a driving state", d.not_driving),
-                ("not moving", d.not_moving),
-                ("in segments too short", d.short_segment_frames),
-                ("timestamps going backwards", d.backwards_timestamps),
-                ("duplicate timestamps", d.duplicate_timestamps),
-                ("time gaps", d.gaps),
-            ];
-            let listed: Vec<String> = drops.iter().filter(|(_, n)| *n > 0).map(|(w, n)| format!("{n} {w}")).collect();
-            if !listed.is_empty() {
-                writeln!(out, "  dropped frames: {}", listed.join(", "))?;
-            }
-        }
-        Err(e) => writeln!(out, "  training: not usable: {e}")?,
-    }
-    for p in &r.problems {
-        writeln!(out, "  problem: {p}")?;
-    }
-    writeln!(out)?;
     Ok(())
 }

@@ -148,9 +148,8 @@ fn pick_control(seen: &BTreeMap<String, Seen>, words: &[&str], ackermann_field: 
     (cands.into_iter().next().map(|c| c.1), others)
 }
 
-/// The proposed topic map for the recording at `path`, as TOML.
-pub fn draft_topics(path: &Path) -> Result<String> {
-    let seen = scan(path)?;
+/// The left/right image pairs found by topic name, the best first, with their frame counts.
+fn camera_pairs<'a>(path: &Path, seen: &'a BTreeMap<String, Seen>) -> Result<Vec<(&'a String, String, usize)>> {
     let images: Vec<(&String, &Seen)> = seen.iter().filter(|(_, s)| s.decoder.is_some_and(Decoder::is_image)).collect();
     let mut pairs: Vec<(&String, String, usize)> = images
         .iter()
@@ -161,62 +160,52 @@ pub fn draft_topics(path: &Path) -> Result<String> {
         })
         .collect();
     pairs.sort_by(|a, b| camera_rank(b.0, b.2).cmp(&camera_rank(a.0, a.2)));
-    let Some((left, right, frames)) = pairs.first().cloned() else {
+    if pairs.is_empty() {
         let names: Vec<&str> = images.iter().map(|(t, _)| t.as_str()).collect();
         bail!(
             "{}: no left/right pair of image topics to draft a topic map from (image topics: {})",
             path.display(),
             if names.is_empty() { "none".to_string() } else { names.join(", ") }
         );
-    };
-    let (steer, steer_others) = pick_control(&seen, STEERING, "drive.steering_angle");
-    let (motor, motor_others) = pick_control(&seen, SPEED, "drive.speed");
-    let (Some(steer), Some(motor)) = (steer, motor) else {
-        bail!(
-            "{}: no steering and speed topics to draft from (looked for AckermannDriveStamped, and numbers or JSON fields named like {} / {})",
-            path.display(),
-            STEERING.join("|"),
-            SPEED.join("|")
-        );
-    };
-    let mut t = String::new();
-    let _ = writeln!(t, "# Topic map drafted by `drive inspect --draft-topics` from {}.", path.display());
-    let _ = writeln!(t, "# Check every choice below; the comments say why each was made and what else there was.\n");
-    let _ = writeln!(t, "# Cameras: the left/right pair with the most frames ({frames}), compressed and rectified preferred.");
-    for (l, r, n) in pairs.iter().skip(1) {
-        let _ = writeln!(t, "# Other pair: {l} / {r} ({n} frames)");
     }
-    let _ = writeln!(t, "[left]\ntopic = {:?}\n\n[right]\ntopic = {:?}\n", left, right);
-    let round = |v: f64| (v * 1e4).round() / 1e4;
-    let control = |t: &mut String, name: &str, c: &Control, others: &[String], motor: bool| {
-        let [lo, hi] = c.range;
-        let (mut min, mut max) = if hi > lo { (lo, hi) } else { (lo - 1.0, lo + 1.0) };
-        let _ = writeln!(t, "# {name}: {}.", c.why);
-        let _ = writeln!(t, "# min and max come from the range this recording shows ({} .. {}); [0, 1] is what the nets learn.", round(lo), round(hi));
-        if hi <= lo {
-            let _ = writeln!(t, "# The value never changes here, so the range is widened by 1 each way: set the real one.");
-        }
-        if !motor && lo < 0.0 && hi > 0.0 {
-            // Mirrored training windows take steering s to 1 - s: straight ahead must be 0.5.
-            let m = lo.abs().max(hi.abs());
-            (min, max) = (-m, m);
-            let _ = writeln!(t, "# Signed values: made symmetric (+-{}) so 0 (straight ahead) maps to 0.5, as mirrored windows need.", round(m));
-        } else if !motor {
-            let _ = writeln!(t, "# Mirrored windows take s to 1 - s: the middle of min..max must be straight ahead; adjust if it is not.");
-        }
-        let (min, max) = (round(min), round(max));
-        for o in others.iter().take(4) {
-            let _ = writeln!(t, "# Also seen: {o}");
-        }
-        let _ = writeln!(t, "[{name}]\ntopic = {:?}\nfield = {:?}\nmin = {min}\nmax = {max}", c.topic, c.field);
-        if motor {
-            let _ = writeln!(t, "# Frames at or below this count as standing still (5% of the range above its minimum).");
-            let _ = writeln!(t, "moving_above = {}", round(min + 0.05 * (max - min)));
-        }
-        let _ = writeln!(t);
-    };
-    control(&mut t, "steering", &steer, &steer_others, false);
-    control(&mut t, "motor", &motor, &motor_others, true);
+    Ok(pairs)
+}
+
+fn round4(v: f64) -> f64 {
+    (v * 1e4).round() / 1e4
+}
+
+/// A `[steering]` or `[motor]` table with comments on where its range came from.
+fn write_control(t: &mut String, name: &str, c: &Control, others: &[String], motor: bool) {
+    let [lo, hi] = c.range;
+    let (mut min, mut max) = if hi > lo { (lo, hi) } else { (lo - 1.0, lo + 1.0) };
+    let _ = writeln!(t, "# {name}: {}.", c.why);
+    let _ = writeln!(t, "# min and max come from the range this recording shows ({} .. {}); [0, 1] is what the nets learn.", round4(lo), round4(hi));
+    if hi <= lo {
+        let _ = writeln!(t, "# The value never changes here, so the range is widened by 1 each way: set the real one.");
+    }
+    if !motor && lo < 0.0 && hi > 0.0 {
+        // Mirrored training windows take steering s to 1 - s: straight ahead must be 0.5.
+        let m = lo.abs().max(hi.abs());
+        (min, max) = (-m, m);
+        let _ = writeln!(t, "# Signed values: made symmetric (+-{}) so 0 (straight ahead) maps to 0.5, as mirrored windows need.", round4(m));
+    } else if !motor {
+        let _ = writeln!(t, "# Mirrored windows take s to 1 - s: the middle of min..max must be straight ahead; adjust if it is not.");
+    }
+    let (min, max) = (round4(min), round4(max));
+    for o in others.iter().take(4) {
+        let _ = writeln!(t, "# Also seen: {o}");
+    }
+    let _ = writeln!(t, "[{name}]\ntopic = {:?}\nfield = {:?}\nmin = {min}\nmax = {max}", c.topic, c.field);
+    if motor {
+        let _ = writeln!(t, "# Frames at or below this count as standing still (5% of the range above its minimum).");
+        let _ = writeln!(t, "moving_above = {}", round4(min + 0.05 * (max - min)));
+    }
+    let _ = writeln!(t);
+}
+
+/// The driving-state, IMU and wheel-speed tables, where the recording has such topics.
+fn write_extras(t: &mut String, seen: &BTreeMap<String, Seen>) {
     let state = seen.iter().find(|(topic, s)| {
         matches!(s.decoder, Some(Decoder::UInt8 | Decoder::Int32)) && matches_any(topic, STATE) && !matches_any(topic, SPEED)
     });
@@ -237,6 +226,34 @@ pub fn draft_topics(path: &Path) -> Result<String> {
     if let Some((topic, _)) = seen.iter().find(|(topic, s)| matches!(s.decoder, Some(Decoder::Float32 | Decoder::Float64)) && matches_any(topic, &["wheel"])) {
         let _ = writeln!(t, "[wheel_speed]\ntopic = {topic:?}\n");
     }
+}
+
+/// The proposed topic map for the recording at `path`, as TOML.
+pub fn draft_topics(path: &Path) -> Result<String> {
+    let seen = scan(path)?;
+    let pairs = camera_pairs(path, &seen)?;
+    let (left, right, frames) = pairs[0].clone();
+    let (steer, steer_others) = pick_control(&seen, STEERING, "drive.steering_angle");
+    let (motor, motor_others) = pick_control(&seen, SPEED, "drive.speed");
+    let (Some(steer), Some(motor)) = (steer, motor) else {
+        bail!(
+            "{}: no steering and speed topics to draft from (looked for AckermannDriveStamped, and numbers or JSON fields named like {} / {})",
+            path.display(),
+            STEERING.join("|"),
+            SPEED.join("|")
+        );
+    };
+    let mut t = String::new();
+    let _ = writeln!(t, "# Topic map drafted by `drive inspect --draft-topics` from {}.", path.display());
+    let _ = writeln!(t, "# Check every choice below; the comments say why each was made and what else there was.\n");
+    let _ = writeln!(t, "# Cameras: the left/right pair with the most frames ({frames}), compressed and rectified preferred.");
+    for (l, r, n) in pairs.iter().skip(1) {
+        let _ = writeln!(t, "# Other pair: {l} / {r} ({n} frames)");
+    }
+    let _ = writeln!(t, "[left]\ntopic = {:?}\n\n[right]\ntopic = {:?}\n", left, right);
+    write_control(&mut t, "steering", &steer, &steer_others, false);
+    write_control(&mut t, "motor", &motor, &motor_others, true);
+    write_extras(&mut t, &seen);
     Ok(t)
 }
 

@@ -212,6 +212,33 @@ fn decode_jpeg(bytes: &[u8]) -> Result<Vec<u8>> {
     Ok(img.to_rgb8().into_raw())
 }
 
+/// The recorder of a trial's drive, in the synth layout.
+fn trial_writer(p: &Path, trial: &Trial, policy: &dyn Policy, track: &Track) -> Result<RunWriter> {
+    let meta = BTreeMap::from([
+        ("drive_version".to_string(), env!("CARGO_PKG_VERSION").to_string()),
+        ("policy".to_string(), policy.name()),
+        ("trial".to_string(), serde_json::to_string(trial)?),
+        ("track_length_m".to_string(), format!("{:.2}", track.length)),
+        ("mode_values".to_string(), "0 idle (waiting for frames), 2 autonomous".to_string()),
+    ]);
+    RunWriter::create(p, &TopicMap::default(), meta)
+}
+
+/// One recorded tick: both frames, the command sent, the mode and the IMU.
+fn record_tick(w: &mut RunWriter, trial: &Trial, tick: u64, car: &Car, [l, r]: &[Vec<u8>; 2], (steering, motor): (f32, f32), driving: bool) -> Result<()> {
+    let stamp_ns = EPOCH_NS + trial.index as u64 * 3_600_000_000_000 + tick * 1_000_000_000 / HZ as u64;
+    let (s, c) = (car.yaw / 2.0).sin_cos();
+    let imu = Imu {
+        header: Header { stamp: Time::from_nanos(stamp_ns), frame_id: "imu_link".into() },
+        orientation: [0.0, 0.0, s as f64, c as f64],
+        angular_velocity: [0.0, 0.0, car.yaw_rate() as f64],
+        linear_acceleration: [car.accel as f64, (car.v * car.yaw_rate()) as f64, 9.81],
+        ..Imu::default()
+    };
+    let mode = if driving { MODE_AUTONOMOUS } else { MODE_IDLE };
+    w.write_tick(&TickMessages { stamp_ns, left_jpeg: l, right_jpeg: r, steering, motor, mode, imu, wheel_speed: car.v })
+}
+
 /// Drives one trial. With `record`, every 30 Hz tick is rendered and
 /// written as a run in the synth layout (mode 2 while the policy drives,
 /// 0 while it waits for its first frames).
@@ -220,19 +247,7 @@ pub fn drive(trial: &Trial, rig: Rig, policy: &mut dyn Policy, record: Option<&P
     let scene = Scene::new(track, Look::random(trial.seed, trial.condition), trial.seed);
     let track = &scene.track;
     let renderer = StereoRenderer::new(rig);
-    let mut writer = match record {
-        Some(p) => {
-            let meta = BTreeMap::from([
-                ("drive_version".to_string(), env!("CARGO_PKG_VERSION").to_string()),
-                ("policy".to_string(), policy.name()),
-                ("trial".to_string(), serde_json::to_string(trial)?),
-                ("track_length_m".to_string(), format!("{:.2}", track.length)),
-                ("mode_values".to_string(), "0 idle (waiting for frames), 2 autonomous".to_string()),
-            ]);
-            Some(RunWriter::create(p, &TopicMap::default(), meta)?)
-        }
-        None => None,
-    };
+    let mut writer = record.map(|p| trial_writer(p, trial, policy, track)).transpose()?;
     let n = (trial.seconds * HZ).round() as u64;
     let mut car = placed(track, 0);
     let mut cmd: Option<(f32, f32)> = None;
@@ -252,18 +267,8 @@ pub fn drive(trial: &Trial, rig: Rig, policy: &mut dyn Policy, record: Option<&P
             cmd = Some((c.0.clamp(0.0, crate::facts::COMMAND_MAX), c.1.clamp(0.0, crate::facts::COMMAND_MAX)));
         }
         let (steering, motor) = cmd.unwrap_or((STEER_CENTRE, MOTOR_STOP));
-        if let (Some(w), Some([l, r])) = (writer.as_mut(), &jpegs) {
-            let stamp_ns = EPOCH_NS + trial.index as u64 * 3_600_000_000_000 + tick * 1_000_000_000 / HZ as u64;
-            let (s, c) = (car.yaw / 2.0).sin_cos();
-            let imu = Imu {
-                header: Header { stamp: Time::from_nanos(stamp_ns), frame_id: "imu_link".into() },
-                orientation: [0.0, 0.0, s as f64, c as f64],
-                angular_velocity: [0.0, 0.0, car.yaw_rate() as f64],
-                linear_acceleration: [car.accel as f64, (car.v * car.yaw_rate()) as f64, 9.81],
-                ..Imu::default()
-            };
-            let mode = if cmd.is_some() { MODE_AUTONOMOUS } else { MODE_IDLE };
-            w.write_tick(&TickMessages { stamp_ns, left_jpeg: l, right_jpeg: r, steering, motor, mode, imu, wheel_speed: car.v })?;
+        if let (Some(w), Some(jpegs)) = (writer.as_mut(), &jpegs) {
+            record_tick(w, trial, tick, &car, jpegs, (steering, motor), cmd.is_some())?;
         }
         car.step(steering, motor);
         since_start += 1;
