@@ -48,10 +48,18 @@ pub fn split(ds: &Dataset, seed: u64) -> Split {
 /// Validation on given recordings (`--val-data`): runs `val_runs` of `ds`
 /// validate, every window of the others trains.
 pub fn split_given(ds: &Dataset, val_runs: &[u32], seed: u64) -> Split {
-    let cfg = &ds.cfg;
     let all = usable(ds);
     let val_runs: Vec<u32> = all.iter().copied().filter(|r| val_runs.contains(r)).collect();
     let train_runs: Vec<u32> = all.iter().copied().filter(|r| !val_runs.contains(r)).collect();
+    let describe = format!("--val-data: {} recording(s) for training, {} given for validation", train_runs.len(), val_runs.len());
+    by_runs(ds, seed, train_runs, val_runs, describe)
+}
+
+/// The split once the runs are chosen: every window of the training runs in
+/// the pool (the fixed sparse share of them with `sparse`), and the fixed
+/// validation sample of the validation runs' windows.
+fn by_runs(ds: &Dataset, seed: u64, train_runs: Vec<u32>, val_runs: Vec<u32>, describe: String) -> Split {
+    let cfg = &ds.cfg;
     let mut train_pool = ds.samples_of(&train_runs);
     if let Some(f) = cfg.sparse {
         let mut r = rng(seed, 2);
@@ -59,7 +67,6 @@ pub fn split_given(ds: &Dataset, val_runs: &[u32], seed: u64) -> Split {
     }
     let held_out = ds.samples_of(&val_runs);
     let val = validation_sample(ds, &held_out, cfg, seed);
-    let describe = format!("--val-data: {} recording(s) for training, {} given for validation", train_runs.len(), val_runs.len());
     Split { rule: SplitRule::Runs, describe, train_runs, val_runs, train_pool, held_out, val }
 }
 
@@ -77,16 +84,8 @@ fn split_runs(ds: &Dataset, seed: u64) -> Split {
     let mut train_runs = order[k..].to_vec();
     val_runs.sort();
     train_runs.sort();
-
-    let mut train_pool = ds.samples_of(&train_runs);
-    if let Some(f) = cfg.sparse {
-        let mut r = rng(seed, 2);
-        train_pool.retain(|_| r.random_bool(f.clamp(0.0, 1.0)));
-    }
-    let held_out = ds.samples_of(&val_runs);
-    let val = validation_sample(ds, &held_out, cfg, seed);
     let describe = format!("whole runs held out: {} for training, {} for validation", train_runs.len(), val_runs.len());
-    Split { rule: SplitRule::Runs, describe, train_runs, val_runs, train_pool, held_out, val }
+    by_runs(ds, seed, train_runs, val_runs, describe)
 }
 
 /// Time blocks: the last `val_time_fraction` of every segment validates,
