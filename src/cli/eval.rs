@@ -127,8 +127,7 @@ pub fn run(a: Args, device: DeviceKind) -> Result<()> {
 }
 
 fn interrupted() -> Result<()> {
-    eprintln!("drive eval: interrupted; run the same command again to continue");
-    std::process::exit(130);
+    Err(super::Interrupted("drive eval: interrupted; run the same command again to continue").into())
 }
 
 fn run_offline(a: &Args, checkpoint: PathBuf, device: DeviceKind) -> Result<()> {

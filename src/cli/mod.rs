@@ -10,6 +10,19 @@ mod sim;
 mod synth;
 mod train;
 
+/// A long job stopped by Ctrl-C after saving its progress: not a failure,
+/// but not done either, so main exits with 130 as a shell expects.
+#[derive(Debug)]
+pub struct Interrupted(pub &'static str);
+
+impl std::fmt::Display for Interrupted {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{}", self.0)
+    }
+}
+
+impl std::error::Error for Interrupted {}
+
 use anyhow::Result;
 use clap::{Parser, Subcommand};
 use drive::device::{DeviceKind, init_threads};
