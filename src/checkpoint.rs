@@ -15,8 +15,8 @@ use serde::{Deserialize, Serialize};
 use crate::models::{ModelConfig, Net};
 use crate::topics::TopicMap;
 
-pub const WEIGHTS: &str = "weights.bpk";
-pub const META: &str = "model.json";
+const WEIGHTS: &str = "weights.bpk";
+const META: &str = "model.json";
 const FORMAT: u32 = 1;
 
 #[derive(Clone, Debug, Serialize, Deserialize)]
@@ -88,7 +88,7 @@ pub fn save_with(dir: &Path, net: &Net, meta: &Meta, extra: impl FnOnce(&Path) -
     Ok(())
 }
 
-pub fn read_meta(dir: &Path) -> Result<Meta> {
+fn read_meta(dir: &Path) -> Result<Meta> {
     let path = dir.join(META);
     let text = fs::read_to_string(&path).with_context(|| {
         format!("{} is not a drive checkpoint: cannot read {}", dir.display(), path.display())

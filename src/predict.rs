@@ -30,8 +30,8 @@ use crate::runs::mcap_read;
 use crate::runs::recording::RecordingReader;
 use crate::topics::TopicMap;
 
-pub const STEERING_TOPIC: &str = "/drive/predicted/steering";
-pub const MOTOR_TOPIC: &str = "/drive/predicted/motor";
+const STEERING_TOPIC: &str = "/drive/predicted/steering";
+const MOTOR_TOPIC: &str = "/drive/predicted/motor";
 
 pub struct Options {
     pub checkpoint: PathBuf,

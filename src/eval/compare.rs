@@ -97,7 +97,7 @@ const PAPER_SPARSE: [[f64; 4]; 6] = [
     [310.0, 229.0, 24.0, 233.0],
 ];
 
-pub fn run_dir(out: &Path, model: ModelKind, seed: u64) -> PathBuf {
+fn run_dir(out: &Path, model: ModelKind, seed: u64) -> PathBuf {
     out.join(model.name()).join(format!("seed{seed}"))
 }
 
@@ -137,7 +137,7 @@ fn differences(old: &Experiment, new: &Experiment) -> Vec<String> {
 }
 
 /// Trains (or reuses) one run and reads its figures over the first `epochs` epochs.
-fn one(plan: &Plan, model: ModelKind, seed: u64, k: usize, total: usize) -> Result<Option<RunResult>> {
+fn train_or_reuse(plan: &Plan, model: ModelKind, seed: u64, k: usize, total: usize) -> Result<Option<RunResult>> {
     let mut exp = plan.base.clone();
     exp.model = model;
     exp.train.seed = seed;
@@ -265,7 +265,7 @@ pub fn run(plan: &Plan) -> Result<Option<Report>> {
     for &seed in &plan.seeds {
         for &m in &plan.models {
             k += 1;
-            match one(plan, m, seed, k, total)? {
+            match train_or_reuse(plan, m, seed, k, total)? {
                 Some(r) => runs.push(r),
                 None => return Ok(None),
             }

@@ -23,7 +23,7 @@ use crate::models::{CHANNELS, FRAMES, HEIGHT, Net, STEPS, WIDTH};
 use crate::topics::{ControlTopic, TopicMap};
 
 /// ONNX opset the graphs are written against (LSTM 14, BatchNormalization 15, Squeeze 13).
-pub const OPSET: i64 = 17;
+const OPSET: i64 = 17;
 /// ONNX IR version 8: opset 17 needs at least IR 8, and ONNX Runtime 1.14 and later read it.
 const IR_VERSION: i64 = 8;
 

@@ -116,7 +116,7 @@ pub fn enabled(device: &Device) -> bool {
 }
 
 /// The activation as the operations encode it.
-pub fn act_code(a: Act) -> u8 {
+fn act_code(a: Act) -> u8 {
     match a {
         Act::None => 0,
         Act::Relu => 1,

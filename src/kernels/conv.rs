@@ -25,7 +25,7 @@ pub enum Act {
 
 /// Applies `act` to one vector.
 #[inline(always)]
-pub unsafe fn activate<V: Simd>(act: Act, v: V) -> V {
+unsafe fn activate<V: Simd>(act: Act, v: V) -> V {
     match act {
         Act::None => v,
         Act::Relu => V::max(v, V::zero()),

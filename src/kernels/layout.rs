@@ -13,7 +13,7 @@
 
 /// Spare floats after the last block: a convolution computes whole pixel
 /// tiles and reads up to a tile past the end of a row.
-pub const SLACK: usize = 8192;
+const SLACK: usize = 8192;
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct Block {
@@ -76,8 +76,9 @@ impl Layout {
         b * self.block_stride() + (y + self.halo) * self.row() + (x + self.halo) * self.lanes
     }
 
-    /// Block and lane of logical channel `c`.
-    pub fn locate(&self, c: usize) -> (usize, usize) {
+    /// Block and lane of logical channel `c` (the tests check the blocking with it).
+    #[cfg(test)]
+    fn locate(&self, c: usize) -> (usize, usize) {
         let b = self.blocks.iter().position(|k| (k.first..k.first + k.valid).contains(&c)).expect("channel in layout");
         (b, c - self.blocks[b].first)
     }
@@ -120,7 +121,7 @@ impl Layout {
     }
 
     /// Floats of the logical `[C][H][W]` tensor.
-    pub fn nchw_len(&self) -> usize {
+    fn nchw_len(&self) -> usize {
         self.blocks.iter().map(|b| b.first + b.valid).max().unwrap_or(0) * self.h * self.w
     }
 
@@ -129,7 +130,7 @@ impl Layout {
     /// derivative in the same pass. Pixel-major: each pixel's lanes are
     /// written as one run, reading the channel planes as parallel streams.
     #[inline]
-    pub fn from_nchw_with(&self, buf: &mut [f32], value: impl Fn(usize) -> f32) {
+    fn from_nchw_with(&self, buf: &mut [f32], value: impl Fn(usize) -> f32) {
         let (h, w, hw, lanes) = (self.h, self.w, self.h * self.w, self.lanes);
         assert!(buf.len() >= self.len(), "buffer smaller than its layout");
         for (b, blk) in self.blocks.iter().enumerate() {

@@ -127,7 +127,7 @@ impl Net {
         self.forward_traced(x, &mut Trace::off())
     }
 
-    pub fn forward_traced(&self, x: Tensor<4>, t: &mut Trace) -> Tensor<3> {
+    fn forward_traced(&self, x: Tensor<4>, t: &mut Trace) -> Tensor<3> {
         match self {
             Net::Fcn(m) => m.forward(x, t),
             Net::SqueezeFcn(m) => m.forward(x, t),

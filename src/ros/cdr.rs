@@ -10,7 +10,7 @@
 use thiserror::Error;
 
 /// The only encapsulation drive reads and writes: CDR_LE.
-pub const CDR_LE: [u8; 4] = [0x00, 0x01, 0x00, 0x00];
+const CDR_LE: [u8; 4] = [0x00, 0x01, 0x00, 0x00];
 
 #[derive(Debug, Error, PartialEq)]
 pub enum CdrError {

@@ -76,10 +76,6 @@ impl Dataset {
         out
     }
 
-    pub fn windows(&self) -> usize {
-        self.runs.iter().map(|r| r.index.windows.len()).sum()
-    }
-
     /// Step-0 (steering, motor) of a sample, flip applied.
     pub fn step0(&self, s: Sample) -> (f32, f32) {
         let f = &self.runs[s.run as usize].index.frames[s.end as usize];

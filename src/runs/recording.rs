@@ -126,7 +126,7 @@ fn numeric_suffix(p: &Path) -> u64 {
 /// The entries of `relative_file_paths:` in a rosbag2 `metadata.yaml`: the
 /// block list under that key (`  - wbag_0.mcap`), or an inline one
 /// (`relative_file_paths: [a.mcap, b.mcap]`). Only this key is read.
-pub fn relative_file_paths(yaml: &str) -> Vec<String> {
+fn relative_file_paths(yaml: &str) -> Vec<String> {
     let unquote = |s: &str| s.trim().trim_matches('"').trim_matches('\'').to_string();
     let mut lines = yaml.lines();
     while let Some(line) = lines.next() {

@@ -9,10 +9,10 @@ pub const HZ: f32 = 30.0;
 pub const DT: f32 = 1.0 / HZ;
 pub const WHEELBASE: f32 = 0.30;
 /// Distance between the two front wheels.
-pub const TRACK_WIDTH: f32 = 0.20;
+const TRACK_WIDTH: f32 = 0.20;
 pub const MAX_STEER_RAD: f32 = 25.0 * std::f32::consts::PI / 180.0;
 /// Speed at motor 99.
-pub const MAX_SPEED: f32 = 4.0;
+const MAX_SPEED: f32 = 4.0;
 /// First-order lag from the motor command to the speed.
 const SPEED_TAU: f32 = 0.4;
 /// Steering servo lag.
@@ -36,7 +36,7 @@ pub struct Car {
 }
 
 /// Steering command -> front-wheel angle.
-pub fn steer_angle(cmd: f32) -> f32 {
+fn steer_angle(cmd: f32) -> f32 {
     ((cmd - STEER_CENTRE) / 50.0).clamp(-1.0, 1.0) * MAX_STEER_RAD
 }
 
@@ -45,7 +45,7 @@ pub fn steer_command(angle: f32) -> f32 {
     (STEER_CENTRE + angle / MAX_STEER_RAD * 50.0).clamp(0.0, COMMAND_MAX)
 }
 
-pub fn speed_for_motor(cmd: f32) -> f32 {
+fn speed_for_motor(cmd: f32) -> f32 {
     ((cmd - MOTOR_STOP) / 50.0).max(0.0) * MAX_SPEED
 }
 

@@ -345,7 +345,7 @@ mod tests {
 }
 
 /// The file a trial's drive is recorded to: `base` itself for one trial, else STEM-NN-DIR.mcap.
-pub fn record_path(base: &Path, trial: &Trial, total: usize) -> PathBuf {
+fn record_path(base: &Path, trial: &Trial, total: usize) -> PathBuf {
     if total == 1 {
         return base.to_path_buf();
     }

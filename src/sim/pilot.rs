@@ -18,7 +18,7 @@ use crate::plan::Plan;
 use crate::topics::TopicMap;
 
 /// Ticks between the frames a net sees: the windows' stride (30 Hz / 3 = 10 FPS).
-pub const STRIDE: u64 = 3;
+const STRIDE: u64 = 3;
 
 pub struct NetPilot {
     name: String,

@@ -152,7 +152,7 @@ pub fn simulate(spec: &RunSpec, track: &Track) -> Vec<Tick> {
     ticks
 }
 
-pub fn encode_jpeg(rgb: &[u8], width: usize, height: usize, quality: u8) -> Vec<u8> {
+fn encode_jpeg(rgb: &[u8], width: usize, height: usize, quality: u8) -> Vec<u8> {
     let mut out = Vec::with_capacity(width * height / 2);
     JpegEncoder::new_with_quality(&mut out, quality)
         .encode(rgb, width as u32, height as u32, ExtendedColorType::Rgb8)
@@ -228,7 +228,7 @@ fn metadata(spec: &RunSpec, scene: &Scene, expert_cruise: f32) -> BTreeMap<Strin
 
 /// Records one run to `dir` (one MCAP file, or a bag folder split every
 /// `split_every_s` seconds). `progress` advances by one per frame.
-pub fn synth_run(spec: &RunSpec, dir: &Path, topics: &TopicMap, split_every_s: Option<f32>, progress: &ProgressBar) -> Result<PathBuf> {
+fn synth_run(spec: &RunSpec, dir: &Path, topics: &TopicMap, split_every_s: Option<f32>, progress: &ProgressBar) -> Result<PathBuf> {
     let scene = spec.scene();
     let ticks = simulate(spec, &scene.track);
     let renderer = StereoRenderer::new(spec.rig);
@@ -358,7 +358,7 @@ pub fn preview(conditions: &[Condition], seed: u64, width: usize, height: usize,
 }
 
 /// The data set `drive train` uses when given no `--data`.
-pub fn default_options() -> SynthOptions {
+fn default_options() -> SynthOptions {
     SynthOptions {
         runs: 16,
         seconds: 60.0,
@@ -392,7 +392,7 @@ pub fn builtin_dataset(b: crate::runs::config::Builtin, show_progress: bool) -> 
 }
 
 /// Where the default data set lives: `$DRIVE_CACHE`, else `$XDG_CACHE_HOME/drive`, else `~/.cache/drive`.
-pub fn cache_dir() -> PathBuf {
+fn cache_dir() -> PathBuf {
     if let Some(d) = std::env::var_os("DRIVE_CACHE") {
         return PathBuf::from(d);
     }

@@ -45,7 +45,7 @@ fn rates(losses: &[f64], best: f64, range: std::ops::RangeInclusive<usize>, skip
 
 /// Geometric mean and geometric standard-deviation factor `exp(sd(ln x))`
 /// (sample standard deviation, so it needs two values; the mean needs one).
-pub fn geometric(xs: &[f64]) -> (Option<f64>, Option<f64>) {
+fn geometric(xs: &[f64]) -> (Option<f64>, Option<f64>) {
     if xs.is_empty() || xs.iter().any(|x| !(x.is_finite() && *x > 0.0)) {
         return (None, None);
     }
