@@ -8,6 +8,7 @@
 pub mod device;
 pub mod facts;
 pub mod fsutil;
+pub mod plot;
 // Recordings: ROS 2 messages, the topic map, runs and their windows.
 pub mod ros;
 pub mod topics;

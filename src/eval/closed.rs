@@ -13,7 +13,8 @@ use std::sync::atomic::Ordering;
 use anyhow::{Context, Result};
 use serde::{Deserialize, Serialize};
 
-use super::compare::{Cell, RunResult, cell};
+use super::compare::RunResult;
+use super::stats::{Cell, cell};
 use crate::checkpoint;
 use crate::device::DeviceKind;
 use crate::fsutil::write_atomic;
@@ -167,11 +168,11 @@ pub fn table(
 
 /// Per-failure figures: "no failure" when no seed failed at all.
 fn per_failure(c: &Cell, digits: usize, unit: &str) -> String {
-    if c.n == 0 { "no failure".into() } else { super::compare::fmt_scaled(c, 1.0, digits, unit) }
+    if c.n == 0 { "no failure".into() } else { super::stats::fmt_scaled(c, 1.0, digits, unit) }
 }
 
 fn pct(c: &Cell) -> String {
-    super::compare::fmt_scaled(c, 100.0, 1, "%")
+    super::stats::fmt_scaled(c, 100.0, 1, "%")
 }
 
 /// Table 3 as Markdown: one table per pass, nets then baselines.
@@ -197,10 +198,10 @@ pub fn render_markdown(t: &Table3) -> String {
                 s,
                 "| {name} | {} | {} | {} | {} | {} |",
                 pct(&r.autonomy),
-                super::compare::fmt_scaled(&r.failures, 1.0, 1, ""),
+                super::stats::fmt_scaled(&r.failures, 1.0, 1, ""),
                 per_failure(&r.time_to_failure_s, 1, " s"),
                 per_failure(&r.distance_to_failure_m, 1, " m"),
-                super::compare::fmt_scaled(&r.mean_speed_mps, 1.0, 2, " m/s"),
+                super::stats::fmt_scaled(&r.mean_speed_mps, 1.0, 2, " m/s"),
             );
         }
         for b in &pt.baselines {
@@ -235,7 +236,7 @@ pub fn render_text(t: &Table3) -> String {
                 s,
                 "    {name:<12} {:>16} {:>14} failures {:>22}",
                 pct(&r.autonomy),
-                super::compare::fmt_scaled(&r.failures, 1.0, 1, ""),
+                super::stats::fmt_scaled(&r.failures, 1.0, 1, ""),
                 per_failure(&r.distance_to_failure_m, 1, " m")
             );
         }

@@ -1,8 +1,12 @@
-//! Comparing nets: the paper's convergence tables over training runs
-//! (`compare`), and offline errors of one checkpoint on held-out runs
-//! (`offline`). Closed-loop driving lives in `sim::closed_loop`.
+//! Comparing nets: training them under one protocol over seeds
+//! (`compare`), the figures' statistics (`stats`), the tables written out
+//! (`report`), the nets driving closed loop for Table 3 (`closed`, on
+//! `sim::closed_loop`), the paper's claims checked (`claims`), and offline
+//! errors of one checkpoint on held-out runs (`offline`).
 
 pub mod claims;
 pub mod closed;
 pub mod compare;
 pub mod offline;
+pub mod report;
+pub mod stats;

@@ -6,9 +6,8 @@
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
-use anyhow::{Context, Result, anyhow, bail};
+use anyhow::{Result, anyhow, bail};
 use burn::module::Module;
-use plotters::prelude::*;
 use serde::Serialize;
 
 use crate::checkpoint;
@@ -334,63 +333,8 @@ fn plot_run(png: &Path, net: &Net, loader: &Loader, ds: &Dataset, run: u32, dev:
         })
         .collect();
     let name = idx.path.file_name().map_or("run".into(), |n| n.to_string_lossy().to_string());
-    let tmp = png.with_extension("tmp.png");
     let titles = [format!("steering: {}", su.what), format!("motor: {}", mu.what)];
-    draw_tubplot(BitMapBackend::new(&tmp, (1100, 640)).into_drawing_area(), &name, &titles, &pts)?;
-    std::fs::rename(&tmp, png).with_context(|| format!("renaming {} to {}", tmp.display(), png.display()))?;
-    Ok(())
-}
-
-fn draw_tubplot<DB: DrawingBackend>(root: DrawingArea<DB, plotters::coord::Shift>, name: &str, titles: &[String; 2], pts: &[(f64, [f64; 4])]) -> Result<()>
-where
-    DB::ErrorType: 'static,
-{
-    let err = |e: DrawingAreaErrorKind<DB::ErrorType>| anyhow!("drawing the plot: {e:?}");
-    root.fill(&WHITE).map_err(err)?;
-    let tmax = pts.last().map_or(1.0, |p| p.0).max(1.0);
-    // Break the lines where the run leaves a segment (gaps between windows).
-    let pieces = |k: usize| -> Vec<Vec<(f64, f64)>> {
-        let mut out: Vec<Vec<(f64, f64)>> = Vec::new();
-        let mut last = f64::NEG_INFINITY;
-        for (t, v) in pts {
-            if *t - last > 0.5 {
-                out.push(Vec::new());
-            }
-            out.last_mut().expect("pushed").push((*t, v[k]));
-            last = *t;
-        }
-        out
-    };
-    let areas = root.split_evenly((2, 1));
-    for (a, (title, rec, pred)) in areas.iter().zip([(&titles[0], 0, 1), (&titles[1], 2, 3)]) {
-        let lo = pts.iter().map(|p| p.1[rec].min(p.1[pred])).fold(f64::MAX, f64::min);
-        let hi = pts.iter().map(|p| p.1[rec].max(p.1[pred])).fold(f64::MIN, f64::max);
-        let pad = ((hi - lo) * 0.05).max(1e-6);
-        let (lo, hi) = (lo - pad, hi + pad);
-        let mut chart = ChartBuilder::on(a)
-            .caption(format!("{name}: {title}"), ("sans-serif", 18))
-            .margin(10)
-            .x_label_area_size(30)
-            .y_label_area_size(48)
-            .build_cartesian_2d(0.0..tmax, lo..hi)
-            .map_err(err)?;
-        chart.configure_mesh().x_desc("time (s)").draw().map_err(err)?;
-        for (i, p) in pieces(rec).into_iter().enumerate() {
-            let s = chart.draw_series(LineSeries::new(p, BLACK.stroke_width(2))).map_err(err)?;
-            if i == 0 {
-                s.label("recorded").legend(|(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], BLACK));
-            }
-        }
-        for (i, p) in pieces(pred).into_iter().enumerate() {
-            let s = chart.draw_series(LineSeries::new(p, RED.stroke_width(2))).map_err(err)?;
-            if i == 0 {
-                s.label("predicted (step 0)").legend(|(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], RED));
-            }
-        }
-        chart.configure_series_labels().background_style(WHITE.mix(0.8)).border_style(BLACK).draw().map_err(err)?;
-    }
-    root.present().map_err(err)?;
-    Ok(())
+    crate::plot::tubplot(png, &name, &titles, &pts)
 }
 
 /// Writes the report as JSON, atomically.

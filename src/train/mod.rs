@@ -3,5 +3,4 @@
 
 pub mod config;
 pub mod metrics;
-pub mod plot;
 pub mod run;

@@ -19,7 +19,7 @@ use serde::{Deserialize, Serialize};
 
 use super::config::Experiment;
 use super::metrics::{self, Convergence};
-use super::plot::{Curve, loss_plot};
+use crate::plot::{Curve, loss_plot};
 use crate::checkpoint::{self, Meta};
 use crate::device::DeviceKind;
 use crate::fsutil::write_atomic;
