@@ -94,7 +94,7 @@ impl Units {
 fn resolve_data(p: Option<&PathBuf>, builtin: crate::runs::config::Builtin, progress: bool) -> Result<PathBuf> {
     match p {
         Some(p) => Ok(p.clone()),
-        None => sim::synth::builtin_dataset(builtin, progress),
+        None => sim::cache::builtin_dataset(builtin, progress),
     }
 }
 

@@ -21,7 +21,7 @@ use super::car::{Car, DT, HZ, MOTOR_STOP, STEER_CENTRE};
 use super::expert::Expert;
 use super::record::{MODE_AUTONOMOUS, MODE_IDLE, RunWriter, TickMessages};
 use super::render::{Condition, Look, Rig, Scene};
-use super::synth::StereoRenderer;
+use super::stereo::StereoRenderer;
 use crate::facts::splitmix;
 use super::track::{Shape, Track};
 use crate::ros::msgs::{Header, Imu, Time};

@@ -7,8 +7,6 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
-use image::codecs::jpeg::JpegEncoder;
-use image::{ExtendedColorType, RgbImage};
 use indicatif::{ProgressBar, ProgressStyle};
 use rayon::prelude::*;
 use serde::Serialize;
@@ -16,7 +14,8 @@ use serde::Serialize;
 use super::car::{Car, DT, HZ, MOTOR_STOP, STEER_CENTRE};
 use super::expert::Expert;
 use super::record::{MODE_HUMAN, MODE_IDLE, RunWriter, TickMessages};
-use super::render::{Condition, Look, Rays, Rig, Scene};
+use super::render::{Condition, Look, Rig, Scene};
+pub use super::stereo::StereoRenderer;
 use super::track::{Shape, Track};
 use crate::ros::msgs::{Header, Imu, Time};
 use crate::topics::TopicMap;
@@ -152,52 +151,6 @@ pub fn simulate(spec: &RunSpec, track: &Track) -> Vec<Tick> {
     ticks
 }
 
-fn encode_jpeg(rgb: &[u8], width: usize, height: usize, quality: u8) -> Vec<u8> {
-    let mut out = Vec::with_capacity(width * height / 2);
-    JpegEncoder::new_with_quality(&mut out, quality)
-        .encode(rgb, width as u32, height as u32, ExtendedColorType::Rgb8)
-        .expect("encoding an in-memory RGB buffer of the declared size");
-    out
-}
-
-/// The stereo pair for one tick, JPEG-encoded.
-pub struct StereoRenderer {
-    rig: Rig,
-    left: Rays,
-    right: Rays,
-}
-
-impl StereoRenderer {
-    pub fn new(rig: Rig) -> Self {
-        Self { rig, left: Rays::new(&rig, 1.0), right: Rays::new(&rig, -1.0) }
-    }
-
-    /// Raw RGB8 of both cameras.
-    pub fn render(&self, scene: &Scene, car: &Car, t: f32, frame: u64) -> [Vec<u8>; 2] {
-        let n = self.rig.width * self.rig.height * 3;
-        let cam = |rays: &Rays, k: u64| {
-            let mut out = vec![0u8; n];
-            scene.render(rays, car, t, frame * 2 + k, &mut out);
-            out
-        };
-        // The two cameras in parallel: closed-loop driving renders one tick at a time.
-        let (l, r) = rayon::join(|| cam(&self.left, 0), || cam(&self.right, 1));
-        [l, r]
-    }
-
-    pub fn render_jpeg(&self, scene: &Scene, car: &Car, t: f32, frame: u64, quality: u8) -> [Vec<u8>; 2] {
-        let (w, h) = (self.rig.width, self.rig.height);
-        let n = w * h * 3;
-        let cam = |rays: &Rays, k: u64| {
-            let mut out = vec![0u8; n];
-            scene.render(rays, car, t, frame * 2 + k, &mut out);
-            encode_jpeg(&out, w, h, quality)
-        };
-        let (l, r) = rayon::join(|| cam(&self.left, 0), || cam(&self.right, 1));
-        [l, r]
-    }
-}
-
 fn imu_for(tick: &Tick, stamp: Time) -> Imu {
     let car = &tick.car;
     let (s, c) = (car.yaw / 2.0).sin_cos();
@@ -322,118 +275,6 @@ pub fn synth(opts: &SynthOptions, dir: &Path, show_progress: bool) -> Result<Vec
     }
     pb.finish_and_clear();
     Ok(out)
-}
-
-/// A contact sheet: one row per condition, left and right camera at two
-/// moments of a run, scaled up `zoom` times so a person can judge it.
-pub fn preview(conditions: &[Condition], seed: u64, width: usize, height: usize, zoom: u32) -> RgbImage {
-    let cols = 4u32;
-    let (w, h) = (width as u32, height as u32);
-    let gap = 4;
-    let mut sheet = RgbImage::from_pixel(cols * (w * zoom + gap), conditions.len() as u32 * (h * zoom + gap), image::Rgb([30, 30, 30]));
-    let opts = SynthOptions { conditions: conditions.to_vec(), seed, width, height, seconds: 10.0, ..SynthOptions::default() };
-    for (row, _) in conditions.iter().enumerate() {
-        let spec = opts.run(row);
-        let scene = spec.scene();
-        let ticks = simulate(&spec, &scene.track);
-        let renderer = StereoRenderer::new(spec.rig);
-        for (m, k) in [(0u32, 4 * 30), (1, 9 * 30)] {
-            let tick = &ticks[k.min(ticks.len() - 1)];
-            let [l, r] = renderer.render(&scene, &tick.car, tick.t, k as u64);
-            for (c, rgb) in [(2 * m, l), (2 * m + 1, r)] {
-                let img = RgbImage::from_raw(w, h, rgb).expect("buffer of the rig's size");
-                let x0 = c * (w * zoom + gap);
-                let y0 = row as u32 * (h * zoom + gap);
-                for (x, y, p) in img.enumerate_pixels() {
-                    for dy in 0..zoom {
-                        for dx in 0..zoom {
-                            sheet.put_pixel(x0 + x * zoom + dx, y0 + y * zoom + dy, *p);
-                        }
-                    }
-                }
-            }
-        }
-    }
-    sheet
-}
-
-/// The data set `drive train` uses when given no `--data`.
-fn default_options() -> SynthOptions {
-    SynthOptions {
-        runs: 16,
-        seconds: 60.0,
-        seed: 2026,
-        conditions: vec![Condition::Day, Condition::Day, Condition::Dusk, Condition::Night],
-        ..SynthOptions::default()
-    }
-}
-
-/// A built-in data set: its cache folder name and how it is synthesized.
-pub fn builtin_options(b: crate::runs::config::Builtin) -> (&'static str, SynthOptions) {
-    match b {
-        crate::runs::config::Builtin::Default => ("default-v1", default_options()),
-        crate::runs::config::Builtin::Large => (
-            "large-v1",
-            SynthOptions {
-                runs: 24,
-                seconds: 300.0,
-                seed: 2027,
-                conditions: vec![Condition::Day, Condition::Day, Condition::Dusk, Condition::Night],
-                ..SynthOptions::default()
-            },
-        ),
-    }
-}
-
-/// The built-in data set `b`, synthesized into the cache folder on first use.
-pub fn builtin_dataset(b: crate::runs::config::Builtin, show_progress: bool) -> Result<PathBuf> {
-    let (name, opts) = builtin_options(b);
-    default_dataset(&cache_dir(), name, &opts, show_progress)
-}
-
-/// Where the default data set lives: `$DRIVE_CACHE`, else `$XDG_CACHE_HOME/drive`, else `~/.cache/drive`.
-fn cache_dir() -> PathBuf {
-    if let Some(d) = std::env::var_os("DRIVE_CACHE") {
-        return PathBuf::from(d);
-    }
-    if let Some(d) = std::env::var_os("XDG_CACHE_HOME") {
-        return PathBuf::from(d).join("drive");
-    }
-    std::env::var_os("HOME").map(PathBuf::from).unwrap_or_else(std::env::temp_dir).join(".cache").join("drive")
-}
-
-/// Synthesizes `opts` into `cache/<name>` once and returns that folder; later
-/// calls find it complete and return at once. Built in a temporary folder
-/// and renamed, so an interrupted build is never mistaken for a finished one.
-pub fn default_dataset(cache: &Path, name: &str, opts: &SynthOptions, show_progress: bool) -> Result<PathBuf> {
-    let dir = cache.join(name);
-    let stamp = dir.join("COMPLETE");
-    if stamp.is_file() {
-        return Ok(dir);
-    }
-    if show_progress {
-        eprintln!(
-            "drive: synthesizing the built-in data set {name} into {} ({} runs x {} s, once)",
-            dir.display(),
-            opts.runs,
-            opts.seconds
-        );
-    }
-    let tmp = cache.join(format!(".{name}.tmp-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&tmp);
-    let files = synth(opts, &tmp, show_progress)?;
-    std::fs::write(tmp.join("COMPLETE"), format!("{} runs\n", files.len()))?;
-    // Another drive process (an eval beside a sim, say) may have finished the same
-    // deterministic set meanwhile and be reading it: keep theirs, drop ours.
-    if stamp.is_file() {
-        let _ = std::fs::remove_dir_all(&tmp);
-        return Ok(dir);
-    }
-    if dir.exists() {
-        std::fs::remove_dir_all(&dir).with_context(|| format!("removing the incomplete {}", dir.display()))?;
-    }
-    std::fs::rename(&tmp, &dir).with_context(|| format!("renaming {} to {}", tmp.display(), dir.display()))?;
-    Ok(dir)
 }
 
 #[cfg(test)]

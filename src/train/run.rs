@@ -274,7 +274,7 @@ fn save(dir: &Path, net: &Net, exp: &Experiment, map: &TopicMap, optim: &ModuleO
 pub fn open_data(exp: &Experiment, map: &TopicMap, progress: bool) -> Result<(PathBuf, Arc<Dataset>, Split)> {
     let data_dir = match &exp.data_path {
         Some(p) => p.clone(),
-        None => sim::synth::builtin_dataset(exp.data.builtin, progress)?,
+        None => sim::cache::builtin_dataset(exp.data.builtin, progress)?,
     };
     let files = find_runs(&data_dir)?;
     if files.is_empty() {

@@ -1,0 +1,90 @@
+//! The built-in data sets: what they are, and where they are kept. Each is
+//! synthesized once into the cache folder and found there afterwards.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result};
+
+use super::render::Condition;
+use super::synth::{SynthOptions, synth};
+
+/// The data set `drive train` uses when given no `--data`.
+fn default_options() -> SynthOptions {
+    SynthOptions {
+        runs: 16,
+        seconds: 60.0,
+        seed: 2026,
+        conditions: vec![Condition::Day, Condition::Day, Condition::Dusk, Condition::Night],
+        ..SynthOptions::default()
+    }
+}
+
+/// A built-in data set: its cache folder name and how it is synthesized.
+pub fn builtin_options(b: crate::runs::config::Builtin) -> (&'static str, SynthOptions) {
+    match b {
+        crate::runs::config::Builtin::Default => ("default-v1", default_options()),
+        crate::runs::config::Builtin::Large => (
+            "large-v1",
+            SynthOptions {
+                runs: 24,
+                seconds: 300.0,
+                seed: 2027,
+                conditions: vec![Condition::Day, Condition::Day, Condition::Dusk, Condition::Night],
+                ..SynthOptions::default()
+            },
+        ),
+    }
+}
+
+/// The built-in data set `b`, synthesized into the cache folder on first use.
+pub fn builtin_dataset(b: crate::runs::config::Builtin, show_progress: bool) -> Result<PathBuf> {
+    let (name, opts) = builtin_options(b);
+    default_dataset(&cache_dir(), name, &opts, show_progress)
+}
+
+/// Where the default data set lives: `$DRIVE_CACHE`, else `$XDG_CACHE_HOME/drive`, else `~/.cache/drive`.
+fn cache_dir() -> PathBuf {
+    if let Some(d) = std::env::var_os("DRIVE_CACHE") {
+        return PathBuf::from(d);
+    }
+    if let Some(d) = std::env::var_os("XDG_CACHE_HOME") {
+        return PathBuf::from(d).join("drive");
+    }
+    std::env::var_os("HOME").map(PathBuf::from).unwrap_or_else(std::env::temp_dir).join(".cache").join("drive")
+}
+
+/// Synthesizes `opts` into `cache/<name>` once and returns that folder; later
+/// calls find it complete and return at once. Built in a temporary folder
+/// and renamed, so an interrupted build is never mistaken for a finished one.
+pub fn default_dataset(cache: &Path, name: &str, opts: &SynthOptions, show_progress: bool) -> Result<PathBuf> {
+    let dir = cache.join(name);
+    let stamp = dir.join("COMPLETE");
+    if stamp.is_file() {
+        return Ok(dir);
+    }
+    if show_progress {
+        eprintln!(
+            "drive: synthesizing the built-in data set {name} into {} ({} runs x {} s, once)",
+            dir.display(),
+            opts.runs,
+            opts.seconds
+        );
+    }
+    let tmp = cache.join(format!(".{name}.tmp-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&tmp);
+    let files = synth(opts, &tmp, show_progress)?;
+    let done = tmp.join("COMPLETE");
+    std::fs::write(&done, format!("{} runs\n", files.len())).with_context(|| format!("writing {}", done.display()))?;
+    // Another drive process (an eval beside a sim, say) may have finished the same
+    // deterministic set meanwhile and be reading it: keep theirs, drop ours.
+    if stamp.is_file() {
+        let _ = std::fs::remove_dir_all(&tmp);
+        return Ok(dir);
+    }
+    if dir.exists() {
+        std::fs::remove_dir_all(&dir).with_context(|| format!("removing the incomplete {}", dir.display()))?;
+    }
+    std::fs::rename(&tmp, &dir).with_context(|| format!("renaming {} to {}", tmp.display(), dir.display()))?;
+    Ok(dir)
+}
+
