@@ -105,27 +105,7 @@ fn same_path(a: &Path, b: &Path) -> bool {
     }
 }
 
-fn targets(ds: &Dataset, s: Sample) -> Vec<f32> {
-    let cfg = &ds.cfg;
-    let frames = &ds.runs[s.run as usize].index.frames;
-    cfg.target_offsets()
-        .flat_map(|off| {
-            let f = &frames[(s.end as isize + off) as usize];
-            [if s.flip { 1.0 - f.steering } else { f.steering }, f.motor]
-        })
-        .collect()
-}
 
-fn mean_targets(ds: &Dataset, samples: &[Sample]) -> Vec<f64> {
-    let n = ds.cfg.steps_out * 2;
-    let mut m = vec![0f64; n];
-    for &s in samples {
-        for (a, v) in m.iter_mut().zip(targets(ds, s)) {
-            *a += v as f64;
-        }
-    }
-    m.iter().map(|v| v / samples.len().max(1) as f64).collect()
-}
 
 /// Accumulates squared and absolute errors per output.
 struct ErrorSums {
@@ -202,7 +182,7 @@ fn held_out_of_split(e: &Experiment, cfg: &DataConfig, map: &TopicMap, data: &Pa
     if sp.held_out.is_empty() {
         bail!("{}: the training split holds nothing out to evaluate on ({})", data.display(), sp.describe);
     }
-    let mean = mean_targets(&ds, &sp.train_pool);
+    let mean = ds.mean_targets(&sp.train_pool);
     let held: Vec<Sample> = sp.held_out.iter().copied().filter(|s| !s.flip).collect();
     let what = match (e.val_data_path.is_some(), sp.rule) {
         (true, _) => "the --val-data recordings",
@@ -229,10 +209,10 @@ fn held_out_of_other_data(trained: Option<&Experiment>, train_data: Option<&Path
         (Some(e), Some(t)) if find_runs(t).is_ok_and(|f| !f.is_empty()) => {
             let exp = Experiment { data: cfg.clone(), ..e.clone() };
             let (_, tds, sp) = open_data(&exp, map, false)?;
-            (mean_targets(&tds, &sp.train_pool), format!("the checkpoint's training windows in {}", t.display()))
+            (tds.mean_targets(&sp.train_pool), format!("the checkpoint's training windows in {}", t.display()))
         }
         _ => (
-            mean_targets(&ds, &ds.samples_of(&all)),
+            ds.mean_targets(&ds.samples_of(&all)),
             "these runs themselves (the checkpoint does not say what it was trained on; this baseline is optimistic)".to_string(),
         ),
     };
@@ -294,7 +274,7 @@ pub fn run(o: &Options) -> Result<Report> {
     let (mut errs, mut base) = (ErrorSums::new(n), ErrorSums::new(n));
     let mean32: Vec<f32> = h.mean.iter().map(|&v| v as f32).collect();
     for (s, p) in &preds {
-        let want = targets(ds, *s);
+        let want = ds.targets(*s);
         errs.add(p, &want);
         base.add(&mean32, &want);
     }

@@ -78,7 +78,41 @@ impl Dataset {
 
     /// Step-0 (steering, motor) of a sample, flip applied.
     pub fn step0(&self, s: Sample) -> (f32, f32) {
-        let f = &self.runs[s.run as usize].index.frames[s.end as usize];
-        (if s.flip { 1.0 - f.steering } else { f.steering }, f.motor)
+        let [st, mo] = command(&self.runs[s.run as usize].index.frames[s.end as usize], s.flip);
+        (st, mo)
     }
+
+    /// The sample's targets, (steering, motor) per step, flip applied:
+    /// what the nets learn to predict.
+    pub fn targets(&self, s: Sample) -> Vec<f32> {
+        let mut out = vec![0f32; self.cfg.steps_out * 2];
+        self.targets_into(s, &mut out);
+        out
+    }
+
+    /// The mean of the samples' targets, per output: the prediction every
+    /// net's loss is measured against.
+    pub fn mean_targets(&self, samples: &[Sample]) -> Vec<f64> {
+        let mut m = vec![0f64; self.cfg.steps_out * 2];
+        for &s in samples {
+            for (a, v) in m.iter_mut().zip(self.targets(s)) {
+                *a += v as f64;
+            }
+        }
+        m.iter().map(|v| v / samples.len().max(1) as f64).collect()
+    }
+
+    /// As [`Dataset::targets`], into `out` (`steps_out * 2` floats).
+    pub fn targets_into(&self, s: Sample, out: &mut [f32]) {
+        let frames = &self.runs[s.run as usize].index.frames;
+        for (j, off) in self.cfg.target_offsets().enumerate() {
+            out[2 * j..2 * j + 2].copy_from_slice(&command(&frames[(s.end as isize + off) as usize], s.flip));
+        }
+    }
+}
+
+/// A frame's (steering, motor); its mirrored twin steers the other way
+/// (steering s -> 1 - s), at the same speed.
+fn command(f: &super::index::Frame, flip: bool) -> [f32; 2] {
+    [if flip { 1.0 - f.steering } else { f.steering }, f.motor]
 }

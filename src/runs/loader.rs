@@ -117,7 +117,6 @@ impl Loader {
     /// Writes one sample's input (`channels * H * W`) and targets (`steps * 2`).
     pub fn sample(&self, s: Sample, x: &mut [f32], y: &mut [f32]) -> Result<()> {
         let cfg = &self.ds.cfg;
-        let run = &self.ds.runs[s.run as usize].index;
         for (i, off) in cfg.input_offsets().enumerate() {
             let fi = (s.end as isize + off) as u32;
             for cam in 0..2u8 {
@@ -128,11 +127,7 @@ impl Loader {
                 write_planes(&self.lut, &img, s.flip, &mut x[ch * HEIGHT * WIDTH..(ch + 3) * HEIGHT * WIDTH]);
             }
         }
-        for (j, off) in cfg.target_offsets().enumerate() {
-            let f = &run.frames[(s.end as isize + off) as usize];
-            y[2 * j] = if s.flip { 1.0 - f.steering } else { f.steering };
-            y[2 * j + 1] = f.motor;
-        }
+        self.ds.targets_into(s, y);
         Ok(())
     }
 

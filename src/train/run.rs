@@ -200,28 +200,12 @@ fn validate(net: &Net, loader: &Arc<Loader>, val: &[Sample], batch: usize, devic
 }
 
 /// MSE on the validation sample of predicting the mean training target, per output.
-fn mean_baseline(ds: &Dataset, split: &Split, steps: usize, stride: usize) -> f64 {
-    let targets = |s: &Sample| -> Vec<f32> {
-        let frames = &ds.runs[s.run as usize].index.frames;
-        (0..steps)
-            .flat_map(|j| {
-                let f = &frames[s.end as usize + j * stride];
-                [if s.flip { 1.0 - f.steering } else { f.steering }, f.motor]
-            })
-            .collect()
-    };
-    let mut mean = vec![0f64; steps * 2];
-    for s in &split.train_pool {
-        for (m, v) in mean.iter_mut().zip(targets(s)) {
-            *m += v as f64;
-        }
-    }
-    for m in &mut mean {
-        *m /= split.train_pool.len().max(1) as f64;
-    }
+fn mean_baseline(ds: &Dataset, split: &Split) -> f64 {
+    let steps = ds.cfg.steps_out;
+    let mean = ds.mean_targets(&split.train_pool);
     let mut se = 0.0;
     for s in &split.val {
-        se += targets(s).iter().zip(&mean).map(|(v, m)| (*v as f64 - m).powi(2)).sum::<f64>();
+        se += ds.targets(*s).iter().zip(&mean).map(|(v, m)| (*v as f64 - m).powi(2)).sum::<f64>();
     }
     se / (split.val.len().max(1) * steps * 2) as f64
 }
@@ -476,7 +460,7 @@ impl Run<'_> {
             experiment: self.exp.clone(),
             history: Vec::new(),
             best: None,
-            mean_baseline_loss: mean_baseline(ds, &self.sp, self.exp.data.steps_out, self.exp.data.stride),
+            mean_baseline_loss: mean_baseline(ds, &self.sp),
             elapsed_s: 0.0,
             batches_done: 0,
             mid_epoch: None,
