@@ -65,7 +65,7 @@ pub fn random_window(batch: usize, device: &Device) -> Tensor<4> {
     Tensor::random([batch, CHANNELS, HEIGHT, WIDTH], Distribution::Uniform(-0.5, 0.5), device)
 }
 
-pub fn run(kind: ModelKind, opts: &BenchOptions) -> anyhow::Result<BenchResult> {
+pub fn measure(kind: ModelKind, opts: &BenchOptions) -> anyhow::Result<BenchResult> {
     if opts.plan {
         return run_plan(kind, opts);
     }

@@ -255,7 +255,7 @@ pub fn checkpoint_topics(dir: &Path, meta: &Meta) -> Result<TopicMap> {
     if let Some(map) = &meta.topics {
         return Ok(map.clone());
     }
-    let trained = crate::train::run::checkpoint_experiment(dir)?;
+    let trained = crate::train::trainer::checkpoint_experiment(dir)?;
     match trained.and_then(|e| e.train.topics) {
         Some(p) => TopicMap::load(&p).with_context(|| {
             format!("{} was trained with the topic map {}; pass --topics to name it", dir.display(), p.display())

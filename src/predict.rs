@@ -78,13 +78,13 @@ pub struct Report {
 }
 
 /// Runs the checkpoint over every frame of one recording.
-pub fn run(o: &Options) -> Result<Report> {
+pub fn predict(o: &Options) -> Result<Report> {
     let (net, meta) = checkpoint::load(&o.checkpoint, &o.engine.device())?;
     let map = match &o.topics {
         Some(p) => TopicMap::load(p)?,
         None => checkpoint_topics(&o.checkpoint, &meta)?,
     };
-    let cfg = crate::train::run::checkpoint_experiment(&o.checkpoint)?.map_or_else(DataConfig::default, |e| e.data);
+    let cfg = crate::train::trainer::checkpoint_experiment(&o.checkpoint)?.map_or_else(DataConfig::default, |e| e.data);
     if !o.data.is_file() && !crate::runs::recording::is_bag(&o.data) {
         bail!("{}: not a recording (give one .mcap file or a rosbag2 bag folder)", o.data.display());
     }

@@ -10,7 +10,7 @@ use drive::device::DeviceKind;
 use drive::models::ModelKind;
 use drive::runs::config::DataConfig;
 use drive::train::config::{Experiment, TrainConfig};
-use drive::train::run::{self, EpochRow, Options};
+use drive::train::trainer::{self, EpochRow, Options};
 
 /// burn's random draws (initialisation, dropout) come from one generator
 /// per process: two trainings at once would interleave their draws, so the
@@ -56,7 +56,7 @@ fn interrupted_and_resumed_equals_uninterrupted() {
     let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let dir = tempfile::tempdir().unwrap();
     let full = dir.path().join("full");
-    let s = run::train(&options(&full, None, false)).unwrap();
+    let s = trainer::train(&options(&full, None, false)).unwrap();
     assert_eq!(s.epochs, 3);
     assert!(!s.interrupted);
     let want = losses(&history(&full));
@@ -64,17 +64,17 @@ fn interrupted_and_resumed_equals_uninterrupted() {
 
     // Stopped mid-epoch (after 4 batches: epoch 2, batch 1 of 3), then resumed.
     let cut = dir.path().join("cut");
-    let s = run::train(&options(&cut, Some(4), false)).unwrap();
+    let s = trainer::train(&options(&cut, Some(4), false)).unwrap();
     assert!(s.interrupted);
     assert_eq!(history(&cut).len(), 1);
-    let s = run::train(&options(&cut, None, true)).unwrap();
+    let s = trainer::train(&options(&cut, None, true)).unwrap();
     assert!(!s.interrupted);
     assert_eq!(losses(&history(&cut)), want, "resumed run differs from the uninterrupted one");
 
     // Stopped at an epoch boundary: the same.
     let edge = dir.path().join("edge");
-    run::train(&options(&edge, Some(3), false)).unwrap();
-    run::train(&options(&edge, None, true)).unwrap();
+    trainer::train(&options(&edge, Some(3), false)).unwrap();
+    trainer::train(&options(&edge, None, true)).unwrap();
     assert_eq!(losses(&history(&edge)), want);
 }
 
@@ -91,12 +91,12 @@ fn an_epoch_that_draws_no_samples_is_recorded_and_read_back() {
     o.exp.train.epochs = 2;
     o.exp.data.samples_per_epoch = None;
     o.exp.data.epoch_fraction = 1e-12;
-    let s = run::train(&o).unwrap();
+    let s = trainer::train(&o).unwrap();
     assert_eq!(s.epochs, 2);
     let h = history(&out);
     assert!(h.iter().all(|r| r.samples == 0 && r.train_loss.is_none()), "{h:?}");
     assert!(h.iter().all(|r| r.val_loss.is_finite()));
-    let (_, saved, partial) = run::saved_progress(&out).unwrap().expect("saved state");
+    let (_, saved, partial) = trainer::saved_progress(&out).unwrap().expect("saved state");
     assert_eq!(saved, h);
     assert!(!partial);
     let csv = std::fs::read_to_string(out.join("metrics.csv")).unwrap();
@@ -105,7 +105,7 @@ fn an_epoch_that_draws_no_samples_is_recorded_and_read_back() {
     o.exp.train.epochs = 3;
     o.resume = true;
     o.resume_epochs = Some(3);
-    assert_eq!(run::train(&o).unwrap().epochs, 3);
+    assert_eq!(trainer::train(&o).unwrap().epochs, 3);
 }
 
 #[test]
@@ -113,7 +113,7 @@ fn a_run_writes_its_files_and_refuses_to_overwrite() {
     let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("t");
-    let s = run::train(&options(&out, None, false)).unwrap();
+    let s = trainer::train(&options(&out, None, false)).unwrap();
     for f in ["metrics.csv", "metrics.jsonl", "loss.png", "loss.svg", "summary.json", "best/weights.bpk", "last/optimizer.bpk", "last/train.json"] {
         assert!(out.join(f).is_file(), "{f} missing");
     }
@@ -131,7 +131,7 @@ fn a_run_writes_its_files_and_refuses_to_overwrite() {
     let (net, meta) = drive::checkpoint::load(&out.join("best"), &DeviceKind::Flex.device()).unwrap();
     assert_eq!(net.kind(), ModelKind::Nvidia);
     assert_eq!(meta.info["best"][0], s.min_epoch.unwrap());
-    let again = run::train(&options(&out, None, false));
+    let again = trainer::train(&options(&out, None, false));
     let e = format!("{:#}", again.err().unwrap());
     assert!(e.contains("already holds a training run") && e.contains("--resume"), "{e}");
 }

@@ -33,7 +33,7 @@ pub struct Args {
     json_out: Option<std::path::PathBuf>,
 }
 
-pub fn run(args: Args, device: DeviceKind, threads: usize) -> Result<()> {
+pub fn execute(args: Args, device: DeviceKind, threads: usize) -> Result<()> {
     let kinds = if args.model.is_empty() { ModelKind::ALL.to_vec() } else { args.model.clone() };
     let opts = BenchOptions {
         iters: args.iters,
@@ -55,7 +55,7 @@ pub fn run(args: Args, device: DeviceKind, threads: usize) -> Result<()> {
     }
     let mut results = Vec::new();
     for kind in kinds {
-        let r = bench::run(kind, &opts)?;
+        let r = bench::measure(kind, &opts)?;
         if !args.json {
             let opt = |v: Option<f64>, p: usize| v.map_or("-".to_string(), |x| format!("{x:.p$}"));
             writeln!(

@@ -59,7 +59,7 @@ pub struct Args {
     json: bool,
 }
 
-pub fn run(a: Args, device: DeviceKind) -> Result<()> {
+pub fn execute(a: Args, device: DeviceKind) -> Result<()> {
     drive::device::keep_freed_memory();
     if let Some(ck) = &a.checkpoint {
         return run_offline(&a, ck.clone(), device);
@@ -95,8 +95,8 @@ pub fn run(a: Args, device: DeviceKind) -> Result<()> {
         let out = a.out.clone().unwrap_or_else(|| PathBuf::from("out/tables"));
         let full = plan(out.join("full"), drive::runs::config::DataConfig { sparse: None, ..data.clone() }, closed_loop.clone());
         let sparse = plan(out.join("sparse"), drive::runs::config::DataConfig { sparse: Some(data.sparse.unwrap_or(0.1)), ..data.clone() }, None);
-        let Some(rf) = compare::run(&full)? else { return interrupted() };
-        let Some(rs) = compare::run(&sparse)? else { return interrupted() };
+        let Some(rf) = compare::execute(&full)? else { return interrupted() };
+        let Some(rs) = compare::execute(&sparse)? else { return interrupted() };
         let cl = claims::check(Some(&rf), Some(&rs));
         let md = compare::render_tables_markdown(&command, &rf, &rs, &cl);
         drive::fsutil::write_atomic(&out.join("report.md"), md.as_bytes())?;
@@ -112,7 +112,7 @@ pub fn run(a: Args, device: DeviceKind) -> Result<()> {
     }
     let out = a.out.clone().unwrap_or_else(|| PathBuf::from(if data.sparse.is_some() { "out/eval-sparse" } else { "out/eval" }));
     let p = plan(out.clone(), data.clone(), closed_loop);
-    let Some(report) = compare::run(&p)? else { return interrupted() };
+    let Some(report) = compare::execute(&p)? else { return interrupted() };
     if a.json {
         println!("{}", serde_json::to_string_pretty(&report)?);
     } else {
@@ -144,7 +144,7 @@ fn run_offline(a: &Args, checkpoint: PathBuf, device: DeviceKind) -> Result<()> 
         device,
         progress: !a.json,
     };
-    let r = offline::run(&o)?;
+    let r = offline::score(&o)?;
     if let Some(out) = &a.out {
         std::fs::create_dir_all(out)?;
         offline::write_json(&out.join("offline.json"), &r)?;

@@ -50,7 +50,7 @@ fn check_folder(path: &Path) -> Result<()> {
     Ok(())
 }
 
-pub fn run(a: Args, device: DeviceKind) -> Result<()> {
+pub fn execute(a: Args, device: DeviceKind) -> Result<()> {
     if a.onnx.is_none() && a.safetensors.is_none() {
         bail!("nothing to export: give --onnx OUT.onnx and/or --safetensors OUT.safetensors");
     }

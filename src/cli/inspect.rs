@@ -28,7 +28,7 @@ pub struct Args {
     draft_topics: bool,
 }
 
-pub fn run(a: Args) -> Result<()> {
+pub fn execute(a: Args) -> Result<()> {
     if a.draft_topics {
         let recs = find_runs(&a.path)?;
         let [one] = recs.as_slice() else {

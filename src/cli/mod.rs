@@ -72,18 +72,18 @@ pub enum Command {
     Predict(predict::Args),
 }
 
-pub fn run(cli: Cli) -> Result<()> {
+pub fn execute(cli: Cli) -> Result<()> {
     let threads = init_threads(cli.threads);
     let device = cli.device;
     match cli.command {
-        Command::Models(a) => models::run(a, device),
-        Command::Bench(a) => bench::run(a, device, threads),
-        Command::Synth(a) => synth::run(a),
-        Command::Inspect(a) => inspect::run(a),
-        Command::Train(a) => train::run(a, device),
-        Command::Eval(a) => eval::run(a, device),
-        Command::Sim(a) => sim::run(a, device),
-        Command::Export(a) => export::run(a, device),
-        Command::Predict(a) => predict::run(a, device, threads),
+        Command::Models(a) => models::execute(a, device),
+        Command::Bench(a) => bench::execute(a, device, threads),
+        Command::Synth(a) => synth::execute(a),
+        Command::Inspect(a) => inspect::execute(a),
+        Command::Train(a) => train::execute(a, device),
+        Command::Eval(a) => eval::execute(a, device),
+        Command::Sim(a) => sim::execute(a, device),
+        Command::Export(a) => export::execute(a, device),
+        Command::Predict(a) => predict::execute(a, device, threads),
     }
 }

@@ -11,7 +11,7 @@ pub struct Args {
     json: bool,
 }
 
-pub fn run(args: Args, device: DeviceKind) -> Result<()> {
+pub fn execute(args: Args, device: DeviceKind) -> Result<()> {
     let device = device.device();
     let infos: Vec<ModelInfo> = ModelKind::ALL.iter().map(|&k| ModelInfo::of(k, &device)).collect();
     let mut out = std::io::stdout().lock();

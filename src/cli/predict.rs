@@ -29,7 +29,7 @@ pub struct Args {
     json: bool,
 }
 
-pub fn run(a: Args, device: DeviceKind, threads: usize) -> Result<()> {
+pub fn execute(a: Args, device: DeviceKind, threads: usize) -> Result<()> {
     if a.out.is_none() && !a.json {
         bail!("nothing to write: give --out PRED.mcap and/or --json");
     }
@@ -41,7 +41,7 @@ pub fn run(a: Args, device: DeviceKind, threads: usize) -> Result<()> {
     }
     let engine = drive::pilot::Engine::for_device(device, threads);
     let o = predict::Options { checkpoint: a.checkpoint, data: a.data, topics: a.topics, progress: !a.json, engine };
-    let report = predict::run(&o)?;
+    let report = predict::predict(&o)?;
     for s in &report.skipped {
         eprintln!("drive: warning: skipped {s}");
     }

@@ -71,7 +71,7 @@ fn totals_json(t: &Totals, trials: &[TrialResult]) -> serde_json::Value {
 /// Each policy's totals and trials: the net's first when there is one.
 type Rows = Vec<(Totals, Vec<TrialResult>)>;
 
-pub fn run(a: Args, device: DeviceKind) -> Result<()> {
+pub fn execute(a: Args, device: DeviceKind) -> Result<()> {
     if a.trials == 0 {
         bail!("--trials must be at least 1");
     }

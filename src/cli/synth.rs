@@ -48,7 +48,7 @@ pub struct Args {
     preview: Option<PathBuf>,
 }
 
-pub fn run(a: Args) -> Result<()> {
+pub fn execute(a: Args) -> Result<()> {
     if !(1..=100).contains(&a.quality) {
         bail!("--quality must be in 1..100, got {}", a.quality);
     }

@@ -7,7 +7,7 @@ use drive::device::DeviceKind;
 use drive::models::ModelKind;
 use drive::runs::config::{DataConfig, SplitRule};
 use drive::train::config::{self, Experiment, TrainConfig};
-use drive::train::run::{self, Options};
+use drive::train::trainer::{self, Options};
 
 #[derive(clap::Args, Debug)]
 #[command(after_help = "Writes OUT/metrics.csv and .jsonl (one row per epoch), OUT/loss.png and .svg, \
@@ -128,7 +128,7 @@ impl ProtocolFlags {
     }
 }
 
-pub fn run(a: Args, device: DeviceKind) -> Result<()> {
+pub fn execute(a: Args, device: DeviceKind) -> Result<()> {
     drive::device::keep_freed_memory();
     let (mut train, data) = a.protocol.protocol()?;
     if let Some(s) = a.seed {
@@ -154,8 +154,8 @@ pub fn run(a: Args, device: DeviceKind) -> Result<()> {
         interrupt,
         stop_after_batches: None,
     };
-    let summary = run::train(&opts)?;
-    run::print_summary(&mut std::io::stdout().lock(), &summary)?;
+    let summary = trainer::train(&opts)?;
+    trainer::print_summary(&mut std::io::stdout().lock(), &summary)?;
     println!("  wrote {}/{{metrics.csv, metrics.jsonl, loss.png, loss.svg, summary.json, best/, last/}}", out.display());
     Ok(())
 }

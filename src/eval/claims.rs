@@ -90,7 +90,7 @@ fn fmt(v: &[f64], digits: usize, unit: &str) -> String {
 }
 
 /// A net's per-seed figure from a report, where every seed has it.
-fn per_seed(r: &Report, net: &str, f: fn(&super::compare::RunResult) -> Option<f64>) -> Vec<f64> {
+fn per_seed(r: &Report, net: &str, f: fn(&super::compare::TrainingResult) -> Option<f64>) -> Vec<f64> {
     r.runs.iter().filter(|x| x.model == net).filter_map(f).collect()
 }
 
@@ -130,7 +130,7 @@ fn pretty(n: &str) -> &str {
 /// `net`'s minimum validation loss against Nvidia*'s, seed by seed; `lower`:
 /// the paper says `net`'s is the lower one.
 fn loss_vs_nvidia(table: &'static str, r: &Report, net: &str, claim_text: String, paper: &'static str, lower: bool) -> Option<Claim> {
-    let min_loss = |r: &super::compare::RunResult| r.conv.min_loss;
+    let min_loss = |r: &super::compare::TrainingResult| r.conv.min_loss;
     claim(Spec {
         table,
         claim: claim_text,
@@ -146,7 +146,7 @@ fn loss_vs_nvidia(table: &'static str, r: &Report, net: &str, claim_text: String
 /// The paper's claims that the reports can test.
 pub fn check(full: Option<&Report>, sparse: Option<&Report>) -> Vec<Claim> {
     let mut out = Vec::new();
-    let min_epoch = |r: &super::compare::RunResult| r.conv.min_epoch.map(|e| e as f64);
+    let min_epoch = |r: &super::compare::TrainingResult| r.conv.min_epoch.map(|e| e as f64);
     if let Some(f) = full {
         let paper = [("fcn", "0.0061 vs 0.0076"), ("squeezefcn", "0.0062 vs 0.0076"), ("frfcn", "0.0064 vs 0.0076")];
         for (n, p) in paper {

@@ -13,7 +13,7 @@ use std::sync::atomic::Ordering;
 use anyhow::{Context, Result};
 use serde::{Deserialize, Serialize};
 
-use super::compare::RunResult;
+use super::compare::TrainingResult;
 use super::stats::{Cell, cell};
 use crate::checkpoint;
 use crate::device::DeviceKind;
@@ -108,7 +108,7 @@ fn cached(path: &Path, key: &str, drive: impl FnOnce() -> Result<Totals>) -> Res
 /// pass. None if interrupted.
 pub fn table(
     out: &Path,
-    runs: &[RunResult],
+    runs: &[TrainingResult],
     order: &[String],
     p: &Protocol,
     device: DeviceKind,

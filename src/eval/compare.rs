@@ -18,7 +18,7 @@ use crate::models::ModelKind;
 use crate::train::config::Experiment;
 use crate::train::metrics::{self, Convergence};
 use crate::plot::{Curve, loss_plot};
-use crate::train::run::{self, EpochRow, Options, Summary};
+use crate::train::trainer::{self, EpochRow, Options, Summary};
 
 pub use super::report::{render_markdown, render_tables_markdown, render_text};
 use super::stats::{Cell, cell};
@@ -40,7 +40,7 @@ pub struct Plan {
 
 /// One finished training run, cut to the plan's epochs.
 #[derive(Clone, Debug, Serialize)]
-pub struct RunResult {
+pub struct TrainingResult {
     pub model: String,
     pub seed: u64,
     pub dir: String,
@@ -68,7 +68,7 @@ pub(super) struct Metric {
     pub key: &'static str,
     pub label: &'static str,
     pub digits: usize,
-    pub get: fn(&RunResult) -> Option<f64>,
+    pub get: fn(&TrainingResult) -> Option<f64>,
 }
 
 pub(super) const METRICS: &[Metric] = &[
@@ -81,7 +81,7 @@ pub(super) const METRICS: &[Metric] = &[
     Metric { key: "params", label: "parameters", digits: 0, get: |r| Some(r.params as f64) },
 ];
 
-fn run_dir(out: &Path, model: ModelKind, seed: u64) -> PathBuf {
+fn training_dir(out: &Path, model: ModelKind, seed: u64) -> PathBuf {
     out.join(model.name()).join(format!("seed{seed}"))
 }
 
@@ -121,13 +121,13 @@ fn differences(old: &Experiment, new: &Experiment) -> Vec<String> {
 }
 
 /// Trains (or reuses) one run and reads its figures over the first `epochs` epochs.
-fn train_or_reuse(plan: &Plan, model: ModelKind, seed: u64, k: usize, total: usize) -> Result<Option<RunResult>> {
+fn train_or_reuse(plan: &Plan, model: ModelKind, seed: u64, k: usize, total: usize) -> Result<Option<TrainingResult>> {
     let mut exp = plan.base.clone();
     exp.model = model;
     exp.train.seed = seed;
     let epochs = exp.train.epochs;
-    let dir = run_dir(&plan.out, model, seed);
-    let saved = run::saved_progress(&dir)?;
+    let dir = training_dir(&plan.out, model, seed);
+    let saved = trainer::saved_progress(&dir)?;
     let (resume, reused) = match &saved {
         None => (false, false),
         Some((old, history, partial)) => {
@@ -139,7 +139,7 @@ fn train_or_reuse(plan: &Plan, model: ModelKind, seed: u64, k: usize, total: usi
                     differences(old, &exp).join(", ")
                 );
             }
-            let done = (history.len() >= epochs || run::out_of_patience(history, exp.train.patience).is_some()) && !partial;
+            let done = (history.len() >= epochs || trainer::out_of_patience(history, exp.train.patience).is_some()) && !partial;
             (!done, done && dir.join("summary.json").exists())
         }
     };
@@ -160,7 +160,7 @@ fn train_or_reuse(plan: &Plan, model: ModelKind, seed: u64, k: usize, total: usi
             interrupt: plan.interrupt.clone(),
             stop_after_batches: None,
         };
-        let s = run::train(&opts)?;
+        let s = trainer::train(&opts)?;
         if s.interrupted || plan.interrupt.load(Ordering::SeqCst) {
             return Ok(None);
         }
@@ -169,12 +169,12 @@ fn train_or_reuse(plan: &Plan, model: ModelKind, seed: u64, k: usize, total: usi
         &std::fs::read_to_string(dir.join("summary.json")).with_context(|| format!("reading {}/summary.json", dir.display()))?,
     )
     .with_context(|| format!("parsing {}/summary.json", dir.display()))?;
-    let (_, history, _) = run::saved_progress(&dir)?.with_context(|| format!("{}: no training state", dir.display()))?;
+    let (_, history, _) = trainer::saved_progress(&dir)?.with_context(|| format!("{}: no training state", dir.display()))?;
     let rows: Vec<&EpochRow> = history.iter().take(epochs).collect();
     let losses: Vec<f64> = rows.iter().map(|r| r.val_loss).collect();
     let samples: usize = rows.iter().map(|r| r.samples).sum();
     let secs: f64 = rows.iter().map(|r| r.samples as f64 / r.samples_per_s.max(1e-12)).sum();
-    Ok(Some(RunResult {
+    Ok(Some(TrainingResult {
         model: model.name().to_string(),
         seed,
         dir: dir.display().to_string(),
@@ -213,12 +213,12 @@ pub struct Report {
     /// training mean; they are never marked best except for their size.
     pub not_learned: Vec<String>,
     pub paper_table: &'static str,
-    pub runs: Vec<RunResult>,
+    pub runs: Vec<TrainingResult>,
     /// Table 3: the trained nets driving closed loop, if the plan asked for it.
     pub closed_loop: Option<super::closed::Table3>,
 }
 
-pub fn run(plan: &Plan) -> Result<Option<Report>> {
+pub fn execute(plan: &Plan) -> Result<Option<Report>> {
     if plan.models.is_empty() || plan.seeds.is_empty() {
         bail!("nothing to compare: give at least one model and one seed");
     }
@@ -246,9 +246,9 @@ pub fn run(plan: &Plan) -> Result<Option<Report>> {
     Ok(Some(report))
 }
 
-fn build(plan: &Plan, runs: Vec<RunResult>) -> Report {
+fn build(plan: &Plan, runs: Vec<TrainingResult>) -> Report {
     let names: Vec<String> = plan.models.iter().map(|m| m.name().to_string()).collect();
-    let of = |name: &str| -> Vec<&RunResult> { runs.iter().filter(|r| r.model == name).collect() };
+    let of = |name: &str| -> Vec<&TrainingResult> { runs.iter().filter(|r| r.model == name).collect() };
     let mean_baseline_loss: BTreeMap<String, Cell> =
         names.iter().map(|n| (n.clone(), cell(&of(n).iter().map(|r| Some(r.mean_baseline_loss)).collect::<Vec<_>>()))).collect();
     let table: BTreeMap<String, BTreeMap<String, Cell>> = METRICS
@@ -316,8 +316,8 @@ mod tests {
     use super::*;
 
 
-    fn fake(model: &str, params: usize, losses: &[f64]) -> RunResult {
-        RunResult {
+    fn fake(model: &str, params: usize, losses: &[f64]) -> TrainingResult {
+        TrainingResult {
             model: model.into(),
             seed: 1,
             dir: String::new(),

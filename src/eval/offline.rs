@@ -20,7 +20,7 @@ use crate::runs::loader::Loader;
 use crate::sim;
 use crate::topics::TopicMap;
 use crate::train::config::Experiment;
-use crate::train::run::{checkpoint_experiment, open_data};
+use crate::train::trainer::{checkpoint_experiment, open_data};
 
 pub struct Options {
     pub checkpoint: PathBuf,
@@ -234,7 +234,7 @@ fn at_10_hz(held: &[Sample], max: usize) -> Vec<Sample> {
     samples
 }
 
-pub fn run(o: &Options) -> Result<Report> {
+pub fn score(o: &Options) -> Result<Report> {
     let dev = o.device.device();
     let (net, meta) = checkpoint::load(&o.checkpoint, &dev)?;
     let net = net.valid();

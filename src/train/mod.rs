@@ -3,4 +3,4 @@
 
 pub mod config;
 pub mod metrics;
-pub mod run;
+pub mod trainer;

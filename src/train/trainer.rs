@@ -45,7 +45,7 @@ pub struct Options {
     pub resume_epochs: Option<usize>,
     /// With `resume`: a new patience (otherwise the saved run's).
     pub resume_patience: Option<usize>,
-    /// Start over even if OUT already holds a training run.
+    /// Start over even if OUT already holds a training trainer.
     pub force: bool,
     pub progress: bool,
     /// Set by Ctrl-C: finish the batch, save, stop.
@@ -140,7 +140,7 @@ pub fn out_of_patience(history: &[EpochRow], p: Option<usize>) -> Option<(usize,
 }
 
 /// How far the run saved in `out` got: its setup, the epochs it finished,
-/// and whether it stopped inside an epoch. None if `out` holds no run.
+/// and whether it stopped inside an epoch. None if `out` holds no trainer.
 pub fn saved_progress(out: &Path) -> Result<Option<(Experiment, Vec<EpochRow>, bool)>> {
     let last = out.join("last");
     if !last.join(STATE).exists() {
@@ -327,7 +327,7 @@ pub fn train(opts: &Options) -> Result<Summary> {
     if opts.progress {
         eprintln!("drive: split: {}", sp.describe);
     }
-    let run = Run {
+    let trainer = Trainer {
         opts,
         loader: Arc::new(Loader::new(ds.clone())),
         train_dev: opts.device.device().autodiff(),
@@ -339,41 +339,41 @@ pub fn train(opts: &Options) -> Result<Summary> {
         map,
         sp,
     };
-    let (mut net, mut optim, mut state) = run.start(resumed, &ds)?;
+    let (mut net, mut optim, mut state) = trainer.start(resumed, &ds)?;
     let params = net.trainable_params();
-    run.announce(params, &data_dir, &state);
+    trainer.announce(params, &data_dir, &state);
 
     let first = state.mid_epoch.as_ref().map_or(state.history.len() + 1, |p| p.epoch);
     let mut end = End::Cap;
-    for epoch in first..=run.exp.train.epochs {
+    for epoch in first..=trainer.exp.train.epochs {
         if state.mid_epoch.is_none() {
-            if let Some(hit) = out_of_patience(&state.history, run.exp.train.patience) {
+            if let Some(hit) = out_of_patience(&state.history, trainer.exp.train.patience) {
                 end = End::Patience(hit);
                 break;
             }
         }
-        let (n, stats) = run.train_epoch(net, &mut optim, &mut state, epoch)?;
+        let (n, stats) = trainer.train_epoch(net, &mut optim, &mut state, epoch)?;
         net = n;
         let Some(stats) = stats else {
             end = End::Interrupted;
             break;
         };
-        run.end_epoch(&net, &optim, &mut state, epoch, stats)?;
-        if run.should_stop(&state) && epoch < run.exp.train.epochs {
+        trainer.end_epoch(&net, &optim, &mut state, epoch, stats)?;
+        if trainer.should_stop(&state) && epoch < trainer.exp.train.epochs {
             end = End::Interrupted;
             break;
         }
     }
     if matches!(end, End::Cap) {
-        if let Some(hit) = out_of_patience(&state.history, run.exp.train.patience) {
+        if let Some(hit) = out_of_patience(&state.history, trainer.exp.train.patience) {
             end = End::Patience(hit);
         }
     }
-    let stopped = end.describe(run.exp.train.epochs);
+    let stopped = end.describe(trainer.exp.train.epochs);
     if let (true, End::Patience((best, _))) = (opts.progress, &end) {
         eprintln!("drive: stopped: {stopped}; best/ holds epoch {best}");
     }
-    let summary = run.summary(&state, params, &data_dir, matches!(end, End::Interrupted), stopped);
+    let summary = trainer.summary(&state, params, &data_dir, matches!(end, End::Interrupted), stopped);
     write_atomic(&out.join("summary.json"), (serde_json::to_string_pretty(&summary)? + "\n").as_bytes())?;
     Ok(summary)
 }
@@ -430,7 +430,7 @@ struct EpochStats {
 }
 
 /// What a training run holds fixed from its first epoch to its last.
-struct Run<'a> {
+struct Trainer<'a> {
     opts: &'a Options,
     exp: Experiment,
     map: TopicMap,
@@ -444,7 +444,7 @@ struct Run<'a> {
     elapsed0: f64,
 }
 
-impl Run<'_> {
+impl Trainer<'_> {
     /// The net, optimizer and state: fresh from the seed, or as saved in `last/`.
     fn start(&self, resumed: Option<State>, ds: &Dataset) -> Result<(Net, ModuleOptimizer, State)> {
         if let Some(state) = resumed {
