@@ -1,7 +1,8 @@
 //! Reading MCAP files without holding them in memory.
 //!
-//! One linear pass over the top-level records ([`scan`]) reads schemas and
-//! channels, opens each chunk (checking its CRC), and hands every message to
+//! One linear pass over the top-level records ([`scan`], framed by the
+//! `mcap` crate's sans-io reader) reads schemas and channels, opens each
+//! chunk (checking its CRC), and hands every message to
 //! a callback together with a [`MsgLoc`] that says where its bytes live.
 //! Later reads ([`ChunkReader::fetch`]) go straight to that chunk with a
 //! positioned read: memory is bounded by a few chunks, whatever the size of
@@ -17,6 +18,8 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
 use anyhow::{Context, Result, bail};
+use mcap::sans_io::linear_reader::{LinearReadEvent, LinearReader, LinearReaderOptions};
+
 use super::mcap_records::{self, RECORD_HEADER_LEN, Record, op, record_header};
 
 const HEAD: usize = RECORD_HEADER_LEN;
@@ -245,50 +248,62 @@ impl Scanner {
         }
     }
 
-    /// The top-level records from `offset` to the footer, a cut, or a
-    /// length that overruns the file.
-    fn top_level(&mut self, f: &File, path: &Path, mut offset: u64, on_message: &mut impl FnMut(&ScannedMessage)) -> Result<()> {
+    /// The top-level records to the footer, a cut, or a length that
+    /// overruns the file. The `mcap` crate's sans-io reader frames them
+    /// (chunks whole: drive opens them itself, to go on past a damaged one
+    /// and to note where each message lies); drive feeds it the file and
+    /// counts offsets, never giving it more bytes than remain, so no length
+    /// field makes it reserve more than the file holds.
+    fn top_level(&mut self, f: &File, path: &Path, on_message: &mut impl FnMut(&ScannedMessage)) -> Result<()> {
         let file_len = self.s.file_len;
+        let options = LinearReaderOptions::default()
+            .with_emit_chunks(true)
+            .with_skip_end_magic(true)
+            .with_record_length_limit(file_len.min(RECORD_LIMIT) as usize);
+        let mut reader = LinearReader::new_with_options(options);
+        let mut fed = 0u64;
+        // Where the next top-level record starts: after the magic, then record by record.
+        let mut offset = MAGIC.len() as u64;
         let mut in_summary = false;
-        let mut head = [0u8; HEAD];
-        let mut body = Vec::new();
         loop {
-            if offset + HEAD64 > file_len {
-                if !self.s.complete {
-                    // No data-end record: the recording was cut off.
-                    self.s.problems.push(ScanProblem::Truncated { offset, file_len });
+            let event = match reader.next_event() {
+                None => break,
+                Some(Err(_)) => break,
+                Some(Ok(e)) => e,
+            };
+            let (opcode, body) = match event {
+                LinearReadEvent::ReadRequest(n) => {
+                    let n = (n as u64).min(file_len - fed) as usize;
+                    read_exact_at(f, reader.insert(n), fed, path)?;
+                    reader.notify_read(n);
+                    fed += n as u64;
+                    continue;
                 }
-                return Ok(());
-            }
-            read_exact_at(f, &mut head, offset, path)?;
-            let (opcode, len) = record_header(&head);
-            if len > RECORD_LIMIT || offset + HEAD64 + len > file_len {
-                if !self.s.complete {
-                    self.s.problems.push(ScanProblem::Truncated { offset, file_len });
-                }
-                return Ok(());
-            }
+                LinearReadEvent::Record { opcode, data } => (opcode, data),
+            };
             if opcode == op::FOOTER {
                 return Ok(());
             }
-            let next = offset + HEAD64 + len;
             if opcode == op::DATA_END {
                 // The summary section follows: it may declare channels that never
                 // appeared in the data section (topics without messages).
                 self.s.complete = true;
                 in_summary = true;
-            } else if !in_summary || opcode == op::SCHEMA || opcode == op::CHANNEL {
-                body.resize(len as usize, 0);
-                read_exact_at(f, &mut body, offset + HEAD64, path)?;
-                if opcode == op::CHUNK {
-                    self.chunk(offset, &body, on_message);
-                } else {
-                    let loc = MsgLoc::File { offset: offset + HEAD64, len: len as u32 };
-                    self.handle(offset, opcode, &body, loc, on_message);
+            } else if opcode == op::CHUNK {
+                if !in_summary {
+                    self.chunk(offset, body, on_message);
                 }
+            } else if !in_summary || opcode == op::SCHEMA || opcode == op::CHANNEL {
+                let loc = MsgLoc::File { offset: offset + HEAD64, len: body.len() as u32 };
+                self.handle(offset, opcode, body, loc, on_message);
             }
-            offset = next;
+            offset += HEAD64 + body.len() as u64;
         }
+        if !self.s.complete {
+            // No data-end record: the recording was cut off, or a length ran past its end.
+            self.s.problems.push(ScanProblem::Truncated { offset, file_len });
+        }
+        Ok(())
     }
 }
 
@@ -316,7 +331,7 @@ pub fn scan(path: &Path, mut on_message: impl FnMut(&ScannedMessage)) -> Result<
     // Channels declared in the summary are known up front, so a damaged
     // chunk that held their first declaration costs only its own messages.
     preread_summary(&f, file_len, &mut sc.schemas, &mut sc.pending);
-    sc.top_level(&f, path, 8, &mut on_message)?;
+    sc.top_level(&f, path, &mut on_message)?;
     sc.declare_pending();
     let mut und: Vec<_> = sc.undeclared.into_iter().collect();
     und.sort();
