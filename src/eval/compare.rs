@@ -212,6 +212,9 @@ pub struct Report {
     /// Nets whose lowest validation loss is no better than predicting the
     /// training mean; they are never marked best except for their size.
     pub not_learned: Vec<String>,
+    /// Per net, the seed whose minimum validation loss is closest to the
+    /// mean over seeds: the run to ship as that net's reference checkpoint.
+    pub representative: BTreeMap<String, u64>,
     pub paper_table: &'static str,
     pub runs: Vec<TrainingResult>,
     /// Table 3: the trained nets driving closed loop, if the plan asked for it.
@@ -272,6 +275,14 @@ fn build(plan: &Plan, runs: Vec<TrainingResult>) -> Report {
             }
         }
     }
+    let representative = names
+        .iter()
+        .filter_map(|n| {
+            let mean = table["min_loss"][n].mean?;
+            let closest = of(n).into_iter().filter_map(|r| Some((r.seed, (r.conv.min_loss? - mean).abs()))).min_by(|a, b| a.1.total_cmp(&b.1))?;
+            Some((n.clone(), closest.0))
+        })
+        .collect();
     let b = &plan.base;
     Report {
         command: plan.command.clone(),
@@ -279,7 +290,10 @@ fn build(plan: &Plan, runs: Vec<TrainingResult>) -> Report {
         epochs: b.train.epochs,
         seeds: plan.seeds.clone(),
         models: names,
-        data: b.data_path.as_ref().map_or("the built-in default data".into(), |p| p.display().to_string()),
+        data: b.data_path.as_ref().map_or_else(
+            || format!("the built-in {} data set", if b.data.builtin == crate::runs::config::Builtin::Large { "large" } else { "default" }),
+            |p| p.display().to_string(),
+        ),
         samples_per_epoch: match b.data.samples_per_epoch {
             Some(n) => format!("{n} samples"),
             None => format!("{}% of the pool", b.data.epoch_fraction * 100.0),
@@ -288,6 +302,7 @@ fn build(plan: &Plan, runs: Vec<TrainingResult>) -> Report {
         best,
         mean_baseline_loss,
         not_learned,
+        representative,
         paper_table: if b.data.sparse.is_some() { "Table 2 (sparse sampling, 10%)" } else { "Table 1 (full sampling)" },
         runs,
         closed_loop: None,
@@ -336,6 +351,29 @@ mod tests {
             epochs_trained: losses.len(),
             stopped: String::new(),
         }
+    }
+
+    #[test]
+    fn the_representative_seed_is_the_one_closest_to_the_mean() {
+        let plan = Plan {
+            models: vec![ModelKind::Fcn],
+            seeds: vec![1, 2, 3],
+            base: Experiment { model: ModelKind::Fcn, train: Default::default(), data: Default::default(), data_path: None, val_data_path: None },
+            out: PathBuf::new(),
+            device: DeviceKind::Flex,
+            interrupt: Arc::new(AtomicBool::new(false)),
+            progress: false,
+            command: String::new(),
+            closed_loop: None,
+        };
+        // Minimum losses 0.001, 0.002 and 0.006: the mean is 0.003, closest is seed 2's.
+        let runs: Vec<TrainingResult> = [(1, 0.001), (2, 0.002), (3, 0.006)]
+            .into_iter()
+            .map(|(seed, l)| TrainingResult { seed, ..fake("fcn", 10, &[0.009, l, 0.01]) })
+            .collect();
+        let r = build(&plan, runs);
+        assert_eq!(r.representative["fcn"], 2);
+        assert!(render_markdown(&r).contains("fcn seed 2"));
     }
 
     #[test]

@@ -88,7 +88,7 @@ impl Default for DataConfig {
     }
 }
 
-/// The built-in data sets (`src/sim/synth.rs`, `builtin_options`).
+/// The built-in data sets (`src/sim/cache.rs`, `builtin_options`).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "lowercase")]
 pub enum Builtin {
