@@ -353,11 +353,10 @@ mod tests {
         }
     }
 
-    #[test]
-    fn the_representative_seed_is_the_one_closest_to_the_mean() {
-        let plan = Plan {
-            models: vec![ModelKind::Fcn],
-            seeds: vec![1, 2, 3],
+    fn test_plan(models: Vec<ModelKind>, seeds: Vec<u64>) -> Plan {
+        Plan {
+            models,
+            seeds,
             base: Experiment { model: ModelKind::Fcn, train: Default::default(), data: Default::default(), data_path: None, val_data_path: None },
             out: PathBuf::new(),
             device: DeviceKind::Flex,
@@ -365,7 +364,12 @@ mod tests {
             progress: false,
             command: String::new(),
             closed_loop: None,
-        };
+        }
+    }
+
+    #[test]
+    fn the_representative_seed_is_the_one_closest_to_the_mean() {
+        let plan = test_plan(vec![ModelKind::Fcn], vec![1, 2, 3]);
         // Minimum losses 0.001, 0.002 and 0.006: the mean is 0.003, closest is seed 2's.
         let runs: Vec<TrainingResult> = [(1, 0.001), (2, 0.002), (3, 0.006)]
             .into_iter()
@@ -378,17 +382,7 @@ mod tests {
 
     #[test]
     fn a_net_that_never_beats_the_mean_is_not_marked_best() {
-        let plan = Plan {
-            models: vec![ModelKind::Fcn, ModelKind::Nvidia],
-            seeds: vec![1],
-            base: Experiment { model: ModelKind::Fcn, train: Default::default(), data: Default::default(), data_path: None, val_data_path: None },
-            out: PathBuf::new(),
-            device: DeviceKind::Flex,
-            interrupt: Arc::new(AtomicBool::new(false)),
-            progress: false,
-            command: String::new(),
-            closed_loop: None,
-        };
+        let plan = test_plan(vec![ModelKind::Fcn, ModelKind::Nvidia], vec![1]);
         // nvidia's loss only rises from epoch 1 and stays above the mean predictor's 0.003;
         // fcn's falls below it and bottoms out at epoch 4.
         let runs = vec![fake("fcn", 10, &[0.009, 0.005, 0.002, 0.001, 0.0015, 0.0012]), fake("nvidia", 20, &[0.008, 0.009, 0.0095, 0.01, 0.011, 0.012])];
