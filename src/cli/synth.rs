@@ -26,10 +26,10 @@ pub struct Args {
     #[arg(long, value_enum, value_delimiter = ',')]
     conditions: Vec<Condition>,
     /// Camera width in pixels (the nets use 168).
-    #[arg(long, default_value_t = 168)]
+    #[arg(long, default_value_t = drive::facts::WIDTH)]
     width: usize,
     /// Camera height in pixels (the nets use 94).
-    #[arg(long, default_value_t = 94)]
+    #[arg(long, default_value_t = drive::facts::HEIGHT)]
     height: usize,
     /// JPEG quality, 1-100.
     #[arg(long, default_value_t = 85)]

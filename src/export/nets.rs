@@ -87,7 +87,7 @@ pub fn whole(g: &mut Builder, x: &str, net: &Net) -> Result<Value> {
         return Ok(y);
     }
     let Net::Frfcn(m) = net else { unreachable!("only F-RFCN is not feed-forward") };
-    let per_frame = g.reshape(x, &[-1, 6, HEIGHT as i64, WIDTH as i64], "frames_per_frame"); // [N*6, 6, 94, 168]
+    let per_frame = g.reshape(x, &[-1, crate::facts::STEREO_CHANNELS as i64, HEIGHT as i64, WIDTH as i64], "frames_per_frame"); // [N*6, 6, 94, 168]
     let e = lower::frame_cnn(g, &per_frame, &m.cnn)?;
     let emb = g.reshape(&e, &[-1, FRAMES as i64, EMBED as i64], "embeddings"); // [N, 6, 32]
     frfcn_predict(g, &emb, m)

@@ -36,7 +36,7 @@ impl Fcn {
     pub fn new(act: Act, device: &Device) -> Self {
         let pool = || if act == Act::Elu { Pool::avg() } else { Pool::max() };
         Self {
-            c1: ConvAct::new(36, 16, 3, 2, 0, act, device),
+            c1: ConvAct::new(crate::facts::CHANNELS, 16, 3, 2, 0, act, device),
             drop1: DropoutConfig::new(0.1).init(),
             c2: ConvAct::same(16, 16, act, device),
             c3: ConvAct::same(16, 24, act, device),

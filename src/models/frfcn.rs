@@ -38,7 +38,7 @@ pub struct FrameCnn {
 impl FrameCnn {
     fn new(device: &Device) -> Self {
         Self {
-            head: SqueezeHead::new(6, device),
+            head: SqueezeHead::new(crate::facts::STEREO_CHANNELS, device),
             body: FireBody::new(device),
             t1: ConvAct::new(64, 32, 3, 2, 1, Act::Elu, device),
             t2: ConvAct::new(32, 16, 3, 2, 1, Act::Elu, device),

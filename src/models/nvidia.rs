@@ -30,7 +30,7 @@ impl Nvidia {
     pub fn new(device: &Device) -> Self {
         let relu = Act::Relu;
         Self {
-            c1: ConvAct::new(36, 24, 5, 2, 0, relu, device),
+            c1: ConvAct::new(crate::facts::CHANNELS, 24, 5, 2, 0, relu, device),
             c2: ConvAct::without_bn(24, 36, 5, 2, 0, relu, device),
             c3: ConvAct::new(36, 48, 5, 2, 0, relu, device),
             drop3: Dropout2d::new(0.5),

@@ -99,7 +99,7 @@ pub struct SqueezeFcn {
 impl SqueezeFcn {
     pub fn new(device: &Device) -> Self {
         Self {
-            head: SqueezeHead::new(36, device),
+            head: SqueezeHead::new(crate::facts::CHANNELS, device),
             body: FireBody::new(device),
             t1: ConvAct::new(64, 48, 3, 2, 1, Act::Elu, device),
             t2: ConvAct::new(48, 32, 3, 2, 1, Act::Elu, device),

@@ -319,7 +319,7 @@ mod tests {
 
     #[test]
     fn expert_never_fails_and_straight_fails_on_every_curvy_track() {
-        let rig = Rig::new(168, 94);
+        let rig = Rig::new(crate::facts::WIDTH, crate::facts::HEIGHT);
         let ts = trials(2, &[false, true], &[Condition::Day], 30.0, 1);
         let mut expert = ExpertPolicy::new(5);
         let mut straight = StraightPolicy { motor: STRAIGHT_MOTOR };
