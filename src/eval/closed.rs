@@ -10,7 +10,7 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::Ordering;
 
-use anyhow::{Context, Result};
+use anyhow::Result;
 use serde::{Deserialize, Serialize};
 
 use super::compare::TrainingResult;
@@ -97,9 +97,7 @@ fn cached(path: &Path, key: &str, drive: impl FnOnce() -> Result<Totals>) -> Res
         }
     }
     let totals = drive()?;
-    if let Some(dir) = path.parent() {
-        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
-    }
+    // write_atomic creates the pass folder.
     write_atomic(path, (serde_json::to_string_pretty(&Saved { key: key.to_string(), totals: totals.clone() })? + "\n").as_bytes())?;
     Ok(totals)
 }
