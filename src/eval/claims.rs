@@ -1,10 +1,17 @@
 //! The paper's claims, checked against the tables over seeds. Each claim
-//! compares two nets' per-seed figures with Welch's t statistic against the
-//! two-sided 5% critical value for the pooled degrees of freedom: the
-//! claimed direction and significant is "reproduced", the opposite
-//! direction and significant is "not reproduced", anything else (or a
-//! single seed) is "not distinguishable". Three seeds is little; the
-//! verdicts say so rather than read noise as a result.
+//! compares two nets' per-seed figures with a t statistic against the
+//! two-sided 5% critical value: the claimed direction and significant is
+//! "reproduced", the opposite direction and significant is "not
+//! reproduced", anything else (or a single seed) is "not distinguishable".
+//!
+//! The seed draws the run split, so the nets of one seed share their
+//! validation runs, and the seeds' validation sets differ in difficulty
+//! (predicting the mean scores 0.00232 at seed 1 and 0.00324 at seed 2 of
+//! the tables' large set). Where both nets ran the same seeds the test is
+//! therefore paired: the t of the per-seed differences, n - 1 degrees of
+//! freedom, so a split's difficulty cancels. Otherwise it is Welch's t at
+//! n_a + n_b - 2. Three seeds is little; the verdicts say so rather than
+//! read noise as a result.
 
 use std::fmt::Write as _;
 
@@ -38,6 +45,9 @@ pub struct Claim {
     /// Both nets' figures here: mean ± sd (seeds).
     pub here: String,
     pub t: Option<f64>,
+    /// "paired" (per-seed differences) or "welch", with its degrees of freedom.
+    pub test: String,
+    pub df: Option<usize>,
     pub verdict: Verdict,
     /// Why, when the verdict needs more than the t statistic (an order of magnitude).
     pub note: String,
@@ -53,15 +63,37 @@ fn mean_sd(v: &[f64]) -> (f64, f64) {
     (m, var.sqrt())
 }
 
-/// Tests "a is lower than b" (`lower = true`) or "a is higher than b".
-pub fn compare(a: &[f64], b: &[f64], lower: bool) -> (Verdict, Option<f64>) {
+/// Which test `compare` used, and its degrees of freedom.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Test {
+    Paired(usize),
+    Welch(usize),
+}
+
+/// Tests "a is lower than b" (`lower = true`) or "a is higher than b" on
+/// per-seed figures `(seed, value)`: paired when both have the same seeds.
+pub fn compare(a: &[(u64, f64)], b: &[(u64, f64)], lower: bool) -> (Verdict, Option<f64>, Option<Test>) {
     if a.len() < 2 || b.len() < 2 {
-        return (Verdict::NotDistinguishable, None);
+        return (Verdict::NotDistinguishable, None, None);
     }
-    let (ma, sa) = mean_sd(a);
-    let (mb, sb) = mean_sd(b);
-    let se = (sa * sa / a.len() as f64 + sb * sb / b.len() as f64).sqrt();
-    let diff = if lower { mb - ma } else { ma - mb };
+    let sign = if lower { 1.0 } else { -1.0 };
+    let mut sa: Vec<u64> = a.iter().map(|x| x.0).collect();
+    let mut sb: Vec<u64> = b.iter().map(|x| x.0).collect();
+    sa.sort_unstable();
+    sb.sort_unstable();
+    let distinct = sa.windows(2).all(|w| w[0] != w[1]);
+    let (diff, se, test) = if sa == sb && distinct {
+        let d: Vec<f64> = a.iter().map(|(s, va)| sign * (b.iter().find(|x| x.0 == *s).expect("same seeds").1 - va)).collect();
+        let (md, sd) = mean_sd(&d);
+        (md, sd / (d.len() as f64).sqrt(), Test::Paired(d.len() - 1))
+    } else {
+        let va: Vec<f64> = a.iter().map(|x| x.1).collect();
+        let vb: Vec<f64> = b.iter().map(|x| x.1).collect();
+        let (ma, sda) = mean_sd(&va);
+        let (mb, sdb) = mean_sd(&vb);
+        let se = (sda * sda / va.len() as f64 + sdb * sdb / vb.len() as f64).sqrt();
+        (sign * (mb - ma), se, Test::Welch(va.len() + vb.len() - 2))
+    };
     let t = if se > 0.0 {
         diff / se
     } else if diff == 0.0 {
@@ -69,7 +101,7 @@ pub fn compare(a: &[f64], b: &[f64], lower: bool) -> (Verdict, Option<f64>) {
     } else {
         diff.signum() * f64::INFINITY
     };
-    let df = a.len() + b.len() - 2;
+    let (Test::Paired(df) | Test::Welch(df)) = test;
     let crit = T_CRIT.get(df - 1).copied().unwrap_or(2.0);
     let v = if t > crit {
         Verdict::Reproduced
@@ -78,28 +110,28 @@ pub fn compare(a: &[f64], b: &[f64], lower: bool) -> (Verdict, Option<f64>) {
     } else {
         Verdict::NotDistinguishable
     };
-    (v, Some(t))
+    (v, Some(t), Some(test))
 }
 
-fn fmt(v: &[f64], digits: usize, unit: &str) -> String {
+fn fmt(v: &[(u64, f64)], digits: usize, unit: &str) -> String {
     if v.is_empty() {
         return "missing".into();
     }
-    let (m, s) = mean_sd(v);
+    let (m, s) = mean_sd(&v.iter().map(|x| x.1).collect::<Vec<_>>());
     if v.len() > 1 { format!("{m:.digits$}{unit} ± {s:.digits$}{unit}") } else { format!("{m:.digits$}{unit}") }
 }
 
 /// A net's per-seed figure from a report, where every seed has it.
-fn per_seed(r: &Report, net: &str, f: fn(&super::compare::TrainingResult) -> Option<f64>) -> Vec<f64> {
-    r.runs.iter().filter(|x| x.model == net).filter_map(f).collect()
+fn per_seed(r: &Report, net: &str, f: fn(&super::compare::TrainingResult) -> Option<f64>) -> Vec<(u64, f64)> {
+    r.runs.iter().filter(|x| x.model == net).filter_map(|x| f(x).map(|v| (x.seed, v))).collect()
 }
 
 struct Spec<'a> {
     table: &'a str,
     claim: String,
     paper: &'a str,
-    a: (&'a str, Vec<f64>),
-    b: (&'a str, Vec<f64>),
+    a: (&'a str, Vec<(u64, f64)>),
+    b: (&'a str, Vec<(u64, f64)>),
     lower: bool,
     digits: usize,
     unit: &'a str,
@@ -109,13 +141,19 @@ fn claim(s: Spec) -> Option<Claim> {
     if s.a.1.is_empty() || s.b.1.is_empty() {
         return None;
     }
-    let (verdict, t) = compare(&s.a.1, &s.b.1, s.lower);
+    let (verdict, t, test) = compare(&s.a.1, &s.b.1, s.lower);
     Some(Claim {
         table: s.table.into(),
         claim: s.claim,
         paper: s.paper.into(),
         here: format!("{} {} vs {} {} ({} and {} seeds)", s.a.0, fmt(&s.a.1, s.digits, s.unit), s.b.0, fmt(&s.b.1, s.digits, s.unit), s.a.1.len(), s.b.1.len()),
         t,
+        test: match test {
+            Some(Test::Paired(_)) => "paired".into(),
+            Some(Test::Welch(_)) => "welch".into(),
+            None => "-".into(),
+        },
+        df: test.map(|(Test::Paired(df) | Test::Welch(df))| df),
         verdict,
         note: String::new(),
     })
@@ -180,7 +218,8 @@ pub fn check(full: Option<&Report>, sparse: Option<&Report>) -> Vec<Claim> {
             digits: 1,
             unit: "",
         }) {
-            let ratio = mean_sd(&b).0 / mean_sd(&a).0.max(1e-9);
+            let mean = |v: &[(u64, f64)]| mean_sd(&v.iter().map(|x| x.1).collect::<Vec<_>>()).0;
+            let ratio = mean(&b) / mean(&a).max(1e-9);
             c.note = format!("Nvidia* / F-RFCN epochs: {ratio:.1}x");
             if c.verdict == Verdict::Reproduced && ratio < 5.0 {
                 c.verdict = Verdict::NotReproduced;
@@ -193,8 +232,8 @@ pub fn check(full: Option<&Report>, sparse: Option<&Report>) -> Vec<Claim> {
     }
     if let Some(t3) = full.and_then(|f| f.closed_loop.as_ref()) {
         for pt in &t3.passes {
-            let get = |n: &str, f: fn(&crate::sim::closed_loop::Totals) -> Option<f64>| -> Vec<f64> {
-                pt.nets.get(n).map_or(Vec::new(), |r| r.per_seed.iter().filter_map(|(_, t)| f(t)).collect())
+            let get = |n: &str, f: fn(&crate::sim::closed_loop::Totals) -> Option<f64>| -> Vec<(u64, f64)> {
+                pt.nets.get(n).map_or(Vec::new(), |r| r.per_seed.iter().filter_map(|(s, t)| f(t).map(|v| (*s, v))).collect())
             };
             out.extend(claim(Spec {
                 table: "3",
@@ -228,24 +267,36 @@ pub fn render_markdown(claims: &[Claim]) -> String {
     let _ = writeln!(s, "| table | the paper's claim | paper | here | t | verdict |");
     let _ = writeln!(s, "|---|---|---|---|---:|---|");
     for c in claims {
-        let t = c.t.map_or("-".to_string(), |t| if t.is_finite() { format!("{t:.2}") } else { format!("{t}") });
+        let t = t_text(c);
         let v = if c.note.is_empty() { c.verdict.text().to_string() } else { format!("{} ({})", c.verdict.text(), c.note) };
         let _ = writeln!(s, "| {} | {} | {} | {} | {} | **{}** |", c.table, c.claim, c.paper, c.here, t, v);
     }
     let _ = writeln!(
         s,
-        "\nVerdicts: Welch's t of the difference in the claimed direction against the two-sided 5% critical value of Student's t \
-         (degrees of freedom: seeds of both nets - 2; 2.776 for 3 + 3 seeds). Beyond it in the claimed direction: reproduced; \
-         beyond it the other way: not reproduced; in between, or a single seed: not distinguishable."
+        "\nVerdicts: the t of the difference in the claimed direction against the two-sided 5% critical value of Student's t. \
+         The seed draws the run split, so both nets of a seed share their validation runs; where both ran the same seeds the \
+         test is paired (the per-seed differences, seeds - 1 degrees of freedom: 4.303 for 3 seeds), so a split's difficulty \
+         cancels; otherwise Welch's t at the seeds of both nets - 2. Beyond the critical value in the claimed direction: \
+         reproduced; beyond it the other way: not reproduced; in between, or a single seed: not distinguishable."
     );
     s
+}
+
+fn t_text(c: &Claim) -> String {
+    match (c.t, c.df) {
+        (Some(t), Some(df)) => {
+            let t = if t.is_finite() { format!("{t:.2}") } else { format!("{t}") };
+            format!("{t} ({}, {df} df)", c.test)
+        }
+        _ => "-".to_string(),
+    }
 }
 
 pub fn render_text(claims: &[Claim]) -> String {
     let mut s = String::from("\nThe paper's claims at these seeds:\n");
     for c in claims {
         let note = if c.note.is_empty() { String::new() } else { format!("; {}", c.note) };
-        let _ = writeln!(s, "  [{}] Table {}: {}: {} (paper: {}){}", c.verdict.text(), c.table, c.claim, c.here, c.paper, note);
+        let _ = writeln!(s, "  [{}] Table {}: {}: {} (paper: {}; t {}){}", c.verdict.text(), c.table, c.claim, c.here, c.paper, t_text(c), note);
     }
     s
 }
@@ -254,20 +305,53 @@ pub fn render_text(claims: &[Claim]) -> String {
 mod tests {
     use super::*;
 
+    fn seeds(v: &[f64]) -> Vec<(u64, f64)> {
+        v.iter().enumerate().map(|(i, &x)| (i as u64 + 1, x)).collect()
+    }
+
     #[test]
     fn verdicts_follow_welch_t_against_the_critical_value() {
-        // Hand-computed: a = 1, 2, 3 (mean 2, sd 1), b = 5, 6, 7 (mean 6, sd 1):
-        // se = sqrt(1/3 + 1/3) = 0.8165, t = 4 / 0.8165 = 4.899 > 2.776.
-        let (v, t) = compare(&[1.0, 2.0, 3.0], &[5.0, 6.0, 7.0], true);
-        assert_eq!(v, Verdict::Reproduced);
+        // Different seeds, so Welch. Hand-computed: a = 1, 2, 3 (mean 2, sd 1),
+        // b = 5, 6, 7 (mean 6, sd 1): se = sqrt(1/3 + 1/3) = 0.8165,
+        // t = 4 / 0.8165 = 4.899 > 2.776 (4 df).
+        let welch = |a: &[f64], b: &[f64]| -> (Vec<(u64, f64)>, Vec<(u64, f64)>) {
+            (seeds(a), b.iter().enumerate().map(|(i, &x)| (i as u64 + 11, x)).collect())
+        };
+        let (a, b) = welch(&[1.0, 2.0, 3.0], &[5.0, 6.0, 7.0]);
+        let (v, t, test) = compare(&a, &b, true);
+        assert_eq!((v, test), (Verdict::Reproduced, Some(Test::Welch(4))));
         assert!((t.unwrap() - 4.898979).abs() < 1e-5);
         // The same numbers the other way round contradict the claim.
-        assert_eq!(compare(&[5.0, 6.0, 7.0], &[1.0, 2.0, 3.0], true).0, Verdict::NotReproduced);
+        assert_eq!(compare(&b, &a, true).0, Verdict::NotReproduced);
         // "Higher than" flips the direction.
-        assert_eq!(compare(&[5.0, 6.0, 7.0], &[1.0, 2.0, 3.0], false).0, Verdict::Reproduced);
+        assert_eq!(compare(&b, &a, false).0, Verdict::Reproduced);
         // Means 2 and 3 with sd 1: t = 1.22, inside the band.
-        assert_eq!(compare(&[1.0, 2.0, 3.0], &[2.0, 3.0, 4.0], true).0, Verdict::NotDistinguishable);
+        let (a, b) = welch(&[1.0, 2.0, 3.0], &[2.0, 3.0, 4.0]);
+        assert_eq!(compare(&a, &b, true).0, Verdict::NotDistinguishable);
         // One seed cannot tell.
-        assert_eq!(compare(&[1.0], &[9.0], true), (Verdict::NotDistinguishable, None));
+        assert_eq!(compare(&seeds(&[1.0]), &seeds(&[9.0]), true), (Verdict::NotDistinguishable, None, None));
+    }
+
+    #[test]
+    fn the_same_seeds_are_compared_pairwise() {
+        // Seeds 1-3: a = 1, 2, 3, b = 1.5, 2.6, 3.4. The differences b - a are
+        // 0.5, 0.6, 0.4 (mean 0.5, sd 0.1): t = 0.5 / (0.1 / sqrt 3) = 8.660,
+        // beyond 4.303 at 2 df. Unpaired, the seeds' spread (sd 1 and 0.95)
+        // would hide it: Welch's t = 0.5 / 0.797 = 0.63.
+        let a = seeds(&[1.0, 2.0, 3.0]);
+        let b = seeds(&[1.5, 2.6, 3.4]);
+        let (v, t, test) = compare(&a, &b, true);
+        assert_eq!((v, test), (Verdict::Reproduced, Some(Test::Paired(2))));
+        assert!((t.unwrap() - 8.660254).abs() < 1e-5, "{t:?}");
+        // The pairing follows the seed, not the order the runs were listed in.
+        let shuffled = vec![b[2], b[0], b[1]];
+        assert_eq!(compare(&a, &shuffled, true).1, t);
+        // Paired the other way round: the claim is contradicted.
+        assert_eq!(compare(&b, &a, true).0, Verdict::NotReproduced);
+        // Only seeds 1 and 2 on one side: not the same seeds, so Welch.
+        assert!(matches!(compare(&a, &b[..2], true).2, Some(Test::Welch(3))));
+        // Differences of 0.5, -0.4, 0.6 (mean 0.233, sd 0.551): t = 0.73, inside the band.
+        let c = seeds(&[1.5, 1.6, 3.6]);
+        assert_eq!(compare(&a, &c, true).0, Verdict::NotDistinguishable);
     }
 }
