@@ -90,3 +90,28 @@ fn frfcn_halves_match_burns_per_frame_cnn_and_head() {
         assert!((a - b).abs() < 1e-5, "{a} vs {b}");
     }
 }
+
+#[test]
+fn batched_scoring_matches_burns_batched_forward() {
+    // Validation and `drive eval --checkpoint` send batches through
+    // plan::batch: 5 windows over 1, 2 and 3 workers (uneven shares, one
+    // worker with nothing to do) must give burn's [5][12][2] in order.
+    use drive::plan::batch::Inference;
+    let dev = Device::flex();
+    let xs = windows(5);
+    let flat: Vec<f32> = xs.concat();
+    for kind in ModelKind::ALL {
+        let (net, _) = drive::checkpoint::load(&root().join("models").join(kind.name()), &dev).unwrap();
+        let t = Tensor::<4>::from_data(TensorData::new(flat.clone(), [5, CHANNELS, HEIGHT, WIDTH]), &dev);
+        let want = net.valid().forward(t).into_data().try_to_vec::<f32>().unwrap();
+        for threads in [1, 2, 3, 6] {
+            let got = Inference::new(&net, drive::device::DeviceKind::Flex, threads).unwrap().forward(flat.clone()).unwrap();
+            assert_eq!(got.len(), want.len());
+            let diff = got.iter().zip(&want).map(|(a, b)| (a - b).abs()).fold(0f32, f32::max);
+            assert!(diff < 1e-4, "{kind} with {threads} workers: max diff {diff}");
+        }
+        let burn = Inference::new(&net, drive::device::DeviceKind::Ndarray, 1).unwrap().forward(flat.clone()).unwrap();
+        let diff = burn.iter().zip(&want).map(|(a, b)| (a - b).abs()).fold(0f32, f32::max);
+        assert!(diff < 1e-4, "{kind} through burn's ops on ndarray: max diff {diff}");
+    }
+}

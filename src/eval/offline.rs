@@ -6,14 +6,14 @@
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
-use anyhow::{Result, anyhow, bail};
+use anyhow::{Result, bail};
 use burn::module::Module;
 use serde::Serialize;
 
 use crate::checkpoint;
 use crate::device::DeviceKind;
 use crate::fsutil::write_atomic;
-use crate::models::Net;
+use crate::plan::batch::Inference;
 use crate::runs::config::DataConfig;
 use crate::runs::dataset::{Dataset, Sample, find_runs};
 use crate::runs::loader::Loader;
@@ -141,7 +141,7 @@ impl ErrorSums {
     }
 }
 
-fn predict(net: &Net, loader: &Loader, samples: &[Sample], device: &burn::tensor::Device, pb: &indicatif::ProgressBar) -> Result<Vec<(Sample, Vec<f32>)>> {
+fn predict(inference: &mut Inference, loader: &Loader, samples: &[Sample], pb: &indicatif::ProgressBar) -> Result<Vec<(Sample, Vec<f32>)>> {
     let steps = loader.steps();
     let mut out = Vec::with_capacity(samples.len());
     for chunk in samples.chunks(32) {
@@ -153,8 +153,7 @@ fn predict(net: &Net, loader: &Loader, samples: &[Sample], device: &burn::tensor
             continue;
         }
         let kept = b.samples.clone();
-        let (x, _) = b.into_tensors(loader.channels(), steps, device);
-        let p: Vec<f32> = net.forward(x).into_data().try_to_vec::<f32>().map_err(|e| anyhow!("reading predictions: {e:?}"))?;
+        let p = inference.forward(b.x)?;
         for (i, s) in kept.into_iter().enumerate() {
             out.push((s, p[i * steps * 2..(i + 1) * steps * 2].to_vec()));
         }
@@ -265,7 +264,8 @@ pub fn score(o: &Options) -> Result<Report> {
     let loader = Loader::new(ds.clone());
     let pb = if o.progress { indicatif::ProgressBar::new(samples.len() as u64) } else { indicatif::ProgressBar::hidden() };
     pb.set_style(indicatif::ProgressStyle::with_template("predicting [{bar:25}] {pos}/{len} windows eta {eta}").expect("valid template").progress_chars("=> "));
-    let preds = predict(&net, &loader, &samples, &dev, &pb)?;
+    let mut inference = Inference::new(&net, o.device, crate::device::init_threads(None))?;
+    let preds = predict(&mut inference, &loader, &samples, &pb)?;
     pb.finish_and_clear();
     if preds.is_empty() {
         bail!("no held-out window could be read");
@@ -279,7 +279,7 @@ pub fn score(o: &Options) -> Result<Report> {
         base.add(&mean32, &want);
     }
     if let Some(png) = &o.plot {
-        plot_run(png, &net, &loader, ds, h.held[0].run, &dev, [&Units::of(&map.steering), &Units::of(&map.motor)])?;
+        plot_run(png, &mut inference, &loader, ds, h.held[0].run, [&Units::of(&map.steering), &Units::of(&map.motor)])?;
     }
     let mut runs: Vec<u32> = h.held.iter().map(|s| s.run).collect();
     runs.dedup();
@@ -300,10 +300,10 @@ pub fn score(o: &Options) -> Result<Report> {
 }
 
 /// Predicted vs recorded step-0 steering and motor over one run, in recorded units.
-fn plot_run(png: &Path, net: &Net, loader: &Loader, ds: &Dataset, run: u32, dev: &burn::tensor::Device, [su, mu]: [&Units; 2]) -> Result<()> {
+fn plot_run(png: &Path, inference: &mut Inference, loader: &Loader, ds: &Dataset, run: u32, [su, mu]: [&Units; 2]) -> Result<()> {
     let idx = &ds.runs[run as usize].index;
     let samples: Vec<Sample> = idx.windows.iter().step_by(crate::facts::FRAME_STRIDE).map(|&end| Sample { run, end, flip: false }).collect();
-    let preds = predict(net, loader, &samples, dev, &indicatif::ProgressBar::hidden())?;
+    let preds = predict(inference, loader, &samples, &indicatif::ProgressBar::hidden())?;
     let t0 = idx.frames.first().map_or(0, |f| f.t_ns);
     let pts: Vec<(f64, [f64; 4])> = preds
         .iter()

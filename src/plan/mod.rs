@@ -8,6 +8,7 @@
 //! `--device ndarray` keeps burn's stock path; tests check the plan
 //! against it and against burn's flex forward.
 
+pub mod batch;
 mod build;
 mod recurrent;
 pub mod threads;

@@ -24,6 +24,7 @@ use crate::checkpoint::{self, Meta};
 use crate::device::DeviceKind;
 use crate::fsutil::write_atomic;
 use crate::models::{ModelConfig, Net};
+use crate::plan::batch::Inference;
 use crate::runs::config::SplitRule;
 use crate::runs::dataset::{Dataset, Sample, find_runs};
 use crate::runs::loader::Loader;
@@ -170,17 +171,21 @@ fn adam(exp: &Experiment) -> ModuleOptimizer {
 }
 
 /// Validation loss (MSE over all outputs) and step-0 RMSE of steering and motor.
-fn validate(net: &Net, loader: &Arc<Loader>, val: &[Sample], batch: usize, device: &Device) -> Result<(f64, f64, f64)> {
+/// The validation loss and the step-0 RMSEs. On flex the windows go through
+/// the inference plan, burn's forward elsewhere: the same outputs to about
+/// 1e-6, and on 2 cores several times faster (validation was half of an
+/// F-RFCN epoch of 339 samples against 942 validation windows).
+fn validate(net: &Net, loader: &Arc<Loader>, val: &[Sample], batch: usize, device: DeviceKind) -> Result<(f64, f64, f64)> {
     let (mut se, mut se_s, mut se_m, mut n, mut rows) = (0f64, 0f64, 0f64, 0usize, 0usize);
     let steps = loader.steps();
+    let mut inference = Inference::new(net, device, crate::device::init_threads(None))?;
     for b in loader.batches(val.to_vec(), batch) {
         if b.is_empty() {
             continue;
         }
         let k = b.len();
-        let (x, y) = b.into_tensors(loader.channels(), steps, device);
-        let pred: Vec<f32> = net.forward(x).into_data().try_to_vec::<f32>().map_err(|e| anyhow::anyhow!("{e:?}")).context("reading predictions")?;
-        let want: Vec<f32> = y.into_data().try_to_vec::<f32>().map_err(|e| anyhow::anyhow!("{e:?}")).context("reading targets")?;
+        let pred = inference.forward(b.x).context("validation")?;
+        let want = b.y;
         for (i, (p, w)) in pred.iter().zip(&want).enumerate() {
             let d = (*p - *w) as f64;
             se += d * d;
@@ -331,7 +336,6 @@ pub fn train(opts: &Options) -> Result<Summary> {
         opts,
         loader: Arc::new(Loader::new(ds.clone())),
         train_dev: opts.device.device().autodiff(),
-        infer_dev: opts.device.device(),
         last: out.join("last"),
         started: Instant::now(),
         elapsed0: resumed.as_ref().map_or(0.0, |s| s.elapsed_s),
@@ -437,7 +441,6 @@ struct Trainer<'a> {
     sp: Split,
     loader: Arc<Loader>,
     train_dev: Device,
-    infer_dev: Device,
     last: PathBuf,
     started: Instant,
     /// Training time before this process (a resumed run's).
@@ -557,7 +560,7 @@ impl Trainer<'_> {
     /// last/ always), metrics files and the loss plot.
     fn end_epoch(&self, net: &Net, optim: &ModuleOptimizer, state: &mut State, epoch: usize, s: EpochStats) -> Result<()> {
         let t_val = Instant::now();
-        let (val_loss, rmse_s, rmse_m) = validate(&net.valid(), &self.loader, &self.sp.val, self.exp.train.batch.max(1), &self.infer_dev)?;
+        let (val_loss, rmse_s, rmse_m) = validate(net, &self.loader, &self.sp.val, self.exp.train.batch.max(1), self.opts.device)?;
         let row = EpochRow {
             epoch,
             train_loss: (s.count > 0).then(|| s.loss_sum / s.count as f64),
