@@ -368,6 +368,18 @@ mod tests {
     }
 
     #[test]
+    fn the_protocol_line_gives_the_range_when_the_seeds_splits_differ() {
+        let plan = test_plan(vec![ModelKind::Fcn], vec![1, 2]);
+        let runs = vec![
+            TrainingResult { seed: 1, val_samples: 942, ..fake("fcn", 10, &[0.009, 0.002]) },
+            TrainingResult { seed: 2, val_samples: 895, ..fake("fcn", 10, &[0.009, 0.002]) },
+        ];
+        let md = render_markdown(&build(&plan, runs));
+        assert!(md.contains("1 validation runs (895-942 validation samples)"), "{md}");
+        assert!(md.contains("1 training runs (1 windows with flips in the pool)"), "{md}");
+    }
+
+    #[test]
     fn the_representative_seed_is_the_one_closest_to_the_mean() {
         let plan = test_plan(vec![ModelKind::Fcn], vec![1, 2, 3]);
         // Minimum losses 0.001, 0.002 and 0.006: the mean is 0.003, closest is seed 2's.

@@ -114,12 +114,19 @@ pub fn render_text(r: &Report) -> String {
     s
 }
 
+/// A count over the runs: one figure, or "lo-hi" where the seeds' splits
+/// differ (each seed draws its own validation runs).
+fn span(r: &Report, f: fn(&super::compare::TrainingResult) -> usize) -> String {
+    let lo = r.runs.iter().map(f).min().unwrap_or(0);
+    let hi = r.runs.iter().map(f).max().unwrap_or(0);
+    if lo == hi { lo.to_string() } else { format!("{lo}-{hi}") }
+}
+
 /// The comparison as Markdown, the best figure of each row in bold.
 pub fn render_markdown(r: &Report) -> String {
     let mut s = String::new();
     let _ = writeln!(s, "# drive eval: {}\n", r.paper_table);
     let _ = writeln!(s, "Command: `{}`\n", r.command);
-    let first = r.runs.first();
     let _ = writeln!(
         s,
         "Protocol: {} epochs of {} each, seed(s) {}, data: {}{}. {} training runs ({} windows with flips in the pool), {} validation runs ({} validation samples). \
@@ -129,10 +136,10 @@ pub fn render_markdown(r: &Report) -> String {
         r.seeds.iter().map(|x| x.to_string()).collect::<Vec<_>>().join(", "),
         r.data,
         r.sparse.map_or(String::new(), |f| format!(", sparse sampling {f} (a fixed {}% of the training windows)", f * 100.0)),
-        first.map_or(0, |x| x.train_runs),
-        first.map_or(0, |x| x.train_pool),
-        first.map_or(0, |x| x.val_runs),
-        first.map_or(0, |x| x.val_samples),
+        span(r, |x| x.train_runs),
+        span(r, |x| x.train_pool),
+        span(r, |x| x.val_runs),
+        span(r, |x| x.val_samples),
     );
     let _ = writeln!(s, "| | {} |", r.models.join(" | "));
     let _ = writeln!(s, "|---|{}", "---:|".repeat(r.models.len()));

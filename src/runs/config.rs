@@ -99,6 +99,16 @@ pub enum Builtin {
     Large,
 }
 
+impl Builtin {
+    /// Its name in configs (`[data] builtin = "large"`).
+    pub fn name(self) -> &'static str {
+        match self {
+            Builtin::Default => "default",
+            Builtin::Large => "large",
+        }
+    }
+}
+
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "lowercase")]
 pub enum SplitRule {

@@ -33,7 +33,6 @@ use crate::facts::splitmix;
 use crate::sim;
 use crate::topics::TopicMap;
 
-/// Name of the built-in default data set in the cache folder.
 const OPTIM: &str = "optimizer.bpk";
 const STATE: &str = "train.json";
 
@@ -248,7 +247,7 @@ fn save(dir: &Path, net: &Net, exp: &Experiment, map: &TopicMap, optim: &ModuleO
         "epochs_done": state.history.len(),
         "best": state.best,
         "seed": exp.train.seed,
-        "data": exp.data_path.as_ref().map_or("built-in default data".to_string(), |p| p.display().to_string()),
+        "data": exp.data_path.as_ref().map_or_else(|| format!("the built-in {} data set", exp.data.builtin.name()), |p| p.display().to_string()),
     });
     let meta = Meta::new(net, cfg, info).with_topics(map);
     checkpoint::save_with(dir, net, &meta, |tmp| {
