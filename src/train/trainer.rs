@@ -169,8 +169,8 @@ fn adam(exp: &Experiment) -> ModuleOptimizer {
         .init()
 }
 
-/// Validation loss (MSE over all outputs) and step-0 RMSE of steering and motor.
-/// The validation loss and the step-0 RMSEs. On flex the windows go through
+/// Validation loss (MSE over all outputs) and step-0 RMSE of steering and
+/// motor. On flex the windows go through
 /// the inference plan, burn's forward elsewhere: the same outputs to about
 /// 1e-6, and on 2 cores several times faster (validation was half of an
 /// F-RFCN epoch of 339 samples against 942 validation windows).
