@@ -45,9 +45,8 @@ pub struct Claim {
     /// Both nets' figures here: mean ± sd (seeds).
     pub here: String,
     pub t: Option<f64>,
-    /// "paired" (per-seed differences) or "welch", with its degrees of freedom.
-    pub test: String,
-    pub df: Option<usize>,
+    /// The test behind `t`; none with a single seed.
+    pub test: Option<Test>,
     pub verdict: Verdict,
     /// Why, when the verdict needs more than the t statistic (an order of magnitude).
     pub note: String,
@@ -64,10 +63,28 @@ fn mean_sd(v: &[f64]) -> (f64, f64) {
 }
 
 /// Which test `compare` used, and its degrees of freedom.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Test {
-    Paired(usize),
-    Welch(usize),
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+pub struct Test {
+    pub kind: TestKind,
+    pub df: usize,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum TestKind {
+    /// The per-seed differences, seeds - 1 degrees of freedom.
+    Paired,
+    /// Welch's t, seeds of both nets - 2 degrees of freedom.
+    Welch,
+}
+
+impl Test {
+    fn paired(df: usize) -> Test {
+        Test { kind: TestKind::Paired, df }
+    }
+    fn welch(df: usize) -> Test {
+        Test { kind: TestKind::Welch, df }
+    }
 }
 
 /// Tests "a is lower than b" (`lower = true`) or "a is higher than b" on
@@ -85,14 +102,14 @@ pub fn compare(a: &[(u64, f64)], b: &[(u64, f64)], lower: bool) -> (Verdict, Opt
     let (diff, se, test) = if sa == sb && distinct {
         let d: Vec<f64> = a.iter().map(|(s, va)| sign * (b.iter().find(|x| x.0 == *s).expect("same seeds").1 - va)).collect();
         let (md, sd) = mean_sd(&d);
-        (md, sd / (d.len() as f64).sqrt(), Test::Paired(d.len() - 1))
+        (md, sd / (d.len() as f64).sqrt(), Test::paired(d.len() - 1))
     } else {
         let va: Vec<f64> = a.iter().map(|x| x.1).collect();
         let vb: Vec<f64> = b.iter().map(|x| x.1).collect();
         let (ma, sda) = mean_sd(&va);
         let (mb, sdb) = mean_sd(&vb);
         let se = (sda * sda / va.len() as f64 + sdb * sdb / vb.len() as f64).sqrt();
-        (sign * (mb - ma), se, Test::Welch(va.len() + vb.len() - 2))
+        (sign * (mb - ma), se, Test::welch(va.len() + vb.len() - 2))
     };
     let t = if se > 0.0 {
         diff / se
@@ -101,8 +118,7 @@ pub fn compare(a: &[(u64, f64)], b: &[(u64, f64)], lower: bool) -> (Verdict, Opt
     } else {
         diff.signum() * f64::INFINITY
     };
-    let (Test::Paired(df) | Test::Welch(df)) = test;
-    let crit = T_CRIT.get(df - 1).copied().unwrap_or(2.0);
+    let crit = T_CRIT.get(test.df - 1).copied().unwrap_or(2.0);
     let v = if t > crit {
         Verdict::Reproduced
     } else if t < -crit {
@@ -148,12 +164,7 @@ fn claim(s: Spec) -> Option<Claim> {
         paper: s.paper.into(),
         here: format!("{} {} vs {} {} ({} and {} seeds)", s.a.0, fmt(&s.a.1, s.digits, s.unit), s.b.0, fmt(&s.b.1, s.digits, s.unit), s.a.1.len(), s.b.1.len()),
         t,
-        test: match test {
-            Some(Test::Paired(_)) => "paired".into(),
-            Some(Test::Welch(_)) => "welch".into(),
-            None => "-".into(),
-        },
-        df: test.map(|(Test::Paired(df) | Test::Welch(df))| df),
+        test,
         verdict,
         note: String::new(),
     })
@@ -283,10 +294,14 @@ pub fn render_markdown(claims: &[Claim]) -> String {
 }
 
 fn t_text(c: &Claim) -> String {
-    match (c.t, c.df) {
-        (Some(t), Some(df)) => {
+    match (c.t, c.test) {
+        (Some(t), Some(test)) => {
             let t = if t.is_finite() { format!("{t:.2}") } else { format!("{t}") };
-            format!("{t} ({}, {df} df)", c.test)
+            let kind = match test.kind {
+                TestKind::Paired => "paired",
+                TestKind::Welch => "welch",
+            };
+            format!("{t} ({kind}, {} df)", test.df)
         }
         _ => "-".to_string(),
     }
@@ -319,7 +334,7 @@ mod tests {
         };
         let (a, b) = welch(&[1.0, 2.0, 3.0], &[5.0, 6.0, 7.0]);
         let (v, t, test) = compare(&a, &b, true);
-        assert_eq!((v, test), (Verdict::Reproduced, Some(Test::Welch(4))));
+        assert_eq!((v, test), (Verdict::Reproduced, Some(Test::welch(4))));
         assert!((t.unwrap() - 4.898979).abs() < 1e-5);
         // The same numbers the other way round contradict the claim.
         assert_eq!(compare(&b, &a, true).0, Verdict::NotReproduced);
@@ -341,7 +356,7 @@ mod tests {
         let a = seeds(&[1.0, 2.0, 3.0]);
         let b = seeds(&[1.5, 2.6, 3.4]);
         let (v, t, test) = compare(&a, &b, true);
-        assert_eq!((v, test), (Verdict::Reproduced, Some(Test::Paired(2))));
+        assert_eq!((v, test), (Verdict::Reproduced, Some(Test::paired(2))));
         assert!((t.unwrap() - 8.660254).abs() < 1e-5, "{t:?}");
         // The pairing follows the seed, not the order the runs were listed in.
         let shuffled = vec![b[2], b[0], b[1]];
@@ -349,9 +364,32 @@ mod tests {
         // Paired the other way round: the claim is contradicted.
         assert_eq!(compare(&b, &a, true).0, Verdict::NotReproduced);
         // Only seeds 1 and 2 on one side: not the same seeds, so Welch.
-        assert!(matches!(compare(&a, &b[..2], true).2, Some(Test::Welch(3))));
+        assert_eq!(compare(&a, &b[..2], true).2, Some(Test::welch(3)));
         // Differences of 0.5, -0.4, 0.6 (mean 0.233, sd 0.551): t = 0.73, inside the band.
         let c = seeds(&[1.5, 1.6, 3.6]);
         assert_eq!(compare(&a, &c, true).0, Verdict::NotDistinguishable);
+    }
+
+    #[test]
+    fn a_claim_names_its_test_on_screen_and_in_json() {
+        let spec = |a: &[f64], b: &[f64]| Spec {
+            table: "1",
+            claim: "a is lower than b".into(),
+            paper: "1 vs 2",
+            a: ("a", seeds(a)),
+            b: ("b", seeds(b)),
+            lower: true,
+            digits: 1,
+            unit: "",
+        };
+        // Per-seed differences 1.0, 1.1, 0.9: mean 1, sd 0.1, t = 1 / (0.1 / sqrt 3) = 17.32.
+        let c = claim(spec(&[1.0, 2.0, 3.0], &[2.0, 3.1, 3.9])).expect("both nets have figures");
+        let md = render_markdown(std::slice::from_ref(&c));
+        assert!(md.contains("| 17.32 (paired, 2 df) | **reproduced** |"), "{md}");
+        assert_eq!(serde_json::to_value(&c).unwrap()["test"], serde_json::json!({"kind": "paired", "df": 2}));
+        // One seed: no t, no test.
+        let one = claim(spec(&[1.0], &[2.0])).unwrap();
+        assert!(serde_json::to_value(&one).unwrap()["test"].is_null());
+        assert!(render_markdown(&[one]).contains("| - | **not distinguishable** |"));
     }
 }
