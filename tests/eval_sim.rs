@@ -228,7 +228,8 @@ fn tables_train_both_samplings_stop_on_patience_and_check_the_claims() {
     for c in claims {
         assert!(["reproduced", "not_reproduced", "not_distinguishable"].contains(&c["verdict"].as_str().unwrap()), "{c}");
     }
-    // Patience 1: a run ends one epoch after its best, or at the cap of 4.
+    // Patience 1: a run ends one epoch after its best, or at the cap of 4,
+    // where patience never starts for a net that did not beat the mean predictor.
     for run in r["full"]["runs"].as_array().unwrap().iter().chain(r["sparse"]["runs"].as_array().unwrap()) {
         let trained = run["epochs_trained"].as_u64().unwrap();
         let best = run["conv"]["min_epoch"].as_u64().unwrap();
@@ -236,7 +237,9 @@ fn tables_train_both_samplings_stop_on_patience_and_check_the_claims() {
         if stopped.starts_with("patience") {
             assert_eq!(trained, best + 1, "{run}");
         } else {
-            assert_eq!((trained, stopped), (4, "the epoch cap (4)"), "{run}");
+            let unlearned = run["conv"]["min_loss"].as_f64().unwrap() >= run["mean_baseline_loss"].as_f64().unwrap();
+            let why = if unlearned { "; patience never started, as no epoch beat predicting the training mean" } else { "" };
+            assert_eq!((trained, stopped), (4, format!("the epoch cap (4){why}").as_str()), "{run}");
         }
     }
     let md = std::fs::read_to_string(out.join("report.md")).unwrap();

@@ -96,9 +96,9 @@ fn an_epoch_that_draws_no_samples_is_recorded_and_read_back() {
     let h = history(&out);
     assert!(h.iter().all(|r| r.samples == 0 && r.train_loss.is_none()), "{h:?}");
     assert!(h.iter().all(|r| r.val_loss.is_finite()));
-    let (_, saved, partial) = trainer::saved_progress(&out).unwrap().expect("saved state");
-    assert_eq!(saved, h);
-    assert!(!partial);
+    let saved = trainer::saved_progress(&out).unwrap().expect("saved state");
+    assert_eq!(saved.history, h);
+    assert!(!saved.partial);
     let csv = std::fs::read_to_string(out.join("metrics.csv")).unwrap();
     assert!(csv.lines().nth(1).unwrap().starts_with("1,,"), "{csv}");
     // And the run continues from there.

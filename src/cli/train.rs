@@ -75,7 +75,8 @@ pub(crate) struct ProtocolFlags {
     /// Number of epochs [default: 30, or the config's]; with --patience, the cap.
     #[arg(long)]
     pub epochs: Option<usize>,
-    /// Stop early when the validation loss has not improved for N epochs (best/ keeps the best).
+    /// Stop early when the validation loss has not improved for N epochs (best/ keeps the best);
+    /// counted only once it beats predicting the training mean, so a net that has not begun is not stopped.
     #[arg(long, value_name = "N")]
     pub patience: Option<usize>,
     /// Sparse sampling: only this fixed share of training windows is ever drawn (the paper's 0.1).

@@ -192,52 +192,73 @@ fn loss_vs_nvidia(table: &'static str, r: &Report, net: &str, claim_text: String
     })
 }
 
+/// F-RFCN's epochs to its minimum against Nvidia*'s. A run whose minimum
+/// never beat predicting the training mean has not converged but not begun,
+/// and its "epoch of the minimum" says nothing: such seeds are left out and
+/// named in the note (with none left, there is nothing to compare).
+fn epochs_claim(table: &'static str, r: &Report, claim_text: &str, paper: &'static str) -> Option<Claim> {
+    let learned = |x: &super::compare::TrainingResult| x.conv.min_loss.is_some_and(|l| l < x.mean_baseline_loss);
+    let min_epoch = |net: &str| -> (Vec<(u64, f64)>, Vec<u64>) {
+        let runs: Vec<_> = r.runs.iter().filter(|x| x.model == net).collect();
+        let kept = runs.iter().filter(|x| learned(x)).filter_map(|x| x.conv.min_epoch.map(|e| (x.seed, e as f64))).collect();
+        (kept, runs.iter().filter(|x| !learned(x)).map(|x| x.seed).collect())
+    };
+    let (a, a_out) = min_epoch("frfcn");
+    let (b, b_out) = min_epoch("nvidia");
+    if a.is_empty() && a_out.is_empty() || b.is_empty() && b_out.is_empty() {
+        return None;
+    }
+    let mut notes = Vec::new();
+    for (name, out) in [("F-RFCN", &a_out), ("Nvidia*", &b_out)] {
+        if !out.is_empty() {
+            let seeds: Vec<String> = out.iter().map(u64::to_string).collect();
+            notes.push(format!("{name} never beat predicting the training mean at seed {}, left out", seeds.join(", ")));
+        }
+    }
+    let mut c = if a.is_empty() || b.is_empty() {
+        Claim {
+            table: table.into(),
+            claim: claim_text.into(),
+            paper: paper.into(),
+            here: format!("F-RFCN {} vs Nvidia* {} ({} and {} seeds)", fmt(&a, 1, ""), fmt(&b, 1, ""), a.len(), b.len()),
+            t: None,
+            test: None,
+            verdict: Verdict::NotDistinguishable,
+            note: String::new(),
+        }
+    } else {
+        claim(Spec { table, claim: claim_text.into(), paper, a: ("F-RFCN", a.clone()), b: ("Nvidia*", b.clone()), lower: true, digits: 1, unit: "" })?
+    };
+    if table == "2" && !a.is_empty() && !b.is_empty() {
+        let mean = |v: &[(u64, f64)]| mean_sd(&v.iter().map(|x| x.1).collect::<Vec<_>>()).0;
+        let ratio = mean(&b) / mean(&a).max(1e-9);
+        notes.insert(0, format!("Nvidia* / F-RFCN epochs: {ratio:.1}x"));
+        if c.verdict == Verdict::Reproduced && ratio < 5.0 {
+            c.verdict = Verdict::NotReproduced;
+            notes.insert(1, "faster, but not by an order of magnitude (taken as 5x or more)".into());
+        }
+    }
+    c.note = notes.join("; ");
+    Some(c)
+}
+
 /// The paper's claims that the reports can test.
 pub fn check(full: Option<&Report>, sparse: Option<&Report>) -> Vec<Claim> {
     let mut out = Vec::new();
-    let min_epoch = |r: &super::compare::TrainingResult| r.conv.min_epoch.map(|e| e as f64);
     if let Some(f) = full {
         let paper = [("fcn", "0.0061 vs 0.0076"), ("squeezefcn", "0.0062 vs 0.0076"), ("frfcn", "0.0064 vs 0.0076")];
         for (n, p) in paper {
             out.extend(loss_vs_nvidia("1", f, n, format!("{} reaches a lower validation loss than Nvidia*", pretty(n)), p, true));
         }
-        out.extend(claim(Spec {
-            table: "1",
-            claim: "F-RFCN reaches its minimum in fewer epochs than Nvidia*".into(),
-            paper: "89 vs 96 epochs",
-            a: ("F-RFCN", per_seed(f, "frfcn", min_epoch)),
-            b: ("Nvidia*", per_seed(f, "nvidia", min_epoch)),
-            lower: true,
-            digits: 1,
-            unit: "",
-        }));
+        out.extend(epochs_claim("1", f, "F-RFCN reaches its minimum in fewer epochs than Nvidia*", "89 vs 96 epochs"));
     }
     if let Some(sp) = sparse {
         for (n, p) in [("squeezefcn", "0.009 vs 0.009"), ("frfcn", "0.0077 vs 0.009")] {
             let text = format!("under sparse sampling {} reaches a lower validation loss than Nvidia*", pretty(n));
             out.extend(loss_vs_nvidia("2", sp, n, text, p, true));
         }
-        let a = per_seed(sp, "frfcn", min_epoch);
-        let b = per_seed(sp, "nvidia", min_epoch);
-        if let Some(mut c) = claim(Spec {
-            table: "2",
-            claim: "under sparse sampling F-RFCN converges about an order of magnitude faster than Nvidia* (epochs to the minimum)".into(),
-            paper: "24 vs 233 epochs",
-            a: ("F-RFCN", a.clone()),
-            b: ("Nvidia*", b.clone()),
-            lower: true,
-            digits: 1,
-            unit: "",
-        }) {
-            let mean = |v: &[(u64, f64)]| mean_sd(&v.iter().map(|x| x.1).collect::<Vec<_>>()).0;
-            let ratio = mean(&b) / mean(&a).max(1e-9);
-            c.note = format!("Nvidia* / F-RFCN epochs: {ratio:.1}x");
-            if c.verdict == Verdict::Reproduced && ratio < 5.0 {
-                c.verdict = Verdict::NotReproduced;
-                c.note += "; faster, but not by an order of magnitude (taken as 5x or more)";
-            }
-            out.push(c);
-        }
+        let text = "under sparse sampling F-RFCN converges about an order of magnitude faster than Nvidia* (epochs to the minimum)";
+        out.extend(epochs_claim("2", sp, text, "24 vs 233 epochs"));
         let text = "under sparse sampling FCN does worse than Nvidia* (higher validation loss)".to_string();
         out.extend(loss_vs_nvidia("2", sp, "fcn", text, "0.013 vs 0.009", false));
     }

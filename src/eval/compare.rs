@@ -130,7 +130,8 @@ fn train_or_reuse(plan: &Plan, model: ModelKind, seed: u64, k: usize, total: usi
     let saved = trainer::saved_progress(&dir)?;
     let (resume, reused) = match &saved {
         None => (false, false),
-        Some((old, history, partial)) => {
+        Some(run) => {
+            let old = &run.experiment;
             if !same_setup(old, &exp) {
                 bail!(
                     "{} holds a {} run set up differently from this eval ({}): give another --out, or remove that folder",
@@ -139,7 +140,7 @@ fn train_or_reuse(plan: &Plan, model: ModelKind, seed: u64, k: usize, total: usi
                     differences(old, &exp).join(", ")
                 );
             }
-            let done = (history.len() >= epochs || trainer::out_of_patience(history, exp.train.patience).is_some()) && !partial;
+            let done = (run.history.len() >= epochs || trainer::out_of_patience(&run.history, exp.train.patience, run.mean_baseline_loss).is_some()) && !run.partial;
             (!done, done && dir.join("summary.json").exists())
         }
     };
@@ -169,7 +170,7 @@ fn train_or_reuse(plan: &Plan, model: ModelKind, seed: u64, k: usize, total: usi
         &std::fs::read_to_string(dir.join("summary.json")).with_context(|| format!("reading {}/summary.json", dir.display()))?,
     )
     .with_context(|| format!("parsing {}/summary.json", dir.display()))?;
-    let (_, history, _) = trainer::saved_progress(&dir)?.with_context(|| format!("{}: no training state", dir.display()))?;
+    let history = trainer::saved_progress(&dir)?.with_context(|| format!("{}: no training state", dir.display()))?.history;
     let rows: Vec<&EpochRow> = history.iter().take(epochs).collect();
     let losses: Vec<f64> = rows.iter().map(|r| r.val_loss).collect();
     let samples: usize = rows.iter().map(|r| r.samples).sum();
@@ -412,5 +413,39 @@ mod tests {
         assert!(r.not_learned.is_empty());
         assert_eq!((r.best["epochs"].as_str(), r.best["params"].as_str()), ("nvidia", "nvidia"));
         assert!(!render_text(&r).contains("never beat"));
+    }
+
+    #[test]
+    fn epochs_to_the_minimum_leave_out_the_seeds_that_never_learned() {
+        use crate::eval::claims::{check, Verdict};
+        let plan = test_plan(vec![ModelKind::Frfcn, ModelKind::Nvidia], vec![1, 2, 3]);
+        // F-RFCN's minimum comes at epoch 2 at every seed; Nvidia*'s at 4 and 5 at
+        // seeds 2 and 3, but at seed 1 it never gets below the mean predictor's 0.003,
+        // so its "minimum" there (epoch 1) must not count as fast convergence.
+        let frfcn = |seed| TrainingResult { seed, ..fake("frfcn", 10, &[0.004, 0.001, 0.002, 0.002, 0.002]) };
+        let nv = |seed, l: &[f64]| TrainingResult { seed, ..fake("nvidia", 20, l) };
+        let runs = vec![
+            frfcn(1),
+            frfcn(2),
+            frfcn(3),
+            nv(1, &[0.004, 0.005, 0.005, 0.005, 0.005]),
+            nv(2, &[0.009, 0.008, 0.007, 0.002, 0.003]),
+            nv(3, &[0.009, 0.008, 0.007, 0.006, 0.002]),
+        ];
+        let claims = check(Some(&build(&plan, runs.clone())), None);
+        let c = claims.iter().find(|c| c.claim.contains("fewer epochs")).expect("the epochs claim");
+        assert!(c.here.contains("Nvidia* 4.5 ± 0.7 (3 and 2 seeds)"), "{}", c.here);
+        assert_eq!(c.note, "Nvidia* never beat predicting the training mean at seed 1, left out");
+        assert!(c.test.is_some(), "3 and 2 seeds still give a (Welch) t");
+        // Under sparse sampling the ratio uses the kept seeds only: 4.5 / 2 = 2.2x.
+        let claims = check(None, Some(&build(&plan, runs.clone())));
+        let c = claims.iter().find(|c| c.claim.contains("order of magnitude")).expect("the sparse epochs claim");
+        assert!(c.note.starts_with("Nvidia* / F-RFCN epochs: 2.2x"), "{}", c.note);
+        // With no seed left for Nvidia*, there is nothing to compare.
+        let runs: Vec<_> = runs.into_iter().take(3).chain([1, 2, 3].map(|s| nv(s, &[0.004, 0.005, 0.005, 0.005, 0.005]))).collect();
+        let claims = check(Some(&build(&plan, runs)), None);
+        let c = claims.iter().find(|c| c.claim.contains("fewer epochs")).unwrap();
+        assert_eq!((c.verdict, c.t), (Verdict::NotDistinguishable, None));
+        assert!(c.here.contains("Nvidia* missing (3 and 0 seeds)") && c.note.contains("at seed 1, 2, 3, left out"), "{c:?}");
     }
 }

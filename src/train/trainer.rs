@@ -132,22 +132,37 @@ pub struct Summary {
     pub data: String,
 }
 
-/// Whether patience `p` has run out: no improvement in the `p` epochs since the best.
-pub fn out_of_patience(history: &[EpochRow], p: Option<usize>) -> Option<(usize, usize)> {
+/// Whether patience `p` has run out: no improvement in the `p` epochs since
+/// the best. It starts only once the best beats `baseline` (predicting the
+/// training mean): a net still on its first plateau has not converged, it
+/// has not begun, and with epochs of a few dozen samples (sparse sampling)
+/// that plateau can outlast any sensible patience. The epoch cap bounds a
+/// net that never learns.
+pub fn out_of_patience(history: &[EpochRow], p: Option<usize>, baseline: f64) -> Option<(usize, usize)> {
     let p = p?;
-    let (best, _) = history.iter().map(|r| (r.epoch, r.val_loss)).min_by(|a, b| a.1.total_cmp(&b.1))?;
-    (history.len() >= best + p).then_some((best, p))
+    let (best, loss) = history.iter().map(|r| (r.epoch, r.val_loss)).min_by(|a, b| a.1.total_cmp(&b.1))?;
+    (loss < baseline && history.len() >= best + p).then_some((best, p))
 }
 
-/// How far the run saved in `out` got: its setup, the epochs it finished,
-/// and whether it stopped inside an epoch. None if `out` holds no trainer.
-pub fn saved_progress(out: &Path) -> Result<Option<(Experiment, Vec<EpochRow>, bool)>> {
+/// A run saved in an output folder, as far as it got.
+pub struct SavedRun {
+    pub experiment: Experiment,
+    /// The epochs it finished.
+    pub history: Vec<EpochRow>,
+    /// Whether it stopped inside an epoch.
+    pub partial: bool,
+    /// The validation loss of predicting the training mean.
+    pub mean_baseline_loss: f64,
+}
+
+/// How far the run saved in `out` got. None if `out` holds no trainer.
+pub fn saved_progress(out: &Path) -> Result<Option<SavedRun>> {
     let last = out.join("last");
     if !last.join(STATE).exists() {
         return Ok(None);
     }
     let s = State::load(&last)?;
-    Ok(Some((s.experiment, s.history, s.mid_epoch.is_some())))
+    Ok(Some(SavedRun { partial: s.mid_epoch.is_some(), experiment: s.experiment, history: s.history, mean_baseline_loss: s.mean_baseline_loss }))
 }
 
 /// The setup a checkpoint was trained under, if it carries its training
@@ -350,7 +365,7 @@ pub fn train(opts: &Options) -> Result<Summary> {
     let mut end = End::Cap;
     for epoch in first..=trainer.exp.train.epochs {
         if state.mid_epoch.is_none() {
-            if let Some(hit) = out_of_patience(&state.history, trainer.exp.train.patience) {
+            if let Some(hit) = out_of_patience(&state.history, trainer.exp.train.patience, state.mean_baseline_loss) {
                 end = End::Patience(hit);
                 break;
             }
@@ -368,11 +383,12 @@ pub fn train(opts: &Options) -> Result<Summary> {
         }
     }
     if matches!(end, End::Cap) {
-        if let Some(hit) = out_of_patience(&state.history, trainer.exp.train.patience) {
+        if let Some(hit) = out_of_patience(&state.history, trainer.exp.train.patience, state.mean_baseline_loss) {
             end = End::Patience(hit);
         }
     }
-    let stopped = end.describe(trainer.exp.train.epochs);
+    let learned = state.history.iter().any(|r| r.val_loss < state.mean_baseline_loss);
+    let stopped = end.describe(trainer.exp.train.epochs, trainer.exp.train.patience.is_some() && !learned);
     if let (true, End::Patience((best, _))) = (opts.progress, &end) {
         eprintln!("drive: stopped: {stopped}; best/ holds epoch {best}");
     }
@@ -416,10 +432,14 @@ enum End {
 }
 
 impl End {
-    fn describe(&self, epochs: usize) -> String {
+    /// `unlearned`: patience was set but never started (no epoch beat the mean predictor).
+    fn describe(&self, epochs: usize, unlearned: bool) -> String {
         match self {
             End::Interrupted => "interrupted".to_string(),
             End::Patience((best, p)) => format!("patience: no improvement in the {p} epochs after epoch {best}"),
+            End::Cap if unlearned => {
+                format!("the epoch cap ({epochs}); patience never started, as no epoch beat predicting the training mean")
+            }
             End::Cap => format!("the epoch cap ({epochs})"),
         }
     }
@@ -680,9 +700,22 @@ mod tests {
     fn patience_runs_out_p_epochs_after_the_first_best() {
         // Best at epoch 2 (the first of two equal minima); epochs 3 and 4 do not improve.
         let h = rows(&[0.5, 0.2, 0.3, 0.2]);
-        assert_eq!(out_of_patience(&h, Some(2)), Some((2, 2)));
-        assert_eq!(out_of_patience(&h, Some(3)), None);
-        assert_eq!(out_of_patience(&h, None), None);
-        assert_eq!(out_of_patience(&rows(&[]), Some(1)), None);
+        assert_eq!(out_of_patience(&h, Some(2), 0.4), Some((2, 2)));
+        assert_eq!(out_of_patience(&h, Some(3), 0.4), None);
+        assert_eq!(out_of_patience(&h, None, 0.4), None);
+        assert_eq!(out_of_patience(&rows(&[]), Some(1), 0.4), None);
+    }
+
+    #[test]
+    fn patience_starts_only_once_the_net_beats_the_mean_predictor() {
+        // A first plateau above the mean predictor's 0.2: no stop, however long.
+        let plateau = rows(&[0.7, 0.5, 0.6, 0.6, 0.6, 0.6]);
+        assert_eq!(out_of_patience(&plateau, Some(2), 0.2), None);
+        // Equal to the mean predictor is not beating it.
+        assert_eq!(out_of_patience(&rows(&[0.2, 0.3, 0.3]), Some(2), 0.2), None);
+        // Once it beats it (epoch 7), patience counts from the best as usual.
+        let learned = rows(&[0.7, 0.5, 0.6, 0.6, 0.6, 0.6, 0.15, 0.16, 0.17]);
+        assert_eq!(out_of_patience(&learned[..8], Some(2), 0.2), None);
+        assert_eq!(out_of_patience(&learned, Some(2), 0.2), Some((7, 2)));
     }
 }
