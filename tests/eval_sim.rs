@@ -210,7 +210,7 @@ fn tables_train_both_samplings_stop_on_patience_and_check_the_claims() {
     let out = dir.path().join("tables");
     let (ok, stdout, err) = drive(&[
         "--threads", "2", "eval", "--tables", "--data", &fixtures(), "--models", "frfcn,nvidia", "--seeds", "2", "--epochs", "4",
-        "--samples-per-epoch", "8", "--patience", "1", "--sim-trials", "1", "--sim-seconds", "4", "--out", s(&out),
+        "--samples-per-epoch", "8", "--patience", "1", "--sparse-epochs", "3", "--sim-trials", "1", "--sim-seconds", "4", "--out", s(&out),
     ]);
     assert!(ok, "{err}");
     assert!(stdout.contains("Table 1 (full sampling)") && stdout.contains("Table 2 (sparse sampling") && stdout.contains("Table 3"), "{stdout}");
@@ -222,15 +222,18 @@ fn tables_train_both_samplings_stop_on_patience_and_check_the_claims() {
     assert!(!out.join("sparse/closed-loop").exists());
     let r: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
     assert_eq!(r["sparse"]["sparse"], 0.1);
+    assert_eq!((r["full"]["epochs"].as_u64(), r["sparse"]["epochs"].as_u64()), (Some(4), Some(3)), "--sparse-epochs caps the sparse half only");
     let claims = r["claims"].as_array().unwrap();
     let tables: Vec<&str> = claims.iter().map(|c| c["table"].as_str().unwrap()).collect();
     assert!(tables.contains(&"1") && tables.contains(&"2") && tables.contains(&"3"), "{claims:?}");
     for c in claims {
         assert!(["reproduced", "not_reproduced", "not_distinguishable"].contains(&c["verdict"].as_str().unwrap()), "{c}");
     }
-    // Patience 1: a run ends one epoch after its best, or at the cap of 4,
-    // where patience never starts for a net that did not beat the mean predictor.
-    for run in r["full"]["runs"].as_array().unwrap().iter().chain(r["sparse"]["runs"].as_array().unwrap()) {
+    // Patience 1: a run ends one epoch after its best, or at the cap (4, and 3
+    // for the sparse half), where patience never starts for a net that did
+    // not beat the mean predictor.
+    let capped = |half: &str, cap: u64| r[half]["runs"].as_array().unwrap().iter().map(move |run| (run, cap));
+    for (run, cap) in capped("full", 4).chain(capped("sparse", 3)) {
         let trained = run["epochs_trained"].as_u64().unwrap();
         let best = run["conv"]["min_epoch"].as_u64().unwrap();
         let stopped = run["stopped"].as_str().unwrap();
@@ -239,7 +242,7 @@ fn tables_train_both_samplings_stop_on_patience_and_check_the_claims() {
         } else {
             let unlearned = run["conv"]["min_loss"].as_f64().unwrap() >= run["mean_baseline_loss"].as_f64().unwrap();
             let why = if unlearned { "; patience never started, as no epoch beat predicting the training mean" } else { "" };
-            assert_eq!((trained, stopped), (4, format!("the epoch cap (4){why}").as_str()), "{run}");
+            assert_eq!((trained, stopped), (cap, format!("the epoch cap ({cap}){why}").as_str()), "{run}");
         }
     }
     let md = std::fs::read_to_string(out.join("report.md")).unwrap();

@@ -4,6 +4,7 @@ use anyhow::{Result, bail};
 use drive::device::DeviceKind;
 use drive::eval::{claims, closed, compare, offline};
 use drive::models::ModelKind;
+use drive::train::config::TrainConfig;
 
 use super::train::{ProtocolFlags, interrupt_flag};
 
@@ -39,6 +40,9 @@ pub struct Args {
     /// OUT/full, sparse sampling (Table 2, --sparse or 0.1) in OUT/sparse, and the paper's claims checked.
     #[arg(long, conflicts_with = "checkpoint")]
     tables: bool,
+    /// With --tables: the sparse half's epoch cap [default: the config's [tables] sparse_epochs, or --epochs].
+    #[arg(long, value_name = "N", requires = "tables")]
+    sparse_epochs: Option<usize>,
     /// Skip the closed-loop drives (Table 3).
     #[arg(long)]
     no_sim: bool,
@@ -80,10 +84,10 @@ pub fn execute(a: Args, device: DeviceKind) -> Result<()> {
     let closed_loop = (!a.no_sim).then(|| closed::Protocol { trials: a.sim_trials, seconds: a.sim_seconds, seed: 1 });
     let command = std::env::args().collect::<Vec<_>>().join(" ");
     let interrupt = interrupt_flag();
-    let plan = |out: PathBuf, data: drive::runs::config::DataConfig, closed_loop: Option<closed::Protocol>| compare::Plan {
+    let plan = |out: PathBuf, train: TrainConfig, data: drive::runs::config::DataConfig, closed_loop: Option<closed::Protocol>| compare::Plan {
         models: models.clone(),
         seeds: (1..=a.seeds).collect(),
-        base: a.protocol.experiment(ModelKind::Frfcn, train.clone(), data),
+        base: a.protocol.experiment(ModelKind::Frfcn, train, data),
         out,
         device,
         interrupt: interrupt.clone(),
@@ -93,8 +97,17 @@ pub fn execute(a: Args, device: DeviceKind) -> Result<()> {
     };
     if a.tables {
         let out = a.out.clone().unwrap_or_else(|| PathBuf::from("out/tables"));
-        let full = plan(out.join("full"), drive::runs::config::DataConfig { sparse: None, ..data.clone() }, closed_loop.clone());
-        let sparse = plan(out.join("sparse"), drive::runs::config::DataConfig { sparse: Some(data.sparse.unwrap_or(0.1)), ..data.clone() }, None);
+        let from_config = match &a.protocol.config {
+            Some(p) => drive::train::config::load_tables(p)?.sparse_epochs,
+            None => None,
+        };
+        let sparse_epochs = a.sparse_epochs.or(from_config).unwrap_or(train.epochs);
+        if sparse_epochs == 0 {
+            bail!("--sparse-epochs must be at least 1");
+        }
+        let full = plan(out.join("full"), train.clone(), drive::runs::config::DataConfig { sparse: None, ..data.clone() }, closed_loop.clone());
+        let sparse_data = drive::runs::config::DataConfig { sparse: Some(data.sparse.unwrap_or(0.1)), ..data.clone() };
+        let sparse = plan(out.join("sparse"), TrainConfig { epochs: sparse_epochs, ..train.clone() }, sparse_data, None);
         let Some(rf) = compare::execute(&full)? else { return interrupted() };
         let Some(rs) = compare::execute(&sparse)? else { return interrupted() };
         let cl = claims::check(Some(&rf), Some(&rs));
@@ -111,7 +124,7 @@ pub fn execute(a: Args, device: DeviceKind) -> Result<()> {
         return Ok(());
     }
     let out = a.out.clone().unwrap_or_else(|| PathBuf::from(if data.sparse.is_some() { "out/eval-sparse" } else { "out/eval" }));
-    let p = plan(out.clone(), data.clone(), closed_loop);
+    let p = plan(out.clone(), train.clone(), data.clone(), closed_loop);
     let Some(report) = compare::execute(&p)? else { return interrupted() };
     if a.json {
         println!("{}", serde_json::to_string_pretty(&report)?);

@@ -73,6 +73,25 @@ struct File {
     train: Option<TrainConfig>,
     #[serde(default)]
     data: Option<DataConfig>,
+    #[serde(default)]
+    tables: Option<TablesConfig>,
+}
+
+/// `drive eval --tables` only (`drive train` reads past it).
+#[derive(Deserialize, Default, Clone, Debug)]
+#[serde(default, deny_unknown_fields)]
+pub struct TablesConfig {
+    /// The sparse half's epoch cap, where it needs more than the full half's
+    /// `[train] epochs`: an epoch of sparse sampling holds a tenth of the
+    /// samples, and the paper's Nvidia* took 233 such epochs to its minimum.
+    pub sparse_epochs: Option<usize>,
+}
+
+/// The `[tables]` section of a config file (empty if it has none).
+pub fn load_tables(path: &Path) -> Result<TablesConfig> {
+    let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let f: File = toml::from_str(&text).with_context(|| format!("parsing {}", path.display()))?;
+    Ok(f.tables.unwrap_or_default())
 }
 
 /// The data defaults for `drive train` without a config: the paper's
@@ -88,4 +107,24 @@ pub fn load(path: &Path) -> Result<(TrainConfig, DataConfig)> {
     let data = f.data.unwrap_or_default();
     data.check().with_context(|| format!("{}: [data]", path.display()))?;
     Ok((f.train.unwrap_or_default(), data))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_tables_preset_reads_in_both_loaders() {
+        let configs = Path::new(env!("CARGO_MANIFEST_DIR")).join("configs");
+        let (train, data) = load(&configs.join("tables.toml")).unwrap();
+        assert_eq!((train.epochs, train.patience, data.epoch_fraction), (150, Some(20), 0.001));
+        assert_eq!(load_tables(&configs.join("tables.toml")).unwrap().sparse_epochs, Some(300));
+        assert_eq!(load_tables(&configs.join("paper.toml")).unwrap().sparse_epochs, None);
+        // A misspelt key is an error naming the file, not a silently default cap.
+        let dir = tempfile::tempdir().unwrap();
+        let bad = dir.path().join("bad.toml");
+        std::fs::write(&bad, "[tables]\nsparse_epoch = 300\n").unwrap();
+        let err = format!("{:#}", load_tables(&bad).unwrap_err());
+        assert!(err.contains("bad.toml") && err.contains("sparse_epoch"), "{err}");
+    }
 }
