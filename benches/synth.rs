@@ -18,7 +18,7 @@ fn render_encode(c: &mut Criterion) {
         let opts = SynthOptions { conditions: vec![condition], seconds: 10.0, ..SynthOptions::default() };
         let spec = opts.run(0);
         let scene = spec.scene();
-        let ticks = simulate(&spec, &scene.track);
+        let ticks = simulate(&spec, &scene);
         let renderer = StereoRenderer::new(spec.rig);
         let batch = &ticks[60..124];
         g.throughput(Throughput::Elements(batch.len() as u64));

@@ -17,6 +17,9 @@ use crate::topics::TopicMap;
 
 const WEIGHTS: &str = "weights.bpk";
 const META: &str = "model.json";
+/// The training state a trainer's checkpoints (`best/`, `last/`) carry
+/// beside the weights; `train::trainer` writes it.
+pub const TRAINING_STATE: &str = "train.json";
 const FORMAT: u32 = 1;
 
 #[derive(Clone, Debug, Serialize, Deserialize)]
@@ -33,6 +36,35 @@ pub struct Meta {
     /// checkpoints written before drive saved it.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub topics: Option<TopicMap>,
+    /// What scoring the net needs from its training (`drive eval
+    /// --checkpoint`), so that it does not rebuild the training set to find
+    /// it. Absent in checkpoints written before drive saved it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub scoring: Option<Scoring>,
+}
+
+/// The training split's facts that scoring a checkpoint rests on.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Scoring {
+    /// The mean training target per output (12 steps x steering, motor, on
+    /// the 0..1 training scale): the baseline a net must beat.
+    pub mean_targets: Vec<f64>,
+    /// The split in words (as training printed it).
+    pub split: String,
+    /// The whole recordings held out of training, when the split held out
+    /// whole runs; None for a time split (scoring then rebuilds the split).
+    pub held_out: Option<HeldOutRuns>,
+}
+
+/// Where the held-out recordings are found again.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase", tag = "kind")]
+pub enum HeldOutRuns {
+    /// Runs of a built-in set, by file name: synthesized alone on demand
+    /// (`sim::cache::builtin_runs`), so scoring never builds the whole set.
+    Builtin { set: crate::runs::config::Builtin, names: Vec<String> },
+    /// Recordings, as the training named them.
+    Files { paths: Vec<PathBuf> },
 }
 
 impl Meta {
@@ -44,7 +76,13 @@ impl Meta {
             params: net.trainable_params(),
             info,
             topics: None,
+            scoring: None,
         }
+    }
+
+    pub fn with_scoring(mut self, scoring: Scoring) -> Self {
+        self.scoring = Some(scoring);
+        self
     }
 
     pub fn with_topics(mut self, map: &TopicMap) -> Self {
@@ -88,7 +126,8 @@ pub fn save_with(dir: &Path, net: &Net, meta: &Meta, extra: impl FnOnce(&Path) -
     Ok(())
 }
 
-fn read_meta(dir: &Path) -> Result<Meta> {
+/// The metadata of the checkpoint in `dir` (model.json), without loading its weights.
+pub fn read_meta(dir: &Path) -> Result<Meta> {
     let path = dir.join(META);
     let text = fs::read_to_string(&path).with_context(|| {
         format!("{} is not a drive checkpoint: cannot read {}", dir.display(), path.display())
@@ -113,4 +152,35 @@ pub fn load(dir: &Path, device: &Device) -> Result<(Net, Meta)> {
         .try_load_file(&weights)
         .map_err(|e| anyhow::anyhow!("loading {} as a {} net: {e:?}", weights.display(), meta.model.kind))?;
     Ok((net, meta))
+}
+
+/// The setup a checkpoint was trained under, if it carries its training
+/// state (`best/` and `last/` do; a bare weights + model.json folder does not).
+pub fn experiment(dir: &Path) -> Result<Option<crate::train::config::Experiment>> {
+    #[derive(Deserialize)]
+    struct Saved {
+        experiment: crate::train::config::Experiment,
+    }
+    let path = dir.join(TRAINING_STATE);
+    if !path.exists() {
+        return Ok(None);
+    }
+    let text = fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?;
+    let saved: Saved = serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))?;
+    Ok(Some(saved.experiment))
+}
+
+/// The topic map whose units a checkpoint's commands are in: the one saved
+/// in its model.json, else the one its training run names (train.json),
+/// else the built-in map (older checkpoints trained on the default data).
+pub fn topics(dir: &Path, meta: &Meta) -> Result<TopicMap> {
+    if let Some(map) = &meta.topics {
+        return Ok(map.clone());
+    }
+    match experiment(dir)?.and_then(|e| e.train.topics) {
+        Some(p) => TopicMap::load(&p).with_context(|| {
+            format!("{} was trained with the topic map {}; pass --topics to name it", dir.display(), p.display())
+        }),
+        None => Ok(TopicMap::default()),
+    }
 }

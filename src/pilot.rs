@@ -26,7 +26,7 @@ use burn::module::Module;
 use burn::tensor::{Device, Tensor, TensorData};
 use image::RgbImage;
 
-use crate::checkpoint::{self, Meta};
+use crate::checkpoint;
 use crate::device::DeviceKind;
 use crate::models::frfcn::{EMBED, FrfcnStream};
 use crate::models::{CHANNELS, FRAMES, HEIGHT, ModelKind, Net, STEPS, WIDTH};
@@ -135,10 +135,10 @@ impl Pilot {
     }
 
     /// Loads a checkpoint; commands come out in the units of the topic map
-    /// it was trained with ([`checkpoint_topics`]).
+    /// it was trained with ([`crate::checkpoint::topics`]).
     pub fn load(dir: &Path, engine: &Engine) -> Result<Self> {
         let (net, meta) = checkpoint::load(dir, &engine.device())?;
-        let map = checkpoint_topics(dir, &meta)?;
+        let map = crate::checkpoint::topics(dir, &meta)?;
         Self::new(&net, map, engine)
     }
 
@@ -246,20 +246,4 @@ impl Pilot {
 fn read_steps(pred: Tensor<3>) -> Result<Vec<[f32; 2]>> {
     let v = pred.into_data().try_to_vec::<f32>().map_err(|e| anyhow::anyhow!("reading the prediction: {e:?}"))?;
     Ok(v.chunks_exact(2).take(STEPS).map(|c| [c[0], c[1]]).collect())
-}
-
-/// The topic map whose units a checkpoint's commands are in: the one saved
-/// in its model.json, else the one its training run names (train.json),
-/// else the built-in map (older checkpoints trained on the default data).
-pub fn checkpoint_topics(dir: &Path, meta: &Meta) -> Result<TopicMap> {
-    if let Some(map) = &meta.topics {
-        return Ok(map.clone());
-    }
-    let trained = crate::train::trainer::checkpoint_experiment(dir)?;
-    match trained.and_then(|e| e.train.topics) {
-        Some(p) => TopicMap::load(&p).with_context(|| {
-            format!("{} was trained with the topic map {}; pass --topics to name it", dir.display(), p.display())
-        }),
-        None => Ok(TopicMap::default()),
-    }
 }

@@ -27,7 +27,10 @@ where
         return Err(anyhow!("no positive losses to plot"));
     }
     let xmax = all.iter().map(|p| p.0).fold(1.0, f64::max);
-    let ymin = all.iter().map(|p| p.1).fold(f64::MAX, f64::min) * 0.8;
+    // Start the axis at a power of ten: plotters labels a log axis from the
+    // first power inside it, so an axis from 1.1e-3 to 2e-2 would label only
+    // 1e-2 and 2e-2 and leave the curve below them unlabelled.
+    let ymin = 10f64.powf((all.iter().map(|p| p.1).fold(f64::MAX, f64::min) * 0.9).log10().floor());
     let ymax = all.iter().map(|p| p.1).fold(f64::MIN, f64::max) * 1.25;
     let mut chart = ChartBuilder::on(&root)
         .caption(title, ("sans-serif", 20))
@@ -40,7 +43,7 @@ where
         .configure_mesh()
         .x_desc("epoch")
         .y_desc("MSE (log scale)")
-        .y_label_formatter(&|v| format!("{v:.1e}"))
+        .y_label_formatter(&|v| format!("{v:.0e}"))
         .draw()
         .map_err(err)?;
     for (i, c) in curves.iter().enumerate() {

@@ -20,7 +20,7 @@ use mcap::{Compression, WriteOptions, Writer};
 use serde::Serialize;
 
 use crate::checkpoint;
-use crate::pilot::{Engine, Pilot, checkpoint_topics};
+use crate::pilot::{Engine, Pilot};
 use crate::plan::Plan;
 use crate::ros::msgs;
 use crate::runs::config::DataConfig;
@@ -82,9 +82,9 @@ pub fn predict(o: &Options) -> Result<Report> {
     let (net, meta) = checkpoint::load(&o.checkpoint, &o.engine.device())?;
     let map = match &o.topics {
         Some(p) => TopicMap::load(p)?,
-        None => checkpoint_topics(&o.checkpoint, &meta)?,
+        None => crate::checkpoint::topics(&o.checkpoint, &meta)?,
     };
-    let cfg = crate::train::trainer::checkpoint_experiment(&o.checkpoint)?.map_or_else(DataConfig::default, |e| e.data);
+    let cfg = crate::checkpoint::experiment(&o.checkpoint)?.map_or_else(DataConfig::default, |e| e.data);
     if !o.data.is_file() && !crate::runs::recording::is_bag(&o.data) {
         bail!("{}: not a recording (give one .mcap file or a rosbag2 bag folder)", o.data.display());
     }

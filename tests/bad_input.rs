@@ -32,7 +32,7 @@ struct Tick {
 fn ticks() -> Vec<Tick> {
     let spec = SynthOptions { seconds: 6.0, ..SynthOptions::default() }.run(0);
     let scene = spec.scene();
-    let sim = simulate(&spec, &scene.track);
+    let sim = simulate(&spec, &scene);
     let r = StereoRenderer::new(spec.rig);
     sim.iter()
         .enumerate()

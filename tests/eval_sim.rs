@@ -103,6 +103,41 @@ fn eval_writes_the_table_reuses_runs_and_refuses_a_changed_setup() {
         assert!(e["step0"]["mae_steering"].as_f64().unwrap() <= e["step0"]["rmse_steering"].as_f64().unwrap() + 1e-12);
     }
     assert!(png.is_file());
+
+    // Without --data the checkpoint's saved scoring facts (held-out runs,
+    // training mean) give the same figures, without reading the training runs.
+    let meta: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(ck.join("model.json")).unwrap()).unwrap();
+    let held = &meta["scoring"]["held_out"];
+    assert_eq!(held["kind"], "files", "{meta}");
+    assert_eq!(held["paths"].as_array().unwrap().len(), 1, "{meta}");
+    assert_eq!(meta["scoring"]["mean_targets"].as_array().unwrap().len(), 24, "{meta}");
+    let (ok, fast, err) = drive(&["eval", "--checkpoint", s(&ck), "--json"]);
+    assert!(ok, "{err}");
+    assert!(!err.contains("predates"), "{err}");
+    let f: serde_json::Value = serde_json::from_str(&fast).unwrap();
+    let same = |a: &serde_json::Value, b: &serde_json::Value| {
+        assert_eq!(a["runs"], b["runs"]);
+        assert_eq!(a["windows"], b["windows"]);
+        for who in ["net", "mean_baseline"] {
+            let (x, y) = (a[who]["mse"].as_f64().unwrap(), b[who]["mse"].as_f64().unwrap());
+            assert!((x - y).abs() <= 1e-9 * x.max(1e-12), "{who}: {x} vs {y}");
+        }
+    };
+    same(&r, &f);
+    // A checkpoint from before the scoring facts still scores, the slow way, and says why.
+    let old = dir.path().join("old");
+    std::fs::create_dir_all(&old).unwrap();
+    for e in std::fs::read_dir(&ck).unwrap() {
+        let e = e.unwrap();
+        std::fs::copy(e.path(), old.join(e.file_name())).unwrap();
+    }
+    let mut m = meta.clone();
+    m.as_object_mut().unwrap().remove("scoring");
+    std::fs::write(old.join("model.json"), serde_json::to_string_pretty(&m).unwrap()).unwrap();
+    let (ok, slow, err) = drive(&["eval", "--checkpoint", s(&old), "--json"]);
+    assert!(ok, "{err}");
+    assert!(err.contains("predates the scoring facts"), "{err}");
+    same(&r, &serde_json::from_str(&slow).unwrap());
 }
 
 fn untrained_checkpoint(dir: &Path, kind: ModelKind) -> PathBuf {
@@ -158,7 +193,7 @@ fn sim_text_output_compares_the_policies() {
 fn expert_frames(n: usize) -> Vec<(Car, Frames)> {
     let spec = SynthOptions { seconds: 4.0, ..SynthOptions::default() }.run(0);
     let scene = spec.scene();
-    let ticks = simulate(&spec, &scene.track);
+    let ticks = simulate(&spec, &scene);
     let r = StereoRenderer::new(spec.rig);
     ticks
         .iter()

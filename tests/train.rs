@@ -78,6 +78,39 @@ fn interrupted_and_resumed_equals_uninterrupted() {
     assert_eq!(losses(&history(&edge)), want);
 }
 
+/// A schedule is a function of the epoch and the cap alone: a cosine run
+/// interrupted mid-epoch and resumed reproduces the uninterrupted one, and
+/// every epoch's rate is the formula's.
+#[test]
+fn a_cosine_schedule_resumes_exactly() {
+    let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tempfile::tempdir().unwrap();
+    let cosine = |out: &Path, stop, resume| {
+        let mut o = options(out, stop, resume);
+        o.exp.train.lr_schedule = drive::train::config::LrSchedule::Cosine;
+        o.exp.train.lr_min = 1e-4;
+        o
+    };
+    let full = dir.path().join("full");
+    let o = cosine(&full, None, false);
+    trainer::train(&o).unwrap();
+    let want = history(&full);
+    let lrs: Vec<f64> = want.iter().map(|r| r.lr.unwrap()).collect();
+    for (got, want) in lrs.iter().zip([1e-3, 5.5e-4, 1e-4]) {
+        assert!((got - want).abs() < 1e-12, "{lrs:?}");
+    }
+    let cut = dir.path().join("cut");
+    trainer::train(&cosine(&cut, Some(4), false)).unwrap();
+    trainer::train(&cosine(&cut, None, true)).unwrap();
+    let got = history(&cut);
+    assert_eq!(losses(&got), losses(&want), "resumed cosine run differs from the uninterrupted one");
+    assert_eq!(got.iter().map(|r| r.lr).collect::<Vec<_>>(), want.iter().map(|r| r.lr).collect::<Vec<_>>());
+    // Against the constant rate the same seed trains differently.
+    let constant = dir.path().join("constant");
+    trainer::train(&options(&constant, None, false)).unwrap();
+    assert_ne!(losses(&history(&constant))[1..], losses(&want)[1..]);
+}
+
 /// Table 2 on the built-in data draws 0.1% of a 4,531-window pool, 4.5
 /// samples an epoch: about one epoch in a hundred draws none. Such an epoch
 /// must be recorded as "no training loss" and read back, not written as a
@@ -118,7 +151,7 @@ fn a_run_writes_its_files_and_refuses_to_overwrite() {
         assert!(out.join(f).is_file(), "{f} missing");
     }
     let csv = std::fs::read_to_string(out.join("metrics.csv")).unwrap();
-    assert!(csv.starts_with("epoch,train_loss,val_loss,val_rmse_steering,val_rmse_motor,samples,samples_per_s,wall_s\n"));
+    assert!(csv.starts_with("epoch,train_loss,val_loss,val_rmse_steering,val_rmse_motor,samples,samples_per_s,wall_s,lr\n"));
     assert_eq!(csv.lines().count(), 4);
     let summary: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
     for k in ["model", "params", "min_loss", "min_epoch", "r", "r_div", "sigma_r", "sigma_r_div", "epochs", "samples_per_s"] {

@@ -4,7 +4,7 @@ use anyhow::{Result, bail};
 use drive::device::DeviceKind;
 use drive::export;
 use drive::fsutil::write_atomic;
-use drive::pilot::checkpoint_topics;
+use drive::checkpoint;
 use drive::topics::TopicMap;
 
 #[derive(clap::Args, Debug)]
@@ -57,7 +57,7 @@ pub fn execute(a: Args, device: DeviceKind) -> Result<()> {
     let (net, meta) = drive::checkpoint::load(&a.checkpoint, &device.device())?;
     let map = match &a.topics {
         Some(p) => TopicMap::load(p)?,
-        None => checkpoint_topics(&a.checkpoint, &meta)?,
+        None => checkpoint::topics(&a.checkpoint, &meta)?,
     };
     // Everything is built in memory first, so a failure leaves no file behind.
     let mut files: Vec<(PathBuf, Vec<u8>, &str)> = Vec::new();

@@ -96,7 +96,7 @@ pub fn execute(a: Args, device: DeviceKind) -> Result<()> {
         rows.push((totals, res));
     }
     if !a.no_baselines {
-        let res = drive_all(&|t: &Trial| ExpertPolicy::new(t.seed), "expert", &trials, None, progress)?;
+        let res = drive_all(&|t: &Trial| ExpertPolicy::new(t.seed, t), "expert", &trials, None, progress)?;
         rows.push((closed_loop::totals("expert", &res), res));
         let res = drive_all(&|_: &Trial| StraightPolicy { motor: STRAIGHT_MOTOR }, "straight", &trials, None, progress)?;
         rows.push((closed_loop::totals("straight", &res), res));

@@ -2,11 +2,11 @@ use std::path::PathBuf;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 
-use anyhow::Result;
+use anyhow::{Context, Result};
 use drive::device::DeviceKind;
 use drive::models::ModelKind;
 use drive::runs::config::{DataConfig, SplitRule};
-use drive::train::config::{self, Experiment, TrainConfig};
+use drive::train::config::{self, Experiment, LrSchedule, TrainConfig};
 use drive::train::trainer::{self, Options};
 
 #[derive(clap::Args, Debug)]
@@ -85,12 +85,28 @@ pub(crate) struct ProtocolFlags {
     /// Fixed samples per epoch instead of the config's fraction [default without --config: 128].
     #[arg(long, value_name = "N")]
     pub samples_per_epoch: Option<usize>,
+    /// Adam's learning rate [default: 1e-3, the paper's, or the config's].
+    #[arg(long, value_name = "RATE")]
+    pub lr: Option<f64>,
+    /// How the rate moves over the epochs: constant (the paper's), step (x lr_step_gamma
+    /// every lr_step_epochs epochs) or cosine (down to lr_min at the --epochs cap) [default:
+    /// constant, or the config's].
+    #[arg(long, value_enum, value_name = "SCHEDULE")]
+    pub lr_schedule: Option<LrSchedule>,
 }
 
 impl ProtocolFlags {
     /// Whether any flag that changes the protocol was given (a resumed run keeps its own).
     pub fn any(&self) -> bool {
-        self.data.is_some() || self.val_data.is_some() || self.split.is_some() || self.config.is_some() || self.topics.is_some() || self.sparse.is_some() || self.samples_per_epoch.is_some()
+        self.data.is_some()
+            || self.val_data.is_some()
+            || self.split.is_some()
+            || self.config.is_some()
+            || self.topics.is_some()
+            || self.sparse.is_some()
+            || self.samples_per_epoch.is_some()
+            || self.lr.is_some()
+            || self.lr_schedule.is_some()
     }
 
     /// The protocol from a preset and the flags on top of it.
@@ -120,6 +136,13 @@ impl ProtocolFlags {
         if let Some(r) = self.split {
             data.split = r;
         }
+        if let Some(lr) = self.lr {
+            train.lr = lr;
+        }
+        if let Some(s) = self.lr_schedule {
+            train.lr_schedule = s;
+        }
+        train.check().context("the training flags")?;
         Ok((train, data))
     }
 

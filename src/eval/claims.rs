@@ -138,7 +138,7 @@ fn fmt(v: &[(u64, f64)], digits: usize, unit: &str) -> String {
 }
 
 /// A net's per-seed figure from a report, where every seed has it.
-fn per_seed(r: &Report, net: &str, f: fn(&super::compare::TrainingResult) -> Option<f64>) -> Vec<(u64, f64)> {
+fn per_seed(r: &Report, net: &str, f: fn(&super::result::TrainingResult) -> Option<f64>) -> Vec<(u64, f64)> {
     r.runs.iter().filter(|x| x.model == net).filter_map(|x| f(x).map(|v| (x.seed, v))).collect()
 }
 
@@ -179,7 +179,7 @@ fn pretty(n: &str) -> &str {
 /// `net`'s minimum validation loss against Nvidia*'s, seed by seed; `lower`:
 /// the paper says `net`'s is the lower one.
 fn loss_vs_nvidia(table: &'static str, r: &Report, net: &str, claim_text: String, paper: &'static str, lower: bool) -> Option<Claim> {
-    let min_loss = |r: &super::compare::TrainingResult| r.conv.min_loss;
+    let min_loss = |r: &super::result::TrainingResult| r.conv.min_loss;
     claim(Spec {
         table,
         claim: claim_text,
@@ -196,12 +196,13 @@ fn loss_vs_nvidia(table: &'static str, r: &Report, net: &str, claim_text: String
 /// never beat predicting the training mean has not converged but not begun,
 /// and its "epoch of the minimum" says nothing: such seeds are left out and
 /// named in the note (with none left, there is nothing to compare).
-fn epochs_claim(table: &'static str, r: &Report, claim_text: &str, paper: &'static str) -> Option<Claim> {
-    let learned = |x: &super::compare::TrainingResult| x.conv.min_loss.is_some_and(|l| l < x.mean_baseline_loss);
+/// `min_ratio`: the claim is of a factor (Table 2's order of magnitude):
+/// fewer epochs by less than it is not the claim reproduced.
+fn epochs_claim(table: &'static str, r: &Report, claim_text: &str, paper: &'static str, min_ratio: Option<f64>) -> Option<Claim> {
     let min_epoch = |net: &str| -> (Vec<(u64, f64)>, Vec<u64>) {
         let runs: Vec<_> = r.runs.iter().filter(|x| x.model == net).collect();
-        let kept = runs.iter().filter(|x| learned(x)).filter_map(|x| x.conv.min_epoch.map(|e| (x.seed, e as f64))).collect();
-        (kept, runs.iter().filter(|x| !learned(x)).map(|x| x.seed).collect())
+        let kept = runs.iter().filter(|x| x.learned()).filter_map(|x| x.conv.min_epoch.map(|e| (x.seed, e as f64))).collect();
+        (kept, runs.iter().filter(|x| !x.learned()).map(|x| x.seed).collect())
     };
     let (a, a_out) = min_epoch("frfcn");
     let (b, b_out) = min_epoch("nvidia");
@@ -229,13 +230,13 @@ fn epochs_claim(table: &'static str, r: &Report, claim_text: &str, paper: &'stat
     } else {
         claim(Spec { table, claim: claim_text.into(), paper, a: ("F-RFCN", a.clone()), b: ("Nvidia*", b.clone()), lower: true, digits: 1, unit: "" })?
     };
-    if table == "2" && !a.is_empty() && !b.is_empty() {
+    if let (Some(min), false, false) = (min_ratio, a.is_empty(), b.is_empty()) {
         let mean = |v: &[(u64, f64)]| mean_sd(&v.iter().map(|x| x.1).collect::<Vec<_>>()).0;
         let ratio = mean(&b) / mean(&a).max(1e-9);
         notes.insert(0, format!("Nvidia* / F-RFCN epochs: {ratio:.1}x"));
-        if c.verdict == Verdict::Reproduced && ratio < 5.0 {
+        if c.verdict == Verdict::Reproduced && ratio < min {
             c.verdict = Verdict::NotReproduced;
-            notes.insert(1, "faster, but not by an order of magnitude (taken as 5x or more)".into());
+            notes.insert(1, format!("faster, but not by the claimed factor (taken as {min}x or more)"));
         }
     }
     c.note = notes.join("; ");
@@ -250,7 +251,7 @@ pub fn check(full: Option<&Report>, sparse: Option<&Report>) -> Vec<Claim> {
         for (n, p) in paper {
             out.extend(loss_vs_nvidia("1", f, n, format!("{} reaches a lower validation loss than Nvidia*", pretty(n)), p, true));
         }
-        out.extend(epochs_claim("1", f, "F-RFCN reaches its minimum in fewer epochs than Nvidia*", "89 vs 96 epochs"));
+        out.extend(epochs_claim("1", f, "F-RFCN reaches its minimum in fewer epochs than Nvidia*", "89 vs 96 epochs", None));
     }
     if let Some(sp) = sparse {
         for (n, p) in [("squeezefcn", "0.009 vs 0.009"), ("frfcn", "0.0077 vs 0.009")] {
@@ -258,7 +259,8 @@ pub fn check(full: Option<&Report>, sparse: Option<&Report>) -> Vec<Claim> {
             out.extend(loss_vs_nvidia("2", sp, n, text, p, true));
         }
         let text = "under sparse sampling F-RFCN converges about an order of magnitude faster than Nvidia* (epochs to the minimum)";
-        out.extend(epochs_claim("2", sp, text, "24 vs 233 epochs"));
+        // An order of magnitude, taken as 5x or more.
+        out.extend(epochs_claim("2", sp, text, "24 vs 233 epochs", Some(5.0)));
         let text = "under sparse sampling FCN does worse than Nvidia* (higher validation loss)".to_string();
         out.extend(loss_vs_nvidia("2", sp, "fcn", text, "0.013 vs 0.009", false));
     }

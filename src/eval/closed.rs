@@ -13,7 +13,7 @@ use std::sync::atomic::Ordering;
 use anyhow::Result;
 use serde::{Deserialize, Serialize};
 
-use super::compare::TrainingResult;
+use super::result::TrainingResult;
 use super::stats::{Cell, cell};
 use crate::checkpoint;
 use crate::device::DeviceKind;
@@ -154,7 +154,7 @@ pub fn table(
         }
         let key = proto.clone();
         let expert = cached(&root.join(&pass.name).join("expert.json"), &key, || {
-            Ok(closed_loop::totals("expert", &drive_all(&|t: &Trial| ExpertPolicy::new(t.seed), "expert", &ts, None, progress)?))
+            Ok(closed_loop::totals("expert", &drive_all(&|t: &Trial| ExpertPolicy::new(t.seed, t), "expert", &ts, None, progress)?))
         })?;
         let straight = cached(&root.join(&pass.name).join("straight.json"), &key, || {
             Ok(closed_loop::totals("straight", &drive_all(&|_: &Trial| StraightPolicy { motor: STRAIGHT_MOTOR }, "straight", &ts, None, progress)?))

@@ -16,11 +16,12 @@ use crate::device::DeviceKind;
 use crate::fsutil::write_atomic;
 use crate::models::ModelKind;
 use crate::train::config::Experiment;
-use crate::train::metrics::{self, Convergence};
+use crate::train::metrics;
 use crate::plot::{Curve, loss_plot};
 use crate::train::trainer::{self, EpochRow, Options, Summary};
 
 pub use super::report::{render_markdown, render_tables_markdown, render_text};
+pub use super::result::TrainingResult;
 use super::stats::{Cell, cell};
 
 pub struct Plan {
@@ -36,31 +37,6 @@ pub struct Plan {
     pub command: String,
     /// Drive every trained net closed loop (Table 3) under this protocol.
     pub closed_loop: Option<super::closed::Protocol>,
-}
-
-/// One finished training run, cut to the plan's epochs.
-#[derive(Clone, Debug, Serialize)]
-pub struct TrainingResult {
-    pub model: String,
-    pub seed: u64,
-    pub dir: String,
-    pub reused: bool,
-    pub conv: Convergence,
-    pub authors: Convergence,
-    pub params: usize,
-    pub mean_baseline_loss: f64,
-    pub samples_per_s: f64,
-    pub wall_s: f64,
-    pub train_runs: usize,
-    pub val_runs: usize,
-    pub train_pool: usize,
-    pub val_samples: usize,
-    pub val_losses: Vec<f64>,
-    /// Epochs trained, and why training ended there.
-    #[serde(default)]
-    pub epochs_trained: usize,
-    #[serde(default)]
-    pub stopped: String,
 }
 
 /// A table row: how to read one figure off a run.
@@ -264,7 +240,7 @@ fn build(plan: &Plan, runs: Vec<TrainingResult>) -> Report {
     // would otherwise win their rows.
     let not_learned: Vec<String> = names
         .iter()
-        .filter(|n| matches!((table["min_loss"][*n].mean, mean_baseline_loss[*n].mean), (Some(l), Some(b)) if l >= b))
+        .filter(|n| matches!((table["min_loss"][*n].mean, mean_baseline_loss[*n].mean), (l @ Some(_), Some(b)) if !metrics::beat_the_mean(l, b)))
         .cloned()
         .collect();
     let mut best = BTreeMap::new();

@@ -20,7 +20,7 @@ use crate::runs::loader::Loader;
 use crate::sim;
 use crate::topics::TopicMap;
 use crate::train::config::Experiment;
-use crate::train::trainer::{checkpoint_experiment, open_data};
+use crate::train::trainer::open_data;
 
 pub struct Options {
     pub checkpoint: PathBuf,
@@ -219,6 +219,38 @@ fn held_out_of_other_data(trained: Option<&Experiment>, train_data: Option<&Path
     Ok(HeldOut { ds, held, what: "every run in the data".to_string(), mean, baseline_from })
 }
 
+/// The held-out runs as the checkpoint names them (model.json's `scoring`),
+/// with its saved training mean: only those runs are read or, for a
+/// built-in set, synthesized, so scoring a net never rebuilds its training set.
+fn held_out_saved(e: &Experiment, sc: &checkpoint::Scoring, runs: &checkpoint::HeldOutRuns, cfg: &DataConfig, map: &TopicMap, progress: bool) -> Result<(PathBuf, HeldOut)> {
+    let (dir, files) = match runs {
+        checkpoint::HeldOutRuns::Builtin { set, names } => {
+            let dir = sim::cache::builtin_runs(*set, names, progress)?;
+            let files = names.iter().map(|n| dir.join(n)).collect();
+            (dir, files)
+        }
+        checkpoint::HeldOutRuns::Files { paths } => {
+            for p in paths {
+                if !p.exists() {
+                    bail!("{}: the held-out recording {} the checkpoint names is not there; pass --data", e.data_path.as_ref().map_or("?".into(), |d| d.display().to_string()), p.display());
+                }
+            }
+            let dir = paths.first().and_then(|p| p.parent()).map_or_else(|| PathBuf::from("."), Path::to_path_buf);
+            (dir, paths.clone())
+        }
+    };
+    let ds = Arc::new(Dataset::open(&files, map, cfg)?);
+    for (p, why) in &ds.rejected {
+        eprintln!("drive: warning: skipping {}: {why}", p.display());
+    }
+    let all: Vec<u32> = (0..ds.runs.len() as u32).collect();
+    let held = ds.samples_of(&all).into_iter().filter(|s| !s.flip).collect();
+    let what = if e.val_data_path.is_some() { "the --val-data recordings" } else { "the validation runs" };
+    let what = format!("{what} of the checkpoint's training split (seed {}; {})", e.train.seed, sc.split);
+    let h = HeldOut { ds, held, what, mean: sc.mean_targets.clone(), baseline_from: "the training windows of that split (their mean, saved in the checkpoint)".to_string() };
+    Ok((dir, h))
+}
+
 /// Unmirrored windows at 10 Hz (every third of each run's), thinned evenly to at most `max`.
 fn at_10_hz(held: &[Sample], max: usize) -> Vec<Sample> {
     let mut samples: Vec<Sample> = Vec::new();
@@ -233,28 +265,58 @@ fn at_10_hz(held: &[Sample], max: usize) -> Vec<Sample> {
     samples
 }
 
-pub fn score(o: &Options) -> Result<Report> {
-    let dev = o.device.device();
-    let (net, meta) = checkpoint::load(&o.checkpoint, &dev)?;
-    let net = net.valid();
-    let trained = checkpoint_experiment(&o.checkpoint)?;
-    let cfg: DataConfig = trained.as_ref().map_or_else(DataConfig::default, |e| DataConfig { samples_per_epoch: None, ..e.data.clone() });
-    let map = match &o.topics {
-        Some(p) => TopicMap::load(p)?,
-        None => crate::pilot::checkpoint_topics(&o.checkpoint, &meta)?,
-    };
-    let train_data = match &trained {
-        Some(e) => Some(resolve_data(e.data_path.as_ref(), e.data.builtin, o.progress)?),
-        None => None,
+/// The held-out windows by rebuilding the training split (a checkpoint
+/// without saved scoring facts, or `--data` other than what it trained on).
+fn slow_held_out(o: &Options, trained: Option<&Experiment>, scoring: Option<&checkpoint::Scoring>, cfg: &DataConfig, map: &TopicMap) -> Result<(PathBuf, HeldOut)> {
+    // With --data other than the training data and a saved mean, the training data is not needed at all.
+    let trained_on = trained.map(|e| e.data_path.clone().unwrap_or_else(|| sim::cache::builtin_dir(e.data.builtin)));
+    let other = o.data.as_ref().filter(|d| scoring.is_some() && !trained_on.as_ref().is_some_and(|t| same_path(t, d)));
+    let train_data = match (trained, other) {
+        (Some(e), None) => Some(resolve_data(e.data_path.as_ref(), e.data.builtin, o.progress)?),
+        _ => None,
     };
     let data = match (&o.data, &train_data) {
         (Some(d), _) => d.clone(),
         (None, Some(t)) => t.clone(),
         (None, None) => resolve_data(None, Default::default(), o.progress)?,
     };
-    let h = match &trained {
-        Some(e) if train_data.as_ref().is_some_and(|t| same_path(t, &data)) => held_out_of_split(e, &cfg, &map, &data, o.progress)?,
-        _ => held_out_of_other_data(trained.as_ref(), train_data.as_ref(), &cfg, &map, &data)?,
+    let mut h = match trained {
+        Some(e) if train_data.as_ref().is_some_and(|t| same_path(t, &data)) => held_out_of_split(e, cfg, map, &data, o.progress)?,
+        _ => held_out_of_other_data(trained, train_data.as_ref(), cfg, map, &data)?,
+    };
+    if let (Some(sc), Some(_)) = (scoring, other) {
+        h.mean = sc.mean_targets.clone();
+        h.baseline_from = "the checkpoint's training windows (their mean, saved in the checkpoint)".to_string();
+    }
+    Ok((data, h))
+}
+
+pub fn score(o: &Options) -> Result<Report> {
+    let dev = o.device.device();
+    let (net, meta) = checkpoint::load(&o.checkpoint, &dev)?;
+    let net = net.valid();
+    let trained = checkpoint::experiment(&o.checkpoint)?;
+    let cfg: DataConfig = trained.as_ref().map_or_else(DataConfig::default, |e| DataConfig { samples_per_epoch: None, ..e.data.clone() });
+    let map = match &o.topics {
+        Some(p) => TopicMap::load(p)?,
+        None => checkpoint::topics(&o.checkpoint, &meta)?,
+    };
+    let saved = meta.scoring.as_ref().and_then(|sc| Some((sc, sc.held_out.as_ref()?)));
+    let (data, h) = match (&trained, saved, &o.data) {
+        (Some(e), Some((sc, runs)), None) => held_out_saved(e, sc, runs, &cfg, &map, o.progress)?,
+        _ => {
+            if let (Some(e), None, None) = (&trained, &meta.scoring, &o.data) {
+                eprintln!(
+                    "drive: note: {} predates the scoring facts drive now saves in model.json (the held-out runs and the \
+                     training mean), so its whole training data ({}) is read{} to find them; a checkpoint trained by this \
+                     drive scores from its held-out runs alone",
+                    o.checkpoint.display(),
+                    e.data_path.as_ref().map_or_else(|| format!("the built-in {} set", e.data.builtin.name()), |p| p.display().to_string()),
+                    if e.data_path.is_none() { " and, if not in the cache, synthesized" } else { "" }
+                );
+            }
+            slow_held_out(o, trained.as_ref(), meta.scoring.as_ref(), &cfg, &map)?
+        }
     };
     let samples = at_10_hz(&h.held, o.max_windows);
     if samples.is_empty() {

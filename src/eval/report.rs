@@ -116,7 +116,7 @@ pub fn render_text(r: &Report) -> String {
 
 /// A count over the runs: one figure, or "lo-hi" where the seeds' splits
 /// differ (each seed draws its own validation runs).
-fn span(r: &Report, f: fn(&super::compare::TrainingResult) -> usize) -> String {
+fn span(r: &Report, f: fn(&super::result::TrainingResult) -> usize) -> String {
     let lo = r.runs.iter().map(f).min().unwrap_or(0);
     let hi = r.runs.iter().map(f).max().unwrap_or(0);
     if lo == hi { lo.to_string() } else { format!("{lo}-{hi}") }

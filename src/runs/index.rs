@@ -104,9 +104,11 @@ fn channel_decoder(path: &Path, scans: &[Scan], topic: &str, role: &str, want_im
         topics.sort();
         topics.dedup();
         bail!(
-            "{}: no {role} topic '{topic}' (the recording has: {}); point the topic map at the right topic",
+            "{}: no {role} topic '{topic}' (the recording has: {}); point the topic map at the right topic \
+             (`drive inspect {} --draft-topics > my.toml` drafts one from the recording)",
             path.display(),
-            if topics.is_empty() { "no channels".to_string() } else { topics.join(", ") }
+            if topics.is_empty() { "no channels".to_string() } else { topics.join(", ") },
+            path.display()
         );
     };
     let d = decode::decoder_for(ch).map_err(|e| anyhow::anyhow!("{}: {role}: {e}", path.display()))?;

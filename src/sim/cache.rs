@@ -20,11 +20,15 @@ fn default_options() -> SynthOptions {
 }
 
 /// A built-in data set: its cache folder name and how it is synthesized.
+/// The name's version changes whenever the world changes, so that an old
+/// cache is rebuilt, never mixed with new runs: v1's expert drew a cruise
+/// speed per run that no frame showed; v2's speed follows the road in sight
+/// and the light (`sim::expert`).
 pub fn builtin_options(b: crate::runs::config::Builtin) -> (&'static str, SynthOptions) {
     match b {
-        crate::runs::config::Builtin::Default => ("default-v1", default_options()),
+        crate::runs::config::Builtin::Default => ("default-v2", default_options()),
         crate::runs::config::Builtin::Large => (
-            "large-v1",
+            "large-v2",
             SynthOptions {
                 runs: 24,
                 seconds: 300.0,
@@ -40,6 +44,29 @@ pub fn builtin_options(b: crate::runs::config::Builtin) -> (&'static str, SynthO
 pub fn builtin_dataset(b: crate::runs::config::Builtin, show_progress: bool) -> Result<PathBuf> {
     let (name, opts) = builtin_options(b);
     default_dataset(&cache_dir(), name, &opts, show_progress)
+}
+
+/// Where built-in set `b` is (or will be) in the cache, without making it.
+pub fn builtin_dir(b: crate::runs::config::Builtin) -> PathBuf {
+    cache_dir().join(builtin_options(b).0)
+}
+
+/// The runs `names` of built-in set `b`: from the whole set where it is in
+/// the cache, else each synthesized alone (a few seconds of CPU per second
+/// recorded) into `<cache>/<set>-runs/`. What scoring a checkpoint needs.
+pub fn builtin_runs(b: crate::runs::config::Builtin, names: &[String], show_progress: bool) -> Result<PathBuf> {
+    let (name, opts) = builtin_options(b);
+    let cache = cache_dir();
+    let full = cache.join(name);
+    if full.join("COMPLETE").is_file() && names.iter().all(|n| full.join(n).is_file()) {
+        return Ok(full);
+    }
+    let dir = cache.join(format!("{name}-runs"));
+    if show_progress {
+        eprintln!("drive: synthesizing {} held-out run(s) of the built-in set {name} into {} (once)", names.len(), dir.display());
+    }
+    super::synth::synth_named(&opts, names, &dir, show_progress)?;
+    Ok(dir)
 }
 
 /// Where the default data set lives: `$DRIVE_CACHE`, else `$XDG_CACHE_HOME/drive`, else `~/.cache/drive`.

@@ -29,7 +29,7 @@ use crate::topics::TopicMap;
 
 /// Seconds a person needs to put the car back, charged per failure.
 pub const INTERVENTION_S: f64 = 6.0;
-/// The straight-ahead baseline's motor command: about 1.2 m/s, the middle of the expert's cruise speeds.
+/// The straight-ahead baseline's motor command: about 1.2 m/s, the middle of the expert's speeds.
 pub const STRAIGHT_MOTOR: f32 = 64.0;
 const JPEG_QUALITY: u8 = 85;
 /// 2026-06-01T00:00:00Z: recorded drives start here (synth runs are in January).
@@ -63,8 +63,9 @@ pub struct ExpertPolicy {
 }
 
 impl ExpertPolicy {
-    pub fn new(seed: u64) -> Self {
-        Self { expert: Expert::new(seed) }
+    /// The expert of `seed`, driving in the light of trial `t` (its speed follows the light).
+    pub fn new(seed: u64, t: &Trial) -> Self {
+        Self { expert: Expert::new(seed, &t.look()) }
     }
 }
 
@@ -114,6 +115,11 @@ pub struct Trial {
 }
 
 impl Trial {
+    /// The trial's light and surfaces (what `drive` renders it with).
+    pub fn look(&self) -> Look {
+        Look::random(self.seed, self.condition)
+    }
+
     pub fn direction(&self) -> &'static str {
         if self.reverse { "cw" } else { "ccw" }
     }
@@ -244,7 +250,7 @@ fn record_tick(w: &mut RunWriter, trial: &Trial, tick: u64, car: &Car, [l, r]: &
 /// 0 while it waits for its first frames).
 pub fn drive(trial: &Trial, rig: Rig, policy: &mut dyn Policy, record: Option<&Path>) -> Result<TrialResult> {
     let track = Track::generate(trial.seed, trial.shape, trial.reverse);
-    let scene = Scene::new(track, Look::random(trial.seed, trial.condition), trial.seed);
+    let scene = Scene::new(track, trial.look(), trial.seed);
     let track = &scene.track;
     let renderer = StereoRenderer::new(rig);
     let mut writer = record.map(|p| trial_writer(p, trial, policy, track)).transpose()?;
@@ -321,9 +327,9 @@ mod tests {
     fn expert_never_fails_and_straight_fails_on_every_curvy_track() {
         let rig = Rig::new(crate::facts::WIDTH, crate::facts::HEIGHT);
         let ts = trials(2, &[false, true], &[Condition::Day], 30.0, 1);
-        let mut expert = ExpertPolicy::new(5);
         let mut straight = StraightPolicy { motor: STRAIGHT_MOTOR };
         for t in &ts {
+            let mut expert = ExpertPolicy::new(5, t);
             let e = drive(t, rig, &mut expert, None).unwrap();
             assert_eq!(e.failures, 0, "trial {}: the expert failed", t.index);
             assert!(e.distance_m > 20.0, "trial {}: expert drove only {:.1} m", t.index, e.distance_m);

@@ -1,14 +1,51 @@
-//! The driver who records the runs: pure pursuit on the centre line, slower
-//! in curves, with smooth steering noise and episodes of drifting towards
-//! the edge followed by a recovery, so that the data shows the net how to
-//! come back from off-centre states (the paper got these from a second
-//! round of data collection with interventions).
+//! The driver who records the runs: pure pursuit on the centre line, with
+//! smooth steering noise and episodes of drifting towards the edge followed
+//! by a recovery, so that the data shows the net how to come back from
+//! off-centre states (the paper got these from a second round of data
+//! collection with interventions).
+//!
+//! Its speed follows what its camera shows, as a person's does: slower for
+//! the sharpest curve within the road it can see, slower in poor light
+//! (which also shows less road), plus a slow wander of a few percent. Runs
+//! differ in top speed by at most 3%, so a net that reads the road and the
+//! light can predict the motor command; an invisible per-run cruise speed
+//! (what the first built-in sets had) cannot be learned from frames.
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 use super::car::{Car, DT, MAX_STEER_RAD, WHEELBASE, motor_for_speed, steer_command};
+use super::render::Look;
 use super::track::Track;
+
+/// Top speed on a straight in full daylight (m/s), before the run's spread.
+pub const TOP_SPEED: f32 = 1.45;
+/// A run's top speed is `TOP_SPEED` times a factor drawn in 1 +- this.
+const RUN_SPREAD: f32 = 0.03;
+/// Speed divides by 1 + `CURVE_SLOWING` x the curvature (1/m) ahead.
+const CURVE_SLOWING: f32 = 2.5;
+/// The within-run wander of the speed: an Ornstein-Uhlenbeck factor with
+/// this standard deviation and time constant (s).
+const WANDER_SD: f32 = 0.03;
+const WANDER_TAU: f32 = 2.5;
+
+/// The speed the expert sets for `kmax` (the sharpest curvature ahead, 1/m)
+/// in light of `visibility` (see [`Look::visibility`]), before the run's
+/// spread and the wander: the deterministic part of its speed.
+pub fn planned_speed(kmax: f32, visibility: f32) -> f32 {
+    TOP_SPEED * light_factor(visibility) / (1.0 + CURVE_SLOWING * kmax)
+}
+
+/// Full speed by day, about 0.85 at dusk, 0.7 at night.
+fn light_factor(visibility: f32) -> f32 {
+    0.6 + 0.4 * visibility.clamp(0.0, 1.0)
+}
+
+/// How far ahead (m) the expert reads the road's curvature: about 3 m by
+/// day, 1.7 m in the headlight at night.
+pub fn sight_m(visibility: f32) -> f32 {
+    1.2 + 1.8 * visibility.clamp(0.0, 1.0)
+}
 
 #[derive(Clone, Copy, Debug)]
 enum Drift {
@@ -22,9 +59,13 @@ enum Drift {
 
 pub struct Expert {
     rng: ChaCha8Rng,
-    cruise: f32,
+    /// This run's top speed factor, 1 +- `RUN_SPREAD`.
+    run_factor: f32,
+    visibility: f32,
     /// Ornstein-Uhlenbeck steering noise, in command units.
     noise: f32,
+    /// Ornstein-Uhlenbeck speed wander, a relative factor around 0.
+    wander: f32,
     drift: Drift,
     /// Nearest centre-line index, tracked from tick to tick.
     pub progress: Option<usize>,
@@ -40,15 +81,23 @@ pub struct Command {
 }
 
 impl Expert {
-    pub fn new(seed: u64) -> Self {
+    /// The expert of run `seed`, driving in the light of `look`.
+    pub fn new(seed: u64, look: &Look) -> Self {
         let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x6578_7065);
-        let cruise = rng.random_range(0.9..1.6);
+        let run_factor = rng.random_range(1.0 - RUN_SPREAD..1.0 + RUN_SPREAD);
         let next_in = rng.random_range(2.0..6.0);
-        Self { rng, cruise, noise: 0.0, drift: Drift::Centre { next_in }, progress: None }
+        Self { rng, run_factor, visibility: look.visibility(), noise: 0.0, wander: 0.0, drift: Drift::Centre { next_in }, progress: None }
     }
 
-    pub fn cruise_speed(&self) -> f32 {
-        self.cruise
+    /// This run's speed on a straight (m/s), before the wander.
+    pub fn top_speed(&self) -> f32 {
+        planned_speed(0.0, self.visibility) * self.run_factor
+    }
+
+    /// The sharpest curvature (1/m, unsigned) within sight ahead of centre-line point `i`.
+    pub fn curvature_ahead(&self, track: &Track, i: usize) -> f32 {
+        let ahead = (sight_m(self.visibility) * track.points_per_metre()) as isize;
+        (0..ahead).step_by(2).map(|k| track.curvature[track.wrap(i, k)].abs()).fold(0.0, f32::max)
     }
 
     fn target_offset(&mut self, width: f32) -> f32 {
@@ -108,11 +157,12 @@ impl Expert {
         self.noise += -self.noise * DT / 0.5 + gauss * 2.2 * (DT / 0.5).sqrt();
         let steering = (steer_command(angle) + self.noise).clamp(0.0, crate::facts::COMMAND_MAX);
 
-        // Slow down for the sharpest curve within the next 2 m.
-        let ahead = (2.0 * track.points_per_metre()) as isize;
-        let kmax = (0..ahead).step_by(4).map(|k| track.curvature[track.wrap(i, k)].abs()).fold(0.0, f32::max);
-        let v = self.cruise / (1.0 + 1.2 * kmax);
-        let motor = motor_for_speed(v) + self.rng.random_range(-0.4..0.4);
+        // Speed: the road in sight and the light, the run's few percent, a slow wander.
+        let gauss = self.rng.random_range(-1.0f32..1.0) + self.rng.random_range(-1.0f32..1.0);
+        // The sum of two uniforms has variance 2/3: scale to WANDER_SD at equilibrium.
+        self.wander += -self.wander * DT / WANDER_TAU + gauss * WANDER_SD * (1.5 * 2.0 * DT / WANDER_TAU).sqrt();
+        let v = planned_speed(self.curvature_ahead(track, i), self.visibility) * self.run_factor * (1.0 + self.wander);
+        let motor = motor_for_speed(v) + self.rng.random_range(-0.2..0.2);
         Command { steering, motor, target_offset: offset }
     }
 }

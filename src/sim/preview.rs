@@ -18,7 +18,7 @@ pub fn preview(conditions: &[Condition], seed: u64, width: usize, height: usize,
     for (row, _) in conditions.iter().enumerate() {
         let spec = opts.run(row);
         let scene = spec.scene();
-        let ticks = simulate(&spec, &scene.track);
+        let ticks = simulate(&spec, &scene);
         let renderer = StereoRenderer::new(spec.rig);
         for (m, k) in [(0u32, 4 * 30), (1, 9 * 30)] {
             let tick = &ticks[k.min(ticks.len() - 1)];

@@ -164,6 +164,21 @@ impl Look {
     }
 }
 
+impl Look {
+    /// How much of the road ahead this light shows, 0..1: all of it by day,
+    /// about 0.5-0.7 at dusk (darker dusks less), and at night only what the
+    /// headlight cone reaches (about 0.3). The expert drives by it, as a
+    /// person would, so the speed it sets is something the frames show.
+    pub fn visibility(&self) -> f32 {
+        match self.condition {
+            Condition::Day => 1.0,
+            // light[0] = 1.1 s for a dusk level s in 0.35..0.55.
+            Condition::Dusk => 0.5 + (self.light[0] / 1.1 - 0.35),
+            Condition::Night | Condition::Flashlight => 0.25 + self.ambient,
+        }
+    }
+}
+
 /// Everything static about a run's world.
 pub struct Scene {
     pub track: Track,

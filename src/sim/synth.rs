@@ -132,9 +132,13 @@ pub struct Tick {
 }
 
 /// Drives the expert through the run (no rendering): cheap, sequential.
-pub fn simulate(spec: &RunSpec, track: &Track) -> Vec<Tick> {
-    let n = (spec.seconds * HZ).round() as usize;
-    let mut expert = Expert::new(spec.seed);
+pub fn simulate(spec: &RunSpec, scene: &Scene) -> Vec<Tick> {
+    drive_expert(Expert::new(spec.seed, &scene.look), spec.seconds, &scene.track)
+}
+
+/// `expert` drives `track` for `seconds` from the start line, after the idle second.
+fn drive_expert(mut expert: Expert, seconds: f32, track: &Track) -> Vec<Tick> {
+    let n = (seconds * HZ).round() as usize;
     let p = track.pts[0];
     let tan = track.tangent[0];
     let mut car = Car { x: p[0] - tan[0] * 0.2, y: p[1] - tan[1] * 0.2, yaw: tan[1].atan2(tan[0]), ..Car::default() };
@@ -165,14 +169,15 @@ fn imu_for(tick: &Tick, stamp: Time) -> Imu {
 }
 
 /// Metadata stored in the MCAP file, so a run says how it was made.
-fn metadata(spec: &RunSpec, scene: &Scene, expert_cruise: f32) -> BTreeMap<String, String> {
+fn metadata(spec: &RunSpec, scene: &Scene, top_speed: f32) -> BTreeMap<String, String> {
     BTreeMap::from([
         ("drive_version".into(), env!("CARGO_PKG_VERSION").into()),
         ("spec".into(), serde_json::to_string(spec).expect("spec serialises")),
         ("track_length_m".into(), format!("{:.2}", scene.track.length)),
         ("track_width_m".into(), format!("{:.3}", scene.track.width)),
         ("look".into(), serde_json::to_string(&scene.look).expect("look serialises")),
-        ("expert_cruise_mps".into(), format!("{expert_cruise:.3}")),
+        ("expert_top_speed_mps".into(), format!("{top_speed:.3}")),
+        ("expert_visibility".into(), format!("{:.3}", scene.look.visibility())),
         ("steering_scale".into(), "BDD 0..99, 49 straight, above 49 turns left".into()),
         ("motor_scale".into(), "BDD 0..99, 49 stop, above 49 forward".into()),
         ("mode_values".into(), "0 idle, 1 human, 2 autonomous".into()),
@@ -183,10 +188,9 @@ fn metadata(spec: &RunSpec, scene: &Scene, expert_cruise: f32) -> BTreeMap<Strin
 /// `split_every_s` seconds). `progress` advances by one per frame.
 fn synth_run(spec: &RunSpec, dir: &Path, topics: &TopicMap, split_every_s: Option<f32>, progress: &ProgressBar) -> Result<PathBuf> {
     let scene = spec.scene();
-    let ticks = simulate(spec, &scene.track);
+    let ticks = simulate(spec, &scene);
     let renderer = StereoRenderer::new(spec.rig);
-    let cruise = Expert::new(spec.seed).cruise_speed();
-    let meta = metadata(spec, &scene, cruise);
+    let meta = metadata(spec, &scene, Expert::new(spec.seed, &scene.look).top_speed());
     let name = spec.file_name();
     let stem = name.trim_end_matches(".mcap").to_string();
     let per_file = split_every_s.map(|s| ((s * HZ).round() as usize).max(1));
@@ -277,6 +281,37 @@ pub fn synth(opts: &SynthOptions, dir: &Path, show_progress: bool) -> Result<Vec
     Ok(out)
 }
 
+/// Records, of the runs `opts` describes, those whose file names are in
+/// `names`, into `dir`; a run already there (whole: runs are written under
+/// a temporary name and renamed) is reused. Returns their paths in `names`' order.
+pub fn synth_named(opts: &SynthOptions, names: &[String], dir: &Path, show_progress: bool) -> Result<Vec<PathBuf>> {
+    opts.check()?;
+    anyhow::ensure!(opts.split_every_s.is_none(), "synthesizing runs by name needs single-file runs");
+    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    let specs: Vec<RunSpec> = (0..opts.runs).map(|i| opts.run(i)).collect();
+    let mut wanted = Vec::new();
+    for n in names {
+        let Some(spec) = specs.iter().find(|s| &s.file_name() == n) else {
+            bail!("no run named {n} among the {} runs of this data set", opts.runs);
+        };
+        wanted.push(spec);
+    }
+    let missing: Vec<&RunSpec> = wanted.iter().copied().filter(|s| !dir.join(s.file_name()).is_file()).collect();
+    let frames_per_run = (opts.seconds * HZ).round() as u64;
+    let pb = if show_progress && !missing.is_empty() { ProgressBar::new(frames_per_run * missing.len() as u64) } else { ProgressBar::hidden() };
+    pb.set_style(
+        ProgressStyle::with_template("{msg} [{bar:30}] {pos}/{len} frames {per_sec} eta {eta}")
+            .expect("valid template")
+            .progress_chars("=> "),
+    );
+    for (k, spec) in missing.iter().enumerate() {
+        pb.set_message(format!("held-out run {}/{} ({})", k + 1, missing.len(), spec.file_name()));
+        synth_run(spec, dir, &opts.topics, None, &pb)?;
+    }
+    pb.finish_and_clear();
+    Ok(wanted.iter().map(|s| dir.join(s.file_name())).collect())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -287,7 +322,7 @@ mod tests {
         for i in 0..opts.runs {
             let spec = opts.run(i);
             let scene = spec.scene();
-            let ticks = simulate(&spec, &scene.track);
+            let ticks = simulate(&spec, &scene);
             let off = ticks.iter().filter(|t| !t.on_path).count();
             assert_eq!(off, 0, "run {i}: the expert left the path on {off} ticks");
             let mut hint = None;
@@ -306,10 +341,95 @@ mod tests {
         }
     }
 
+    /// Mean motor per metre of the centre line, over the driving ticks.
+    fn motor_by_metre(ticks: &[Tick], track: &Track) -> Vec<Option<f32>> {
+        let per_m = track.points_per_metre() as usize;
+        let mut sums = vec![(0f32, 0usize); track.pts.len() / per_m + 1];
+        let mut hint = None;
+        for t in ticks.iter().filter(|t| t.mode == MODE_HUMAN) {
+            let j = track.nearest(t.car.x, t.car.y, hint, 40);
+            hint = Some(j);
+            let b = &mut sums[j / per_m];
+            b.0 += t.motor;
+            b.1 += 1;
+        }
+        sums.into_iter().map(|(s, n)| (n > 0).then(|| s / n as f32)).collect()
+    }
+
+    #[test]
+    fn the_same_track_and_light_give_the_same_speed_profile_whatever_the_expert_seed() {
+        // Two experts (different drift episodes, noise and run spread) on one day track:
+        // where the road curves they slow alike, so the profiles agree up to the noise.
+        let spec = SynthOptions { conditions: vec![Condition::Day], ..SynthOptions::default() }.run(0);
+        let scene = spec.scene();
+        let a = motor_by_metre(&drive_expert(Expert::new(11, &scene.look), 120.0, &scene.track), &scene.track);
+        let b = motor_by_metre(&drive_expert(Expert::new(12, &scene.look), 120.0, &scene.track), &scene.track);
+        let pairs: Vec<(f32, f32)> = a.iter().zip(&b).filter_map(|(x, y)| Some(((*x)?, (*y)?))).collect();
+        assert!(pairs.len() > 30, "only {} metres driven by both", pairs.len());
+        let n = pairs.len() as f32;
+        let (ma, mb) = (pairs.iter().map(|p| p.0).sum::<f32>() / n, pairs.iter().map(|p| p.1).sum::<f32>() / n);
+        let cov: f32 = pairs.iter().map(|p| (p.0 - ma) * (p.1 - mb)).sum();
+        let (va, vb): (f32, f32) = (pairs.iter().map(|p| (p.0 - ma).powi(2)).sum(), pairs.iter().map(|p| (p.1 - mb).powi(2)).sum());
+        let corr = cov / (va * vb).sqrt();
+        let mad = pairs.iter().map(|p| (p.0 - p.1).abs()).sum::<f32>() / n;
+        assert!(corr > 0.8, "speed profiles of two experts on one track correlate only {corr:.2}");
+        assert!(mad < 1.5, "speed profiles differ by {mad:.2} motor units per metre on average");
+        // And the profile is the track's: it spans several motor units.
+        let (lo, hi) = a.iter().flatten().fold((99f32, 0f32), |(l, h), &m| (l.min(m), h.max(m)));
+        assert!(hi - lo > 4.0, "the speed barely follows the road ({lo:.1}..{hi:.1})");
+    }
+
+    #[test]
+    fn night_and_dusk_are_slower_than_day_on_the_same_track() {
+        let spec = SynthOptions::default().run(0);
+        let track = Track::generate(spec.seed, spec.shape, spec.reverse);
+        let mean_motor = |c: Condition| {
+            let look = Look::random(spec.seed, c);
+            let ticks = drive_expert(Expert::new(spec.seed, &look), 60.0, &track);
+            let driving: Vec<f32> = ticks.iter().filter(|t| t.mode == MODE_HUMAN).map(|t| t.motor).collect();
+            assert_eq!(ticks.iter().filter(|t| !t.on_path).count(), 0, "the expert left the path at {}", c.name());
+            driving.iter().sum::<f32>() / driving.len() as f32
+        };
+        let (day, dusk, night) = (mean_motor(Condition::Day), mean_motor(Condition::Dusk), mean_motor(Condition::Night));
+        // Motor 49 is standstill: compare the speeds above it.
+        let speed = |m: f32| m - MOTOR_STOP;
+        assert!(speed(night) < 0.8 * speed(day), "night {night:.1} is not clearly slower than day {day:.1}");
+        assert!(speed(dusk) < 0.95 * speed(day) && speed(dusk) > speed(night), "dusk {dusk:.1} is not between night {night:.1} and day {day:.1}");
+        // Still above what training counts as moving (scaled motor 0.53).
+        assert!(night > 0.53 * 99.0 + 2.0, "night's mean motor {night:.1} is close to standing still");
+    }
+
+    #[test]
+    fn runs_of_one_light_differ_in_speed_by_a_few_percent_only() {
+        // No hidden per-run cruise speed: on one track and light, the run's
+        // top speed spreads by at most 3%.
+        let look = Look::random(7, Condition::Day);
+        let tops: Vec<f32> = (0..40).map(|s| Expert::new(s, &look).top_speed()).collect();
+        let (lo, hi) = tops.iter().fold((f32::MAX, 0f32), |(l, h), &v| (l.min(v), h.max(v)));
+        assert!(hi / lo < 1.065 && hi / lo > 1.02, "top speeds span {lo:.3}..{hi:.3} m/s");
+    }
+
+    #[test]
+    fn runs_synthesized_by_name_are_those_of_the_whole_set() {
+        let dir = tempfile::tempdir().unwrap();
+        let opts = SynthOptions { runs: 3, seconds: 1.5, ..SynthOptions::default() };
+        let all = synth(&opts, &dir.path().join("all"), false).unwrap();
+        let name = opts.run(2).file_name();
+        let some = synth_named(&opts, std::slice::from_ref(&name), &dir.path().join("some"), false).unwrap();
+        assert_eq!(some, vec![dir.path().join("some").join(&name)]);
+        assert_eq!(std::fs::read(&some[0]).unwrap(), std::fs::read(&all[2]).unwrap(), "not the same bytes as in the whole set");
+        // Found again, not rewritten; an unknown name is an error naming it.
+        let t = std::fs::metadata(&some[0]).unwrap().modified().unwrap();
+        synth_named(&opts, std::slice::from_ref(&name), &dir.path().join("some"), false).unwrap();
+        assert_eq!(std::fs::metadata(&some[0]).unwrap().modified().unwrap(), t);
+        let err = synth_named(&opts, &["run-009-day-ccw.mcap".to_string()], &dir.path().join("x"), false).unwrap_err();
+        assert!(format!("{err:#}").contains("run-009-day-ccw.mcap"), "{err:#}");
+    }
+
     #[test]
     fn idle_start_then_human_driving() {
         let spec = SynthOptions::default().run(0);
-        let ticks = simulate(&spec, &spec.scene().track);
+        let ticks = simulate(&spec, &spec.scene());
         assert!(ticks[..30].iter().all(|t| t.mode == MODE_IDLE && t.motor == MOTOR_STOP));
         assert!(ticks[30..].iter().all(|t| t.mode == MODE_HUMAN && t.motor > MOTOR_STOP));
     }

@@ -32,6 +32,83 @@ pub struct TrainConfig {
     /// Stop when the validation loss has not improved for this many epochs
     /// (`epochs` stays the cap). None: always train `epochs` epochs.
     pub patience: Option<usize>,
+    /// How the learning rate moves over the epochs: `constant` (the paper),
+    /// `step` or `cosine`. A function of the epoch alone, so a resumed run
+    /// continues on the same curve.
+    pub lr_schedule: LrSchedule,
+    /// `cosine`: the rate it decays to at the epoch cap.
+    pub lr_min: f64,
+    /// `step`: multiply the rate by `lr_step_gamma` every this many epochs.
+    pub lr_step_epochs: usize,
+    pub lr_step_gamma: f64,
+}
+
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum LrSchedule {
+    /// The paper's: `lr` throughout.
+    #[default]
+    Constant,
+    /// `lr` times `lr_step_gamma` after every `lr_step_epochs` epochs.
+    Step,
+    /// From `lr` at the first epoch down to `lr_min` at the epoch cap, along half a cosine.
+    Cosine,
+}
+
+impl LrSchedule {
+    pub fn name(self) -> &'static str {
+        match self {
+            LrSchedule::Constant => "constant",
+            LrSchedule::Step => "step",
+            LrSchedule::Cosine => "cosine",
+        }
+    }
+}
+
+impl TrainConfig {
+    /// The learning rate of epoch `epoch` (1-based) under the schedule. The
+    /// cosine runs over `epochs` (the cap): a resumed run given a new cap
+    /// continues on the new cap's curve.
+    pub fn lr_at(&self, epoch: usize) -> f64 {
+        match self.lr_schedule {
+            LrSchedule::Constant => self.lr,
+            LrSchedule::Step => {
+                let k = epoch.saturating_sub(1) / self.lr_step_epochs.max(1);
+                self.lr * self.lr_step_gamma.powi(k.min(i32::MAX as usize) as i32)
+            }
+            LrSchedule::Cosine => {
+                let span = self.epochs.saturating_sub(1).max(1) as f64;
+                let x = (epoch.saturating_sub(1) as f64 / span).min(1.0);
+                self.lr_min + 0.5 * (self.lr - self.lr_min) * (1.0 + (std::f64::consts::PI * x).cos())
+            }
+        }
+    }
+
+    /// Values no training can use: each error names its key, for the caller to prefix with the file or flag.
+    pub fn check(&self) -> Result<()> {
+        let positive = |v: f64, key: &str| -> Result<()> {
+            anyhow::ensure!(v.is_finite() && v > 0.0, "{key} must be a positive number, got {v}");
+            Ok(())
+        };
+        positive(self.lr, "lr")?;
+        anyhow::ensure!(self.batch > 0, "batch must be at least 1");
+        anyhow::ensure!(self.epochs > 0, "epochs must be at least 1");
+        anyhow::ensure!(self.epsilon > 0.0, "epsilon must be positive, got {}", self.epsilon);
+        anyhow::ensure!((0.0..1.0).contains(&self.beta1) && (0.0..1.0).contains(&self.beta2), "beta1 and beta2 must be in [0, 1)");
+        anyhow::ensure!(self.patience != Some(0), "patience must be at least 1");
+        match self.lr_schedule {
+            LrSchedule::Constant => {}
+            LrSchedule::Cosine => {
+                anyhow::ensure!(self.lr_min.is_finite() && self.lr_min >= 0.0, "lr_min must be zero or positive, got {}", self.lr_min);
+                anyhow::ensure!(self.lr_min <= self.lr, "lr_min ({}) is above lr ({})", self.lr_min, self.lr);
+            }
+            LrSchedule::Step => {
+                anyhow::ensure!(self.lr_step_epochs > 0, "lr_step_epochs must be at least 1");
+                positive(self.lr_step_gamma, "lr_step_gamma")?;
+            }
+        }
+        Ok(())
+    }
 }
 
 impl Default for TrainConfig {
@@ -49,6 +126,10 @@ impl Default for TrainConfig {
             rate_start_k: 2.0,
             topics: None,
             patience: None,
+            lr_schedule: LrSchedule::Constant,
+            lr_min: 1e-5,
+            lr_step_epochs: 100,
+            lr_step_gamma: 0.3,
         }
     }
 }
@@ -106,12 +187,50 @@ pub fn load(path: &Path) -> Result<(TrainConfig, DataConfig)> {
     let f: File = toml::from_str(&text).with_context(|| format!("parsing {}", path.display()))?;
     let data = f.data.unwrap_or_default();
     data.check().with_context(|| format!("{}: [data]", path.display()))?;
-    Ok((f.train.unwrap_or_default(), data))
+    let train = f.train.unwrap_or_default();
+    train.check().with_context(|| format!("{}: [train]", path.display()))?;
+    Ok((train, data))
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn schedules_follow_their_formulas() {
+        let c = TrainConfig { lr: 1e-3, epochs: 11, ..TrainConfig::default() };
+        assert!((1..=11).all(|e| c.lr_at(e) == 1e-3), "constant is the paper's");
+        let cos = TrainConfig { lr_schedule: LrSchedule::Cosine, lr_min: 1e-5, ..c.clone() };
+        assert!((cos.lr_at(1) - 1e-3).abs() < 1e-15);
+        // Halfway (epoch 6 of 11): the mean of lr and lr_min.
+        assert!((cos.lr_at(6) - 0.5 * (1e-3 + 1e-5)).abs() < 1e-15);
+        assert!((cos.lr_at(11) - 1e-5).abs() < 1e-15);
+        assert!((cos.lr_at(50) - 1e-5).abs() < 1e-15, "past the cap it stays at lr_min");
+        let step = TrainConfig { lr_schedule: LrSchedule::Step, lr_step_epochs: 4, lr_step_gamma: 0.5, ..c };
+        let got: Vec<f64> = (1..=9).map(|e| step.lr_at(e) * 1e3).collect();
+        assert_eq!(got, [1.0, 1.0, 1.0, 1.0, 0.5, 0.5, 0.5, 0.5, 0.25]);
+    }
+
+    #[test]
+    fn a_bad_schedule_or_rate_is_an_error_naming_the_file_and_key() {
+        let dir = tempfile::tempdir().unwrap();
+        let cases = [
+            ("[train]\nlr_schedule = \"linear\"\n", "lr_schedule"),
+            ("[train]\nlr = -0.001\n", "lr must be a positive number"),
+            ("[train]\nlr_schedule = \"cosine\"\nlr_min = -1e-5\n", "lr_min"),
+            ("[train]\nlr_schedule = \"step\"\nlr_step_gamma = 0\n", "lr_step_gamma"),
+        ];
+        for (i, (text, key)) in cases.iter().enumerate() {
+            let p = dir.path().join(format!("bad{i}.toml"));
+            std::fs::write(&p, text).unwrap();
+            let err = format!("{:#}", load(&p).unwrap_err());
+            assert!(err.contains(&format!("bad{i}.toml")) && err.contains(key), "{text}: {err}");
+        }
+        let ship = Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/ship.toml");
+        let (train, data) = load(&ship).unwrap();
+        assert_eq!(train.lr_schedule, LrSchedule::Cosine);
+        assert_eq!(data.builtin, crate::runs::config::Builtin::Large);
+    }
 
     #[test]
     fn the_tables_preset_reads_in_both_loaders() {

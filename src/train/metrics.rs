@@ -57,6 +57,13 @@ fn geometric(xs: &[f64]) -> (Option<f64>, Option<f64>) {
 }
 
 /// The paper's definitions; `k` sets where counting starts (s).
+/// Whether a training has begun to learn: its lowest validation loss beats
+/// predicting the training mean. Patience, the stop reason, the tables'
+/// "not learned" and the convergence claims all ask this one question.
+pub fn beat_the_mean(min_loss: Option<f64>, mean_baseline_loss: f64) -> bool {
+    min_loss.is_some_and(|l| l < mean_baseline_loss)
+}
+
 pub fn paper(losses: &[f64], k: f64) -> Convergence {
     let epochs = losses.len();
     let mut c = Convergence {

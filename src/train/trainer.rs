@@ -10,7 +10,6 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
-use burn::module::Module;
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
 use burn::optim::grad_clipping::GradientClippingConfig;
 use burn::tensor::Device;
@@ -20,21 +19,22 @@ use serde::{Deserialize, Serialize};
 use super::config::Experiment;
 use super::metrics::{self, Convergence};
 use crate::plot::{Curve, loss_plot};
-use crate::checkpoint::{self, Meta};
+use crate::checkpoint;
 use crate::device::DeviceKind;
 use crate::fsutil::write_atomic;
 use crate::models::{ModelConfig, Net};
-use crate::plan::batch::Inference;
-use crate::runs::config::SplitRule;
-use crate::runs::dataset::{Dataset, Sample, find_runs};
+use crate::runs::dataset::Dataset;
 use crate::runs::loader::Loader;
-use crate::runs::split::{Split, epoch_samples, split, split_given};
+use crate::runs::split::{Split, epoch_samples};
 use crate::facts::splitmix;
-use crate::sim;
 use crate::topics::TopicMap;
 
-const OPTIM: &str = "optimizer.bpk";
-const STATE: &str = "train.json";
+pub use super::data::open_data;
+use super::data::scoring;
+pub use super::state::EpochRow;
+use super::state::{MidEpoch, OPTIM, State, experiment_to_run, save};
+pub use super::state::{SavedRun, saved_progress};
+use super::validate::{mean_baseline, validate};
 
 pub struct Options {
     pub exp: Experiment,
@@ -52,51 +52,6 @@ pub struct Options {
     pub interrupt: Arc<AtomicBool>,
     /// Tests: behave as if interrupted after this many batches in total.
     pub stop_after_batches: Option<usize>,
-}
-
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct EpochRow {
-    pub epoch: usize,
-    /// None for an epoch that drew no samples (a small or sparse pool at 0.1%
-    /// per epoch draws none about 1% of the time at 4.5 expected samples).
-    pub train_loss: Option<f64>,
-    pub val_loss: f64,
-    pub val_rmse_steering: f64,
-    pub val_rmse_motor: f64,
-    pub samples: usize,
-    pub samples_per_s: f64,
-    pub wall_s: f64,
-}
-
-/// Where a run interrupted inside an epoch stopped, so that it resumes there.
-#[derive(Clone, Debug, Serialize, Deserialize)]
-struct MidEpoch {
-    epoch: usize,
-    next_batch: usize,
-    loss_sum: f64,
-    count: usize,
-    train_s: f64,
-}
-
-#[derive(Clone, Debug, Serialize, Deserialize)]
-struct State {
-    experiment: Experiment,
-    history: Vec<EpochRow>,
-    best: Option<(usize, f64)>,
-    mean_baseline_loss: f64,
-    elapsed_s: f64,
-    batches_done: usize,
-    #[serde(rename = "partial")]
-    mid_epoch: Option<MidEpoch>,
-}
-
-impl State {
-    /// The training state saved in a checkpoint folder (`best/`, `last/`).
-    fn load(dir: &Path) -> Result<State> {
-        let path = dir.join(STATE);
-        let text = std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?;
-        serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))
-    }
 }
 
 #[derive(Clone, Debug, Serialize, Deserialize)]
@@ -141,37 +96,7 @@ pub struct Summary {
 pub fn out_of_patience(history: &[EpochRow], p: Option<usize>, baseline: f64) -> Option<(usize, usize)> {
     let p = p?;
     let (best, loss) = history.iter().map(|r| (r.epoch, r.val_loss)).min_by(|a, b| a.1.total_cmp(&b.1))?;
-    (loss < baseline && history.len() >= best + p).then_some((best, p))
-}
-
-/// A run saved in an output folder, as far as it got.
-pub struct SavedRun {
-    pub experiment: Experiment,
-    /// The epochs it finished.
-    pub history: Vec<EpochRow>,
-    /// Whether it stopped inside an epoch.
-    pub partial: bool,
-    /// The validation loss of predicting the training mean.
-    pub mean_baseline_loss: f64,
-}
-
-/// How far the run saved in `out` got. None if `out` holds no trainer.
-pub fn saved_progress(out: &Path) -> Result<Option<SavedRun>> {
-    let last = out.join("last");
-    if !last.join(STATE).exists() {
-        return Ok(None);
-    }
-    let s = State::load(&last)?;
-    Ok(Some(SavedRun { partial: s.mid_epoch.is_some(), experiment: s.experiment, history: s.history, mean_baseline_loss: s.mean_baseline_loss }))
-}
-
-/// The setup a checkpoint was trained under, if it carries its training
-/// state (`best/` and `last/` do; a bare weights + model.json folder does not).
-pub fn checkpoint_experiment(dir: &Path) -> Result<Option<Experiment>> {
-    if !dir.join(STATE).exists() {
-        return Ok(None);
-    }
-    Ok(Some(State::load(dir)?.experiment))
+    (metrics::beat_the_mean(Some(loss), baseline) && history.len() >= best + p).then_some((best, p))
 }
 
 fn adam(exp: &Experiment) -> ModuleOptimizer {
@@ -184,60 +109,16 @@ fn adam(exp: &Experiment) -> ModuleOptimizer {
         .init()
 }
 
-/// Validation loss (MSE over all outputs) and step-0 RMSE of steering and
-/// motor. On flex the windows go through
-/// the inference plan, burn's forward elsewhere: the same outputs to about
-/// 1e-6, and on 2 cores several times faster (validation was half of an
-/// F-RFCN epoch of 339 samples against 942 validation windows).
-fn validate(net: &Net, loader: &Arc<Loader>, val: &[Sample], batch: usize, device: DeviceKind) -> Result<(f64, f64, f64)> {
-    let (mut se, mut se_s, mut se_m, mut n, mut rows) = (0f64, 0f64, 0f64, 0usize, 0usize);
-    let steps = loader.steps();
-    let mut inference = Inference::new(net, device, crate::device::init_threads(None))?;
-    for b in loader.batches(val.to_vec(), batch) {
-        if b.is_empty() {
-            continue;
-        }
-        let k = b.len();
-        let pred = inference.forward(b.x).context("validation")?;
-        let want = b.y;
-        for (i, (p, w)) in pred.iter().zip(&want).enumerate() {
-            let d = (*p - *w) as f64;
-            se += d * d;
-            if i % (steps * 2) == 0 {
-                se_s += d * d;
-            } else if i % (steps * 2) == 1 {
-                se_m += d * d;
-            }
-        }
-        n += pred.len();
-        rows += k;
-    }
-    if rows == 0 {
-        bail!("no validation sample could be read");
-    }
-    Ok((se / n as f64, (se_s / rows as f64).sqrt(), (se_m / rows as f64).sqrt()))
-}
-
-/// MSE on the validation sample of predicting the mean training target, per output.
-fn mean_baseline(ds: &Dataset, split: &Split) -> f64 {
-    let steps = ds.cfg.steps_out;
-    let mean = ds.mean_targets(&split.train_pool);
-    let mut se = 0.0;
-    for s in &split.val {
-        se += ds.targets(*s).iter().zip(&mean).map(|(v, m)| (*v as f64 - m).powi(2)).sum::<f64>();
-    }
-    se / (split.val.len().max(1) * steps * 2) as f64
-}
-
 fn write_metrics(out: &Path, history: &[EpochRow]) -> Result<()> {
-    let mut csv = String::from("epoch,train_loss,val_loss,val_rmse_steering,val_rmse_motor,samples,samples_per_s,wall_s\n");
+    let mut csv = String::from("epoch,train_loss,val_loss,val_rmse_steering,val_rmse_motor,samples,samples_per_s,wall_s,lr\n");
     let mut jsonl = String::new();
     for r in history {
         csv += &format!(
-            "{},{},{:.6e},{:.6e},{:.6e},{},{:.2},{:.2}\n",
+            "{},{},{:.6e},{:.6e},{:.6e},{},{:.2},{:.2},{}\n",
             r.epoch,
             r.train_loss.map_or(String::new(), |l| format!("{l:.6e}")),
-            r.val_loss, r.val_rmse_steering, r.val_rmse_motor, r.samples, r.samples_per_s, r.wall_s
+            r.val_loss, r.val_rmse_steering, r.val_rmse_motor, r.samples, r.samples_per_s, r.wall_s,
+            r.lr.map_or(String::new(), |l| format!("{l:.6e}"))
         );
         jsonl += &(serde_json::to_string(r)? + "\n");
     }
@@ -245,89 +126,14 @@ fn write_metrics(out: &Path, history: &[EpochRow]) -> Result<()> {
     write_atomic(&out.join("metrics.jsonl"), jsonl.as_bytes())
 }
 
-fn plot(out: &Path, model: &str, history: &[EpochRow]) -> Result<()> {
+/// Validation and training loss by epoch, and the line a net must get
+/// under: the validation loss of always predicting the training mean.
+fn plot(out: &Path, model: &str, history: &[EpochRow], mean_baseline: f64) -> Result<()> {
     let val = Curve { name: "validation", points: history.iter().map(|r| (r.epoch as f64, r.val_loss)).collect(), dashed: false };
     let train = Curve { name: "training", points: history.iter().filter_map(|r| Some((r.epoch as f64, r.train_loss?))).collect(), dashed: true };
-    loss_plot(&out.join("loss"), &format!("{model}: loss by epoch"), &[val, train])
-}
-
-fn save(dir: &Path, net: &Net, exp: &Experiment, map: &TopicMap, optim: &ModuleOptimizer, state: &State) -> Result<()> {
-    // BatchNorm's running statistics hold their latest update in a per-thread
-    // buffer until something syncs them; saving (a module visit) does not, and
-    // `valid()` does. Without this a checkpoint taken right after training
-    // steps would carry statistics one update old.
-    let _ = net.valid();
-    let cfg = ModelConfig { kind: exp.model, fcn_activation: exp.train.fcn_activation };
-    let info = serde_json::json!({
-        "epochs_done": state.history.len(),
-        "best": state.best,
-        "seed": exp.train.seed,
-        "data": exp.data_path.as_ref().map_or_else(|| format!("the built-in {} data set", exp.data.builtin.name()), |p| p.display().to_string()),
-    });
-    let meta = Meta::new(net, cfg, info).with_topics(map);
-    checkpoint::save_with(dir, net, &meta, |tmp| {
-        optim.save(tmp.join(OPTIM)).map_err(|e| anyhow::anyhow!("saving the optimizer state: {e:?}"))?;
-        std::fs::write(tmp.join(STATE), serde_json::to_string_pretty(state)?)?;
-        Ok(())
-    })
-}
-
-/// The recordings an experiment trains and validates on, indexed, and its
-/// split: `--val-data` if given, else [`split`] by the data config's rule.
-pub fn open_data(exp: &Experiment, map: &TopicMap, progress: bool) -> Result<(PathBuf, Arc<Dataset>, Split)> {
-    let data_dir = match &exp.data_path {
-        Some(p) => p.clone(),
-        None => sim::cache::builtin_dataset(exp.data.builtin, progress)?,
-    };
-    let files = find_runs(&data_dir)?;
-    if files.is_empty() {
-        bail!("{}: no .mcap recordings found", data_dir.display());
-    }
-    let val_files = match &exp.val_data_path {
-        Some(v) => {
-            let f = find_runs(v)?;
-            if f.is_empty() {
-                bail!("--val-data {}: no .mcap recordings found", v.display());
-            }
-            if let Some(both) = f.iter().find(|p| files.contains(p)) {
-                bail!("--val-data and --data share {}: a recording cannot train and validate", both.display());
-            }
-            f
-        }
-        None => Vec::new(),
-    };
-    let all: Vec<PathBuf> = files.iter().chain(&val_files).cloned().collect();
-    let ds = Arc::new(Dataset::open(&all, map, &exp.data)?);
-    for (p, why) in &ds.rejected {
-        eprintln!("drive: warning: skipping {}: {why}", p.display());
-    }
-    let seed = exp.train.seed;
-    let sp = if val_files.is_empty() {
-        split(&ds, seed)
-    } else {
-        let val_ids: Vec<u32> = (0..ds.runs.len() as u32).filter(|&r| val_files.contains(&ds.runs[r as usize].index.path)).collect();
-        split_given(&ds, &val_ids, seed)
-    };
-    if sp.train_pool.is_empty() {
-        bail!("no training windows in {} ({} recordings; {}): see `drive inspect {}`", data_dir.display(), ds.runs.len(), sp.describe, data_dir.display());
-    }
-    if sp.val.is_empty() {
-        match (&exp.val_data_path, sp.rule) {
-            (Some(v), _) => bail!("no validation windows in --val-data {}: see `drive inspect {}`", v.display(), v.display()),
-            (None, SplitRule::Runs) => bail!(
-                "no validation windows: holding out whole runs needs at least 2 usable runs (found {}); \
-                 use --split time to hold out the end of each segment, or --val-data",
-                ds.runs.len()
-            ),
-            (None, _) => bail!(
-                "no validation windows: the last {:.0}% of each segment is too short to hold a window after the gap ({}); \
-                 record longer runs, or pass --val-data",
-                exp.data.val_time_fraction * 100.0,
-                sp.describe
-            ),
-        }
-    }
-    Ok((data_dir, ds, sp))
+    let last = history.last().map_or(1.0, |r| r.epoch as f64).max(2.0);
+    let mean = Curve { name: "predicting the training mean", points: vec![(1.0, mean_baseline), (last, mean_baseline)], dashed: true };
+    loss_plot(&out.join("loss"), &format!("{model}: loss by epoch"), &[val, train, mean])
 }
 
 fn batch_seed(seed: u64, epoch: usize, batch: usize) -> u64 {
@@ -348,6 +154,7 @@ pub fn train(opts: &Options) -> Result<Summary> {
     }
     let trainer = Trainer {
         opts,
+        scoring: scoring(&exp, &ds, &sp),
         loader: Arc::new(Loader::new(ds.clone())),
         train_dev: opts.device.device().autodiff(),
         last: out.join("last"),
@@ -387,7 +194,8 @@ pub fn train(opts: &Options) -> Result<Summary> {
             end = End::Patience(hit);
         }
     }
-    let learned = state.history.iter().any(|r| r.val_loss < state.mean_baseline_loss);
+    let min_loss = state.history.iter().map(|r| r.val_loss).min_by(f64::total_cmp);
+    let learned = metrics::beat_the_mean(min_loss, state.mean_baseline_loss);
     let stopped = end.describe(trainer.exp.train.epochs, trainer.exp.train.patience.is_some() && !learned);
     if let (true, End::Patience((best, _))) = (opts.progress, &end) {
         eprintln!("drive: stopped: {stopped}; best/ holds epoch {best}");
@@ -395,32 +203,6 @@ pub fn train(opts: &Options) -> Result<Summary> {
     let summary = trainer.summary(&state, params, &data_dir, matches!(end, End::Interrupted), stopped);
     write_atomic(&out.join("summary.json"), (serde_json::to_string_pretty(&summary)? + "\n").as_bytes())?;
     Ok(summary)
-}
-
-/// The experiment `train` runs: the options' own, or with `--resume` the
-/// saved run's (only the epoch budget and patience may change), with the
-/// saved state.
-fn experiment_to_run(opts: &Options) -> Result<(Experiment, Option<State>)> {
-    let last = opts.out.join("last");
-    let saved = last.join(STATE).exists();
-    if !opts.resume {
-        if saved && !opts.force {
-            bail!("{} already holds a training run: --resume continues it, --force starts over (and replaces it)", opts.out.display());
-        }
-        return Ok((opts.exp.clone(), None));
-    }
-    if !saved {
-        bail!("--resume: {} has no checkpoint to resume from", last.display());
-    }
-    let state = State::load(&last)?;
-    let mut exp = state.experiment.clone();
-    if let Some(e) = opts.resume_epochs {
-        exp.train.epochs = e.max(state.history.len());
-    }
-    if opts.resume_patience.is_some() {
-        exp.train.patience = opts.resume_patience;
-    }
-    Ok((exp, Some(state)))
 }
 
 /// How the epoch loop ended.
@@ -458,6 +240,7 @@ struct Trainer<'a> {
     exp: Experiment,
     map: TopicMap,
     sp: Split,
+    scoring: checkpoint::Scoring,
     loader: Arc<Loader>,
     train_dev: Device,
     last: PathBuf,
@@ -554,7 +337,7 @@ impl Trainer<'_> {
                     bail!("training diverged: loss {lv} at epoch {epoch}, batch {bi}");
                 }
                 let grads = GradientsParams::from_grads(loss.backward(), &net);
-                net = optim.step(exp.train.lr, net, grads);
+                net = optim.step(exp.train.lr_at(epoch), net, grads);
                 s.loss_sum += lv as f64 * n as f64;
                 s.count += n;
                 pb.set_message(format!("loss {:.5}", s.loss_sum / s.count as f64));
@@ -565,7 +348,7 @@ impl Trainer<'_> {
                 s.train_s += t_epoch.elapsed().as_secs_f64();
                 state.mid_epoch = Some(MidEpoch { epoch, next_batch: bi + 1, loss_sum: s.loss_sum, count: s.count, train_s: s.train_s });
                 state.elapsed_s = self.elapsed0 + self.started.elapsed().as_secs_f64();
-                save(&self.last, &net, exp, &self.map, optim, state)?;
+                save(&self.last, &net, exp, &self.map, &self.scoring, optim, state)?;
                 pb.finish_and_clear();
                 return Ok((net, None));
             }
@@ -589,6 +372,7 @@ impl Trainer<'_> {
             samples: s.count,
             samples_per_s: s.count as f64 / s.train_s.max(1e-9),
             wall_s: s.train_s + t_val.elapsed().as_secs_f64(),
+            lr: Some(self.exp.train.lr_at(epoch)),
         };
         let improved = state.best.is_none_or(|(_, b)| val_loss < b);
         if improved {
@@ -598,11 +382,11 @@ impl Trainer<'_> {
         state.elapsed_s = self.elapsed0 + self.started.elapsed().as_secs_f64();
         let out = &self.opts.out;
         if improved {
-            save(&out.join("best"), net, &self.exp, &self.map, optim, state)?;
+            save(&out.join("best"), net, &self.exp, &self.map, &self.scoring, optim, state)?;
         }
-        save(&self.last, net, &self.exp, &self.map, optim, state)?;
+        save(&self.last, net, &self.exp, &self.map, &self.scoring, optim, state)?;
         write_metrics(out, &state.history)?;
-        if let Err(e) = plot(out, self.exp.model.name(), &state.history) {
+        if let Err(e) = plot(out, self.exp.model.name(), &state.history, state.mean_baseline_loss) {
             eprintln!("drive: warning: could not draw {}: {e:#}", out.join("loss.png").display());
         }
         if self.opts.progress {
@@ -692,7 +476,7 @@ mod tests {
         losses
             .iter()
             .enumerate()
-            .map(|(i, &l)| EpochRow { epoch: i + 1, train_loss: None, val_loss: l, val_rmse_steering: 0.0, val_rmse_motor: 0.0, samples: 0, samples_per_s: 0.0, wall_s: 0.0 })
+            .map(|(i, &l)| EpochRow { epoch: i + 1, train_loss: None, val_loss: l, val_rmse_steering: 0.0, val_rmse_motor: 0.0, samples: 0, samples_per_s: 0.0, wall_s: 0.0, lr: None })
             .collect()
     }
 
