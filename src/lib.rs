@@ -26,5 +26,6 @@ pub mod eval;
 pub mod plan;
 pub mod pilot;
 pub mod predict;
+pub mod dagger;
 pub mod export;
 pub mod bench;

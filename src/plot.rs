@@ -141,3 +141,42 @@ where
     Ok(())
 }
 
+
+/// Curves on linear axes with their points marked (`drive dagger`'s
+/// autonomy by round): `y_range` fixed so that rounds compare by eye.
+pub fn line_plot(png: &Path, title: &str, (x_desc, y_desc): (&str, &str), y_range: (f64, f64), curves: &[Curve]) -> Result<()> {
+    let tmp = png.with_extension("tmp.png");
+    draw_lines(BitMapBackend::new(&tmp, (900, 560)).into_drawing_area(), title, (x_desc, y_desc), y_range, curves).with_context(|| format!("writing {}", png.display()))?;
+    rename(&tmp, png)
+}
+
+fn draw_lines<DB: DrawingBackend>(root: DrawingArea<DB, plotters::coord::Shift>, title: &str, (x_desc, y_desc): (&str, &str), (lo, hi): (f64, f64), curves: &[Curve]) -> Result<()>
+where
+    DB::ErrorType: 'static,
+{
+    let err = |e: DrawingAreaErrorKind<DB::ErrorType>| anyhow!("drawing the plot: {e:?}");
+    root.fill(&WHITE).map_err(err)?;
+    let xs = curves.iter().flat_map(|c| c.points.iter().map(|p| p.0));
+    let xmax = xs.fold(1.0, f64::max);
+    let mut chart = ChartBuilder::on(&root)
+        .caption(title, ("sans-serif", 20))
+        .margin(12)
+        .x_label_area_size(36)
+        .y_label_area_size(56)
+        .build_cartesian_2d(-0.2..xmax + 0.2, lo..hi)
+        .map_err(err)?;
+    chart.configure_mesh().x_desc(x_desc).y_desc(y_desc).x_labels(xmax as usize + 2).draw().map_err(err)?;
+    for (i, c) in curves.iter().enumerate() {
+        let color = Palette99::pick(i).to_rgba();
+        let style = ShapeStyle::from(color).stroke_width(2);
+        chart
+            .draw_series(LineSeries::new(c.points.clone(), style))
+            .map_err(err)?
+            .label(c.name)
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], color));
+        chart.draw_series(c.points.iter().map(|&p| Circle::new(p, 4, color.filled()))).map_err(err)?;
+    }
+    chart.configure_series_labels().background_style(WHITE.mix(0.8)).border_style(BLACK).draw().map_err(err)?;
+    root.present().map_err(err)?;
+    Ok(())
+}

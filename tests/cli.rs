@@ -11,7 +11,7 @@ fn drive(args: &[&str]) -> (bool, String, String) {
 fn help_lists_every_subcommand() {
     let (ok, out, _) = drive(&["--help"]);
     assert!(ok);
-    for cmd in ["models", "bench", "synth", "inspect", "train", "eval", "sim", "export", "predict"] {
+    for cmd in ["models", "bench", "synth", "inspect", "train", "eval", "sim", "export", "predict", "dagger"] {
         assert!(out.lines().any(|l| l.trim_start().starts_with(cmd)), "--help lacks {cmd}:\n{out}");
     }
 }
@@ -170,4 +170,14 @@ fn a_trained_checkpoint_carries_its_topic_map_into_the_export() {
     let (ok, stdout, err) = drive(&["export", "--checkpoint", out.join("best").to_str().unwrap(), "--onnx", onnx.to_str().unwrap()]);
     assert!(ok, "{err}");
     assert!(stdout.contains("steering = -1 + command * (100 - -1)"), "{stdout}");
+}
+
+#[test]
+fn a_bad_learning_rate_or_schedule_on_the_command_line_is_refused() {
+    let (ok, _, err) = drive(&["train", "--model", "fcn", "--lr", "-0.001", "--out", "/nonexistent/never"]);
+    assert!(!ok && err.contains("the training flags") && err.contains("lr must be a positive number"), "{err}");
+    let (ok, _, err) = drive(&["train", "--model", "fcn", "--lr-schedule", "linear"]);
+    assert!(!ok && err.contains("linear") && err.contains("cosine"), "{err}");
+    let (ok, out, _) = drive(&["train", "--help"]);
+    assert!(ok && out.contains("--lr-schedule") && out.contains("cosine"), "{out}");
 }

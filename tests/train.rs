@@ -28,6 +28,8 @@ fn options(out: &Path, stop: Option<usize>, resume: bool) -> Options {
         data: DataConfig { samples_per_epoch: Some(24), val_min: 16, ..DataConfig::default() },
         data_path: Some(fixtures()),
         val_data_path: None,
+        extra_train_data: Vec::new(),
+        init_from: None,
     };
     Options {
         exp,

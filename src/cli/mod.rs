@@ -1,6 +1,7 @@
 //! Command-line definition: every flag once, with its help text beside it.
 
 mod bench;
+mod dagger;
 mod eval;
 mod export;
 mod inspect;
@@ -66,6 +67,8 @@ pub enum Command {
     Eval(eval::Args),
     /// Let a trained net drive the built-in track in closed loop (the paper's Table 3).
     Sim(sim::Args),
+    /// Teach a net to recover from its own mistakes: it drives, the expert labels, it fine-tunes (DAgger).
+    Dagger(dagger::Args),
     /// Export a checkpoint for the car: ONNX (one graph, or F-RFCN's streaming halves) and PyTorch safetensors.
     Export(export::Args),
     /// Run a checkpoint over a recording as the car would; write the predictions as MCAP (Foxglove) or JSON.
@@ -83,6 +86,7 @@ pub fn execute(cli: Cli) -> Result<()> {
         Command::Train(a) => train::execute(a, device),
         Command::Eval(a) => eval::execute(a, device),
         Command::Sim(a) => sim::execute(a, device),
+        Command::Dagger(a) => dagger::execute(a, device),
         Command::Export(a) => export::execute(a, device),
         Command::Predict(a) => predict::execute(a, device, threads),
     }

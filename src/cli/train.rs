@@ -86,7 +86,7 @@ pub(crate) struct ProtocolFlags {
     #[arg(long, value_name = "N")]
     pub samples_per_epoch: Option<usize>,
     /// Adam's learning rate [default: 1e-3, the paper's, or the config's].
-    #[arg(long, value_name = "RATE")]
+    #[arg(long, value_name = "RATE", allow_hyphen_values = true)]
     pub lr: Option<f64>,
     /// How the rate moves over the epochs: constant (the paper's), step (x lr_step_gamma
     /// every lr_step_epochs epochs) or cosine (down to lr_min at the --epochs cap) [default:
@@ -148,7 +148,7 @@ impl ProtocolFlags {
 
     /// The experiment for `model` under these flags.
     pub fn experiment(&self, model: ModelKind, train: TrainConfig, data: DataConfig) -> Experiment {
-        Experiment { model, train, data, data_path: self.data.clone(), val_data_path: self.val_data.clone() }
+        Experiment { model, train, data, data_path: self.data.clone(), val_data_path: self.val_data.clone(), extra_train_data: Vec::new(), init_from: None }
     }
 }
 

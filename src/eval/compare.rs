@@ -334,7 +334,7 @@ mod tests {
         Plan {
             models,
             seeds,
-            base: Experiment { model: ModelKind::Fcn, train: Default::default(), data: Default::default(), data_path: None, val_data_path: None },
+            base: Experiment { model: ModelKind::Fcn, train: Default::default(), data: Default::default(), data_path: None, val_data_path: None, extra_train_data: Vec::new(), init_from: None },
             out: PathBuf::new(),
             device: DeviceKind::Flex,
             interrupt: Arc::new(AtomicBool::new(false)),

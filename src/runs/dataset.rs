@@ -30,6 +30,10 @@ pub struct Dataset {
     pub cfg: DataConfig,
     /// Files that could not be used, with the reason.
     pub rejected: Vec<(PathBuf, String)>,
+    /// Recordings that only ever train, never validate (DAgger's rounds):
+    /// the split is drawn among the others, so it stays the one the net
+    /// was first trained and validated under.
+    pub train_only: Vec<PathBuf>,
 }
 
 /// The recordings at `path`: a file, a rosbag2 bag folder, or every
@@ -59,7 +63,12 @@ impl Dataset {
             let why: Vec<String> = rejected.iter().map(|(p, e)| format!("  {}: {e}", p.display())).collect();
             bail!("no usable run among {} file(s):\n{}", paths.len(), why.join("\n"));
         }
-        Ok(Self { runs, cfg: cfg.clone(), rejected })
+        Ok(Self { runs, cfg: cfg.clone(), rejected, train_only: Vec::new() })
+    }
+
+    /// Whether run `r` is one of [`Dataset::train_only`].
+    pub fn is_train_only(&self, r: u32) -> bool {
+        self.train_only.contains(&self.runs[r as usize].index.path)
     }
 
     /// Every sample of the given runs (with mirrored twins when `flip` is on).

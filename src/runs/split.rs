@@ -30,19 +30,37 @@ pub struct Split {
     pub val: Vec<Sample>,
 }
 
-/// Runs with at least one window: the only ones either side can use.
+/// Runs with at least one window that the split may put on either side
+/// (all but the train-only ones).
 fn usable(ds: &Dataset) -> Vec<u32> {
-    (0..ds.runs.len() as u32).filter(|&r| !ds.runs[r as usize].index.windows.is_empty()).collect()
+    (0..ds.runs.len() as u32).filter(|&r| !ds.runs[r as usize].index.windows.is_empty() && !ds.is_train_only(r)).collect()
 }
 
-/// The train/validation split `ds.cfg.split` asks for (see [`SplitRule`]).
+/// The train/validation split `ds.cfg.split` asks for (see [`SplitRule`]),
+/// with the train-only recordings added to the training side.
 pub fn split(ds: &Dataset, seed: u64) -> Split {
-    match ds.cfg.split {
+    let sp = match ds.cfg.split {
         SplitRule::Runs => split_runs(ds, seed),
         SplitRule::Time => split_time(ds, seed),
         SplitRule::Auto if usable(ds).len() >= 2 => split_runs(ds, seed),
         SplitRule::Auto => split_time(ds, seed),
+    };
+    with_train_only(ds, sp)
+}
+
+/// Every window of the train-only runs joins the training pool (sparse
+/// sampling, a protocol of the paper's tables, does not apply to them).
+fn with_train_only(ds: &Dataset, mut sp: Split) -> Split {
+    let extra: Vec<u32> = (0..ds.runs.len() as u32).filter(|&r| ds.is_train_only(r) && !ds.runs[r as usize].index.windows.is_empty()).collect();
+    if extra.is_empty() {
+        return sp;
     }
+    sp.train_pool.extend(ds.samples_of(&extra));
+    sp.train_pool.sort();
+    sp.train_runs.extend(&extra);
+    sp.train_runs.sort();
+    sp.describe += &format!("; plus {} training-only recording(s)", extra.len());
+    sp
 }
 
 /// Validation on given recordings (`--val-data`): runs `val_runs` of `ds`
@@ -52,7 +70,7 @@ pub fn split_given(ds: &Dataset, val_runs: &[u32], seed: u64) -> Split {
     let val_runs: Vec<u32> = all.iter().copied().filter(|r| val_runs.contains(r)).collect();
     let train_runs: Vec<u32> = all.iter().copied().filter(|r| !val_runs.contains(r)).collect();
     let describe = format!("--val-data: {} recording(s) for training, {} given for validation", train_runs.len(), val_runs.len());
-    by_runs(ds, seed, train_runs, val_runs, describe)
+    with_train_only(ds, by_runs(ds, seed, train_runs, val_runs, describe))
 }
 
 /// The split once the runs are chosen: every window of the training runs in

@@ -19,7 +19,7 @@ use serde::Serialize;
 
 use super::car::{Car, DT, HZ, MOTOR_STOP, STEER_CENTRE};
 use super::expert::Expert;
-use super::record::{MODE_AUTONOMOUS, MODE_IDLE, RunWriter, TickMessages};
+use super::record::{MODE_AUTONOMOUS, MODE_HUMAN, MODE_IDLE, RunWriter, TickMessages};
 use super::render::{Condition, Look, Rig, Scene};
 use super::stereo::StereoRenderer;
 use crate::facts::splitmix;
@@ -55,6 +55,16 @@ pub trait Policy {
     fn act(&mut self, k: u64, car: &Car, track: &Track, frames: Option<&Frames>) -> Result<Option<(f32, f32)>>;
     /// The car was put back on the track: forget the past.
     fn reset(&mut self);
+    /// What a teacher would have commanded on the tick just acted on, for a
+    /// recording to carry instead of the command sent (DAgger's labels:
+    /// `crate::dagger`). None: record the command sent.
+    fn label(&self) -> Option<(f32, f32)> {
+        None
+    }
+    /// Whether its drives are recorded with [`Policy::label`]s.
+    fn labels(&self) -> bool {
+        false
+    }
 }
 
 /// The driver who recorded the training data (pure pursuit, with its noise and drift episodes).
@@ -225,13 +235,14 @@ fn trial_writer(p: &Path, trial: &Trial, policy: &dyn Policy, track: &Track) -> 
         ("policy".to_string(), policy.name()),
         ("trial".to_string(), serde_json::to_string(trial)?),
         ("track_length_m".to_string(), format!("{:.2}", track.length)),
-        ("mode_values".to_string(), "0 idle (waiting for frames), 2 autonomous".to_string()),
+        ("mode_values".to_string(), "0 idle (waiting for frames), 1 the teacher's label (a labelled drive), 2 autonomous".to_string()),
+        ("commands".to_string(), if policy.labels() { "the teacher's command in each state (DAgger labels), not the one sent" } else { "the command sent" }.to_string()),
     ]);
     RunWriter::create(p, &TopicMap::default(), meta)
 }
 
 /// One recorded tick: both frames, the command sent, the mode and the IMU.
-fn record_tick(w: &mut RunWriter, trial: &Trial, tick: u64, car: &Car, [l, r]: &[Vec<u8>; 2], (steering, motor): (f32, f32), driving: bool) -> Result<()> {
+fn record_tick(w: &mut RunWriter, trial: &Trial, tick: u64, car: &Car, [l, r]: &[Vec<u8>; 2], (steering, motor): (f32, f32), mode: u8) -> Result<()> {
     let stamp_ns = EPOCH_NS + trial.index as u64 * 3_600_000_000_000 + tick * 1_000_000_000 / HZ as u64;
     let (s, c) = (car.yaw / 2.0).sin_cos();
     let imu = Imu {
@@ -241,7 +252,6 @@ fn record_tick(w: &mut RunWriter, trial: &Trial, tick: u64, car: &Car, [l, r]: &
         linear_acceleration: [car.accel as f64, (car.v * car.yaw_rate()) as f64, 9.81],
         ..Imu::default()
     };
-    let mode = if driving { MODE_AUTONOMOUS } else { MODE_IDLE };
     w.write_tick(&TickMessages { stamp_ns, left_jpeg: l, right_jpeg: r, steering, motor, mode, imu, wheel_speed: car.v })
 }
 
@@ -274,7 +284,13 @@ pub fn drive(trial: &Trial, rig: Rig, policy: &mut dyn Policy, record: Option<&P
         }
         let (steering, motor) = cmd.unwrap_or((STEER_CENTRE, MOTOR_STOP));
         if let (Some(w), Some(jpegs)) = (writer.as_mut(), &jpegs) {
-            record_tick(w, trial, tick, &car, jpegs, (steering, motor), cmd.is_some())?;
+            // A labelled drive records the teacher's command as a human's
+            // (training reads it as any recording), else the command sent.
+            let (sent, mode) = match policy.label() {
+                Some(l) => (l, if cmd.is_some() { MODE_HUMAN } else { MODE_IDLE }),
+                None => ((steering, motor), if cmd.is_some() { MODE_AUTONOMOUS } else { MODE_IDLE }),
+            };
+            record_tick(w, trial, tick, &car, jpegs, sent, mode)?;
         }
         car.step(steering, motor);
         since_start += 1;

@@ -69,6 +69,9 @@ pub struct Expert {
     drift: Drift,
     /// Nearest centre-line index, tracked from tick to tick.
     pub progress: Option<usize>,
+    /// The teacher's intent alone: no drift episodes, no steering noise, no
+    /// speed wander or jitter (see [`Expert::teacher`]).
+    clean: bool,
 }
 
 /// What the expert wants this tick, and where it thinks it is.
@@ -86,7 +89,16 @@ impl Expert {
         let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x6578_7065);
         let run_factor = rng.random_range(1.0 - RUN_SPREAD..1.0 + RUN_SPREAD);
         let next_in = rng.random_range(2.0..6.0);
-        Self { rng, run_factor, visibility: look.visibility(), noise: 0.0, wander: 0.0, drift: Drift::Centre { next_in }, progress: None }
+        Self { rng, run_factor, visibility: look.visibility(), noise: 0.0, wander: 0.0, drift: Drift::Centre { next_in }, progress: None, clean: false }
+    }
+
+    /// The expert as a teacher (DAgger labels): in any state, the command
+    /// that takes the car back to the centre line at the planned speed,
+    /// without the drift episodes and noise that make its own recordings
+    /// cover off-centre states. Labels should say what to do, not repeat
+    /// the recorder's wobble.
+    pub fn teacher(seed: u64, look: &Look) -> Self {
+        Self { clean: true, run_factor: 1.0, ..Self::new(seed, look) }
     }
 
     /// This run's speed on a straight (m/s), before the wander.
@@ -101,6 +113,9 @@ impl Expert {
     }
 
     fn target_offset(&mut self, width: f32) -> f32 {
+        if self.clean {
+            return 0.0;
+        }
         let max_off = width / 2.0 - 0.08;
         match &mut self.drift {
             Drift::Centre { next_in } => {
@@ -155,14 +170,17 @@ impl Expert {
         // Smooth human-like wobble: an OU process with a ~0.5 s time constant.
         let gauss = self.rng.random_range(-1.0f32..1.0) + self.rng.random_range(-1.0f32..1.0);
         self.noise += -self.noise * DT / 0.5 + gauss * 2.2 * (DT / 0.5).sqrt();
-        let steering = (steer_command(angle) + self.noise).clamp(0.0, crate::facts::COMMAND_MAX);
+        let noise = if self.clean { 0.0 } else { self.noise };
+        let steering = (steer_command(angle) + noise).clamp(0.0, crate::facts::COMMAND_MAX);
 
         // Speed: the road in sight and the light, the run's few percent, a slow wander.
         let gauss = self.rng.random_range(-1.0f32..1.0) + self.rng.random_range(-1.0f32..1.0);
         // The sum of two uniforms has variance 2/3: scale to WANDER_SD at equilibrium.
         self.wander += -self.wander * DT / WANDER_TAU + gauss * WANDER_SD * (1.5 * 2.0 * DT / WANDER_TAU).sqrt();
-        let v = planned_speed(self.curvature_ahead(track, i), self.visibility) * self.run_factor * (1.0 + self.wander);
-        let motor = motor_for_speed(v) + self.rng.random_range(-0.2..0.2);
+        let wander = if self.clean { 0.0 } else { self.wander };
+        let v = planned_speed(self.curvature_ahead(track, i), self.visibility) * self.run_factor * (1.0 + wander);
+        let jitter = self.rng.random_range(-0.2..0.2);
+        let motor = motor_for_speed(v) + if self.clean { 0.0 } else { jitter };
         Command { steering, motor, target_offset: offset }
     }
 }

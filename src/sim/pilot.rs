@@ -57,20 +57,35 @@ impl Policy for NetPilot {
     }
 }
 
-/// Drives `trials` with `net`, trials in parallel, one thread each: on
-/// flex one compiled inference plan, forked per trial; else burn's ops.
-pub fn drive_net(net: &Net, name: &str, trials: &[Trial], device: DeviceKind, record: Option<&Path>, progress: bool) -> Result<Vec<TrialResult>> {
-    let dev = device.device();
-    let proto = match device {
-        DeviceKind::Flex => Some(Plan::new(net, 1)?),
-        _ => None,
-    };
-    let make = |_: &Trial| {
-        let pilot = match &proto {
+/// One single-threaded pilot per trial for a net: on flex a fork of one
+/// compiled inference plan, else burn's ops.
+pub struct Pilots<'a> {
+    net: &'a Net,
+    proto: Option<Plan>,
+    dev: burn::tensor::Device,
+}
+
+impl<'a> Pilots<'a> {
+    pub fn new(net: &'a Net, device: DeviceKind) -> Result<Self> {
+        let proto = match device {
+            DeviceKind::Flex => Some(Plan::new(net, 1)?),
+            _ => None,
+        };
+        Ok(Self { net, proto, dev: device.device() })
+    }
+
+    /// A pilot in the simulator's units, named `name`.
+    pub fn make(&self, name: &str) -> NetPilot {
+        let pilot = match &self.proto {
             Some(p) => Pilot::with_plan(p.fork(1), NetPilot::units()),
-            None => Pilot::burn(net, NetPilot::units(), &dev),
+            None => Pilot::burn(self.net, NetPilot::units(), &self.dev),
         };
         NetPilot::new(name, pilot)
-    };
-    closed_loop::drive_all(&make, name, trials, record, progress)
+    }
+}
+
+/// Drives `trials` with `net`, trials in parallel, one thread each.
+pub fn drive_net(net: &Net, name: &str, trials: &[Trial], device: DeviceKind, record: Option<&Path>, progress: bool) -> Result<Vec<TrialResult>> {
+    let pilots = Pilots::new(net, device)?;
+    closed_loop::drive_all(&|_: &Trial| pilots.make(name), name, trials, record, progress)
 }

@@ -145,6 +145,14 @@ pub struct Experiment {
     /// Validation on exactly these recordings instead of holding some of `data_path` out.
     #[serde(default)]
     pub val_data_path: Option<PathBuf>,
+    /// Recordings that only train, beside `data_path` (DAgger's rounds): the
+    /// split is drawn among `data_path`'s runs alone.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub extra_train_data: Vec<PathBuf>,
+    /// Start from this checkpoint's weights instead of the seed's
+    /// initialisation (a fine-tune; the optimizer starts afresh).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub init_from: Option<PathBuf>,
 }
 
 #[derive(Deserialize, Default)]

@@ -38,8 +38,18 @@ pub fn open_data(exp: &Experiment, map: &TopicMap, progress: bool) -> Result<(Pa
         }
         None => Vec::new(),
     };
-    let all: Vec<PathBuf> = files.iter().chain(&val_files).cloned().collect();
-    let ds = Arc::new(Dataset::open(&all, map, &exp.data)?);
+    let mut extra = Vec::new();
+    for p in &exp.extra_train_data {
+        let f = find_runs(p)?;
+        if f.is_empty() {
+            bail!("{}: no .mcap recordings found (named as training-only data)", p.display());
+        }
+        extra.extend(f);
+    }
+    let all: Vec<PathBuf> = files.iter().chain(&val_files).chain(&extra).cloned().collect();
+    let mut ds = Dataset::open(&all, map, &exp.data)?;
+    ds.train_only = extra;
+    let ds = Arc::new(ds);
     for (p, why) in &ds.rejected {
         eprintln!("drive: warning: skipping {}: {why}", p.display());
     }

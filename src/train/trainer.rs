@@ -260,7 +260,16 @@ impl Trainer<'_> {
         }
         self.train_dev.seed(self.exp.train.seed);
         let cfg = ModelConfig { kind: self.exp.model, fcn_activation: self.exp.train.fcn_activation };
-        let net = cfg.init(&self.train_dev);
+        let net = match &self.exp.init_from {
+            Some(dir) => {
+                let (net, meta) = checkpoint::load(dir, &self.train_dev)?;
+                if meta.model != cfg {
+                    bail!("{}: holds a {} net ({:?}), not the {} this training is for", dir.display(), meta.model.kind, meta.model.fcn_activation, cfg.kind);
+                }
+                net
+            }
+            None => cfg.init(&self.train_dev),
+        };
         let state = State {
             experiment: self.exp.clone(),
             history: Vec::new(),
