@@ -27,17 +27,17 @@ where
         return Err(anyhow!("no positive losses to plot"));
     }
     let xmax = all.iter().map(|p| p.0).fold(1.0, f64::max);
-    // Start the axis at a power of ten: plotters labels a log axis from the
-    // first power inside it, so an axis from 1.1e-3 to 2e-2 would label only
-    // 1e-2 and 2e-2 and leave the curve below them unlabelled.
-    let ymin = 10f64.powf((all.iter().map(|p| p.1).fold(f64::MAX, f64::min) * 0.9).log10().floor());
+    let ymin = all.iter().map(|p| p.1).fold(f64::MAX, f64::min) * 0.8;
     let ymax = all.iter().map(|p| p.1).fold(f64::MIN, f64::max) * 1.25;
+    // Ticks of our own: plotters labels a log axis only from the first power
+    // of ten inside it, so a curve from 6e-3 down to 1.4e-3 had no label.
+    let ticks = log_ticks(ymin, ymax);
     let mut chart = ChartBuilder::on(&root)
         .caption(title, ("sans-serif", 20))
         .margin(12)
         .x_label_area_size(36)
         .y_label_area_size(64)
-        .build_cartesian_2d(0.0..xmax.max(2.0), (ymin..ymax).log_scale())
+        .build_cartesian_2d(0.0..xmax.max(2.0), (ymin..ymax).log_scale().with_key_points(ticks))
         .map_err(err)?;
     chart
         .configure_mesh()
@@ -63,6 +63,22 @@ where
     chart.configure_series_labels().background_style(WHITE.mix(0.8)).border_style(BLACK).draw().map_err(err)?;
     root.present().map_err(err)?;
     Ok(())
+}
+
+/// 1, 2 and 5 times the powers of ten within `lo..hi` (1 to 9 times where
+/// the range spans less than a decade, so that at least a few are labelled).
+fn log_ticks(lo: f64, hi: f64) -> Vec<f64> {
+    let pick = |ms: &[f64]| -> Vec<f64> {
+        let mut out = Vec::new();
+        let mut p = 10f64.powf(lo.log10().floor());
+        while p <= hi {
+            out.extend(ms.iter().map(|m| m * p).filter(|v| *v >= lo && *v <= hi));
+            p *= 10.0;
+        }
+        out
+    };
+    let coarse = pick(&[1.0, 2.0, 5.0]);
+    if coarse.len() >= 4 { coarse } else { pick(&[1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0, 9.0]) }
 }
 
 /// Writes `stem.png` and `stem.svg` (through temporary names, renamed into place).
@@ -179,4 +195,18 @@ where
     chart.configure_series_labels().background_style(WHITE.mix(0.8)).border_style(BLACK).draw().map_err(err)?;
     root.present().map_err(err)?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn log_ticks_label_every_decade_the_curve_spans() {
+        // The validation curve of docs/train.md's F-RFCN: 6e-3 down to 1.4e-3.
+        let t = super::log_ticks(1.1e-3, 7.5e-3);
+        assert_eq!(t.len(), 6, "{t:?}");
+        assert!((t[0] - 2e-3).abs() < 1e-15 && (t[5] - 7e-3).abs() < 1e-15, "{t:?}");
+        let wide = super::log_ticks(4e-4, 3e-2);
+        assert_eq!(wide.len(), 6, "{wide:?}");
+        assert!((wide[0] - 5e-4).abs() < 1e-15 && (wide[5] - 2e-2).abs() < 1e-15, "{wide:?}");
+    }
 }
