@@ -9,6 +9,8 @@ use anyhow::{Context, Result, bail};
 use serde::{Deserialize, Serialize};
 
 pub const DEFAULT_TOML: &str = include_str!("../configs/topics.toml");
+/// The built-in topics plus an intervention signal (`drive synth --interventions`).
+pub const INTERVENTIONS_TOML: &str = include_str!("../configs/topics-interventions.toml");
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Topic {
@@ -54,6 +56,24 @@ pub struct StateTopic {
     pub driving: Vec<i64>,
 }
 
+/// Where a recording says that a person took over from the policy: a Bool
+/// topic, or a field of any topic drive reads numbers from (a joystick's
+/// manual-mode flag, a state topic's mode), with the values that mean "a
+/// person is driving now".
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct InterventionTopic {
+    pub topic: String,
+    #[serde(default = "default_field")]
+    pub field: String,
+    /// Values meaning intervened (a Bool reads as 0 or 1).
+    #[serde(default = "default_active")]
+    pub active: Vec<f64>,
+}
+
+fn default_active() -> Vec<f64> {
+    vec![1.0]
+}
+
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct TopicMap {
     pub left: Topic,
@@ -63,6 +83,9 @@ pub struct TopicMap {
     pub state: Option<StateTopic>,
     pub imu: Option<Topic>,
     pub wheel_speed: Option<Topic>,
+    /// Interventions (optional): `drive inspect` reports them and training can weight the windows around them.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub intervention: Option<InterventionTopic>,
 }
 
 impl Default for TopicMap {

@@ -55,6 +55,7 @@ fn write(path: &Path, ticks: &[Tick]) {
             mode: t.mode,
             imu: Imu::default(),
             wheel_speed: 1.0,
+            intervened: false,
         })
         .unwrap();
     }

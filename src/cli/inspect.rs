@@ -183,5 +183,16 @@ fn print_training(out: &mut impl Write, t: &drive::runs::inspect::TrainingReport
     if !listed.is_empty() {
         writeln!(out, "  dropped frames: {}", listed.join(", "))?;
     }
+    if let Some(i) = &t.interventions {
+        writeln!(
+            out,
+            "  interventions: {} takeover(s), a person drove {} of {} frames ({:.1}%, {:.1} s)",
+            i.takeovers,
+            i.frames,
+            i.of_frames,
+            100.0 * i.frames as f64 / i.of_frames.max(1) as f64,
+            i.seconds
+        )?;
+    }
     Ok(())
 }

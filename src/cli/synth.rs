@@ -43,6 +43,11 @@ pub struct Args {
     /// without a [state] gets no mode topic.
     #[arg(long, value_name = "TOML")]
     topics: Option<PathBuf>,
+    /// A weak autopilot drives (mode 2) and the expert takes over near the edge (mode 1,
+    /// /car/intervention true), as with a safety driver; the topic map defaults to
+    /// configs/topics-interventions.toml.
+    #[arg(long)]
+    interventions: bool,
     /// Instead of recording, write a PNG contact sheet of left/right frames, one row per condition.
     #[arg(long, value_name = "PNG")]
     preview: Option<PathBuf>,
@@ -75,10 +80,12 @@ pub fn execute(a: Args) -> Result<()> {
         height: a.height,
         jpeg_quality: a.quality,
         split_every_s: a.split_every,
-        topics: match &a.topics {
-            Some(p) => drive::topics::TopicMap::load(p)?,
-            None => drive::topics::TopicMap::default(),
+        topics: match (&a.topics, a.interventions) {
+            (Some(p), _) => drive::topics::TopicMap::load(p)?,
+            (None, true) => drive::topics::TopicMap::parse(drive::topics::INTERVENTIONS_TOML, "configs/topics-interventions.toml (built in)")?,
+            (None, false) => drive::topics::TopicMap::default(),
         },
+        interventions: a.interventions,
     };
     let t = Instant::now();
     let files = sim::synth(&opts, &out, true)?;

@@ -93,6 +93,10 @@ pub(crate) struct ProtocolFlags {
     /// constant, or the config's].
     #[arg(long, value_enum, value_name = "SCHEDULE")]
     pub lr_schedule: Option<LrSchedule>,
+    /// Weight K of the windows in an intervention, or within 1 s after one, in the training
+    /// loss (the topic map's [intervention] signal) [default: 1, no weighting].
+    #[arg(long, value_name = "K", allow_hyphen_values = true)]
+    pub intervention_weight: Option<f64>,
 }
 
 impl ProtocolFlags {
@@ -107,6 +111,7 @@ impl ProtocolFlags {
             || self.samples_per_epoch.is_some()
             || self.lr.is_some()
             || self.lr_schedule.is_some()
+            || self.intervention_weight.is_some()
     }
 
     /// The protocol from a preset and the flags on top of it.
@@ -141,6 +146,10 @@ impl ProtocolFlags {
         }
         if let Some(s) = self.lr_schedule {
             train.lr_schedule = s;
+        }
+        if let Some(k) = self.intervention_weight {
+            data.intervention_weight = k;
+            data.check().context("--intervention-weight")?;
         }
         train.check().context("the training flags")?;
         Ok((train, data))

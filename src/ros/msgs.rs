@@ -8,6 +8,8 @@ pub const COMPRESSED_IMAGE: &str = "sensor_msgs/msg/CompressedImage";
 pub const IMU: &str = "sensor_msgs/msg/Imu";
 pub const FLOAT32: &str = "std_msgs/msg/Float32";
 pub const UINT8: &str = "std_msgs/msg/UInt8";
+pub const BOOL: &str = "std_msgs/msg/Bool";
+pub const BOOL_SCHEMA: &str = "bool data\n";
 
 pub const COMPRESSED_IMAGE_SCHEMA: &str = include_str!("schemas/CompressedImage.msg");
 pub const IMU_SCHEMA: &str = include_str!("schemas/Imu.msg");
@@ -142,6 +144,11 @@ pub fn encode_ackermann(header: &Header, steering_angle: f32, speed: f32) -> Vec
         w.f32(v);
     }
     w.finish()
+}
+
+/// `std_msgs/msg/Bool`: one byte, 0 or 1.
+pub fn encode_bool(v: bool) -> Vec<u8> {
+    encode_u8(u8::from(v))
 }
 
 pub fn encode_u8(v: u8) -> Vec<u8> {

@@ -57,6 +57,11 @@ pub struct DataConfig {
     /// The built-in data set used when no recordings are given: `default`
     /// (quick) or `large` (for the tables: epochs of a few hundred windows).
     pub builtin: Builtin,
+    /// Training loss weight of the windows in an intervention or within
+    /// `intervention_span_s` after one (the topic map's `[intervention]`
+    /// signal); 1: no weighting.
+    pub intervention_weight: f64,
+    pub intervention_span_s: f64,
 }
 
 impl Default for DataConfig {
@@ -84,6 +89,8 @@ impl Default for DataConfig {
             cache_frames: 4096,
             prefetch: 2,
             builtin: Builtin::Default,
+            intervention_weight: 1.0,
+            intervention_span_s: 1.0,
         }
     }
 }
@@ -134,6 +141,12 @@ impl DataConfig {
             self.steps_out
         );
         anyhow::ensure!(self.stride >= 1, "stride = 0: the frames of a window must be at least one recorded frame apart");
+        anyhow::ensure!(
+            self.intervention_weight.is_finite() && self.intervention_weight > 0.0,
+            "intervention_weight must be a positive number, got {}",
+            self.intervention_weight
+        );
+        anyhow::ensure!(self.intervention_span_s.is_finite() && self.intervention_span_s >= 0.0, "intervention_span_s must be zero or positive");
         Ok(())
     }
 

@@ -66,6 +66,16 @@ impl Dataset {
         Ok(Self { runs, cfg: cfg.clone(), rejected, train_only: Vec::new() })
     }
 
+    /// The training loss weight of sample `s`: `intervention_weight` for a
+    /// window in or just after an intervention, else 1.
+    pub fn weight(&self, s: Sample) -> f32 {
+        let w = self.cfg.intervention_weight;
+        if w == 1.0 || !self.runs[s.run as usize].index.near_intervention(s.end as usize, self.cfg.intervention_span_s) {
+            return 1.0;
+        }
+        w as f32
+    }
+
     /// Whether run `r` is one of [`Dataset::train_only`].
     pub fn is_train_only(&self, r: u32) -> bool {
         self.train_only.contains(&self.runs[r as usize].index.path)

@@ -18,6 +18,8 @@ pub enum Decoder {
     Float64,
     UInt8,
     Int32,
+    /// `std_msgs/msg/Bool`: 0 or 1.
+    Bool,
     Ackermann,
     Imu,
     /// `foxglove.CompressedImage` as JSON.
@@ -42,6 +44,7 @@ pub fn decoder_for(ch: &ChannelInfo) -> Result<Decoder, String> {
         ("cdr", "std_msgs/msg/Float64") => Decoder::Float64,
         ("cdr", "std_msgs/msg/UInt8") => Decoder::UInt8,
         ("cdr", "std_msgs/msg/Int32") => Decoder::Int32,
+        ("cdr", "std_msgs/msg/Bool") => Decoder::Bool,
         ("cdr", "ackermann_msgs/msg/AckermannDriveStamped") => Decoder::Ackermann,
         ("cdr", "sensor_msgs/msg/Imu") => Decoder::Imu,
         ("json", "foxglove.CompressedImage") => Decoder::JsonCompressedImage,
@@ -61,7 +64,7 @@ pub fn decoder_for(ch: &ChannelInfo) -> Result<Decoder, String> {
 /// as `drive.steering_angle` for Ackermann and JSON messages.
 pub fn scalar(d: Decoder, field: &str, payload: &[u8]) -> Result<f64> {
     match d {
-        Decoder::Float32 | Decoder::Float64 | Decoder::UInt8 | Decoder::Int32 => {
+        Decoder::Float32 | Decoder::Float64 | Decoder::UInt8 | Decoder::Int32 | Decoder::Bool => {
             if field != "data" {
                 bail!("std_msgs messages have only the field 'data', not '{field}'");
             }
@@ -70,6 +73,7 @@ pub fn scalar(d: Decoder, field: &str, payload: &[u8]) -> Result<f64> {
                 Decoder::Float32 => r.f32()? as f64,
                 Decoder::Float64 => r.f64()?,
                 Decoder::UInt8 => r.u8()? as f64,
+                Decoder::Bool => f64::from(r.u8()? != 0),
                 _ => r.i32()? as f64,
             })
         }
@@ -101,7 +105,7 @@ pub fn scalar(d: Decoder, field: &str, payload: &[u8]) -> Result<f64> {
             for part in field.split('.') {
                 cur = cur.get(part).ok_or_else(|| anyhow!("JSON message has no field '{field}'"))?;
             }
-            cur.as_f64().ok_or_else(|| anyhow!("JSON field '{field}' is not a number"))
+            cur.as_f64().or_else(|| cur.as_bool().map(f64::from)).ok_or_else(|| anyhow!("JSON field '{field}' is not a number or a bool"))
         }
         _ => bail!("an image topic cannot be read as a number"),
     }

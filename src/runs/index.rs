@@ -24,6 +24,8 @@ pub struct Frame {
     /// Scaled to [0, 1] by the topic map.
     pub steering: f32,
     pub motor: f32,
+    /// A person had taken over (the topic map's intervention signal; false without one).
+    pub intervened: bool,
 }
 
 /// Why frames could not be used, in counts.
@@ -74,6 +76,8 @@ pub struct RunIndex {
     pub right_decoder: Decoder,
     /// Median camera frame period.
     pub period_s: f64,
+    /// The topic map's intervention topic, if it names one.
+    pub intervention_topic: Option<String>,
     /// Decode problems of control/state messages (first few, with counts).
     pub warnings: Vec<String>,
 }
@@ -140,6 +144,7 @@ fn control_roles(map: &TopicMap) -> Vec<(&'static str, &str, &str)> {
     [("steering", map.steering.topic.as_str(), map.steering.field.as_str()), ("motor", map.motor.topic.as_str(), map.motor.field.as_str())]
         .into_iter()
         .chain(map.state.as_ref().map(|s| ("state", s.topic.as_str(), "data")))
+        .chain(map.intervention.as_ref().map(|i| ("intervention", i.topic.as_str(), i.field.as_str())))
         .collect()
 }
 
@@ -228,7 +233,9 @@ fn order_cameras(g: &mut Gathered, report: &mut DropReport) -> u64 {
 fn pair_frames(g: &Gathered, map: &TopicMap, cfg: &DataConfig, period_ns: u64, report: &mut DropReport) -> (Vec<Frame>, Vec<bool>) {
     let max_pair = (period_ns as f64 * cfg.max_stereo_offset) as u64;
     let get = |role: &str| g.series.get(role);
-    let (steer_s, motor_s, state_s) = (get("steering"), get("motor"), get("state"));
+    let (steer_s, motor_s, state_s, iv_s) = (get("steering"), get("motor"), get("state"), get("intervention"));
+    let active: &[f64] = map.intervention.as_ref().map_or(&[], |i| i.active.as_slice());
+    let mut iv_at = 0usize;
     let driving: Vec<f64> = map.state.as_ref().map(|s| s.driving.iter().map(|&v| v as f64).collect()).unwrap_or_default();
     let tol = cfg.control_tolerance;
     let min_motor = map.motor.moving_above.map_or(cfg.min_motor, |v| map.motor.scale(v));
@@ -275,6 +282,7 @@ fn pair_frames(g: &Gathered, map: &TopicMap, cfg: &DataConfig, period_ns: u64, r
             // Unusable frames keep finite placeholders; `usable` says they are not to be trained on.
             steering: if st.is_finite() { st.clamp(0.0, 1.0) as f32 } else { 0.5 },
             motor: if mo.is_finite() { mo.clamp(0.0, 1.0) as f32 } else { 0.0 },
+            intervened: iv_s.and_then(|s| s.at(t, &mut iv_at)).is_some_and(|v| active.contains(&v)),
         });
         usable.push(ok);
     }
@@ -357,6 +365,39 @@ impl RunIndex {
             right_decoder,
             period_s: period_ns as f64 / 1e9,
             warnings,
+            intervention_topic: map.intervention.as_ref().map(|i| i.topic.clone()),
         })
     }
+
+    /// How much of the recording a person drove, where the topic map names
+    /// an intervention signal: takeovers (frames where it turns on), and
+    /// intervened frames among the frames in a driving state.
+    pub fn interventions(&self) -> Option<Interventions> {
+        self.intervention_topic.as_ref()?;
+        let takeovers = self.frames.windows(2).filter(|w| w[1].intervened && !w[0].intervened).count()
+            + usize::from(self.frames.first().is_some_and(|f| f.intervened));
+        let frames = self.frames.iter().filter(|f| f.intervened).count();
+        Some(Interventions { takeovers, frames, seconds: frames as f64 * self.period_s, of_frames: self.frames.len() })
+    }
+
+    /// Whether a window ending at frame `end` lies in an intervention or
+    /// within `span_s` after one: the person's correction and its end (the
+    /// frames before a takeover carry the commands that erred, so they are
+    /// not weighted up).
+    pub fn near_intervention(&self, end: usize, span_s: f64) -> bool {
+        let Some(f) = self.frames.get(end) else { return false };
+        let from = f.t_ns.saturating_sub((span_s * 1e9) as u64);
+        self.frames[..=end].iter().rev().take_while(|g| g.t_ns >= from).any(|g| g.intervened)
+    }
+}
+
+/// Interventions in one recording ([`RunIndex::interventions`]).
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Interventions {
+    pub takeovers: usize,
+    /// Frames a person drove, and their time.
+    pub frames: usize,
+    pub seconds: f64,
+    /// All paired frames of the recording.
+    pub of_frames: usize,
 }

@@ -89,6 +89,9 @@ pub struct TrainingReport {
     pub windows: usize,
     pub windows_with_flips: usize,
     pub dropped: DropReport,
+    /// Where the topic map names an intervention signal: how much a person drove.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub interventions: Option<crate::runs::index::Interventions>,
 }
 
 /// One topic's messages so far, merged over a bag's files.
@@ -246,6 +249,7 @@ fn training_report(path: &Path, map: &TopicMap, cfg: &DataConfig, problems: &mut
         windows: run.windows.len(),
         windows_with_flips: run.windows.len() * if cfg.flip { 2 } else { 1 },
         dropped: run.report.clone(),
+        interventions: run.interventions(),
     })
 }
 

@@ -252,7 +252,7 @@ fn record_tick(w: &mut RunWriter, trial: &Trial, tick: u64, car: &Car, [l, r]: &
         linear_acceleration: [car.accel as f64, (car.v * car.yaw_rate()) as f64, 9.81],
         ..Imu::default()
     };
-    w.write_tick(&TickMessages { stamp_ns, left_jpeg: l, right_jpeg: r, steering, motor, mode, imu, wheel_speed: car.v })
+    w.write_tick(&TickMessages { stamp_ns, left_jpeg: l, right_jpeg: r, steering, motor, mode, imu, wheel_speed: car.v, intervened: false })
 }
 
 /// Drives one trial. With `record`, every 30 Hz tick is rendered and

@@ -36,6 +36,7 @@ struct Channels {
     mode: Option<u16>,
     imu: u16,
     wheel: u16,
+    intervention: Option<u16>,
 }
 
 /// One tick's worth of messages.
@@ -48,6 +49,8 @@ pub struct TickMessages<'a> {
     pub mode: u8,
     pub imu: Imu,
     pub wheel_speed: f32,
+    /// Whether a person has taken over (written only where the topic map names an intervention topic).
+    pub intervened: bool,
 }
 
 pub struct RunWriter {
@@ -108,6 +111,13 @@ impl RunWriter {
             },
             imu: chan(&mut w, imu, topics.imu.as_ref().map_or("/imu/data", |s| &s.topic), msgs::IMU)?,
             wheel: chan(&mut w, float, topics.wheel_speed.as_ref().map_or("/car/wheel_speed", |s| &s.topic), msgs::FLOAT32)?,
+            intervention: match &topics.intervention {
+                Some(i) => {
+                    let schema = w.add_schema(msgs::BOOL, "ros2msg", msgs::BOOL_SCHEMA.as_bytes())?;
+                    Some(chan(&mut w, schema, &i.topic, msgs::BOOL)?)
+                }
+                None => None,
+            },
         };
         w.write_metadata(&Metadata { name: "drive.synth".into(), metadata })?;
         Ok(Self { writer: w, ch, topics: topics.clone(), counts, seq: 0, tmp, path: path.to_path_buf() })
@@ -157,6 +167,9 @@ impl RunWriter {
             if id == ch.wheel {
                 return Some(t.wheel_speed.as_ref().map_or("/car/wheel_speed".into(), |s| s.topic.clone()));
             }
+            if Some(id) == ch.intervention {
+                return t.intervention.as_ref().map(|i| i.topic.clone());
+            }
             None
         };
         named(channel_id)
@@ -189,7 +202,11 @@ impl RunWriter {
     pub fn write_tick(&mut self, m: &TickMessages) -> Result<()> {
         self.write_image(0, m.stamp_ns, m.left_jpeg)?;
         self.write_image(1, m.stamp_ns, m.right_jpeg)?;
-        self.write_controls(m.stamp_ns, m.steering, m.motor, m.mode, &m.imu, m.wheel_speed)
+        self.write_controls(m.stamp_ns, m.steering, m.motor, m.mode, &m.imu, m.wheel_speed)?;
+        if let Some(ch) = self.ch.intervention {
+            self.put(ch, m.stamp_ns, &msgs::encode_bool(m.intervened))?;
+        }
+        Ok(())
     }
 
     pub fn finish(mut self) -> Result<PathBuf> {

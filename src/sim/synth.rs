@@ -13,7 +13,8 @@ use serde::Serialize;
 
 use super::car::{Car, DT, HZ, MOTOR_STOP, STEER_CENTRE};
 use super::expert::Expert;
-use super::record::{MODE_HUMAN, MODE_IDLE, RunWriter, TickMessages};
+use super::record::{MODE_AUTONOMOUS, MODE_HUMAN, MODE_IDLE, RunWriter, TickMessages};
+use rand::{Rng, SeedableRng};
 use super::render::{Condition, Look, Rig, Scene};
 pub use super::stereo::StereoRenderer;
 use super::track::{Shape, Track};
@@ -70,6 +71,11 @@ pub struct SynthOptions {
     /// map whose controls are `drive.*` fields of one topic records them as
     /// `ackermann_msgs/msg/AckermannDriveStamped`.
     pub topics: TopicMap,
+    /// A weak autopilot drives (mode 2) and the expert takes over whenever
+    /// it nears the edge (mode 1, the map's intervention topic true), as
+    /// in a recording with a safety driver. Needs a map with an
+    /// `[intervention]` table (configs/topics-interventions.toml).
+    pub interventions: bool,
 }
 
 impl Default for SynthOptions {
@@ -84,6 +90,7 @@ impl Default for SynthOptions {
             jpeg_quality: 85,
             split_every_s: None,
             topics: TopicMap::default(),
+            interventions: false,
         }
     }
 }
@@ -116,6 +123,9 @@ impl SynthOptions {
         if self.split_every_s.is_some_and(|s| !(s > 0.0)) {
             bail!("--split-every must be positive");
         }
+        if self.interventions && self.topics.intervention.is_none() {
+            bail!("recording interventions needs a topic map with an [intervention] table (configs/topics-interventions.toml)");
+        }
         Ok(())
     }
 }
@@ -129,11 +139,64 @@ pub struct Tick {
     pub motor: f32,
     pub mode: u8,
     pub on_path: bool,
+    /// The expert has taken over from the autopilot (interventions only).
+    pub intervened: bool,
 }
 
 /// Drives the expert through the run (no rendering): cheap, sequential.
 pub fn simulate(spec: &RunSpec, scene: &Scene) -> Vec<Tick> {
     drive_expert(Expert::new(spec.seed, &scene.look), spec.seconds, &scene.track)
+}
+
+/// Takeover when the car is this share of the half-width off centre.
+const TAKEOVER_AT: f32 = 0.55;
+/// The expert hands back once within this distance (m) of the centre line, after at least `HOLD_S`.
+const HAND_BACK_M: f32 = 0.08;
+const HOLD_S: f32 = 1.0;
+
+/// A weak autopilot (the expert's command plus a slow steering bias of
+/// about 9 command units, so it wanders towards an edge every few seconds)
+/// drives; the expert as a teacher takes over whenever the car is more
+/// than `TAKEOVER_AT` of the half-width off centre and hands back once it
+/// is near the centre line again.
+pub fn simulate_interventions(spec: &RunSpec, scene: &Scene) -> Vec<Tick> {
+    let track = &scene.track;
+    let n = (spec.seconds * HZ).round() as usize;
+    let mut autopilot = Expert::new(spec.seed, &scene.look);
+    let mut teacher = Expert::teacher(spec.seed ^ 0x7465_6163, &scene.look);
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(splitmix(spec.seed ^ 0x6269_6173));
+    let mut bias = 0f32;
+    let p = track.pts[0];
+    let tan = track.tangent[0];
+    let mut car = Car { x: p[0] - tan[0] * 0.2, y: p[1] - tan[1] * 0.2, yaw: tan[1].atan2(tan[0]), ..Car::default() };
+    let (mut took_over_at, mut hint): (Option<f32>, Option<usize>) = (None, None);
+    let mut ticks = Vec::with_capacity(n);
+    for k in 0..n {
+        let t = k as f32 * DT;
+        let j = track.nearest(car.x, car.y, hint, 40);
+        hint = Some(j);
+        let off = track.lateral(j, car.x, car.y).abs();
+        took_over_at = match took_over_at {
+            None if t >= IDLE_S && off > TAKEOVER_AT * track.width / 2.0 => Some(t),
+            Some(s) if t - s >= HOLD_S && off < HAND_BACK_M => None,
+            other => other,
+        };
+        let weak = autopilot.command(&car, track);
+        let good = teacher.command(&car, track);
+        let g = rng.random_range(-1.0f32..1.0) + rng.random_range(-1.0f32..1.0);
+        bias += -bias * DT / 2.0 + g * 9.0 * (1.5 * DT).sqrt();
+        let (steering, motor, mode) = if t < IDLE_S {
+            (STEER_CENTRE, MOTOR_STOP, MODE_IDLE)
+        } else if took_over_at.is_some() {
+            (good.steering, good.motor, MODE_HUMAN)
+        } else {
+            ((weak.steering + bias).clamp(0.0, crate::facts::COMMAND_MAX), weak.motor, MODE_AUTONOMOUS)
+        };
+        let on_path = car.front_wheels().iter().any(|w| track.on_path(w[0], w[1]));
+        ticks.push(Tick { t, car, steering, motor, mode, on_path, intervened: took_over_at.is_some() });
+        car.step(steering, motor);
+    }
+    ticks
 }
 
 /// `expert` drives `track` for `seconds` from the start line, after the idle second.
@@ -149,7 +212,7 @@ fn drive_expert(mut expert: Expert, seconds: f32, track: &Track) -> Vec<Tick> {
         let (steering, motor, mode) =
             if t < IDLE_S { (STEER_CENTRE, MOTOR_STOP, MODE_IDLE) } else { (cmd.steering, cmd.motor, MODE_HUMAN) };
         let on_path = car.front_wheels().iter().any(|w| track.on_path(w[0], w[1]));
-        ticks.push(Tick { t, car, steering, motor, mode, on_path });
+        ticks.push(Tick { t, car, steering, motor, mode, on_path, intervened: false });
         car.step(steering, motor);
     }
     ticks
@@ -186,9 +249,9 @@ fn metadata(spec: &RunSpec, scene: &Scene, top_speed: f32) -> BTreeMap<String, S
 
 /// Records one run to `dir` (one MCAP file, or a bag folder split every
 /// `split_every_s` seconds). `progress` advances by one per frame.
-fn synth_run(spec: &RunSpec, dir: &Path, topics: &TopicMap, split_every_s: Option<f32>, progress: &ProgressBar) -> Result<PathBuf> {
+fn synth_run(spec: &RunSpec, dir: &Path, topics: &TopicMap, split_every_s: Option<f32>, interventions: bool, progress: &ProgressBar) -> Result<PathBuf> {
     let scene = spec.scene();
-    let ticks = simulate(spec, &scene);
+    let ticks = if interventions { simulate_interventions(spec, &scene) } else { simulate(spec, &scene) };
     let renderer = StereoRenderer::new(spec.rig);
     let meta = metadata(spec, &scene, Expert::new(spec.seed, &scene.look).top_speed());
     let name = spec.file_name();
@@ -241,6 +304,7 @@ fn synth_run(spec: &RunSpec, dir: &Path, topics: &TopicMap, split_every_s: Optio
                 mode: tick.mode,
                 imu: imu_for(tick, Time::from_nanos(stamp_ns)),
                 wheel_speed: tick.car.v,
+                intervened: tick.intervened,
             })?;
         }
         progress.inc(batch.len() as u64);
@@ -275,7 +339,7 @@ pub fn synth(opts: &SynthOptions, dir: &Path, show_progress: bool) -> Result<Vec
     for i in 0..opts.runs {
         let spec = opts.run(i);
         pb.set_message(format!("run {}/{} ({})", i + 1, opts.runs, spec.condition.name()));
-        out.push(synth_run(&spec, dir, &opts.topics, opts.split_every_s, &pb)?);
+        out.push(synth_run(&spec, dir, &opts.topics, opts.split_every_s, opts.interventions, &pb)?);
     }
     pb.finish_and_clear();
     Ok(out)
@@ -306,7 +370,7 @@ pub fn synth_named(opts: &SynthOptions, names: &[String], dir: &Path, show_progr
     );
     for (k, spec) in missing.iter().enumerate() {
         pb.set_message(format!("held-out run {}/{} ({})", k + 1, missing.len(), spec.file_name()));
-        synth_run(spec, dir, &opts.topics, None, &pb)?;
+        synth_run(spec, dir, &opts.topics, None, opts.interventions, &pb)?;
     }
     pb.finish_and_clear();
     Ok(wanted.iter().map(|s| dir.join(s.file_name())).collect())

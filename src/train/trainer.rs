@@ -148,7 +148,19 @@ pub fn train(opts: &Options) -> Result<Summary> {
         Some(p) => TopicMap::load(p)?,
         None => TopicMap::default(),
     };
+    if exp.data.intervention_weight != 1.0 && map.intervention.is_none() {
+        bail!("--intervention-weight {} needs a topic map with an [intervention] signal (configs/topics-interventions.toml shows one)", exp.data.intervention_weight);
+    }
     let (data_dir, ds, sp) = open_data(&exp, &map, opts.progress)?;
+    if opts.progress && exp.data.intervention_weight != 1.0 {
+        let near = sp.train_pool.iter().filter(|s| ds.weight(**s) != 1.0).count();
+        eprintln!(
+            "drive: {near} of {} training windows lie in or within {} s after an intervention; they weigh {} in the loss",
+            sp.train_pool.len(),
+            exp.data.intervention_span_s,
+            exp.data.intervention_weight
+        );
+    }
     if opts.progress {
         eprintln!("drive: split: {}", sp.describe);
     }
@@ -339,8 +351,18 @@ impl Trainer<'_> {
             if !b.is_empty() {
                 let n = b.len();
                 self.train_dev.seed(batch_seed(seed, epoch, bi));
+                let weights = (exp.data.intervention_weight != 1.0).then(|| b.samples.iter().map(|s| self.loader.ds.weight(*s)).collect::<Vec<f32>>());
                 let (x, y) = b.into_tensors(self.loader.channels(), exp.data.steps_out, &self.train_dev);
-                let loss = (net.forward(x) - y).powi_scalar(2).mean();
+                let sq = (net.forward(x) - y).powi_scalar(2);
+                let loss = match weights {
+                    // The weighted mean over windows: windows around an intervention count K times.
+                    Some(w) => {
+                        let total: f32 = w.iter().sum::<f32>() * (exp.data.steps_out * 2) as f32;
+                        let w = burn::tensor::Tensor::<3>::from_data(burn::tensor::TensorData::new(w, [n, 1, 1]), &self.train_dev);
+                        (sq * w).sum().div_scalar(total)
+                    }
+                    None => sq.mean(),
+                };
                 let lv: f32 = loss.clone().into_scalar();
                 if !lv.is_finite() {
                     bail!("training diverged: loss {lv} at epoch {epoch}, batch {bi}");
