@@ -283,3 +283,64 @@ fn tables_train_both_samplings_stop_on_patience_and_check_the_claims() {
     let md = std::fs::read_to_string(out.join("report.md")).unwrap();
     assert!(md.starts_with("# drive eval: the paper's Tables 1, 2 and 3") && md.contains("](full/loss.png)") && md.contains("](sparse/loss.png)"), "{md}");
 }
+
+/// `--shard K/N` over one output folder: two shards at once train disjoint
+/// slices without touching each other's trainings; the final run without
+/// --shard finds all of them done, trains nothing, and writes the report.
+#[test]
+fn shards_train_disjoint_slices_at_once_and_the_final_run_reports() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("tables");
+    let args = |shard: Option<&str>| -> Vec<String> {
+        let mut v: Vec<String> = [
+            "--threads", "1", "eval", "--tables", "--data", &fixtures(), "--models", "fcn,nvidia", "--seeds", "2", "--epochs", "2",
+            "--samples-per-epoch", "8", "--sparse-epochs", "2", "--no-sim", "--out", s(&out),
+        ]
+        .iter()
+        .map(|x| x.to_string())
+        .collect();
+        if let Some(k) = shard {
+            v.extend(["--shard".to_string(), k.to_string()]);
+        }
+        v
+    };
+    let spawn = |shard: &str| Command::new(env!("CARGO_BIN_EXE_drive")).args(args(Some(shard))).output();
+    let (a, b) = std::thread::scope(|sc| {
+        let a = sc.spawn(|| spawn("1/2").unwrap());
+        let b = sc.spawn(|| spawn("2/2").unwrap());
+        (a.join().unwrap(), b.join().unwrap())
+    });
+    for o in [&a, &b] {
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        assert!(String::from_utf8_lossy(&o.stdout).contains("this shard's 4 of the 8 trainings are done"), "{}", String::from_utf8_lossy(&o.stdout));
+    }
+    // 8 trainings (2 nets x 2 seeds x 2 samplings), each trained by exactly one shard, none locked any more.
+    let (ea, eb) = (String::from_utf8_lossy(&a.stderr), String::from_utf8_lossy(&b.stderr));
+    let mut trained = 0;
+    for half in ["full", "sparse"] {
+        for net in ["fcn", "nvidia"] {
+            for seed in [1, 2] {
+                let d = out.join(half).join(net).join(format!("seed{seed}"));
+                assert!(d.join("summary.json").is_file() && !d.join(".lock").exists(), "{}", d.display());
+                let tag = format!("{net} seed {seed}: training {}", d.display());
+                assert!(ea.contains(&tag) != eb.contains(&tag), "{tag}: trained by {} shards", usize::from(ea.contains(&tag)) + usize::from(eb.contains(&tag)));
+                trained += 1;
+            }
+        }
+    }
+    assert_eq!(trained, 8);
+    assert!(!out.join("report.md").exists(), "a shard wrote the report");
+    let (ok, stdout, err) = drive(&args(None).iter().map(String::as_str).collect::<Vec<_>>());
+    assert!(ok, "{err}");
+    assert!(!err.contains(": training "), "the final run trained again: {err}");
+    assert_eq!(err.matches("reusing the finished run").count(), 8, "{err}");
+    assert!(stdout.contains("Table 1 (full sampling)") && out.join("report.md").is_file(), "{stdout}");
+    // A training folder locked by a live process is refused, naming the lock.
+    let d = out.join("full/fcn/seed1");
+    std::fs::write(d.join(".lock"), format!("{} 1", std::fs::read_to_string("/proc/sys/kernel/hostname").unwrap_or_default().trim())).unwrap();
+    let (ok, _, err) = drive(&args(Some("1/2")).iter().map(String::as_str).collect::<Vec<_>>());
+    assert!(!ok && err.contains("is being trained by another drive") && err.contains(".lock"), "{err}");
+    // A malformed shard is a clear error.
+    let (ok, _, err) = drive(&["eval", "--tables", "--shard", "3/2"]);
+    assert!(!ok && err.contains("K must be in 1..=N"), "{err}");
+}

@@ -61,6 +61,11 @@ pub struct Args {
     /// Print JSON instead of tables.
     #[arg(long)]
     json: bool,
+    /// Train only the K-th of N slices of the trainings (nets x seeds, and with --tables both
+    /// samplings: 24 for the preset) into OUT, for a job array over machines; a final run
+    /// without --shard finds them done, drives Table 3 and writes the report.
+    #[arg(long, value_name = "K/N", conflicts_with = "checkpoint")]
+    shard: Option<compare::Shard>,
 }
 
 pub fn execute(a: Args, device: DeviceKind) -> Result<()> {
@@ -94,6 +99,8 @@ pub fn execute(a: Args, device: DeviceKind) -> Result<()> {
         progress: true,
         command: command.clone(),
         closed_loop,
+        shard: a.shard,
+        first_index: 0,
     };
     if a.tables {
         let out = a.out.clone().unwrap_or_else(|| PathBuf::from("out/tables"));
@@ -107,9 +114,15 @@ pub fn execute(a: Args, device: DeviceKind) -> Result<()> {
         }
         let full = plan(out.join("full"), train.clone(), drive::runs::config::DataConfig { sparse: None, ..data.clone() }, closed_loop.clone());
         let sparse_data = drive::runs::config::DataConfig { sparse: Some(data.sparse.unwrap_or(0.1)), ..data.clone() };
-        let sparse = plan(out.join("sparse"), TrainConfig { epochs: sparse_epochs, ..train.clone() }, sparse_data, None);
-        let Some(rf) = compare::execute(&full)? else { return interrupted() };
-        let Some(rs) = compare::execute(&sparse)? else { return interrupted() };
+        let sparse = compare::Plan {
+            first_index: models.len() * a.seeds as usize,
+            ..plan(out.join("sparse"), TrainConfig { epochs: sparse_epochs, ..train.clone() }, sparse_data, None)
+        };
+        let (rf, rs) = match (compare::execute(&full)?, compare::execute(&sparse)?) {
+            (compare::Outcome::Report(f), compare::Outcome::Report(s)) => (f, s),
+            (compare::Outcome::Shard { trained: a1, of: b1 }, compare::Outcome::Shard { trained: a2, of: b2 }) => return shard_done(a1 + a2, b1 + b2, &out),
+            _ => return interrupted(),
+        };
         let cl = claims::check(Some(&rf), Some(&rs));
         let md = compare::render_tables_markdown(&command, &rf, &rs, &cl);
         drive::fsutil::write_atomic(&out.join("report.md"), md.as_bytes())?;
@@ -125,7 +138,11 @@ pub fn execute(a: Args, device: DeviceKind) -> Result<()> {
     }
     let out = a.out.clone().unwrap_or_else(|| PathBuf::from(if data.sparse.is_some() { "out/eval-sparse" } else { "out/eval" }));
     let p = plan(out.clone(), train.clone(), data.clone(), closed_loop);
-    let Some(report) = compare::execute(&p)? else { return interrupted() };
+    let report = match compare::execute(&p)? {
+        compare::Outcome::Report(r) => r,
+        compare::Outcome::Shard { trained, of } => return shard_done(trained, of, &out),
+        compare::Outcome::Interrupted => return interrupted(),
+    };
     if a.json {
         println!("{}", serde_json::to_string_pretty(&report)?);
     } else {
@@ -136,6 +153,15 @@ pub fn execute(a: Args, device: DeviceKind) -> Result<()> {
         }
         println!("  wrote {}/{{report.md, report.json, loss.png}}", out.display());
     }
+    Ok(())
+}
+
+fn shard_done(trained: usize, of: usize, out: &std::path::Path) -> Result<()> {
+    println!(
+        "drive eval: this shard's {trained} of the {of} trainings are done in {}; once every shard is, the same command \
+         without --shard drives Table 3 and writes the report",
+        out.display()
+    );
     Ok(())
 }
 

@@ -37,6 +37,95 @@ pub struct Plan {
     pub command: String,
     /// Drive every trained net closed loop (Table 3) under this protocol.
     pub closed_loop: Option<super::closed::Protocol>,
+    /// Train only the trainings whose global index i (from `first_index`,
+    /// seeds outer, nets inner) has i % N == K - 1, for `Shard { k: K, n: N }`.
+    pub shard: Option<Shard>,
+    /// The global index of this plan's first training (the sparse half of
+    /// `--tables` follows the full half's).
+    pub first_index: usize,
+}
+
+/// The K-th of N slices of a comparison's trainings (`--shard K/N`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Shard {
+    pub k: usize,
+    pub n: usize,
+}
+
+impl std::str::FromStr for Shard {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        let (k, n) = s.split_once('/').ok_or_else(|| format!("'{s}' is not K/N (e.g. 2/8)"))?;
+        let (k, n): (usize, usize) = (k.trim().parse().map_err(|_| format!("'{k}' is not a number"))?, n.trim().parse().map_err(|_| format!("'{n}' is not a number"))?);
+        if n == 0 || k == 0 || k > n {
+            return Err(format!("{s}: K must be in 1..=N and N at least 1"));
+        }
+        Ok(Shard { k, n })
+    }
+}
+
+impl Shard {
+    pub fn takes(&self, i: usize) -> bool {
+        i % self.n == self.k - 1
+    }
+}
+
+/// How a comparison ended.
+pub enum Outcome {
+    Report(Report),
+    Interrupted,
+    /// A shard trained its slice: `trained` of them (finished, or found finished).
+    Shard { trained: usize, of: usize },
+}
+
+/// A training folder in use: `.lock` names the process (host and pid)
+/// training it, so that a second process (another shard run twice, an
+/// unsharded run beside the shards) refuses instead of interleaving
+/// writes. Released on drop; a lock left by a process that died on this
+/// host is taken over.
+struct TrainingLock(PathBuf);
+
+impl TrainingLock {
+    fn take(dir: &Path) -> Result<Self> {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+        let path = dir.join(".lock");
+        let me = format!("{} {}", hostname(), std::process::id());
+        for _ in 0..2 {
+            match std::fs::OpenOptions::new().write(true).create_new(true).open(&path) {
+                Ok(mut f) => {
+                    use std::io::Write;
+                    f.write_all(me.as_bytes()).with_context(|| format!("writing {}", path.display()))?;
+                    return Ok(Self(path));
+                }
+                Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {
+                    let holder = std::fs::read_to_string(&path).unwrap_or_default();
+                    let (host, pid) = holder.trim().rsplit_once(' ').unwrap_or(("", ""));
+                    let alive = pid.parse::<i32>().is_ok_and(|p| unsafe { libc::kill(p, 0) } == 0);
+                    if host == hostname() && !alive {
+                        let _ = std::fs::remove_file(&path);
+                        continue;
+                    }
+                    bail!(
+                        "{} is being trained by another drive (host {host}, pid {pid}, {}); if that process is gone, remove the file",
+                        dir.display(),
+                        path.display()
+                    );
+                }
+                Err(e) => return Err(e).with_context(|| format!("creating {}", path.display())),
+            }
+        }
+        bail!("{}: could not take the training lock", dir.display())
+    }
+}
+
+impl Drop for TrainingLock {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_file(&self.0);
+    }
+}
+
+fn hostname() -> String {
+    std::fs::read_to_string("/proc/sys/kernel/hostname").or_else(|_| std::env::var("HOSTNAME")).map(|h| h.trim().to_string()).unwrap_or_else(|_| "localhost".into())
 }
 
 /// A table row: how to read one figure off a run.
@@ -103,6 +192,7 @@ fn train_or_reuse(plan: &Plan, model: ModelKind, seed: u64, k: usize, total: usi
     exp.train.seed = seed;
     let epochs = exp.train.epochs;
     let dir = training_dir(&plan.out, model, seed);
+    let _lock = TrainingLock::take(&dir)?;
     let saved = trainer::saved_progress(&dir)?;
     let (resume, reused) = match &saved {
         None => (false, false),
@@ -198,7 +288,7 @@ pub struct Report {
     pub closed_loop: Option<super::closed::Table3>,
 }
 
-pub fn execute(plan: &Plan) -> Result<Option<Report>> {
+pub fn execute(plan: &Plan) -> Result<Outcome> {
     if plan.models.is_empty() || plan.seeds.is_empty() {
         bail!("nothing to compare: give at least one model and one seed");
     }
@@ -209,21 +299,27 @@ pub fn execute(plan: &Plan) -> Result<Option<Report>> {
     for &seed in &plan.seeds {
         for &m in &plan.models {
             k += 1;
+            if plan.shard.is_some_and(|s| !s.takes(plan.first_index + k - 1)) {
+                continue;
+            }
             match train_or_reuse(plan, m, seed, k, total)? {
                 Some(r) => runs.push(r),
-                None => return Ok(None),
+                None => return Ok(Outcome::Interrupted),
             }
         }
+    }
+    if plan.shard.is_some() {
+        return Ok(Outcome::Shard { trained: runs.len(), of: total });
     }
     let mut report = build(plan, runs);
     if let Some(p) = &plan.closed_loop {
         match super::closed::table(&plan.out, &report.runs, &report.models, p, plan.device, &plan.interrupt, plan.progress)? {
             Some(t) => report.closed_loop = Some(t),
-            None => return Ok(None),
+            None => return Ok(Outcome::Interrupted),
         }
     }
     write(plan, &report)?;
-    Ok(Some(report))
+    Ok(Outcome::Report(report))
 }
 
 fn build(plan: &Plan, runs: Vec<TrainingResult>) -> Report {
@@ -341,6 +437,8 @@ mod tests {
             progress: false,
             command: String::new(),
             closed_loop: None,
+            shard: None,
+            first_index: 0,
         }
     }
 
