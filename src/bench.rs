@@ -192,3 +192,78 @@ pub fn train_step(kind: ModelKind, batch: usize, opts: &BenchOptions) -> TrainBe
         peak_rss_mb: peak_rss_mb(),
     }
 }
+
+/// One step of the plan in `drive bench --layers`.
+#[derive(Clone, Debug, Serialize)]
+pub struct LayerTime {
+    pub step: String,
+    /// Mean over the timed passes (each step is timed inside every pass).
+    pub ms: f64,
+    /// Multiply-adds per window, their rate and its share of the measured FMA peak (convolutions only).
+    pub mmacs: f64,
+    pub gmacs: Option<f64>,
+    pub peak_share: Option<f64>,
+}
+
+#[derive(Clone, Debug, Serialize)]
+pub struct LayersReport {
+    pub model: String,
+    pub isa: String,
+    pub threads: usize,
+    pub peak: crate::kernels::peak::Peak,
+    pub layers: Vec<LayerTime>,
+    /// The whole windowed pass: median time, the net's multiply-adds (`drive models`), their rate and share of peak.
+    pub pass_ms: f64,
+    pub pass_mmacs: f64,
+    pub pass_gmacs: f64,
+    pub pass_peak_share: f64,
+    /// Time outside the plan's steps: loading the input and, for F-RFCN, the LSTMs and head.
+    pub rest_ms: f64,
+}
+
+/// Per step of the plan: time, multiply-adds, GMAC/s and share of `peak`
+/// (this CPU's, measured: [`crate::kernels::peak::measure`]).
+pub fn layers(kind: ModelKind, opts: &BenchOptions, peak: crate::kernels::peak::Peak) -> anyhow::Result<LayersReport> {
+    use crate::plan::Plan;
+    let net: Net = ModelConfig::new(kind).init(&opts.device);
+    let mut plan = Plan::new(&net, opts.threads)?;
+    let x: Vec<f32> = random_window(1, &opts.device).into_data().try_to_vec::<f32>().map_err(|e| anyhow::anyhow!("{e:?}"))?;
+    for _ in 0..opts.warmup {
+        std::hint::black_box(plan.forward(&x));
+    }
+    let pass = time(opts.iters, 0, || {
+        std::hint::black_box(plan.forward(&x));
+    });
+    plan.start_profiling();
+    let n = opts.iters.max(1);
+    for _ in 0..n {
+        std::hint::black_box(plan.forward(&x));
+    }
+    let share = |gmacs: f64| gmacs / peak.gmacs_all.max(1e-9);
+    let macs = plan.step_macs();
+    let layers: Vec<LayerTime> = plan
+        .profile()
+        .into_iter()
+        .zip(macs)
+        .map(|((step, secs), m)| {
+            let s = secs / n as f64;
+            let g = (m > 0).then(|| m as f64 / s.max(1e-12) / 1e9);
+            LayerTime { step, ms: s * 1e3, mmacs: m as f64 / 1e6, gmacs: g, peak_share: g.map(share) }
+        })
+        .collect();
+    let total_macs = crate::models::ModelInfo::of(kind, &opts.device).macs as f64;
+    let pass_s = pass.as_secs_f64();
+    let steps_ms: f64 = layers.iter().map(|l| l.ms).sum();
+    Ok(LayersReport {
+        model: kind.name().to_string(),
+        isa: plan.isa().name().to_string(),
+        threads: plan.threads(),
+        peak,
+        pass_ms: pass_s * 1e3,
+        pass_mmacs: total_macs / 1e6,
+        pass_gmacs: total_macs / pass_s / 1e9,
+        pass_peak_share: share(total_macs / pass_s / 1e9),
+        rest_ms: (pass_s * 1e3 - steps_ms).max(0.0),
+        layers,
+    })
+}

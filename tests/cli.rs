@@ -181,3 +181,27 @@ fn a_bad_learning_rate_or_schedule_on_the_command_line_is_refused() {
     let (ok, out, _) = drive(&["train", "--help"]);
     assert!(ok && out.contains("--lr-schedule") && out.contains("cosine"), "{out}");
 }
+
+#[test]
+fn bench_layers_reports_every_step_against_the_measured_peak() {
+    let (ok, out, err) = drive(&["--threads", "1", "bench", "--layers", "--model", "fcn,frfcn", "--iters", "2", "--warmup", "1", "--json"]);
+    assert!(ok, "{err}");
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    for r in v.as_array().unwrap() {
+        assert!(r["peak"]["gmacs_one"].as_f64().unwrap() > 0.0, "{r}");
+        let layers = r["layers"].as_array().unwrap();
+        let convs = layers.iter().filter(|l| l["step"].as_str().unwrap().starts_with("conv")).count();
+        assert!(convs >= 5, "{r}");
+        // The plan's per-step multiply-adds add up to the net's own count (drive models),
+        // all of it for FCN, all but the LSTMs and head for F-RFCN.
+        let steps: f64 = layers.iter().map(|l| l["mmacs"].as_f64().unwrap()).sum();
+        let pass = r["pass_mmacs"].as_f64().unwrap();
+        match r["model"].as_str().unwrap() {
+            "fcn" => assert!((steps - pass).abs() < 0.01 * pass, "fcn: {steps} vs {pass}"),
+            _ => assert!(steps < pass && steps > 0.9 * pass, "frfcn: {steps} vs {pass}"),
+        }
+        assert!(layers.iter().all(|l| l["gmacs"].is_null() == (l["mmacs"].as_f64().unwrap() == 0.0)), "{r}");
+    }
+    let (ok, _, err) = drive(&["bench", "--layers", "--train"]);
+    assert!(!ok && err.contains("--train"), "{err}");
+}

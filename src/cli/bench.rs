@@ -28,6 +28,10 @@ pub struct Args {
     /// Batch-1 inference on burn's own ops instead of drive's inference plan (the default on flex).
     #[arg(long)]
     stock: bool,
+    /// Per layer of drive's inference plan: time, multiply-adds, GMAC/s and the share of this
+    /// CPU's FMA peak (measured first by a microbenchmark on this machine), then the whole pass.
+    #[arg(long, conflicts_with_all = ["train", "stock"])]
+    layers: bool,
     /// Also write the results as a JSON array to FILE (the table still prints).
     #[arg(long, value_name = "FILE")]
     json_out: Option<std::path::PathBuf>,
@@ -44,6 +48,10 @@ pub fn execute(args: Args, device: DeviceKind, threads: usize) -> Result<()> {
         threads,
     };
     let mut out = std::io::stdout().lock();
+    if args.layers {
+        anyhow::ensure!(opts.plan, "--layers times drive's inference plan, which runs on --device flex");
+        return run_layers(&args, kinds, &opts, threads, &mut out);
+    }
     if args.train {
         drive::device::keep_freed_memory();
         return run_train(&args, kinds, &opts, threads, &mut out);
@@ -84,6 +92,44 @@ fn run_train(args: &Args, kinds: Vec<ModelKind>, opts: &BenchOptions, threads: u
         if !args.json {
             let rss = r.peak_rss_mb.map_or("-".to_string(), |m| format!("{m:.0}"));
             writeln!(out, "{:<11} {:>12.1} {:>10.1} {:>14}", r.model, r.samples_per_s, r.median_step_ms, rss)?;
+        }
+        results.push(r);
+    }
+    emit(args, &results, out)
+}
+
+fn run_layers(args: &Args, kinds: Vec<ModelKind>, opts: &BenchOptions, threads: usize, out: &mut impl Write) -> Result<()> {
+    let isa = drive::kernels::Isa::detect();
+    let peak = drive::kernels::peak::measure(isa, threads);
+    if !args.json {
+        writeln!(
+            out,
+            "FMA peak on this CPU ({}, measured): {:.1} GMAC/s on one thread, {:.1} on {} at once",
+            peak.isa, peak.gmacs_one, peak.gmacs_all, peak.threads
+        )?;
+    }
+    let mut results = Vec::new();
+    for kind in kinds {
+        let r = bench::layers(kind, opts, peak)?;
+        if !args.json {
+            writeln!(out, "
+{} ({} threads, {}), mean of {} passes per layer:", r.model, r.threads, r.isa, opts.iters)?;
+            writeln!(out, "  {:<44} {:>8} {:>9} {:>8} {:>7}", "step", "ms", "MMAC", "GMAC/s", "peak")?;
+            for l in &r.layers {
+                let g = l.gmacs.map_or("-".to_string(), |g| format!("{g:.1}"));
+                let p = l.peak_share.map_or("-".to_string(), |p| format!("{:.0}%", p * 100.0));
+                writeln!(out, "  {:<44} {:>8.3} {:>9.1} {:>8} {:>7}", l.step, l.ms, l.mmacs, g, p)?;
+            }
+            writeln!(out, "  {:<44} {:>8.3}", "rest (input; F-RFCN: LSTMs and head)", r.rest_ms)?;
+            writeln!(
+                out,
+                "  whole pass (median): {:.3} ms, {:.1} MMAC, {:.1} GMAC/s, {:.0}% of the {}-thread peak",
+                r.pass_ms,
+                r.pass_mmacs,
+                r.pass_gmacs,
+                r.pass_peak_share * 100.0,
+                r.peak.threads
+            )?;
         }
         results.push(r);
     }

@@ -10,6 +10,7 @@ pub mod dropout;
 pub mod layout;
 pub mod lstm;
 pub mod norm;
+pub mod peak;
 pub mod pool;
 pub mod simd;
 

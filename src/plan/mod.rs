@@ -179,6 +179,28 @@ impl Plan {
         self.steps.iter().zip(&self.spent).map(|(s, t)| (s.describe(), *t)).collect()
     }
 
+    /// Times every step from now on (`drive bench --layers`), from zero.
+    pub fn start_profiling(&mut self) {
+        self.profiling = true;
+        self.spent.iter_mut().for_each(|t| *t = 0.0);
+    }
+
+    /// Multiply-adds of every step for one window (F-RFCN: its six frames),
+    /// beside [`Plan::profile`]'s times; 0 for pools and the flatten.
+    pub fn step_macs(&self) -> Vec<u64> {
+        let frames = if self.recurrent.is_some() { FRAMES as u64 } else { 1 };
+        self.steps
+            .iter()
+            .map(|s| match s {
+                Step::Conv { conv, y, .. } => {
+                    let (l, c) = (&self.layouts[*y], conv.shape);
+                    (l.h * l.w * c.cout * c.cin * c.kh * c.kw) as u64 * frames
+                }
+                _ => 0,
+            })
+            .collect()
+    }
+
     fn run_steps(&mut self) {
         let ptrs = Bufs(self.bufs.iter_mut().map(|b| b.as_mut_ptr()).collect());
         let threads = self.workers.threads();
