@@ -5,7 +5,7 @@
 use burn::tensor::Device;
 use serde::{Deserialize, Serialize};
 
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum DeviceKind {
     /// burn's pure-Rust CPU backend with SIMD kernels: the fast default.
@@ -13,15 +13,85 @@ pub enum DeviceKind {
     Flex,
     /// burn's ndarray CPU backend (deprecated upstream; kept as a cross-check).
     Ndarray,
+    /// burn's wgpu backend (Vulkan, Metal, DX12): the default adapter, or the
+    /// N-th that wgpu lists (`wgpu:N`). Needs a build with the `wgpu`
+    /// feature; the nets run on burn's stock operations there (drive's own
+    /// kernels are CPU code).
+    Wgpu(Option<usize>),
+}
+
+impl std::str::FromStr for DeviceKind {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "flex" => Ok(DeviceKind::Flex),
+            "ndarray" => Ok(DeviceKind::Ndarray),
+            "wgpu" => Ok(DeviceKind::Wgpu(None)),
+            _ => match s.strip_prefix("wgpu:") {
+                Some(n) => n.parse().map(|n| DeviceKind::Wgpu(Some(n))).map_err(|_| format!("'{s}': the adapter after wgpu: is a number (wgpu:0, wgpu:1, ...)")),
+                None => Err(format!("'{s}' is not a device: flex, ndarray, wgpu or wgpu:N")),
+            },
+        }
+    }
+}
+
+impl std::fmt::Display for DeviceKind {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            DeviceKind::Wgpu(Some(n)) => write!(f, "wgpu:{n}"),
+            other => f.write_str(other.name()),
+        }
+    }
+}
+
+/// The wgpu device of this process, opened once: burn's wgpu runtime can be
+/// initialised only once per adapter.
+#[cfg(feature = "wgpu")]
+static WGPU: std::sync::OnceLock<Result<Device, String>> = std::sync::OnceLock::new();
+
+#[cfg(feature = "wgpu")]
+fn open_wgpu(adapter: Option<usize>) -> Result<Device, String> {
+    let hint = "install a GPU driver with Vulkan (or Metal, DX12); on Debian, mesa-vulkan-drivers gives a Vulkan device on the CPU (lavapipe) for checks";
+    let got = std::panic::catch_unwind(|| match adapter {
+        None => Device::wgpu_options().init().map_err(|e| format!("no wgpu adapter could be opened ({e}); {hint}")),
+        Some(i) => {
+            let all = Device::enumerate(burn::tensor::DeviceType::Wgpu);
+            all.get(i).cloned().ok_or_else(|| format!("--device wgpu:{i}: wgpu lists {} adapter(s) (wgpu:0 to wgpu:{}); {hint}", all.len(), all.len().saturating_sub(1)))
+        }
+    });
+    got.unwrap_or_else(|_| Err(format!("opening the wgpu adapter failed; {hint}")))
 }
 
 impl DeviceKind {
-    /// The inference device (no autodiff).
+    /// Whether the device can be used here, opening it where it must be
+    /// (wgpu). Every command checks this first, so that a missing adapter
+    /// or a build without GPU support is an error saying what to do, not a
+    /// panic in the middle of a run.
+    pub fn check(self) -> anyhow::Result<()> {
+        match self {
+            DeviceKind::Flex | DeviceKind::Ndarray => Ok(()),
+            #[cfg(feature = "wgpu")]
+            DeviceKind::Wgpu(adapter) => WGPU.get_or_init(|| open_wgpu(adapter)).clone().map(|_| ()).map_err(anyhow::Error::msg),
+            #[cfg(not(feature = "wgpu"))]
+            DeviceKind::Wgpu(_) => anyhow::bail!(
+                "--device {self}: this drive was built without GPU support; rebuild it with `cargo build --release --features wgpu` \
+                 (docs/gpu.md), and install a GPU driver with Vulkan"
+            ),
+        }
+    }
+
+    /// The inference device (no autodiff). For wgpu, [`DeviceKind::check`]
+    /// must have succeeded first (the commands do it); otherwise this panics
+    /// with its error.
     pub fn device(self) -> Device {
         match self {
             DeviceKind::Flex => Device::flex(),
             #[allow(deprecated)]
             DeviceKind::Ndarray => Device::ndarray(),
+            #[cfg(feature = "wgpu")]
+            DeviceKind::Wgpu(adapter) => WGPU.get_or_init(|| open_wgpu(adapter)).clone().unwrap_or_else(|e| panic!("{e}")),
+            #[cfg(not(feature = "wgpu"))]
+            DeviceKind::Wgpu(_) => panic!("this drive was built without the wgpu feature"),
         }
     }
 
@@ -29,6 +99,7 @@ impl DeviceKind {
         match self {
             DeviceKind::Flex => "flex",
             DeviceKind::Ndarray => "ndarray",
+            DeviceKind::Wgpu(_) => "wgpu",
         }
     }
 }

@@ -43,8 +43,10 @@ pub struct Cli {
     #[arg(long, global = true, value_name = "N")]
     pub threads: Option<usize>,
 
-    /// Compute backend.
-    #[arg(long, global = true, value_enum, default_value_t = DeviceKind::Flex)]
+    /// Compute backend: flex (burn's CPU backend with drive's kernels), ndarray (a CPU
+    /// cross-check), wgpu or wgpu:N (a GPU through burn's wgpu backend, in a build with
+    /// `--features wgpu`; N picks an adapter).
+    #[arg(long, global = true, value_name = "DEVICE", default_value_t = DeviceKind::Flex)]
     pub device: DeviceKind,
 
     #[command(subcommand)]
@@ -78,6 +80,9 @@ pub enum Command {
 pub fn execute(cli: Cli) -> Result<()> {
     let threads = init_threads(cli.threads);
     let device = cli.device;
+    if !matches!(cli.command, Command::Synth(_) | Command::Inspect(_)) {
+        device.check()?;
+    }
     match cli.command {
         Command::Models(a) => models::execute(a, device),
         Command::Bench(a) => bench::execute(a, device, threads),

@@ -173,10 +173,13 @@ pub fn pool2d(x: Tensor<4>, kind: crate::kernels::PoolKind, k: usize, stride: us
 /// tensor when `channels`), on drive's hashed masks everywhere: one fused
 /// operation on flex, burn's ops with the same mask elsewhere (and on the
 /// stock path), so both paths drop the same units for a seeded generator.
-/// Only called in training; the mask's seed is drawn from burn's generator.
+/// Only called in training; the mask's seed is drawn from burn's generator
+/// of the CPU backend (flex) whatever the tensor's device, so that a
+/// training seeded alike (the trainer seeds flex's generator too) drops
+/// the same units on a GPU as on the CPU.
 pub fn dropout<const D: usize>(x: Tensor<D>, prob: f64, channels: bool) -> Tensor<D> {
     let device = x.device();
-    let draw = Tensor::<1>::random([2], burn::tensor::Distribution::Uniform(0.0, 16_777_216.0), &device.clone().without_autodiff());
+    let draw = Tensor::<1>::random([2], burn::tensor::Distribution::Uniform(0.0, 16_777_216.0), &Device::flex());
     let v = draw.into_data().convert::<f32>().try_to_vec::<f32>().unwrap_or_default();
     let seed = v.iter().fold(0u64, |s, r| (s << 24) ^ *r as u64);
     let dims = x.dims();

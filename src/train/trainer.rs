@@ -351,6 +351,10 @@ impl Trainer<'_> {
             if !b.is_empty() {
                 let n = b.len();
                 self.train_dev.seed(batch_seed(seed, epoch, bi));
+                if self.opts.device != DeviceKind::Flex {
+                    // Dropout's masks are drawn on flex's generator on every device (`fast::dropout`).
+                    burn::tensor::Device::flex().seed(batch_seed(seed, epoch, bi));
+                }
                 let weights = (exp.data.intervention_weight != 1.0).then(|| b.samples.iter().map(|s| self.loader.ds.weight(*s)).collect::<Vec<f32>>());
                 let (x, y) = b.into_tensors(self.loader.channels(), exp.data.steps_out, &self.train_dev);
                 let sq = (net.forward(x) - y).powi_scalar(2);
