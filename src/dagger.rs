@@ -72,8 +72,10 @@ impl Policy for Labelled {
         self.net.looks(k)
     }
     fn act(&mut self, k: u64, car: &Car, track: &Track, frames: Option<&Frames>) -> Result<Option<(f32, f32)>> {
-        let Command { steering, motor, .. } = self.teacher.command(car, track);
-        self.label = Some((steering, motor));
+        // The label is the expert's intent in this state; when the expert drives, it drives
+        // as it does when it records (with its drift episodes and wobble).
+        let Command { steering, motor, intent_steering, intent_motor, .. } = self.teacher.command(car, track);
+        self.label = Some((intent_steering, intent_motor));
         let net = self.net.act(k, car, track, frames)?;
         Ok(match self.driver {
             Driver::Net => net,
@@ -234,7 +236,7 @@ fn collect(o: &Options, r: usize, conditions: &[Condition]) -> Result<(PathBuf, 
     let make = |t: &Trial| {
         Labelled {
             net: pilots.make(meta.model.kind.name()),
-            teacher: Expert::teacher(t.seed, &t.look()),
+            teacher: Expert::new(t.seed, &t.look()),
             driver: o.driver,
             beta,
             rng: ChaCha8Rng::seed_from_u64(splitmix(t.seed ^ 0x6d69_78)),
@@ -298,8 +300,9 @@ fn windows_in(runs: &Path, base: &Experiment) -> Result<(usize, usize)> {
         Some(p) => crate::topics::TopicMap::load(p)?,
         None => crate::topics::TopicMap::default(),
     };
-    let ds = crate::runs::dataset::Dataset::open(&files, &map, &base.data)?;
-    Ok((files.len(), ds.runs.iter().map(|r| r.index.windows.len()).sum()))
+    // A round whose drives hold no usable window (a net that never set off) adds none.
+    let windows = crate::runs::dataset::Dataset::open(&files, &map, &base.data).map_or(0, |ds| ds.runs.iter().map(|r| r.index.windows.len()).sum());
+    Ok((files.len(), windows))
 }
 
 /// The rounds, resuming wherever an earlier run of the same loop stopped.

@@ -30,7 +30,7 @@ from mcap.reader import make_reader
 AHEAD_M = (1.0, 2.0, 3.0)  # look-ahead distances tried as features (night sees ~1.7 m, day ~3 m)
 SMOOTH = 15  # frames (0.5 s) of yaw rate averaged: the steering wobble is not the road's curve
 
-folder = sys.argv[1] if len(sys.argv) > 1 else os.path.expanduser('~/.cache/drive/large-v2')
+folder = sys.argv[1] if len(sys.argv) > 1 else os.path.expanduser('~/.cache/drive/large-v3')
 runs = []
 for f in sorted(glob.glob(os.path.join(folder, '*.mcap'))):
     cond = next((c for c in ('day', 'dusk', 'night', 'flashlight') if f'-{c}-' in os.path.basename(f)), 'unknown')

@@ -23,12 +23,13 @@ fn default_options() -> SynthOptions {
 /// The name's version changes whenever the world changes, so that an old
 /// cache is rebuilt, never mixed with new runs: v1's expert drew a cruise
 /// speed per run that no frame showed; v2's speed follows the road in sight
-/// and the light (`sim::expert`).
+/// and the light (`sim::expert`); v3 records the expert's intent, not the
+/// drifting, wobbling command that moves the car.
 pub fn builtin_options(b: crate::runs::config::Builtin) -> (&'static str, SynthOptions) {
     match b {
-        crate::runs::config::Builtin::Default => ("default-v2", default_options()),
+        crate::runs::config::Builtin::Default => ("default-v3", default_options()),
         crate::runs::config::Builtin::Large => (
-            "large-v2",
+            "large-v3",
             SynthOptions {
                 runs: 24,
                 seconds: 300.0,

@@ -4,6 +4,16 @@
 //! off-centre states (the paper got these from a second round of data
 //! collection with interventions).
 //!
+//! What it records is its intent: the command that pursues the centre line
+//! itself at its planned speed. What moves the car is that intent plus the
+//! drift episode's offset and a wobble. This is noise injection (DART:
+//! Laskey et al., 2017): the perturbations take the car into off-centre
+//! states, and every label there says how to get back. Labels that
+//! repeated the wobble and the drift would teach a net to continue
+//! whatever it sees the car doing (both can be read off the last frames),
+//! which in closed loop feeds back: an FCN trained on such labels to 0.30x
+//! the mean's steering error drove 35.5% autonomy by day.
+//!
 //! Its speed follows what its camera shows, as a person's does: slower for
 //! the sharpest curve within the road it can see, slower in poor light
 //! (which also shows less road), plus a slow wander of a few percent. Runs
@@ -69,16 +79,18 @@ pub struct Expert {
     drift: Drift,
     /// Nearest centre-line index, tracked from tick to tick.
     pub progress: Option<usize>,
-    /// The teacher's intent alone: no drift episodes, no steering noise, no
-    /// speed wander or jitter (see [`Expert::teacher`]).
-    clean: bool,
 }
 
-/// What the expert wants this tick, and where it thinks it is.
+/// What the expert sends this tick, what it means to do, and where it thinks it is.
 #[derive(Clone, Copy, Debug)]
 pub struct Command {
+    /// Sent to the car: the intent plus the drift offset, the wobble and a jitter.
     pub steering: f32,
     pub motor: f32,
+    /// The intent, recorded as the label: pursuit of the centre line at the
+    /// planned speed (with the slow wander, which is intent: a person's pace varies).
+    pub intent_steering: f32,
+    pub intent_motor: f32,
     /// Target lateral offset of the current drift episode (0 on the centre line).
     pub target_offset: f32,
 }
@@ -89,16 +101,7 @@ impl Expert {
         let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x6578_7065);
         let run_factor = rng.random_range(1.0 - RUN_SPREAD..1.0 + RUN_SPREAD);
         let next_in = rng.random_range(2.0..6.0);
-        Self { rng, run_factor, visibility: look.visibility(), noise: 0.0, wander: 0.0, drift: Drift::Centre { next_in }, progress: None, clean: false }
-    }
-
-    /// The expert as a teacher (DAgger labels): in any state, the command
-    /// that takes the car back to the centre line at the planned speed,
-    /// without the drift episodes and noise that make its own recordings
-    /// cover off-centre states. Labels should say what to do, not repeat
-    /// the recorder's wobble.
-    pub fn teacher(seed: u64, look: &Look) -> Self {
-        Self { clean: true, run_factor: 1.0, ..Self::new(seed, look) }
+        Self { rng, run_factor, visibility: look.visibility(), noise: 0.0, wander: 0.0, drift: Drift::Centre { next_in }, progress: None }
     }
 
     /// This run's speed on a straight (m/s), before the wander.
@@ -113,9 +116,6 @@ impl Expert {
     }
 
     fn target_offset(&mut self, width: f32) -> f32 {
-        if self.clean {
-            return 0.0;
-        }
         let max_off = width / 2.0 - 0.08;
         match &mut self.drift {
             Drift::Centre { next_in } => {
@@ -159,29 +159,30 @@ impl Expert {
         // Pure pursuit on the (offset) centre line, looking further ahead when faster.
         let look = 0.7 + 0.45 * car.v;
         let j = track.wrap(i, (look * track.points_per_metre()) as isize);
-        let (p, t) = (track.pts[j], track.tangent[j]);
-        let goal = [p[0] - t[1] * offset, p[1] + t[0] * offset];
-        let (dx, dy) = (goal[0] - car.x, goal[1] - car.y);
-        let (c, s) = (car.yaw.cos(), car.yaw.sin());
-        let (lx, ly) = (c * dx + s * dy, -s * dx + c * dy);
-        let ld2 = (lx * lx + ly * ly).max(1e-4);
-        let angle = (2.0 * WHEELBASE * ly / ld2).atan().clamp(-MAX_STEER_RAD, MAX_STEER_RAD);
+        let pursue = |offset: f32| {
+            let (p, t) = (track.pts[j], track.tangent[j]);
+            let goal = [p[0] - t[1] * offset, p[1] + t[0] * offset];
+            let (dx, dy) = (goal[0] - car.x, goal[1] - car.y);
+            let (c, s) = (car.yaw.cos(), car.yaw.sin());
+            let (lx, ly) = (c * dx + s * dy, -s * dx + c * dy);
+            let ld2 = (lx * lx + ly * ly).max(1e-4);
+            steer_command((2.0 * WHEELBASE * ly / ld2).atan().clamp(-MAX_STEER_RAD, MAX_STEER_RAD))
+        };
 
         // Smooth human-like wobble: an OU process with a ~0.5 s time constant.
         let gauss = self.rng.random_range(-1.0f32..1.0) + self.rng.random_range(-1.0f32..1.0);
         self.noise += -self.noise * DT / 0.5 + gauss * 2.2 * (DT / 0.5).sqrt();
-        let noise = if self.clean { 0.0 } else { self.noise };
-        let steering = (steer_command(angle) + noise).clamp(0.0, crate::facts::COMMAND_MAX);
+        let steering = (pursue(offset) + self.noise).clamp(0.0, crate::facts::COMMAND_MAX);
+        let intent_steering = pursue(0.0);
 
         // Speed: the road in sight and the light, the run's few percent, a slow wander.
         let gauss = self.rng.random_range(-1.0f32..1.0) + self.rng.random_range(-1.0f32..1.0);
         // The sum of two uniforms has variance 2/3: scale to WANDER_SD at equilibrium.
         self.wander += -self.wander * DT / WANDER_TAU + gauss * WANDER_SD * (1.5 * 2.0 * DT / WANDER_TAU).sqrt();
-        let wander = if self.clean { 0.0 } else { self.wander };
-        let v = planned_speed(self.curvature_ahead(track, i), self.visibility) * self.run_factor * (1.0 + wander);
-        let jitter = self.rng.random_range(-0.2..0.2);
-        let motor = motor_for_speed(v) + if self.clean { 0.0 } else { jitter };
-        Command { steering, motor, target_offset: offset }
+        let v = planned_speed(self.curvature_ahead(track, i), self.visibility) * self.run_factor * (1.0 + self.wander);
+        let intent_motor = motor_for_speed(v);
+        let motor = intent_motor + self.rng.random_range(-0.2..0.2);
+        Command { steering, motor, intent_steering, intent_motor, target_offset: offset }
     }
 }
 

@@ -135,6 +135,8 @@ impl SynthOptions {
 pub struct Tick {
     pub t: f32,
     pub car: Car,
+    /// The recorded command (the expert's intent; the autopilot's command in
+    /// an intervention recording while it drives).
     pub steering: f32,
     pub motor: f32,
     pub mode: u8,
@@ -163,7 +165,7 @@ pub fn simulate_interventions(spec: &RunSpec, scene: &Scene) -> Vec<Tick> {
     let track = &scene.track;
     let n = (spec.seconds * HZ).round() as usize;
     let mut autopilot = Expert::new(spec.seed, &scene.look);
-    let mut teacher = Expert::teacher(spec.seed ^ 0x7465_6163, &scene.look);
+    let mut teacher = Expert::new(spec.seed ^ 0x7465_6163, &scene.look);
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(splitmix(spec.seed ^ 0x6269_6173));
     let mut bias = 0f32;
     let p = track.pts[0];
@@ -188,7 +190,7 @@ pub fn simulate_interventions(spec: &RunSpec, scene: &Scene) -> Vec<Tick> {
         let (steering, motor, mode) = if t < IDLE_S {
             (STEER_CENTRE, MOTOR_STOP, MODE_IDLE)
         } else if took_over_at.is_some() {
-            (good.steering, good.motor, MODE_HUMAN)
+            (good.intent_steering, good.intent_motor, MODE_HUMAN)
         } else {
             ((weak.steering + bias).clamp(0.0, crate::facts::COMMAND_MAX), weak.motor, MODE_AUTONOMOUS)
         };
@@ -209,11 +211,15 @@ fn drive_expert(mut expert: Expert, seconds: f32, track: &Track) -> Vec<Tick> {
     for k in 0..n {
         let t = k as f32 * DT;
         let cmd = expert.command(&car, track);
-        let (steering, motor, mode) =
-            if t < IDLE_S { (STEER_CENTRE, MOTOR_STOP, MODE_IDLE) } else { (cmd.steering, cmd.motor, MODE_HUMAN) };
+        // Recorded: the intent; sent: the intent with the drift and the wobble (see `sim::expert`).
+        let ((steering, motor), sent, mode) = if t < IDLE_S {
+            ((STEER_CENTRE, MOTOR_STOP), (STEER_CENTRE, MOTOR_STOP), MODE_IDLE)
+        } else {
+            ((cmd.intent_steering, cmd.intent_motor), (cmd.steering, cmd.motor), MODE_HUMAN)
+        };
         let on_path = car.front_wheels().iter().any(|w| track.on_path(w[0], w[1]));
         ticks.push(Tick { t, car, steering, motor, mode, on_path, intervened: false });
-        car.step(steering, motor);
+        car.step(sent.0, sent.1);
     }
     ticks
 }
