@@ -169,19 +169,42 @@ pub fn pool2d(x: Tensor<4>, kind: crate::kernels::PoolKind, k: usize, stride: us
     Ok(Tensor::from_dispatch(Dispatch::drive_pool2d(x.into_dispatch(), code, k, stride)))
 }
 
+thread_local! {
+    /// `(seed, masks drawn)` while a trainer owns this thread's dropout masks.
+    static DROPOUT_STREAM: std::cell::Cell<Option<(u64, u64)>> = const { std::cell::Cell::new(None) };
+}
+
+/// From here until the next call on this thread, dropout masks are functions
+/// of `seed` and their order alone (`None`: drawn from flex's generator
+/// again). The trainer sets one per batch, so masks neither depend on the
+/// device nor on other threads drawing from burn's process-wide generator
+/// (two trainings in one process, as in the tests, would otherwise take
+/// each other's draws).
+pub fn seed_dropout(seed: Option<u64>) {
+    DROPOUT_STREAM.with(|c| c.set(seed.map(|s| (s, 0))));
+}
+
+fn dropout_seed() -> u64 {
+    if let Some((s, n)) = DROPOUT_STREAM.with(|c| c.get()) {
+        DROPOUT_STREAM.with(|c| c.set(Some((s, n + 1))));
+        return crate::facts::splitmix(s ^ crate::facts::splitmix(n + 1));
+    }
+    let draw = Tensor::<1>::random([2], burn::tensor::Distribution::Uniform(0.0, 16_777_216.0), &Device::flex());
+    let v = draw.into_data().convert::<f32>().try_to_vec::<f32>().unwrap_or_default();
+    v.iter().fold(0u64, |s, r| (s << 24) ^ *r as u64)
+}
+
 /// Dropout with probability `prob` (whole channels of an `[N, C, H, W]`
 /// tensor when `channels`), on drive's hashed masks everywhere: one fused
 /// operation on flex, burn's ops with the same mask elsewhere (and on the
 /// stock path), so both paths drop the same units for a seeded generator.
-/// Only called in training; the mask's seed is drawn from burn's generator
-/// of the CPU backend (flex) whatever the tensor's device, so that a
-/// training seeded alike (the trainer seeds flex's generator too) drops
-/// the same units on a GPU as on the CPU.
+/// Only called in training; the mask's seed comes from the trainer's
+/// per-batch stream ([`seed_dropout`]) whatever the tensor's device, so a
+/// training drops the same units on a GPU as on the CPU (outside a
+/// trainer, from flex's generator).
 pub fn dropout<const D: usize>(x: Tensor<D>, prob: f64, channels: bool) -> Tensor<D> {
     let device = x.device();
-    let draw = Tensor::<1>::random([2], burn::tensor::Distribution::Uniform(0.0, 16_777_216.0), &Device::flex());
-    let v = draw.into_data().convert::<f32>().try_to_vec::<f32>().unwrap_or_default();
-    let seed = v.iter().fold(0u64, |s, r| (s << 24) ^ *r as u64);
+    let seed = dropout_seed();
     let dims = x.dims();
     let group: usize = if channels { dims[2..].iter().product() } else { 1 };
     let keep = 1.0 - prob;
@@ -240,12 +263,49 @@ pub fn lstm(l: &Lstm, x: Tensor<3>, state: Option<LstmState<2>>) -> Result<(Tens
     Ok((y, LstmState::new(cn, hn)))
 }
 
+/// Whether `device` is one of the CPU backends (flex, ndarray).
+fn cpu(device: &Device) -> bool {
+    let bare = device.clone().inner();
+    bare == Device::flex() || bare == crate::device::DeviceKind::Ndarray.device()
+}
+
+/// Training-mode BatchNorm out of plain tensor operations, the statistics
+/// reduced one dimension at a time, for the GPU backends: burn 0.22.1's
+/// `batch_norm_train` (which reduces a `[C, N*H*W]` reshape of the input in
+/// one pass) returned wrong outputs on wgpu for SqueezeFCN's first layer
+/// (`[8, 12, 94, 168]`: values up to 161 where flex gives at most 7.0, on
+/// lavapipe, 2026-12-16), while these reductions agree with flex to 1e-7.
+/// Autodiff differentiates the operations; the running statistics are
+/// updated as burn's module does.
+fn batch_norm_by_dims<const D: usize>(bn: &BatchNorm, x: Tensor<D>) -> Tensor<D> {
+    let device = x.device();
+    let dims = x.dims();
+    let c = dims[1];
+    let reduce = |t: Tensor<D>| (0..D).filter(|d| *d != 1).fold(t, |t, d| t.mean_dim(d));
+    let mean = reduce(x.clone());
+    let centered = x - mean.clone();
+    let var = reduce(centered.clone().powi_scalar(2));
+    let mut per_channel = [1usize; D];
+    per_channel[1] = c;
+    let y = centered / var.clone().add_scalar(bn.epsilon).sqrt() * bn.gamma.val().reshape(per_channel) + bn.beta.val().reshape(per_channel);
+    let m = bn.momentum;
+    let (mean, var) = (mean.reshape([c]).detach(), var.reshape([c]).detach());
+    let running_mean = bn.running_mean.value_sync().to_device(&device).mul_scalar(1.0 - m).add(mean.mul_scalar(m));
+    let running_var = bn.running_var.value_sync().to_device(&device).mul_scalar(1.0 - m).add(var.mul_scalar(m));
+    bn.running_mean.update(running_mean.detach());
+    bn.running_var.update(running_var.detach());
+    y
+}
+
 /// `bn` on `x`: in training (an autodiff device and a layer in training
 /// mode) with the batch's statistics on drive's kernels, updating the
 /// running statistics exactly as burn's BatchNorm does; otherwise burn's own.
 pub fn batch_norm<const D: usize>(bn: &BatchNorm, x: Tensor<D>) -> Tensor<D> {
     let device = x.device();
     if !(enabled(&device) && device.is_autodiff() && bn.training.is_enabled()) {
+        if device.is_autodiff() && bn.training.is_enabled() && !cpu(&device) {
+            return batch_norm_by_dims(bn, x);
+        }
         return bn.forward(x);
     }
     let (y, mean, var) = Dispatch::drive_batch_norm(x.into_dispatch(), bn.gamma.val().into_dispatch(), bn.beta.val().into_dispatch(), bn.epsilon);

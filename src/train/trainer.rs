@@ -351,10 +351,8 @@ impl Trainer<'_> {
             if !b.is_empty() {
                 let n = b.len();
                 self.train_dev.seed(batch_seed(seed, epoch, bi));
-                if self.opts.device != DeviceKind::Flex {
-                    // Dropout's masks are drawn on flex's generator on every device (`fast::dropout`).
-                    burn::tensor::Device::flex().seed(batch_seed(seed, epoch, bi));
-                }
+                // Dropout's masks: from the batch's seed, the same on every device.
+                crate::fast::seed_dropout(Some(batch_seed(seed, epoch, bi)));
                 let weights = (exp.data.intervention_weight != 1.0).then(|| b.samples.iter().map(|s| self.loader.ds.weight(*s)).collect::<Vec<f32>>());
                 let (x, y) = b.into_tensors(self.loader.channels(), exp.data.steps_out, &self.train_dev);
                 let sq = (net.forward(x) - y).powi_scalar(2);
@@ -383,11 +381,13 @@ impl Trainer<'_> {
                 s.train_s += t_epoch.elapsed().as_secs_f64();
                 state.mid_epoch = Some(MidEpoch { epoch, next_batch: bi + 1, loss_sum: s.loss_sum, count: s.count, train_s: s.train_s });
                 state.elapsed_s = self.elapsed0 + self.started.elapsed().as_secs_f64();
+                crate::fast::seed_dropout(None);
                 save(&self.last, &net, exp, &self.map, &self.scoring, optim, state)?;
                 pb.finish_and_clear();
                 return Ok((net, None));
             }
         }
+        crate::fast::seed_dropout(None);
         s.train_s += t_epoch.elapsed().as_secs_f64();
         pb.finish_and_clear();
         Ok((net, Some(s)))
