@@ -185,9 +185,14 @@ pub fn seed_dropout(seed: Option<u64>) {
 }
 
 fn dropout_seed() -> u64 {
-    if let Some((s, n)) = DROPOUT_STREAM.with(|c| c.get()) {
-        DROPOUT_STREAM.with(|c| c.set(Some((s, n + 1))));
-        return crate::facts::splitmix(s ^ crate::facts::splitmix(n + 1));
+    let next = DROPOUT_STREAM.with(|c| {
+        c.get().map(|(s, n)| {
+            c.set(Some((s, n + 1)));
+            crate::facts::splitmix(s ^ crate::facts::splitmix(n + 1))
+        })
+    });
+    if let Some(seed) = next {
+        return seed;
     }
     let draw = Tensor::<1>::random([2], burn::tensor::Distribution::Uniform(0.0, 16_777_216.0), &Device::flex());
     let v = draw.into_data().convert::<f32>().try_to_vec::<f32>().unwrap_or_default();
@@ -278,7 +283,6 @@ fn cpu(device: &Device) -> bool {
 /// Autodiff differentiates the operations; the running statistics are
 /// updated as burn's module does.
 fn batch_norm_by_dims<const D: usize>(bn: &BatchNorm, x: Tensor<D>) -> Tensor<D> {
-    let device = x.device();
     let dims = x.dims();
     let c = dims[1];
     let reduce = |t: Tensor<D>| (0..D).filter(|d| *d != 1).fold(t, |t, d| t.mean_dim(d));
@@ -288,32 +292,32 @@ fn batch_norm_by_dims<const D: usize>(bn: &BatchNorm, x: Tensor<D>) -> Tensor<D>
     let mut per_channel = [1usize; D];
     per_channel[1] = c;
     let y = centered / var.clone().add_scalar(bn.epsilon).sqrt() * bn.gamma.val().reshape(per_channel) + bn.beta.val().reshape(per_channel);
-    let m = bn.momentum;
-    let (mean, var) = (mean.reshape([c]).detach(), var.reshape([c]).detach());
-    let running_mean = bn.running_mean.value_sync().to_device(&device).mul_scalar(1.0 - m).add(mean.mul_scalar(m));
-    let running_var = bn.running_var.value_sync().to_device(&device).mul_scalar(1.0 - m).add(var.mul_scalar(m));
-    bn.running_mean.update(running_mean.detach());
-    bn.running_var.update(running_var.detach());
+    update_running(bn, mean.reshape([c]), var.reshape([c]));
     y
 }
 
-/// `bn` on `x`: in training (an autodiff device and a layer in training
-/// mode) with the batch's statistics on drive's kernels, updating the
-/// running statistics exactly as burn's BatchNorm does; otherwise burn's own.
-pub fn batch_norm<const D: usize>(bn: &BatchNorm, x: Tensor<D>) -> Tensor<D> {
-    let device = x.device();
-    if !(enabled(&device) && device.is_autodiff() && bn.training.is_enabled()) {
-        if device.is_autodiff() && bn.training.is_enabled() && !cpu(&device) {
-            return batch_norm_by_dims(bn, x);
-        }
-        return bn.forward(x);
-    }
-    let (y, mean, var) = Dispatch::drive_batch_norm(x.into_dispatch(), bn.gamma.val().into_dispatch(), bn.beta.val().into_dispatch(), bn.epsilon);
-    let (y, mean, var) = (Tensor::<D>::from_dispatch(y), Tensor::<1>::from_dispatch(mean), Tensor::<1>::from_dispatch(var));
-    let m = bn.momentum;
+/// Running statistics after a training batch with `mean` and (biased) `var`, as burn's BatchNorm does it.
+fn update_running(bn: &BatchNorm, mean: Tensor<1>, var: Tensor<1>) {
+    let (device, m) = (mean.device(), bn.momentum);
     let running_mean = bn.running_mean.value_sync().to_device(&device).mul_scalar(1.0 - m).add(mean.detach().mul_scalar(m));
     let running_var = bn.running_var.value_sync().to_device(&device).mul_scalar(1.0 - m).add(var.detach().mul_scalar(m));
     bn.running_mean.update(running_mean.detach());
     bn.running_var.update(running_var.detach());
-    y
+}
+
+/// `bn` on `x`: in training (an autodiff device and a layer in training
+/// mode) with the batch's statistics on drive's kernels (on a GPU backend,
+/// [`batch_norm_by_dims`]), updating the running statistics exactly as
+/// burn's BatchNorm does; otherwise burn's own.
+pub fn batch_norm<const D: usize>(bn: &BatchNorm, x: Tensor<D>) -> Tensor<D> {
+    let device = x.device();
+    if !(device.is_autodiff() && bn.training.is_enabled()) {
+        return bn.forward(x);
+    }
+    if !enabled(&device) {
+        return if cpu(&device) { bn.forward(x) } else { batch_norm_by_dims(bn, x) };
+    }
+    let (y, mean, var) = Dispatch::drive_batch_norm(x.into_dispatch(), bn.gamma.val().into_dispatch(), bn.beta.val().into_dispatch(), bn.epsilon);
+    update_running(bn, Tensor::from_dispatch(mean), Tensor::from_dispatch(var));
+    Tensor::from_dispatch(y)
 }
