@@ -1,6 +1,7 @@
 //! The batch-1 inference plan against burn's own forward pass, on the
 //! shipped nets and real fixture windows, on every instruction set this
-//! CPU has, with one and two threads.
+//! CPU has, with one and two threads, with the 3x3 stride-1 layers on the
+//! direct kernel and on Winograd F(4x4, 3x3).
 
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -9,7 +10,7 @@ use burn::module::Module;
 use burn::tensor::{Device, Tensor, TensorData};
 use drive::kernels::Isa;
 use drive::models::{CHANNELS, HEIGHT, ModelKind, Net, WIDTH};
-use drive::plan::Plan;
+use drive::plan::{ConvAlgo, Plan};
 use drive::runs::config::DataConfig;
 use drive::runs::dataset::Dataset;
 use drive::runs::loader::Loader;
@@ -27,20 +28,6 @@ fn windows(n: usize) -> Vec<Vec<f32>> {
     b.x.chunks(CHANNELS * HEIGHT * WIDTH).map(<[f32]>::to_vec).collect()
 }
 
-fn isas() -> Vec<Isa> {
-    let mut v = vec![Isa::Portable];
-    #[cfg(target_arch = "x86_64")]
-    {
-        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
-            v.push(Isa::Avx2);
-        }
-        if std::arch::is_x86_feature_detected!("avx512f") {
-            v.push(Isa::Avx512);
-        }
-    }
-    v
-}
-
 fn burn_forward(net: &Net, x: &[f32], dev: &Device) -> Vec<f32> {
     let t = Tensor::<4>::from_data(TensorData::new(x.to_vec(), [1, CHANNELS, HEIGHT, WIDTH]), dev);
     net.forward(t).into_data().try_to_vec::<f32>().unwrap()
@@ -54,15 +41,21 @@ fn the_plan_matches_burn_on_every_net_isa_and_thread_count() {
         let (net, _) = drive::checkpoint::load(&root().join("models").join(kind.name()), &dev).unwrap();
         let net = net.valid();
         let want: Vec<Vec<f32>> = xs.iter().map(|x| burn_forward(&net, x, &dev)).collect();
-        for isa in isas() {
+        for isa in Isa::available() {
             // The fallbacks once; the ISA the product runs on with one and two threads.
             let best = isa == Isa::detect();
-            for threads in if best { vec![1, 2] } else { vec![2] } {
-                let mut plan = Plan::with_isa(&net, threads, isa).unwrap();
-                for (x, w) in xs.iter().zip(&want).take(if best { 3 } else { 1 }) {
-                    let got: Vec<f32> = plan.forward(x).iter().flatten().copied().collect();
-                    let diff = got.iter().zip(w).map(|(a, b)| (a - b).abs()).fold(0f32, f32::max);
-                    assert!(diff < 1e-4, "{kind} on {isa:?} with {threads} threads: max diff {diff}");
+            // Each 3x3 stride-1 layer forced to each algorithm, whatever tuning would pick.
+            for algo in [ConvAlgo::Direct, ConvAlgo::Winograd] {
+                for threads in if best { vec![1, 2] } else { vec![2] } {
+                    let mut plan = Plan::with_algo(&net, threads, isa, algo).unwrap();
+                    // Nvidia's only 3x3 layers are unpadded: Winograd has nothing to take.
+                    let forced = algo == ConvAlgo::Winograd && kind != ModelKind::Nvidia;
+                    assert_eq!(plan.winograd_steps() > 0, forced, "{kind} {algo:?}: {} Winograd layers", plan.winograd_steps());
+                    for (x, w) in xs.iter().zip(&want).take(if best { 3 } else { 1 }) {
+                        let got: Vec<f32> = plan.forward(x).iter().flatten().copied().collect();
+                        let diff = got.iter().zip(w).map(|(a, b)| (a - b).abs()).fold(0f32, f32::max);
+                        assert!(diff < 1e-4, "{kind} on {isa:?} ({algo:?}) with {threads} threads: max diff {diff}");
+                    }
                 }
             }
         }

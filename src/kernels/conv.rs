@@ -25,7 +25,7 @@ pub enum Act {
 
 /// Applies `act` to one vector.
 #[inline(always)]
-unsafe fn activate<V: Simd>(act: Act, v: V) -> V {
+pub(crate) unsafe fn activate<V: Simd>(act: Act, v: V) -> V {
     match act {
         Act::None => v,
         Act::Relu => V::max(v, V::zero()),
@@ -210,6 +210,12 @@ impl PackedConv {
         let s = &self.source;
         let aff = s.affine.as_ref().map(|(a, b)| (a.as_slice(), b.as_slice()));
         Self::new(self.shape, &s.weight, s.bias.as_deref(), self.act, aff, input, self.lanes, tile)
+    }
+
+    /// The logical weights `[cout][cin][kh][kw]`, bias and affine it was packed from.
+    pub fn source(&self) -> (&[f32], Option<&[f32]>, Option<(&[f32], &[f32])>) {
+        let s = &self.source;
+        (&s.weight, s.bias.as_deref(), s.affine.as_ref().map(|(a, b)| (a.as_slice(), b.as_slice())))
     }
 
     /// The layout this convolution's output needs (before any concat).
@@ -427,17 +433,7 @@ mod tests {
 
     #[test]
     fn every_tile_matches_the_reference_on_every_isa() {
-        let mut isas = vec![Isa::Portable];
-        #[cfg(target_arch = "x86_64")]
-        {
-            if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
-                isas.push(Isa::Avx2);
-            }
-            if std::arch::is_x86_feature_detected!("avx512f") {
-                isas.push(Isa::Avx512);
-            }
-        }
-        for isa in isas {
+        for isa in Isa::available() {
             for (s, h, w, act, nhwc) in shapes() {
                 check(isa, s, h, w, act, nhwc);
             }

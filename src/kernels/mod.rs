@@ -13,8 +13,10 @@ pub mod norm;
 pub mod peak;
 pub mod pool;
 pub mod simd;
+pub mod winograd;
 
 pub use conv::{Act, ConvIo, ConvShape, PackedConv};
 pub use layout::{Block, Layout};
 pub use pool::{Pool, PoolKind};
 pub use simd::Isa;
+pub use winograd::WinoConv;

@@ -41,6 +41,22 @@ impl Isa {
         Isa::Portable
     }
 
+    /// Every instruction set this CPU can run, lowest first (the tests run each).
+    pub fn available() -> Vec<Isa> {
+        #[allow(unused_mut)]
+        let mut v = vec![Isa::Portable];
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+                v.push(Isa::Avx2);
+            }
+            if std::arch::is_x86_feature_detected!("avx512f") {
+                v.push(Isa::Avx512);
+            }
+        }
+        v
+    }
+
     /// Lanes per vector, which is also the channel block of the activations.
     pub fn lanes(self) -> usize {
         match self {

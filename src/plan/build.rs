@@ -81,7 +81,7 @@ impl Builder {
                 (self.add(l), 0)
             }
         };
-        self.steps.push(Step::Conv { conv, x, y, block0 });
+        self.steps.push(Step::Conv { conv, wino: None, x, y, block0 });
         y
     }
 
@@ -188,7 +188,7 @@ impl Lower for Builder {
         let c = self.conv(*x, shape, &wt, b.as_deref(), act(m.act), aff.as_ref().map(|(s, t)| (s.as_slice(), t.as_slice())));
         let l = c.out_layout(1, 1, 0);
         let y = self.add(l);
-        self.steps.push(Step::Conv { conv: c, x: *x, y, block0: 0 });
+        self.steps.push(Step::Conv { conv: c, wino: None, x: *x, y, block0: 0 });
         Ok(y)
     }
 

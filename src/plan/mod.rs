@@ -23,13 +23,14 @@ use self::build::{Builder, HALO};
 use self::recurrent::Recurrent;
 use self::threads::{Workers, share};
 use crate::kernels::conv::tile_shapes;
-use crate::kernels::{ConvIo, Isa, Layout, PackedConv, Pool};
+use crate::kernels::{ConvIo, ConvShape, Isa, Layout, PackedConv, Pool, WinoConv, winograd};
 use crate::models::frfcn::EMBED;
 use crate::models::lower;
 use crate::models::{CHANNELS, FRAMES, HEIGHT, ModelKind, Net, STEPS, WIDTH};
 
 pub enum Step {
-    Conv { conv: PackedConv, x: usize, y: usize, block0: usize },
+    /// `wino`: the same convolution as Winograd F(4x4, 3x3), where tuning found it faster.
+    Conv { conv: PackedConv, wino: Option<Box<WinoConv>>, x: usize, y: usize, block0: usize },
     Pool { pool: Pool, x: usize, y: usize },
     /// Blocked `[C][H][W]` -> one pixel of `C*H*W` lanes, channel-major.
     Flatten { x: usize, y: usize },
@@ -38,9 +39,13 @@ pub enum Step {
 impl Step {
     fn describe(&self) -> String {
         match self {
-            Step::Conv { conv, .. } => {
+            Step::Conv { conv, wino, .. } => {
                 let s = conv.shape;
-                format!("conv {}->{} {}x{} s{} p{} tile {}x{}", s.cin, s.cout, s.kh, s.kw, s.stride, s.pad, conv.nb, conv.p)
+                let how = match wino {
+                    Some(w) => format!("winograd {}x{}", w.nb, w.p),
+                    None => format!("tile {}x{}", conv.nb, conv.p),
+                };
+                format!("conv {}->{} {}x{} s{} p{} {how}", s.cin, s.cout, s.kh, s.kw, s.stride, s.pad)
             }
             Step::Pool { pool, .. } => format!("{:?} pool", pool.kind),
             Step::Flatten { .. } => "flatten".into(),
@@ -72,19 +77,86 @@ fn bufs_of(layouts: &[Layout]) -> Vec<Vec<f32>> {
     layouts.iter().map(|l| vec![0f32; l.len()]).collect()
 }
 
-/// Picks each convolution's fastest tile shape by timing them on this CPU
-/// (every shape gives bit-identical results: the sums run in the same
-/// order). Candidates are timed round-robin and each keeps its best round,
-/// so a moment of interference on a shared machine does not decide.
-fn tune(isa: Isa, steps: &mut [Step], layouts: &[Layout], bufs: &mut [Vec<f32>]) {
+/// Which algorithm the plan's 3x3 stride-1 convolutions use.
+///
+/// The default, `Auto`, decides by the layer's shape ([`winograd_wins`]),
+/// not by the clock: Winograd's results differ from the direct kernel's by
+/// rounding (about 1e-6), and a choice that followed a noisy timer would
+/// make two processes (a resumed training's validation, two `drive sim`
+/// runs) disagree in the last digits. The tile shapes within either
+/// algorithm give bit-identical results, so those are still timed.
+/// `DRIVE_CONV=timed|direct|winograd` overrides it: `timed` lets the clock
+/// pick per layer (the fastest plan, not reproducible to the bit),
+/// `direct` and `winograd` force one (comparisons, tests).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ConvAlgo {
+    Auto,
+    Timed,
+    Direct,
+    Winograd,
+}
+
+impl ConvAlgo {
+    pub fn from_env() -> Result<Self> {
+        match std::env::var("DRIVE_CONV").as_deref() {
+            Err(_) | Ok("") | Ok("auto") => Ok(ConvAlgo::Auto),
+            Ok("timed") => Ok(ConvAlgo::Timed),
+            Ok("direct") => Ok(ConvAlgo::Direct),
+            Ok("winograd") => Ok(ConvAlgo::Winograd),
+            Ok(other) => anyhow::bail!("DRIVE_CONV={other}: expected auto, timed, direct or winograd"),
+        }
+    }
+}
+
+/// Where Winograd F(4x4, 3x3) beats the direct kernel, from both timed on
+/// every eligible layer of the four nets (docs/speed.md): by 1.2-2.3x
+/// wherever the output is at least 8 pixels on each side and there are at
+/// least 8 input channels. On 5x10 outputs half of each 4x4 tile is
+/// padding, and 4 input channels leave the products too shallow to pay
+/// for the transforms; 6 channels at full size come out even.
+pub fn winograd_wins(shape: &ConvShape, oh: usize, ow: usize) -> bool {
+    winograd::eligible(shape) && oh.min(ow) >= 8 && shape.cin >= 8
+}
+
+/// A candidate kernel for one convolution step.
+enum Candidate {
+    Direct(PackedConv),
+    Wino(WinoConv),
+}
+
+/// Picks each convolution's fastest tile shape by timing them on this CPU,
+/// within the algorithm `algo` chooses (both under `Timed`). The tile
+/// shapes of one algorithm give bit-identical results: the sums run in the
+/// same order. Candidates are timed round-robin and each keeps its best
+/// round, so a moment of interference on a shared machine does not decide.
+fn tune(isa: Isa, algo: ConvAlgo, steps: &mut [Step], layouts: &[Layout], bufs: &mut [Vec<f32>]) {
     const ROUNDS: usize = 5;
     for step in steps.iter_mut() {
-        let Step::Conv { conv, x, y, block0 } = step else { continue };
+        let Step::Conv { conv, wino, x, y, block0 } = step else { continue };
         let (x, y, block0) = (*x, *y, *block0);
         let xl = &layouts[x];
-        let (oh, _) = conv.shape.out(xl.h, xl.w);
-        let candidates: Vec<PackedConv> =
-            tile_shapes(isa).iter().filter(|t| conv.out_blocks % t.0 == 0).map(|&t| PackedConv::repack(conv, xl, t)).collect();
+        let (oh, ow) = conv.shape.out(xl.h, xl.w);
+        // Which algorithms compete: one (by the rule or forced), or both (timed).
+        let (direct, wino_ok) = match algo {
+            ConvAlgo::Auto => {
+                let w = winograd_wins(&conv.shape, oh, ow);
+                (!w, w)
+            }
+            ConvAlgo::Timed => (true, true),
+            ConvAlgo::Direct => (true, false),
+            ConvAlgo::Winograd => (!winograd::eligible(&conv.shape), true),
+        };
+        let winos: Vec<Candidate> = if wino_ok {
+            winograd::tile_shapes(isa).iter().filter_map(|&t| WinoConv::from_direct(conv, xl, t)).map(Candidate::Wino).collect()
+        } else {
+            Vec::new()
+        };
+        let mut candidates: Vec<Candidate> = if direct || winos.is_empty() {
+            tile_shapes(isa).iter().filter(|t| conv.out_blocks % t.0 == 0).map(|&t| Candidate::Direct(PackedConv::repack(conv, xl, t))).collect()
+        } else {
+            Vec::new()
+        };
+        candidates.extend(winos);
         let mut fastest = vec![f64::MAX; candidates.len()];
         let mut ybuf = std::mem::take(&mut bufs[y]);
         let io = ConvIo::new(&conv.shape, &bufs[x], xl, &mut ybuf, &layouts[y], block0);
@@ -92,17 +164,37 @@ fn tune(isa: Isa, steps: &mut [Step], layouts: &[Layout], bufs: &mut [Vec<f32>])
             for (c, best) in candidates.iter().zip(fastest.iter_mut()) {
                 let t0 = Instant::now();
                 // SAFETY: buffers of the layouts the conv was packed for; isa detected.
-                unsafe { c.run(isa, &io, 0..c.items(oh)) };
+                unsafe {
+                    match c {
+                        Candidate::Direct(c) => c.run(isa, &io, 0..c.items(oh)),
+                        Candidate::Wino(w) => w.run(isa, &io, 0..w.items(oh, ow)),
+                    }
+                }
                 *best = best.min(t0.elapsed().as_secs_f64());
             }
         }
         bufs[y] = ybuf;
+        if algo == ConvAlgo::Timed && std::env::var_os("DRIVE_PLAN_DEBUG").is_some() {
+            let best = |wino: bool| {
+                candidates.iter().zip(&fastest).filter(|(c, _)| matches!(c, Candidate::Wino(_)) == wino).map(|(_, t)| *t).fold(f64::MAX, f64::min)
+            };
+            eprintln!("plan: {:?} at {oh}x{ow}: direct {:.1} us, winograd {:.1} us", conv.shape, best(false) * 1e6, best(true) * 1e6);
+        }
         let (i, t) = fastest.iter().enumerate().fold((0, f64::MAX), |a, (i, &t)| if t < a.1 { (i, t) } else { a });
         if let Some(c) = candidates.into_iter().nth(i) {
             if std::env::var_os("DRIVE_PLAN_DEBUG").is_some() {
-                eprintln!("plan: conv {:?} tile ({}, {}) {:.1} us", c.shape, c.nb, c.p, t * 1e6);
+                match &c {
+                    Candidate::Direct(c) => eprintln!("plan: conv {:?} tile ({}, {}) {:.1} us", c.shape, c.nb, c.p, t * 1e6),
+                    Candidate::Wino(w) => eprintln!("plan: conv {:?} winograd ({}, {}) {:.1} us", w.shape, w.nb, w.p, t * 1e6),
+                }
             }
-            *conv = c;
+            match c {
+                Candidate::Direct(c) => {
+                    *conv = c;
+                    *wino = None;
+                }
+                Candidate::Wino(w) => *wino = Some(Box::new(w)),
+            }
         }
     }
 }
@@ -116,6 +208,11 @@ impl Plan {
     /// As [`Plan::new`] on a given instruction set (tests of the fallbacks).
     /// It must be one this CPU has: [`Isa::detect`] or lower.
     pub fn with_isa(net: &Net, threads: usize, isa: Isa) -> Result<Self> {
+        Self::with_algo(net, threads, isa, ConvAlgo::from_env()?)
+    }
+
+    /// As [`Plan::with_isa`], with the convolution algorithm chosen by the caller.
+    pub fn with_algo(net: &Net, threads: usize, isa: Isa, algo: ConvAlgo) -> Result<Self> {
         let net = net.valid();
         let in_channels = if matches!(net, Net::Frfcn(_)) { 6 } else { CHANNELS };
         // The input is one block holding every channel of a pixel (NHWC).
@@ -127,7 +224,7 @@ impl Plan {
         };
         let bufs = b.layouts.iter().map(|l| vec![0f32; l.len()]).collect();
         let mut steps = b.steps;
-        tune(isa, &mut steps, &b.layouts, &mut bufs_of(&b.layouts));
+        tune(isa, algo, &mut steps, &b.layouts, &mut bufs_of(&b.layouts));
         let spent = vec![0.0; steps.len()];
         Ok(Self {
             kind: net.kind(),
@@ -173,6 +270,11 @@ impl Plan {
         self.workers.threads()
     }
 
+    /// How many convolutions run as Winograd F(4x4, 3x3).
+    pub fn winograd_steps(&self) -> usize {
+        self.steps.iter().filter(|s| matches!(s, Step::Conv { wino: Some(_), .. })).count()
+    }
+
     /// Time spent per step since the plan was built, when `DRIVE_PLAN_PROFILE` is set
     /// (what to optimise next), as (step description, seconds).
     pub fn profile(&self) -> Vec<(String, f64)> {
@@ -208,14 +310,21 @@ impl Plan {
         for (si, step) in self.steps.iter().enumerate() {
             let t0 = profile.then(Instant::now);
             match step {
-                Step::Conv { conv, x, y, block0 } => {
+                Step::Conv { conv, wino, x, y, block0 } => {
                     let (xl, yl) = (&self.layouts[*x], &self.layouts[*y]);
                     // SAFETY: the buffers were allocated for these layouts.
                     let io = unsafe { ConvIo::from_ptrs(&conv.shape, ptrs.0[*x], xl, ptrs.0[*y], yl, *block0) };
-                    let oh = io.oh;
-                    let n = conv.items(oh);
                     // SAFETY: disjoint items per thread; buffers match the packed layouts.
-                    self.workers.run(&|t| unsafe { conv.run(self.isa, &io, share(n, t, threads)) });
+                    match wino {
+                        Some(w) => {
+                            let n = w.items(io.oh, io.ow);
+                            self.workers.run(&|t| unsafe { w.run(self.isa, &io, share(n, t, threads)) });
+                        }
+                        None => {
+                            let n = conv.items(io.oh);
+                            self.workers.run(&|t| unsafe { conv.run(self.isa, &io, share(n, t, threads)) });
+                        }
+                    }
                 }
                 Step::Pool { pool, x, y } => {
                     let (xl, yl) = (&self.layouts[*x], &self.layouts[*y]);

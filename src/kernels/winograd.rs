@@ -1,0 +1,517 @@
+//! Winograd F(4x4, 3x3) for the 3x3 stride-1 convolutions of the
+//! inference plan (Lavin and Gray, 2016): each 4x4 tile of output pixels
+//! comes from a 6x6 patch of input, transformed once per input channel,
+//! multiplied per transform position by pre-transformed weights (36
+//! small matrix products instead of the direct method's 144 multiply-adds
+//! per input and output channel per tile, 2.25 instead of 9 per pixel),
+//! and transformed back. The transforms are additions over whole vectors
+//! of channels, so they vectorise over the same lanes as the direct
+//! convolution, on the same [`Layout`] buffers, with the same fused bias,
+//! activation and BatchNorm affine on the store.
+//!
+//! It is not exact: the results differ from the direct convolution's by
+//! rounding (about 1e-6 relative on the nets' activations; the tests hold
+//! it to 1e-4). The plan times it against the direct kernel per layer and
+//! keeps whichever is faster on this CPU (`crate::plan`).
+
+#![allow(unsafe_op_in_unsafe_fn)]
+
+use std::cell::RefCell;
+use std::ops::Range;
+
+use super::conv::{Act, ConvIo, ConvShape, activate};
+use super::layout::Layout;
+use super::simd::{Isa, Portable, Simd};
+
+/// Output pixels per tile side.
+const M: usize = 4;
+/// Input pixels per tile side (M + 3 - 1).
+const T: usize = 6;
+/// Transform positions per tile.
+const POS: usize = T * T;
+
+/// Whether a convolution can run as Winograd F(4x4, 3x3).
+pub fn eligible(s: &ConvShape) -> bool {
+    s.kh == 3 && s.kw == 3 && s.stride == 1 && s.pad == 1
+}
+
+/// The (output blocks per product, tiles per product) shapes compiled for an ISA.
+pub fn tile_shapes(isa: Isa) -> &'static [(usize, usize)] {
+    match isa {
+        Isa::Avx512 => &[(1, 6), (1, 12), (2, 4), (2, 6), (2, 8)],
+        Isa::Avx2 | Isa::Portable => &[(1, 4), (1, 8), (2, 4)],
+    }
+}
+
+/// A run of input lanes one vector load reads at a pixel: one channel
+/// block of a blocked layout, or one vector's share of the net's input
+/// (one block holding all channels of a pixel).
+#[derive(Clone, Copy, Debug)]
+struct Group {
+    /// Floats from the pixel's address to lane 0.
+    offset: usize,
+    /// Lanes that hold channels (the others are never read after the transform).
+    valid: usize,
+    /// Logical channel of lane 0.
+    first: usize,
+}
+
+/// A 3x3 stride-1 convolution packed for Winograd F(4x4, 3x3) on one input layout.
+#[derive(Clone, Debug)]
+pub struct WinoConv {
+    pub shape: ConvShape,
+    pub act: Act,
+    pub lanes: usize,
+    /// Output blocks per matrix product and tiles per product (what the plan tunes).
+    pub nb: usize,
+    pub p: usize,
+    pub out_blocks: usize,
+    groups: Vec<Group>,
+    /// Valid input lanes over all groups: the products' depth.
+    depth: usize,
+    /// `[out tile][position][input lane][nb * lanes]`, the transformed weights G g G^T.
+    weights: Vec<f32>,
+    bias: Vec<f32>,
+    scale: Vec<f32>,
+    shift: Vec<f32>,
+}
+
+/// G g G^T for one 3x3 kernel, as 36 values, position `i * 6 + j`.
+fn transform_kernel(g: &[f64; 9]) -> [f64; POS] {
+    const G: [[f64; 3]; T] = [
+        [0.25, 0.0, 0.0],
+        [-1.0 / 6.0, -1.0 / 6.0, -1.0 / 6.0],
+        [-1.0 / 6.0, 1.0 / 6.0, -1.0 / 6.0],
+        [1.0 / 24.0, 1.0 / 12.0, 1.0 / 6.0],
+        [1.0 / 24.0, -1.0 / 12.0, 1.0 / 6.0],
+        [0.0, 0.0, 1.0],
+    ];
+    let mut gg = [[0f64; 3]; T];
+    for (i, row) in gg.iter_mut().enumerate() {
+        for (c, v) in row.iter_mut().enumerate() {
+            *v = (0..3).map(|k| G[i][k] * g[k * 3 + c]).sum();
+        }
+    }
+    let mut u = [0f64; POS];
+    for i in 0..T {
+        for j in 0..T {
+            u[i * T + j] = (0..3).map(|k| gg[i][k] * G[j][k]).sum();
+        }
+    }
+    u
+}
+
+impl WinoConv {
+    /// `weight` is `[cout][cin][3][3]`, the rest as [`super::PackedConv::new`].
+    /// `out_blocks` is the output layout's block count (a multiple of `nb`).
+    #[allow(clippy::too_many_arguments)]
+    pub fn new(
+        shape: ConvShape,
+        weight: &[f32],
+        bias: Option<&[f32]>,
+        act: Act,
+        affine: Option<(&[f32], &[f32])>,
+        input: &Layout,
+        lanes: usize,
+        (nb, p): (usize, usize),
+        out_blocks: usize,
+    ) -> Self {
+        let ConvShape { cin, cout, .. } = shape;
+        assert!(eligible(&shape), "Winograd F(4x4, 3x3) is for 3x3 stride-1 pad-1 convolutions, not {shape:?}");
+        assert_eq!(weight.len(), cout * cin * 9, "weight size");
+        assert_eq!(input.channels(), cin, "input channels");
+        assert!(out_blocks.is_multiple_of(nb) && out_blocks * lanes >= cout, "{out_blocks} output blocks for {cout} channels in tiles of {nb}");
+        assert!(input.halo >= 1, "the input needs a halo for the padding");
+        let mut groups = Vec::new();
+        for (b, blk) in input.blocks.iter().enumerate() {
+            // A block wider than a vector (the net's input) is read a vector at a time.
+            for k in 0..blk.valid.div_ceil(lanes).max(1) {
+                let valid = blk.valid.saturating_sub(k * lanes).min(lanes);
+                if valid > 0 {
+                    groups.push(Group { offset: b * input.block_stride() + k * lanes, valid, first: blk.first + k * lanes });
+                }
+            }
+        }
+        let depth: usize = groups.iter().map(|g| g.valid).sum();
+        let ct = nb * lanes;
+        // Every (output, input) channel pair's transformed kernel, once.
+        let mut u = vec![[0f64; POS]; cout * cin];
+        for co in 0..cout {
+            for ci in 0..cin {
+                let mut g = [0f64; 9];
+                for (k, v) in g.iter_mut().enumerate() {
+                    *v = weight[(co * cin + ci) * 9 + k] as f64;
+                }
+                u[co * cin + ci] = transform_kernel(&g);
+            }
+        }
+        let mut weights = Vec::with_capacity(out_blocks * lanes * POS * depth);
+        for t in 0..out_blocks / nb {
+            for pos in 0..POS {
+                for g in &groups {
+                    for ci in g.first..g.first + g.valid {
+                        for j in 0..ct {
+                            let co = t * ct + j;
+                            weights.push(if co < cout { u[co * cin + ci][pos] as f32 } else { 0.0 });
+                        }
+                    }
+                }
+            }
+        }
+        let per = |v: Option<&[f32]>, default: f32| -> Vec<f32> {
+            (0..out_blocks * lanes).map(|c| if c < cout { v.map_or(default, |v| v[c]) } else { 0.0 }).collect()
+        };
+        let (scale, shift) = match affine {
+            Some((s, h)) => (per(Some(s), 1.0), per(Some(h), 0.0)),
+            None => (per(None, 1.0), per(None, 0.0)),
+        };
+        Self { shape, act, lanes, nb, p, out_blocks, groups, depth, weights, bias: per(bias, 0.0), scale, shift }
+    }
+
+    /// The same convolution as a direct one, for its output layout, with tile `tile`;
+    /// None where F(4x4, 3x3) does not apply or the tile does not divide its output blocks.
+    pub fn from_direct(conv: &super::PackedConv, input: &Layout, tile: (usize, usize)) -> Option<Self> {
+        if !eligible(&conv.shape) || !conv.out_blocks.is_multiple_of(tile.0) {
+            return None;
+        }
+        let (w, b, aff) = conv.source();
+        Some(Self::new(conv.shape, w, b, conv.act, aff, input, conv.lanes, tile, conv.out_blocks))
+    }
+
+    fn tiles_x(&self, ow: usize) -> usize {
+        ow.div_ceil(M)
+    }
+
+    /// Work items: (tile row, run of `p` tiles along it) pairs.
+    pub fn items(&self, oh: usize, ow: usize) -> usize {
+        oh.div_ceil(M) * self.tiles_x(ow).div_ceil(self.p)
+    }
+
+    /// Runs work items `items` on `isa`.
+    ///
+    /// # Safety
+    /// As [`super::PackedConv::run`]: `io` describes live buffers of the
+    /// layouts this convolution was packed for, and `isa` is this CPU's.
+    pub unsafe fn run(&self, isa: Isa, io: &ConvIo, items: Range<usize>) {
+        macro_rules! go {
+            ($f:ident, $v:ty, $(($nb:literal, $p:literal)),*) => {
+                match (self.nb, self.p) {
+                    $(($nb, $p) => $f::<$v, $nb, $p>(self, io, items),)*
+                    other => panic!("Winograd tile {other:?} is not compiled for {isa:?}"),
+                }
+            };
+        }
+        match isa {
+            #[cfg(target_arch = "x86_64")]
+            Isa::Avx512 => go!(items_avx512, super::simd::Avx512, (1, 6), (1, 12), (2, 4), (2, 6), (2, 8)),
+            #[cfg(target_arch = "x86_64")]
+            Isa::Avx2 => go!(items_avx2, super::simd::Avx2, (1, 4), (1, 8), (2, 4)),
+            _ => go!(items_portable, Portable, (1, 4), (1, 8), (2, 4)),
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn items_avx512<V: Simd, const NB: usize, const P: usize>(c: &WinoConv, io: &ConvIo, items: Range<usize>) {
+    with_scratch::<V, NB, P>(c, io, items)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn items_avx2<V: Simd, const NB: usize, const P: usize>(c: &WinoConv, io: &ConvIo, items: Range<usize>) {
+    with_scratch::<V, NB, P>(c, io, items)
+}
+
+unsafe fn items_portable<V: Simd, const NB: usize, const P: usize>(c: &WinoConv, io: &ConvIo, items: Range<usize>) {
+    with_scratch::<V, NB, P>(c, io, items)
+}
+
+thread_local! {
+    /// The transformed input and the products of one work item, kept per
+    /// thread so that a forward pass allocates nothing after its first.
+    static SCRATCH: RefCell<Vec<f32>> = const { RefCell::new(Vec::new()) };
+}
+
+/// This thread's scratch, at least `len` floats. The pointer is valid
+/// until the next call on this thread (the kernels never nest).
+fn scratch(len: usize) -> *mut f32 {
+    SCRATCH.with(|s| {
+        let mut s = s.borrow_mut();
+        if s.len() < len {
+            s.resize(len, 0.0);
+        }
+        s.as_mut_ptr()
+    })
+}
+
+/// The work items' loop, inlined into each ISA's entry point: the vector
+/// code must not sit in a closure, which would compile without the
+/// entry point's target features.
+#[inline(always)]
+unsafe fn with_scratch<V: Simd, const NB: usize, const P: usize>(c: &WinoConv, io: &ConvIo, items: Range<usize>) {
+    debug_assert_eq!(V::L, c.lanes);
+    let vlen = POS * P * c.groups.len() * V::L;
+    let mlen = P * POS * NB * V::L;
+    let v = scratch(vlen + mlen);
+    for item in items {
+        run_item::<V, NB, P>(c, io, item, v, v.add(vlen));
+    }
+}
+
+/// B^T d for six vectors (one column or row of a 6x6 patch).
+#[inline(always)]
+unsafe fn input_1d<V: Simd>(d: [V; T]) -> [V; T] {
+    let (four, m4, m5, two) = (V::splat(4.0), V::splat(-4.0), V::splat(-5.0), V::splat(2.0));
+    let t0 = V::fma(d[2], m4, d[4]);
+    let t1 = V::fma(d[1], m4, d[3]);
+    let t2 = V::sub(d[4], d[2]);
+    let t3 = V::mul(V::sub(d[3], d[1]), two);
+    [
+        V::fma(d[0], four, V::fma(d[2], m5, d[4])),
+        V::add(t0, t1),
+        V::sub(t0, t1),
+        V::add(t2, t3),
+        V::sub(t2, t3),
+        V::fma(d[1], four, V::fma(d[3], m5, d[5])),
+    ]
+}
+
+/// A^T m for six vectors.
+#[inline(always)]
+unsafe fn output_1d<V: Simd>(m: [V; T]) -> [V; M] {
+    let a = V::add(m[1], m[2]);
+    let b = V::sub(m[1], m[2]);
+    let c = V::add(m[3], m[4]);
+    let d = V::sub(m[3], m[4]);
+    [V::add(V::add(m[0], a), c), V::fma(d, V::splat(2.0), b), V::fma(c, V::splat(4.0), a), V::add(V::fma(d, V::splat(8.0), b), m[5])]
+}
+
+/// One work item: `P` tiles of one tile row, every output block.
+#[inline(always)]
+unsafe fn run_item<V: Simd, const NB: usize, const P: usize>(c: &WinoConv, io: &ConvIo, item: usize, v: *mut f32, m: *mut f32) {
+    let tiles_x = c.tiles_x(io.ow);
+    let runs = tiles_x.div_ceil(P);
+    let (ty, tx0) = (item / runs, (item % runs) * P);
+    let ng = c.groups.len();
+    // The padded input: rows and columns 0..oh + 2, 0..ow + 2 from `io.x`.
+    let (rows, cols) = (io.oh + 2, io.ow + 2);
+    for t in 0..P {
+        let tx = tx0 + t;
+        for (gi, g) in c.groups.iter().enumerate() {
+            let mut d = [[V::zero(); T]; T];
+            if tx < tiles_x {
+                let (r0, c0) = (ty * M, tx * M);
+                let interior = r0 + T <= rows && c0 + T <= cols;
+                let base = io.x.add(g.offset + r0 * io.x_ky + c0 * io.x_kx);
+                for (i, row) in d.iter_mut().enumerate() {
+                    if !interior && r0 + i >= rows {
+                        break;
+                    }
+                    for (j, e) in row.iter_mut().enumerate() {
+                        if interior || c0 + j < cols {
+                            *e = V::load(base.add(i * io.x_ky + j * io.x_kx));
+                        }
+                    }
+                }
+            }
+            // B^T d B: columns, then rows.
+            let mut e = [[V::zero(); T]; T];
+            for j in 0..T {
+                let col = input_1d([d[0][j], d[1][j], d[2][j], d[3][j], d[4][j], d[5][j]]);
+                for i in 0..T {
+                    e[i][j] = col[i];
+                }
+            }
+            for (i, row) in e.iter().enumerate() {
+                let r = input_1d(*row);
+                for (j, x) in r.iter().enumerate() {
+                    x.store(v.add(((i * T + j) * P + t) * ng * V::L + gi * V::L));
+                }
+            }
+        }
+    }
+    let lanes_ct = NB * V::L;
+    for ct in 0..c.out_blocks / NB {
+        let ch = ct * lanes_ct;
+        // The 36 products: [P tiles] x [depth] times [depth] x [NB vectors].
+        for pos in 0..POS {
+            let mut acc = [[V::zero(); NB]; P];
+            let mut wp = c.weights.as_ptr().add((ct * POS + pos) * c.depth * lanes_ct);
+            let vp = v.add(pos * P * ng * V::L);
+            for (gi, g) in c.groups.iter().enumerate() {
+                for l in 0..g.valid {
+                    let mut wv = [V::zero(); NB];
+                    for (b, w) in wv.iter_mut().enumerate() {
+                        *w = V::load(wp.add(b * V::L));
+                    }
+                    wp = wp.add(lanes_ct);
+                    for (p, a) in acc.iter_mut().enumerate() {
+                        let xv = V::splat(*vp.add((p * ng + gi) * V::L + l));
+                        for b in 0..NB {
+                            a[b] = V::fma(xv, wv[b], a[b]);
+                        }
+                    }
+                }
+            }
+            for (p, a) in acc.iter().enumerate() {
+                for (b, x) in a.iter().enumerate() {
+                    x.store(m.add(((p * POS + pos) * NB + b) * V::L));
+                }
+            }
+        }
+        // A^T M A, then bias, activation and affine on the store.
+        for t in 0..P.min(tiles_x - tx0) {
+            let tx = tx0 + t;
+            for b in 0..NB {
+                let cb = ch + b * V::L;
+                let (bias, scale, shift) =
+                    (V::load(c.bias.as_ptr().add(cb)), V::load(c.scale.as_ptr().add(cb)), V::load(c.shift.as_ptr().add(cb)));
+                let mt = m.add((t * POS * NB + b) * V::L);
+                let mut f = [[V::zero(); T]; M];
+                for j in 0..T {
+                    let col = output_1d(std::array::from_fn(|i| V::load(mt.add((i * T + j) * NB * V::L))));
+                    for i in 0..M {
+                        f[i][j] = col[i];
+                    }
+                }
+                let yb = io.y.add((ct * NB + b) * io.y_block);
+                for (r, row) in f.iter().enumerate() {
+                    let oy = ty * M + r;
+                    if oy >= io.oh {
+                        break;
+                    }
+                    let out = output_1d(*row);
+                    for (k, o) in out.iter().enumerate() {
+                        let ox = tx * M + k;
+                        if ox >= io.ow {
+                            break;
+                        }
+                        let y = V::fma(activate(c.act, V::add(*o, bias)), scale, shift);
+                        y.store(yb.add(oy * io.y_oy + ox * io.y_ox));
+                    }
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::kernels::PackedConv;
+    use crate::kernels::layout::Block;
+
+    /// Winograd against the direct kernel on the same buffers: every tile
+    /// shape, sizes that are not multiples of 4, the net's one-block input,
+    /// concatenated blocks with unused lanes, and a write at a later block.
+    fn check(isa: Isa, cin: usize, cout: usize, h: usize, w: usize, act: Act, input: &str) {
+        let lanes = isa.lanes();
+        let s = ConvShape { cin, cout, kh: 3, kw: 3, stride: 1, pad: 1 };
+        let val = |i: usize, m: usize| ((i * 7919 + m) % 1013) as f32 / 1013.0 - 0.5;
+        let x: Vec<f32> = (0..cin * h * w).map(|i| val(i, 1)).collect();
+        let wt: Vec<f32> = (0..cout * cin * 9).map(|i| val(i, 2) * 0.3).collect();
+        let bias: Vec<f32> = (0..cout).map(|i| val(i, 3)).collect();
+        let sc: Vec<f32> = (0..cout).map(|i| 1.0 + val(i, 4)).collect();
+        let sh: Vec<f32> = (0..cout).map(|i| val(i, 5)).collect();
+        let xl = match input {
+            "nhwc" => Layout::blocked(cin, cin, h, w, 1),
+            "concat" => {
+                let (a, b) = (cin / 2, cin - cin / 2);
+                Layout::concat(&Layout::blocked(a, lanes, h, w, 1), &Layout::blocked(b, lanes, h, w, 1))
+            }
+            _ => Layout::blocked(cin, lanes, h, w, 1),
+        };
+        let mut xb = vec![0f32; xl.len()];
+        xl.from_nchw(&x, &mut xb);
+        // The output at block 1 of a wider buffer, as Fire's second branch is.
+        let direct = PackedConv::new(s, &wt, Some(&bias), act, Some((&sc, &sh)), &xl, lanes, crate::kernels::conv::tile_shapes(isa)[0]);
+        let one = direct.out_layout(h, w, 1);
+        let mut yl = Layout::blocked(lanes, lanes, h, w, 1);
+        yl.blocks.extend(one.blocks.iter().map(|b| Block { first: b.first + lanes, valid: b.valid }));
+        let mut want = vec![0f32; yl.len()];
+        let io = ConvIo::new(&s, &xb, &xl, &mut want, &yl, 1);
+        unsafe { direct.run(isa, &io, 0..direct.items(h)) };
+        for &shape in tile_shapes(isa) {
+            let out_blocks = cout.div_ceil(lanes).div_ceil(shape.0) * shape.0;
+            let mut yl = yl.clone();
+            while yl.blocks.len() < 1 + out_blocks {
+                yl.blocks.push(Block { first: lanes + cout, valid: 0 });
+            }
+            let wino = WinoConv::new(s, &wt, Some(&bias), act, Some((&sc, &sh)), &xl, lanes, shape, out_blocks);
+            let mut got = vec![0f32; yl.len()];
+            let io = ConvIo::new(&s, &xb, &xl, &mut got, &yl, 1);
+            let n = wino.items(h, w);
+            // In two halves, as two threads would.
+            unsafe {
+                wino.run(isa, &io, 0..n / 2);
+                wino.run(isa, &io, n / 2..n);
+            }
+            for bi in 0..one.blocks.len() {
+                for y in 0..h {
+                    for xx in 0..w {
+                        for l in 0..lanes {
+                            let i = yl.at(1 + bi, y, xx) + l;
+                            let (g, e) = (got[i], want[i]);
+                            assert!((g - e).abs() <= 1e-4 * (1.0 + e.abs()), "{isa:?} {s:?} {input} tile {shape:?} at block {bi} ({y}, {xx}) lane {l}: {g} vs {e}");
+                        }
+                    }
+                }
+            }
+            // Block 0, the halo and everything outside the interior stay untouched.
+            let interior: std::collections::HashSet<usize> = (0..one.blocks.len())
+                .flat_map(|bi| (0..h).flat_map(move |y| (0..w).map(move |x| (bi, y, x))))
+                .flat_map(|(bi, y, x)| (0..lanes).map(move |l| (bi, y, x, l)))
+                .map(|(bi, y, x, l)| yl.at(1 + bi, y, x) + l)
+                .collect();
+            assert!(got.iter().enumerate().all(|(i, v)| interior.contains(&i) || *v == 0.0), "{isa:?} {s:?} {input}: wrote outside its output");
+        }
+    }
+
+    #[test]
+    fn winograd_matches_the_direct_convolution_on_every_isa_and_tile() {
+        for isa in Isa::available() {
+            check(isa, 16, 16, 13, 22, Act::Relu, "blocked");
+            check(isa, 24, 36, 9, 17, Act::Elu, "blocked");
+            check(isa, 6, 12, 10, 11, Act::Elu, "nhwc");
+            check(isa, 36, 12, 7, 9, Act::None, "nhwc");
+            check(isa, 24, 16, 8, 8, Act::Sigmoid, "concat");
+            check(isa, 5, 3, 3, 2, Act::Elu, "blocked");
+        }
+    }
+
+    #[test]
+    fn the_kernel_transform_is_exact_on_a_delta() {
+        // A delta at the centre tap: the 4x4 output equals the 6x6 patch's centre.
+        let mut g = [0f64; 9];
+        g[4] = 1.0;
+        let u = transform_kernel(&g);
+        let d: Vec<f64> = (0..POS).map(|i| (i * 37 % 11) as f64).collect();
+        let bt = |v: [f64; T]| -> [f64; T] {
+            [4.0 * v[0] - 5.0 * v[2] + v[4], -4.0 * v[1] - 4.0 * v[2] + v[3] + v[4], 4.0 * v[1] - 4.0 * v[2] - v[3] + v[4], -2.0 * v[1] - v[2] + 2.0 * v[3] + v[4], 2.0 * v[1] - v[2] - 2.0 * v[3] + v[4], 4.0 * v[1] - 5.0 * v[3] + v[5]]
+        };
+        let at = |v: [f64; T]| -> [f64; M] { [v[0] + v[1] + v[2] + v[3] + v[4], v[1] - v[2] + 2.0 * v[3] - 2.0 * v[4], v[1] + v[2] + 4.0 * v[3] + 4.0 * v[4], v[1] - v[2] + 8.0 * v[3] - 8.0 * v[4] + v[5]] };
+        let mut e = [[0f64; T]; T];
+        for j in 0..T {
+            let c = bt(std::array::from_fn(|i| d[i * T + j]));
+            for i in 0..T {
+                e[i][j] = c[i];
+            }
+        }
+        let vv: Vec<[f64; T]> = e.iter().map(|r| bt(*r)).collect();
+        let mm: Vec<[f64; T]> = (0..T).map(|i| std::array::from_fn(|j| vv[i][j] * u[i * T + j])).collect();
+        let mut f = [[0f64; T]; M];
+        for j in 0..T {
+            let c = at(std::array::from_fn(|i| mm[i][j]));
+            for i in 0..M {
+                f[i][j] = c[i];
+            }
+        }
+        for i in 0..M {
+            let y = at(f[i]);
+            for j in 0..M {
+                assert!((y[j] - d[(i + 1) * T + j + 1]).abs() < 1e-9, "({i}, {j}): {} vs {}", y[j], d[(i + 1) * T + j + 1]);
+            }
+        }
+    }
+}
