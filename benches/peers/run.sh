@@ -1,6 +1,8 @@
 #!/usr/bin/env bash
-# drive beside ONNX Runtime and PyTorch eager on the same four nets, all at
-# the same thread count, in one run: benches/peers/run.sh [--no-torch]
+# drive beside ONNX Runtime and PyTorch (eager and torch.compile) on the
+# same four nets, all at the same thread count, in one run:
+#   benches/peers/run.sh [--no-torch] [--no-compile] [--scaling] [--nets fcn,nvidia]
+# (the options are peers.py's, passed through).
 #
 # Makes its own venv (target/peers-venv, or $VENV) with numpy, onnxruntime,
 # onnx (and torch + safetensors unless --no-torch), builds drive, exports
@@ -11,7 +13,7 @@
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 torch=1
-[[ "${1:-}" == "--no-torch" ]] && torch=0
+for a in "$@"; do [[ $a == --no-torch ]] && torch=0; done
 threads="${THREADS:-2}"
 out=target/peers
 venv="${VENV:-target/peers-venv}"
@@ -30,5 +32,4 @@ for net in fcn squeezefcn frfcn nvidia; do
   "$drive" export --checkpoint "models/$net" --onnx "$out/$net.onnx" "${extra[@]}" --safetensors "$out/$net.safetensors" >/dev/null
 done
 args=(--dir "$out" --drive "$drive" --threads "$threads" --rounds "${ROUNDS:-3}")
-[[ $torch == 1 ]] || args+=(--no-torch)
-"$venv/bin/python" benches/peers/peers.py "${args[@]}"
+"$venv/bin/python" benches/peers/peers.py "${args[@]}" "$@"

@@ -77,6 +77,13 @@ fn bufs_of(layouts: &[Layout]) -> Vec<Vec<f32>> {
     layouts.iter().map(|l| vec![0f32; l.len()]).collect()
 }
 
+/// Buffers for timing the kernels, written through: a zeroed allocation
+/// that is only read maps every page to the kernel's one zero page, which
+/// sits in L1 and times the input reads at nothing.
+fn tuning_bufs(layouts: &[Layout]) -> Vec<Vec<f32>> {
+    layouts.iter().map(|l| (0..l.len()).map(|i| ((i % 251) as f32) * 1e-3).collect()).collect()
+}
+
 /// Which algorithm the plan's 3x3 stride-1 convolutions use.
 ///
 /// The default, `Auto`, decides by the layer's shape ([`winograd_wins`]),
@@ -224,7 +231,7 @@ impl Plan {
         };
         let bufs = b.layouts.iter().map(|l| vec![0f32; l.len()]).collect();
         let mut steps = b.steps;
-        tune(isa, algo, &mut steps, &b.layouts, &mut bufs_of(&b.layouts));
+        tune(isa, algo, &mut steps, &b.layouts, &mut tuning_bufs(&b.layouts));
         let spent = vec![0.0; steps.len()];
         Ok(Self {
             kind: net.kind(),
