@@ -124,6 +124,13 @@ fn train_from_the_command_line_then_resume_errors_are_clear() {
     assert!(err.contains("epoch    1"), "{err}");
     let (ok, _, err) = drive(&args);
     assert!(!ok && err.contains("--resume"), "{err}");
+    // Resumed with a larger budget, it says where it picks up.
+    let mut more = args.to_vec();
+    more[6] = "2";
+    more.push("--resume");
+    let (ok, _, err) = drive(&more);
+    assert!(ok, "{err}");
+    assert!(err.contains("resuming at epoch 2 of 2: 1 epochs done") && err.contains("epoch    2"), "{err}");
     let fresh = dir.path().join("none");
     let (ok, _, err) = drive(&["train", "--model", "fcn", "--data", &data, "--resume", "--out", fresh.to_str().unwrap()]);
     assert!(!ok && err.contains("no checkpoint to resume from"), "{err}");

@@ -310,6 +310,17 @@ impl Trainer<'_> {
             sp.val.len(),
             state.mean_baseline_loss
         );
+        if let Some(last) = state.history.last() {
+            let best = state.best.map_or(String::new(), |(e, v)| format!(", best validation loss {v:.5} at epoch {e}"));
+            let within = state.mid_epoch.as_ref().map_or(String::new(), |_| " (part-way through it)".into());
+            eprintln!(
+                "drive: resuming at epoch {} of {}{within}: {} epochs done in {:.1} min{best}",
+                last.epoch + 1,
+                self.exp.train.epochs,
+                state.history.len(),
+                state.elapsed_s / 60.0
+            );
+        }
     }
 
     fn should_stop(&self, state: &State) -> bool {
