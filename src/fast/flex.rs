@@ -13,11 +13,23 @@ use rayon::prelude::*;
 use super::{DriveOps, kernel_act};
 use crate::kernels::conv_grad::{InputGrad, weight_grad};
 use crate::kernels::pool::{pool_planes, pool_planes_backward};
-use crate::kernels::{ConvIo, ConvShape, Isa, Layout, PackedConv, Pool, PoolKind, lstm, norm};
+use crate::kernels::{ConvIo, ConvShape, Isa, Layout, PackedConv, Pool, PoolKind, WinoConv, lstm, norm, winograd};
 
 fn isa() -> Isa {
     static ISA: OnceLock<Isa> = OnceLock::new();
     *ISA.get_or_init(Isa::detect)
+}
+
+/// Whether training's 3x3 stride-1 convolutions and their input gradients
+/// take Winograd F(4x4, 3x3) where the plan's shape rule says it wins
+/// ([`winograd::wins`]): only with `DRIVE_CONV=winograd`. Its rounding,
+/// amplified by training-mode BatchNorm's batch statistics, moved a fresh
+/// FCN's gradients by up to 1.3e-3 relative to burn's stock ops, where the
+/// direct kernel stays under 1e-4 (tests/fast.rs); it bought 7-20% more
+/// samples/s on SqueezeFCN and F-RFCN (docs/speed.md).
+fn winograd_on() -> bool {
+    static ON: OnceLock<bool> = OnceLock::new();
+    *ON.get_or_init(|| std::env::var("DRIVE_CONV").as_deref() == Ok("winograd"))
 }
 
 /// A tensor's values, contiguous (copied only if it is a strided view).
@@ -60,6 +72,9 @@ impl DriveOps for Flex {
         let xl = input_layout(cin, h, w, pad);
         let conv = PackedConv::new(shape, &ws, Some(&bs), kernel_act(act), None, &xl, lanes, tile(cout, lanes));
         let yl = conv.out_layout(h, w, 0);
+        let wino = (winograd_on() && winograd::wins(&shape, oh, ow)).then(|| {
+            WinoConv::new(shape, &ws, Some(&bs), kernel_act(act), None, &xl, lanes, winograd::default_tile(lanes, conv.out_blocks), conv.out_blocks)
+        });
         let mut out = vec![0f32; n * cout * oh * ow];
         out.par_chunks_mut(cout * oh * ow).enumerate().for_each_init(
             || (vec![0f32; xl.len()], vec![0f32; yl.len()]),
@@ -67,7 +82,12 @@ impl DriveOps for Flex {
                 xl.from_nchw(&xs[i * cin * h * w..(i + 1) * cin * h * w], xb);
                 let io = ConvIo::new(&shape, xb, &xl, yb, &yl, 0);
                 // SAFETY: buffers of the layouts the conv was packed for; ISA detected.
-                unsafe { conv.run(isa(), &io, 0..conv.items(oh)) };
+                unsafe {
+                    match &wino {
+                        Some(w) => w.run(isa(), &io, 0..w.items(oh, ow)),
+                        None => conv.run(isa(), &io, 0..conv.items(oh)),
+                    }
+                }
                 yl.to_nchw_into(yb, o);
             },
         );
@@ -94,7 +114,7 @@ impl DriveOps for Flex {
         let zl = Layout::blocked(cout, lanes, oh, ow, InputGrad::halo_needed(&shape, h, w));
         let xl = input_layout(cin, h, w, pad);
         let dxl = Layout::blocked(cin, lanes, h, w, 0);
-        let ig = need_dx.then(|| InputGrad::new(&shape, &ws, &zl, lanes, h, w));
+        let ig = need_dx.then(|| InputGrad::new(&shape, &ws, &zl, lanes, h, w, winograd_on()));
         let (img_x, img_y) = (cin * h * w, cout * oh * ow);
         let mut dx = if need_dx { vec![0f32; n * img_x] } else { Vec::new() };
         let nw = cout * cin * kh * kw;

@@ -14,6 +14,7 @@
 #![allow(unsafe_op_in_unsafe_fn)]
 
 use super::conv::{Act, ConvIo, ConvShape, PackedConv};
+use super::winograd::{self, WinoConv};
 use super::layout::Layout;
 use super::simd::{Isa, Portable, Simd};
 
@@ -21,6 +22,8 @@ use super::simd::{Isa, Portable, Simd};
 #[derive(Clone, Debug)]
 struct Phase {
     conv: PackedConv,
+    /// A stride-1 3x3 phase as Winograd F(4x4, 3x3), where its shape says it wins.
+    wino: Option<WinoConv>,
     /// Rows/columns of the output gradient the phase's first pixel reads (may be negative: halo).
     row0: isize,
     col0: isize,
@@ -54,8 +57,9 @@ impl InputGrad {
     /// `shape` is the forward convolution, `weight` its `[cout][cin][kh][kw]`
     /// weights, `dz` the layout of the output gradient (cout channels), and
     /// `(h, w)` the input size. The output gradient's halo must be at least
-    /// [`InputGrad::halo_needed`].
-    pub fn new(shape: &ConvShape, weight: &[f32], dz: &Layout, lanes: usize, h: usize, w: usize) -> Self {
+    /// [`InputGrad::halo_needed`]. With `winograd`, a 3x3 stride-1 pad-1
+    /// convolution's gradient runs as Winograd where [`winograd::wins`].
+    pub fn new(shape: &ConvShape, weight: &[f32], dz: &Layout, lanes: usize, h: usize, w: usize, winograd: bool) -> Self {
         let ConvShape { cin, cout, kh, kw, stride: s, pad } = *shape;
         let mut phases = Vec::new();
         for a in 0..s {
@@ -78,8 +82,14 @@ impl InputGrad {
                 let nb = if cin.div_ceil(lanes) % 2 == 0 { 2 } else { 1 };
                 let tile = super::conv::tile_shapes_for_lanes(lanes).iter().copied().find(|t| t.0 == nb).expect("tile");
                 let conv = PackedConv::new(sh, &wt, None, Act::None, None, dz, lanes, tile);
+                // Stride 1, pad 1: one phase, a pad-1 3x3 convolution of dz (its halo is the padding).
+                let padded = ConvShape { pad: 1, ..sh };
+                let wino = (winograd && s == 1 && pad == 1 && winograd::wins(&padded, h, w)).then(|| {
+                    WinoConv::new(padded, &wt, None, Act::None, None, dz, lanes, winograd::default_tile(lanes, conv.out_blocks), conv.out_blocks)
+                });
                 phases.push(Phase {
                     conv,
+                    wino,
                     row0: qy0 as isize - (ja as isize - 1),
                     col0: qx0 as isize - (ib as isize - 1),
                     iy0: s * qy0 + a - pad,
@@ -133,7 +143,10 @@ impl InputGrad {
                 oh: p.n_y,
                 ow: p.n_x,
             };
-            p.conv.run(isa, &io, 0..p.conv.items(p.n_y));
+            match &p.wino {
+                Some(w) => w.run(isa, &io, 0..w.items(p.n_y, p.n_x)),
+                None => p.conv.run(isa, &io, 0..p.conv.items(p.n_y)),
+            }
         }
     }
 }
@@ -356,13 +369,18 @@ mod tests {
         let gl = Layout::blocked(s.cout, lanes, oh, ow, halo);
         let mut gb = vec![0f32; gl.len()];
         gl.from_nchw(&g, &mut gb);
-        let ig = InputGrad::new(&s, &wt, &gl, lanes, h, w);
-        let dxl = Layout::blocked(s.cin, lanes, h, w, 1);
-        let mut dxb = vec![0f32; dxl.len()];
-        unsafe { ig.run(isa, &gb, &gl, &mut dxb, &dxl) };
-        let dx = dxl.to_nchw(&dxb);
-        for (i, (a, b)) in dx.iter().zip(&rdx).enumerate() {
-            assert!((*a as f64 - b).abs() < 1e-4 * (1.0 + b.abs()), "{isa:?} {s:?} dx[{i}] {a} vs {b}");
+        for winograd in [false, true] {
+            let ig = InputGrad::new(&s, &wt, &gl, lanes, h, w, winograd);
+            let dxl = Layout::blocked(s.cin, lanes, h, w, 1);
+            let mut dxb = vec![0f32; dxl.len()];
+            unsafe { ig.run(isa, &gb, &gl, &mut dxb, &dxl) };
+            let dx = dxl.to_nchw(&dxb);
+            for (i, (a, b)) in dx.iter().zip(&rdx).enumerate() {
+                assert!((*a as f64 - b).abs() < 1e-4 * (1.0 + b.abs()), "{isa:?} {s:?} winograd {winograd}: dx[{i}] {a} vs {b}");
+            }
+            let used = ig.phases.iter().any(|p| p.wino.is_some());
+            let (oh, ow) = s.out(h, w);
+            assert_eq!(used, winograd && winograd::wins(&ConvShape { cin: s.cout, cout: s.cin, ..s }, oh, ow), "{s:?}");
         }
         // Weight and bias gradients, from the input with a pixel's channels together.
         let _ = nhwc;
@@ -391,6 +409,7 @@ mod tests {
             (sh(16, 4, 1, 1, 0), 6, 9, false),
             (sh(6, 12, 3, 1, 1), 7, 11, true),
             (sh(20, 20, 3, 1, 0), 6, 8, false),
+            (sh(16, 24, 3, 1, 1), 13, 22, false),
         ];
         for isa in [Isa::Portable, Isa::detect()] {
             for (s, h, w, nhwc) in cases {

@@ -35,6 +35,22 @@ pub fn eligible(s: &ConvShape) -> bool {
     s.kh == 3 && s.kw == 3 && s.stride == 1 && s.pad == 1
 }
 
+/// Where Winograd F(4x4, 3x3) beats the direct kernel, from both timed on
+/// every eligible layer of the four nets (docs/speed.md): by 1.1-2.1x
+/// wherever the output is at least 8 pixels on each side and there are at
+/// least 8 input channels. On 5x10 outputs half of each 4x4 tile is
+/// padding, and 4-6 input channels leave the products too shallow to pay
+/// for the transforms.
+pub fn wins(shape: &ConvShape, oh: usize, ow: usize) -> bool {
+    eligible(shape) && oh.min(ow) >= 8 && shape.cin >= 8
+}
+
+/// A tile shape for callers that do not time them (training), for kernels
+/// of `lanes` lanes: two output blocks per product when the blocks pair up.
+pub fn default_tile(lanes: usize, out_blocks: usize) -> (usize, usize) {
+    (if out_blocks.is_multiple_of(2) { 2 } else { 1 }, if lanes == 16 { 6 } else { 4 })
+}
+
 /// The (output blocks per product, tiles per product) shapes compiled for an ISA.
 pub fn tile_shapes(isa: Isa) -> &'static [(usize, usize)] {
     match isa {

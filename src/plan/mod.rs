@@ -23,7 +23,7 @@ use self::build::{Builder, HALO};
 use self::recurrent::Recurrent;
 use self::threads::{Workers, share};
 use crate::kernels::conv::tile_shapes;
-use crate::kernels::{ConvIo, ConvShape, Isa, Layout, PackedConv, Pool, WinoConv, winograd};
+use crate::kernels::{ConvIo, Isa, Layout, PackedConv, Pool, WinoConv, winograd};
 use crate::models::frfcn::EMBED;
 use crate::models::lower;
 use crate::models::{CHANNELS, FRAMES, HEIGHT, ModelKind, Net, STEPS, WIDTH};
@@ -86,7 +86,7 @@ fn tuning_bufs(layouts: &[Layout]) -> Vec<Vec<f32>> {
 
 /// Which algorithm the plan's 3x3 stride-1 convolutions use.
 ///
-/// The default, `Auto`, decides by the layer's shape ([`winograd_wins`]),
+/// The default, `Auto`, decides by the layer's shape ([`winograd::wins`]),
 /// not by the clock: Winograd's results differ from the direct kernel's by
 /// rounding (about 1e-6), and a choice that followed a noisy timer would
 /// make two processes (a resumed training's validation, two `drive sim`
@@ -94,7 +94,8 @@ fn tuning_bufs(layouts: &[Layout]) -> Vec<Vec<f32>> {
 /// algorithm give bit-identical results, so those are still timed.
 /// `DRIVE_CONV=timed|direct|winograd` overrides it: `timed` lets the clock
 /// pick per layer (the fastest plan, not reproducible to the bit),
-/// `direct` and `winograd` force one (comparisons, tests).
+/// `direct` and `winograd` force one (comparisons, tests); `winograd`
+/// also turns it on in training's convolutions (`crate::fast`).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum ConvAlgo {
     Auto,
@@ -113,16 +114,6 @@ impl ConvAlgo {
             Ok(other) => anyhow::bail!("DRIVE_CONV={other}: expected auto, timed, direct or winograd"),
         }
     }
-}
-
-/// Where Winograd F(4x4, 3x3) beats the direct kernel, from both timed on
-/// every eligible layer of the four nets (docs/speed.md): by 1.2-2.3x
-/// wherever the output is at least 8 pixels on each side and there are at
-/// least 8 input channels. On 5x10 outputs half of each 4x4 tile is
-/// padding, and 4 input channels leave the products too shallow to pay
-/// for the transforms; 6 channels at full size come out even.
-pub fn winograd_wins(shape: &ConvShape, oh: usize, ow: usize) -> bool {
-    winograd::eligible(shape) && oh.min(ow) >= 8 && shape.cin >= 8
 }
 
 /// A candidate kernel for one convolution step.
@@ -146,7 +137,7 @@ fn tune(isa: Isa, algo: ConvAlgo, steps: &mut [Step], layouts: &[Layout], bufs: 
         // Which algorithms compete: one (by the rule or forced), or both (timed).
         let (direct, wino_ok) = match algo {
             ConvAlgo::Auto => {
-                let w = winograd_wins(&conv.shape, oh, ow);
+                let w = winograd::wins(&conv.shape, oh, ow);
                 (!w, w)
             }
             ConvAlgo::Timed => (true, true),
