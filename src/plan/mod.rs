@@ -29,7 +29,7 @@ use crate::models::lower;
 use crate::models::{CHANNELS, FRAMES, HEIGHT, ModelKind, Net, STEPS, WIDTH};
 
 pub enum Step {
-    /// `wino`: the same convolution as Winograd F(4x4, 3x3), where tuning found it faster.
+    /// `wino`: the same convolution as Winograd F(4x4, 3x3), where [`ConvAlgo`] put it.
     Conv { conv: PackedConv, wino: Option<Box<WinoConv>>, x: usize, y: usize, block0: usize },
     Pool { pool: Pool, x: usize, y: usize },
     /// Blocked `[C][H][W]` -> one pixel of `C*H*W` lanes, channel-major.
