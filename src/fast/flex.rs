@@ -28,8 +28,7 @@ fn isa() -> Isa {
 /// direct kernel stays under 1e-4 (tests/fast.rs); it bought 7-20% more
 /// samples/s on SqueezeFCN and F-RFCN (docs/speed.md).
 fn winograd_on() -> bool {
-    static ON: OnceLock<bool> = OnceLock::new();
-    *ON.get_or_init(|| std::env::var("DRIVE_CONV").as_deref() == Ok("winograd"))
+    winograd::ConvAlgo::in_training()
 }
 
 /// A tensor's values, contiguous (copied only if it is a strided view).
@@ -259,25 +258,21 @@ impl DriveOps for Flex {
 /// it by y + 1 where y <= 0, sigmoid by y (1 - y).
 fn grad_through_act(act: u8, y: &[f32], dy: &[f32], out: &mut [f32]) {
     assert!(y.len() == dy.len() && out.len() == dy.len());
-    // Branch-free selects over equal-length slices, so the loops vectorise.
+    // Selects over values loaded unconditionally, so the loops vectorise (a
+    // load inside the branch kept ReLU's scalar and branchy: 14% of an FCN
+    // training step).
     match act {
-        1 => {
-            for i in 0..out.len() {
-                out[i] = if y[i] > 0.0 { dy[i] } else { 0.0 };
-            }
-        }
-        2 => {
-            for i in 0..out.len() {
-                let d = if y[i] > 0.0 { 1.0 } else { y[i] + 1.0 };
-                out[i] = dy[i] * d;
-            }
-        }
-        3 => {
-            for i in 0..out.len() {
-                out[i] = dy[i] * y[i] * (1.0 - y[i]);
-            }
-        }
+        1 => map2(y, dy, out, |y, d| if y > 0.0 { d } else { 0.0 }),
+        2 => map2(y, dy, out, |y, d| d * if y > 0.0 { 1.0 } else { y + 1.0 }),
+        3 => map2(y, dy, out, |y, d| d * y * (1.0 - y)),
         _ => out.copy_from_slice(dy),
+    }
+}
+
+#[inline(always)]
+fn map2(y: &[f32], dy: &[f32], out: &mut [f32], f: impl Fn(f32, f32) -> f32) {
+    for ((o, &y), &d) in out.iter_mut().zip(y).zip(dy) {
+        *o = f(y, d);
     }
 }
 

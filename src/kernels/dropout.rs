@@ -14,19 +14,47 @@ pub fn kept(seed: u64, u: u64, keep: f64) -> bool {
     ((splitmix(seed ^ splitmix(u)) >> 11) as f64 * (1.0 / (1u64 << 53) as f64)) < keep
 }
 
+/// [`kept`]'s test in integers: for `m < 2^53`, `m * 2^-53 < keep` exactly
+/// when `m < ceil(keep * 2^53)` (scaling by a power of two is exact).
+#[inline]
+fn threshold(keep: f64) -> u64 {
+    (keep.clamp(0.0, 1.0) * (1u64 << 53) as f64).ceil() as u64
+}
+
+/// Elements per parallel work item: enough to hide the scheduling, few
+/// enough to spread a batch's tensors over the threads.
+const CHUNK: usize = 1 << 14;
+
 /// `x * mask / keep`, the mask shared by runs of `group` consecutive elements.
 pub fn apply(x: &[f32], keep: f64, seed: u64, group: usize) -> Vec<f32> {
     let group = group.max(1);
     let scale = (1.0 / keep) as f32;
-    let mut y = vec![0f32; x.len()];
-    y.par_chunks_mut(group).zip(x.par_chunks(group)).enumerate().for_each(|(u, (o, i))| {
-        if kept(seed, u as u64, keep) {
-            for (o, v) in o.iter_mut().zip(i) {
-                *o = v * scale;
+    let t = threshold(keep);
+    let fill = |y: &mut [std::mem::MaybeUninit<f32>]| {
+        y.par_chunks_mut(CHUNK).zip(x.par_chunks(CHUNK)).enumerate().for_each(|(c, (o, i))| {
+            let start = c * CHUNK;
+            if group == 1 {
+                for (j, (o, v)) in o.iter_mut().zip(i).enumerate() {
+                    let on = (splitmix(seed ^ splitmix((start + j) as u64)) >> 11) < t;
+                    o.write(if on { v * scale } else { 0.0 });
+                }
+            } else {
+                // Runs of one unit: where a run crosses the chunk's edges, both chunks hash it.
+                let mut j = 0;
+                while j < o.len() {
+                    let u = (start + j) / group;
+                    let end = ((u + 1) * group - start).min(o.len());
+                    let m = if (splitmix(seed ^ splitmix(u as u64)) >> 11) < t { scale } else { 0.0 };
+                    for (o, v) in o[j..end].iter_mut().zip(&i[j..end]) {
+                        o.write(v * m);
+                    }
+                    j = end;
+                }
             }
-        }
-    });
-    y
+        });
+    };
+    // SAFETY: the chunks cover the output, and each writes all of its elements.
+    unsafe { super::written_vec(x.len(), fill) }
 }
 
 #[cfg(test)]
@@ -45,5 +73,24 @@ mod tests {
         // Channel masks: whole groups kept or dropped.
         let z = apply(&x, 0.5, 3, 100);
         assert!(z.chunks(100).all(|c| c.iter().all(|v| *v == c[0])));
+    }
+
+    #[test]
+    fn chunked_masks_equal_the_per_unit_rule() {
+        // Groups that straddle work items, odd lengths, and the integer threshold against `kept`.
+        for (n, group, keep) in [(3 * CHUNK + 5, 1, 0.9), (2 * CHUNK + 77, 1000, 0.5), (CHUNK + 3, 7, 0.3), (10, 1, 1.0)] {
+            let x: Vec<f32> = (0..n).map(|i| 1.0 + i as f32 * 1e-3).collect();
+            let y = apply(&x, keep, 11, group);
+            let scale = (1.0 / keep) as f32;
+            for i in 0..n {
+                let want = if kept(11, (i / group) as u64, keep) { x[i] * scale } else { 0.0 };
+                assert_eq!(y[i], want, "element {i} of {n}, group {group}, keep {keep}");
+            }
+        }
+        for keep in [0.0, 1e-9, 0.1, 0.5, 0.75, 0.9, 1.0 - 1e-12, 1.0] {
+            for m in [0u64, 1, (1 << 52) - 1, 1 << 52, (1 << 53) - 1] {
+                assert_eq!(m < threshold(keep), (m as f64 * (1.0 / (1u64 << 53) as f64)) < keep, "m {m}, keep {keep}");
+            }
+        }
     }
 }

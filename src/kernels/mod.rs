@@ -16,6 +16,22 @@ pub mod simd;
 pub mod winograd;
 
 pub use conv::{Act, ConvIo, ConvShape, PackedConv};
+
+/// A vector of `n` floats that `fill` writes whole, without zeroing it
+/// first: zeroing outputs that a kernel overwrites (what `vec![0f32; n]`
+/// costs once the allocator reuses freed memory) was 6% of an FCN
+/// training step. `fill` sees the memory as `MaybeUninit`, so nothing
+/// reads it before it is written.
+///
+/// # Safety
+/// `fill` must write every element.
+pub unsafe fn written_vec(n: usize, fill: impl FnOnce(&mut [std::mem::MaybeUninit<f32>])) -> Vec<f32> {
+    let mut v = Vec::with_capacity(n);
+    fill(&mut v.spare_capacity_mut()[..n]);
+    // SAFETY: the capacity is `n`, and the caller's `fill` wrote all of it.
+    unsafe { v.set_len(n) };
+    v
+}
 pub use layout::{Block, Layout};
 pub use pool::{Pool, PoolKind};
 pub use simd::Isa;

@@ -67,17 +67,19 @@ pub fn batch_stats(x: &[f32], n: usize, c: usize, hw: usize) -> (Vec<f32>, Vec<f
 /// `(x - mean) / sqrt(var + eps) * gamma + beta`.
 #[allow(clippy::too_many_arguments)]
 pub fn normalize(x: &[f32], n: usize, c: usize, hw: usize, mean: &[f32], var: &[f32], gamma: &[f32], beta: &[f32], eps: f64) -> Vec<f32> {
-    let mut y = vec![0f32; x.len()];
-    y.par_chunks_mut(hw).zip(x.par_chunks(hw)).enumerate().for_each(|(i, (yo, xi))| {
-        let ch = i % c;
-        let s = gamma[ch] / (var[ch] as f64 + eps).sqrt() as f32;
-        let t = beta[ch] - mean[ch] * s;
-        for (o, v) in yo.iter_mut().zip(xi) {
-            *o = v * s + t;
-        }
-    });
+    let fill = |y: &mut [std::mem::MaybeUninit<f32>]| {
+        y.par_chunks_mut(hw).zip(x.par_chunks(hw)).enumerate().for_each(|(i, (yo, xi))| {
+            let ch = i % c;
+            let s = gamma[ch] / (var[ch] as f64 + eps).sqrt() as f32;
+            let t = beta[ch] - mean[ch] * s;
+            for (o, v) in yo.iter_mut().zip(xi) {
+                o.write(v * s + t);
+            }
+        });
+    };
     let _ = n;
-    y
+    // SAFETY: the planes cover the output, and each writes all of its elements.
+    unsafe { super::written_vec(x.len(), fill) }
 }
 
 /// Gradients `(dx, dgamma, dbeta)` of [`normalize`] with batch statistics.
@@ -98,17 +100,20 @@ pub fn backward(x: &[f32], dy: &[f32], n: usize, c: usize, hw: usize, mean: &[f3
     let dbeta: Vec<f32> = sums.iter().map(|s| s.0 as f32).collect();
     let dgamma: Vec<f32> = sums.iter().zip(&inv).map(|(s, i)| (s.1 * i) as f32).collect();
     // dx = gamma * inv / m * (m dy - sum(dy) - xhat * sum(dy xhat))
-    let mut dx = vec![0f32; x.len()];
-    dx.par_chunks_mut(hw).zip(dy.par_chunks(hw).zip(x.par_chunks(hw))).enumerate().for_each(|(i, (o, (d, v)))| {
-        let ch = i % c;
-        let k = (gamma[ch] as f64 * inv[ch]) as f32;
-        let mean_dy = (sums[ch].0 / m) as f32;
-        let proj = (sums[ch].1 * inv[ch] * inv[ch] / m) as f32; // mean(dy xhat) / std
-        let mu = mean[ch];
-        for ((o, g), xv) in o.iter_mut().zip(d).zip(v) {
-            *o = k * (g - mean_dy - (xv - mu) * proj);
-        }
-    });
+    let fill = |dx: &mut [std::mem::MaybeUninit<f32>]| {
+        dx.par_chunks_mut(hw).zip(dy.par_chunks(hw).zip(x.par_chunks(hw))).enumerate().for_each(|(i, (o, (d, v)))| {
+            let ch = i % c;
+            let k = (gamma[ch] as f64 * inv[ch]) as f32;
+            let mean_dy = (sums[ch].0 / m) as f32;
+            let proj = (sums[ch].1 * inv[ch] * inv[ch] / m) as f32; // mean(dy xhat) / std
+            let mu = mean[ch];
+            for ((o, g), xv) in o.iter_mut().zip(d).zip(v) {
+                o.write(k * (g - mean_dy - (xv - mu) * proj));
+            }
+        });
+    };
+    // SAFETY: the planes cover the output, and each writes all of its elements.
+    let dx = unsafe { super::written_vec(x.len(), fill) };
     (dx, dgamma, dbeta)
 }
 

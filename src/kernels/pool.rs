@@ -141,13 +141,28 @@ pub fn pool_planes(p: &Pool, x: &[f32], planes: usize, h: usize, w: usize) -> Ve
     y.par_chunks_mut(oh * ow).zip(x.par_chunks(h * w)).for_each(|(yo, xi)| {
         for oy in 0..oh {
             let (y0, y1) = (oy * p.stride, (oy * p.stride + p.k).min(h));
-            for ox in 0..ow {
-                let (x0, x1) = (ox * p.stride, (ox * p.stride + p.k).min(w));
-                let cells = (y0..y1).flat_map(|iy| (x0..x1).map(move |ix| xi[iy * w + ix]));
-                yo[oy * ow + ox] = match p.kind {
-                    PoolKind::Max => cells.fold(f32::NEG_INFINITY, f32::max),
-                    PoolKind::Avg => cells.sum::<f32>() / ((y1 - y0) * (x1 - x0)) as f32,
-                };
+            let o = &mut yo[oy * ow..(oy + 1) * ow];
+            // Window rows one at a time, the cells in the order of a
+            // row-major walk of each window (so sums round as they did).
+            o.fill(match p.kind {
+                PoolKind::Max => f32::NEG_INFINITY,
+                PoolKind::Avg => 0.0,
+            });
+            for iy in y0..y1 {
+                let row = &xi[iy * w..(iy + 1) * w];
+                for (ox, o) in o.iter_mut().enumerate() {
+                    let (x0, x1) = (ox * p.stride, (ox * p.stride + p.k).min(w));
+                    match p.kind {
+                        PoolKind::Max => *o = row[x0..x1].iter().fold(*o, |m, v| m.max(*v)),
+                        PoolKind::Avg => *o = row[x0..x1].iter().fold(*o, |m, v| m + v),
+                    }
+                }
+            }
+            if p.kind == PoolKind::Avg {
+                for (ox, o) in o.iter_mut().enumerate() {
+                    let (x0, x1) = (ox * p.stride, (ox * p.stride + p.k).min(w));
+                    *o /= ((y1 - y0) * (x1 - x0)) as f32;
+                }
             }
         }
     });
@@ -181,9 +196,13 @@ pub fn pool_planes_backward(p: &Pool, x: &[f32], y: &[f32], dy: &[f32], planes: 
                     }
                     PoolKind::Max => {
                         let m = yo[oy * ow + ox];
-                        let hit = (y0..y1).flat_map(|iy| (x0..x1).map(move |ix| iy * w + ix)).find(|&i| xi[i] == m);
-                        if let Some(i) = hit {
-                            d[i] += gv;
+                        'window: for iy in y0..y1 {
+                            for ix in x0..x1 {
+                                if xi[iy * w + ix] == m {
+                                    d[iy * w + ix] += gv;
+                                    break 'window;
+                                }
+                            }
                         }
                     }
                 }
