@@ -12,7 +12,7 @@
 use std::ops::Range;
 
 use super::layout::{Block, Layout};
-use super::simd::{Isa, Portable, Simd};
+use super::simd::{Isa, Simd};
 
 /// What a convolution applies after its bias (then the optional affine).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -240,38 +240,12 @@ impl PackedConv {
     /// `io` must describe live buffers of the layouts this convolution was
     /// packed for; `isa` must be supported by the CPU (from [`Isa::detect`]).
     pub unsafe fn run(&self, isa: Isa, io: &ConvIo, items: Range<usize>) {
-        macro_rules! go {
-            ($f:ident, $v:ty, $(($nb:literal, $p:literal)),*) => {
-                match (self.nb, self.p) {
-                    $(($nb, $p) => $f::<$v, $nb, $p>(self, io, items),)*
-                    other => panic!("tile {other:?} is not compiled for {isa:?}"),
-                }
-            };
-        }
-        match isa {
-            #[cfg(target_arch = "x86_64")]
-            Isa::Avx512 => go!(rows_avx512, super::simd::Avx512, (1, 8), (1, 12), (1, 14), (1, 16), (1, 24), (1, 28), (2, 6), (2, 8), (2, 12), (2, 14)),
-            #[cfg(target_arch = "x86_64")]
-            Isa::Avx2 => go!(rows_avx2, super::simd::Avx2, (1, 4), (1, 6), (1, 8), (1, 12), (2, 4), (2, 6)),
-            _ => go!(rows_portable, Portable, (1, 4), (1, 6), (1, 8), (1, 12), (2, 4), (2, 6)),
-        }
+        super::simd::run_tile!(
+            isa, (self.nb, self.p), rows(c: &PackedConv = self, io: &ConvIo = io, items: Range<usize> = items),
+            avx512: [(1, 8), (1, 12), (1, 14), (1, 16), (1, 24), (1, 28), (2, 6), (2, 8), (2, 12), (2, 14)],
+            avx2: [(1, 4), (1, 6), (1, 8), (1, 12), (2, 4), (2, 6)],
+        )
     }
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-unsafe fn rows_avx512<V: Simd, const NB: usize, const P: usize>(c: &PackedConv, io: &ConvIo, items: Range<usize>) {
-    rows::<V, NB, P>(c, io, items)
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
-unsafe fn rows_avx2<V: Simd, const NB: usize, const P: usize>(c: &PackedConv, io: &ConvIo, items: Range<usize>) {
-    rows::<V, NB, P>(c, io, items)
-}
-
-unsafe fn rows_portable<V: Simd, const NB: usize, const P: usize>(c: &PackedConv, io: &ConvIo, items: Range<usize>) {
-    rows::<V, NB, P>(c, io, items)
 }
 
 #[inline(always)]

@@ -5,6 +5,49 @@
 
 #![allow(unsafe_op_in_unsafe_fn)]
 
+/// Runs `$body::<V, NB, P>(args)` for `isa` and a `(NB, P)` register tile
+/// chosen at run time: generates the body's per-ISA entry points, each
+/// compiled with its ISA's target features so that the generic body
+/// inlines into AVX code, and the match over the tiles compiled for each
+/// ISA (a tile outside the lists panics, naming it). One macro for the
+/// direct and the Winograd convolutions.
+macro_rules! run_tile {
+    (@match $isa:ident, $tile:ident, $f:ident, $v:ident, $args:tt, [$(($n:literal, $p:literal)),*]) => {
+        match $tile {
+            $(($n, $p) => $f::<$crate::kernels::simd::$v, $n, $p> $args,)*
+            other => panic!("tile {other:?} is not compiled for {:?}", $isa),
+        }
+    };
+    (
+        $isa:expr, $tile:expr, $body:ident($($arg:ident: $ty:ty = $val:expr),* $(,)?),
+        avx512: [$(($n5:literal, $p5:literal)),* $(,)?],
+        avx2: [$(($n2:literal, $p2:literal)),* $(,)?] $(,)?
+    ) => {{
+        #[cfg(target_arch = "x86_64")]
+        #[target_feature(enable = "avx512f")]
+        unsafe fn on_avx512<V: $crate::kernels::simd::Simd, const NB: usize, const P: usize>($($arg: $ty),*) {
+            unsafe { $body::<V, NB, P>($($arg),*) }
+        }
+        #[cfg(target_arch = "x86_64")]
+        #[target_feature(enable = "avx2,fma")]
+        unsafe fn on_avx2<V: $crate::kernels::simd::Simd, const NB: usize, const P: usize>($($arg: $ty),*) {
+            unsafe { $body::<V, NB, P>($($arg),*) }
+        }
+        unsafe fn on_portable<V: $crate::kernels::simd::Simd, const NB: usize, const P: usize>($($arg: $ty),*) {
+            unsafe { $body::<V, NB, P>($($arg),*) }
+        }
+        let (isa, tile) = ($isa, $tile);
+        match isa {
+            #[cfg(target_arch = "x86_64")]
+            $crate::kernels::simd::Isa::Avx512 => $crate::kernels::simd::run_tile!(@match isa, tile, on_avx512, Avx512, ($($val),*), [$(($n5, $p5)),*]),
+            #[cfg(target_arch = "x86_64")]
+            $crate::kernels::simd::Isa::Avx2 => $crate::kernels::simd::run_tile!(@match isa, tile, on_avx2, Avx2, ($($val),*), [$(($n2, $p2)),*]),
+            _ => $crate::kernels::simd::run_tile!(@match isa, tile, on_portable, Portable, ($($val),*), [$(($n2, $p2)),*]),
+        }
+    }};
+}
+pub(crate) use run_tile;
+
 /// The instruction set the kernels run on.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Isa {

@@ -21,7 +21,47 @@ use std::ops::Range;
 
 use super::conv::{Act, ConvIo, ConvShape, activate};
 use super::layout::Layout;
-use super::simd::{Isa, Portable, Simd};
+use super::simd::{Isa, Simd};
+
+/// Which algorithm 3x3 stride-1 convolutions use: the inference plan's
+/// (`crate::plan`) and, forced, training's (`crate::fast`).
+///
+/// The default, `Auto`, decides by the layer's shape ([`wins`]),
+/// not by the clock: Winograd's results differ from the direct kernel's by
+/// rounding (about 1e-6), and a choice that followed a noisy timer would
+/// make two processes (a resumed training's validation, two `drive sim`
+/// runs) disagree in the last digits. The tile shapes within either
+/// algorithm give bit-identical results, so those are still timed.
+/// `DRIVE_CONV=timed|direct|winograd` overrides it: `timed` lets the clock
+/// pick per layer (the fastest plan, not reproducible to the bit),
+/// `direct` and `winograd` force one (comparisons, tests); `winograd`
+/// also turns it on in training's convolutions (`crate::fast`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ConvAlgo {
+    Auto,
+    Timed,
+    Direct,
+    Winograd,
+}
+
+impl ConvAlgo {
+    pub fn from_env() -> anyhow::Result<Self> {
+        match std::env::var("DRIVE_CONV").as_deref() {
+            Err(_) | Ok("") | Ok("auto") => Ok(ConvAlgo::Auto),
+            Ok("timed") => Ok(ConvAlgo::Timed),
+            Ok("direct") => Ok(ConvAlgo::Direct),
+            Ok("winograd") => Ok(ConvAlgo::Winograd),
+            Ok(other) => anyhow::bail!("DRIVE_CONV={other}: expected auto, timed, direct or winograd"),
+        }
+    }
+
+    /// Whether training's convolutions take Winograd where [`wins`] says:
+    /// only when forced (`DRIVE_CONV=winograd`), read once per process.
+    pub fn in_training() -> bool {
+        static ON: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+        *ON.get_or_init(|| ConvAlgo::from_env().ok() == Some(ConvAlgo::Winograd))
+    }
+}
 
 /// Output pixels per tile side.
 const M: usize = 4;
@@ -209,38 +249,12 @@ impl WinoConv {
     /// As [`super::PackedConv::run`]: `io` describes live buffers of the
     /// layouts this convolution was packed for, and `isa` is this CPU's.
     pub unsafe fn run(&self, isa: Isa, io: &ConvIo, items: Range<usize>) {
-        macro_rules! go {
-            ($f:ident, $v:ty, $(($nb:literal, $p:literal)),*) => {
-                match (self.nb, self.p) {
-                    $(($nb, $p) => $f::<$v, $nb, $p>(self, io, items),)*
-                    other => panic!("Winograd tile {other:?} is not compiled for {isa:?}"),
-                }
-            };
-        }
-        match isa {
-            #[cfg(target_arch = "x86_64")]
-            Isa::Avx512 => go!(items_avx512, super::simd::Avx512, (1, 6), (1, 12), (2, 4), (2, 6), (2, 8)),
-            #[cfg(target_arch = "x86_64")]
-            Isa::Avx2 => go!(items_avx2, super::simd::Avx2, (1, 4), (1, 8), (2, 4)),
-            _ => go!(items_portable, Portable, (1, 4), (1, 8), (2, 4)),
-        }
+        super::simd::run_tile!(
+            isa, (self.nb, self.p), with_scratch(c: &WinoConv = self, io: &ConvIo = io, items: Range<usize> = items),
+            avx512: [(1, 6), (1, 12), (2, 4), (2, 6), (2, 8)],
+            avx2: [(1, 4), (1, 8), (2, 4)],
+        )
     }
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-unsafe fn items_avx512<V: Simd, const NB: usize, const P: usize>(c: &WinoConv, io: &ConvIo, items: Range<usize>) {
-    with_scratch::<V, NB, P>(c, io, items)
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
-unsafe fn items_avx2<V: Simd, const NB: usize, const P: usize>(c: &WinoConv, io: &ConvIo, items: Range<usize>) {
-    with_scratch::<V, NB, P>(c, io, items)
-}
-
-unsafe fn items_portable<V: Simd, const NB: usize, const P: usize>(c: &WinoConv, io: &ConvIo, items: Range<usize>) {
-    with_scratch::<V, NB, P>(c, io, items)
 }
 
 thread_local! {

@@ -84,37 +84,7 @@ fn tuning_bufs(layouts: &[Layout]) -> Vec<Vec<f32>> {
     layouts.iter().map(|l| (0..l.len()).map(|i| ((i % 251) as f32) * 1e-3).collect()).collect()
 }
 
-/// Which algorithm the plan's 3x3 stride-1 convolutions use.
-///
-/// The default, `Auto`, decides by the layer's shape ([`winograd::wins`]),
-/// not by the clock: Winograd's results differ from the direct kernel's by
-/// rounding (about 1e-6), and a choice that followed a noisy timer would
-/// make two processes (a resumed training's validation, two `drive sim`
-/// runs) disagree in the last digits. The tile shapes within either
-/// algorithm give bit-identical results, so those are still timed.
-/// `DRIVE_CONV=timed|direct|winograd` overrides it: `timed` lets the clock
-/// pick per layer (the fastest plan, not reproducible to the bit),
-/// `direct` and `winograd` force one (comparisons, tests); `winograd`
-/// also turns it on in training's convolutions (`crate::fast`).
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum ConvAlgo {
-    Auto,
-    Timed,
-    Direct,
-    Winograd,
-}
-
-impl ConvAlgo {
-    pub fn from_env() -> Result<Self> {
-        match std::env::var("DRIVE_CONV").as_deref() {
-            Err(_) | Ok("") | Ok("auto") => Ok(ConvAlgo::Auto),
-            Ok("timed") => Ok(ConvAlgo::Timed),
-            Ok("direct") => Ok(ConvAlgo::Direct),
-            Ok("winograd") => Ok(ConvAlgo::Winograd),
-            Ok(other) => anyhow::bail!("DRIVE_CONV={other}: expected auto, timed, direct or winograd"),
-        }
-    }
-}
+pub use crate::kernels::winograd::ConvAlgo;
 
 /// A candidate kernel for one convolution step.
 enum Candidate {
