@@ -16,6 +16,10 @@ pub mod simd;
 pub mod winograd;
 
 pub use conv::{Act, ConvIo, ConvShape, PackedConv};
+pub use layout::{Block, Layout};
+pub use pool::{Pool, PoolKind};
+pub use simd::Isa;
+pub use winograd::WinoConv;
 
 /// A vector of `n` floats that `fill` writes whole, without zeroing it
 /// first: zeroing outputs that a kernel overwrites (what `vec![0f32; n]`
@@ -32,7 +36,3 @@ pub unsafe fn written_vec(n: usize, fill: impl FnOnce(&mut [std::mem::MaybeUnini
     unsafe { v.set_len(n) };
     v
 }
-pub use layout::{Block, Layout};
-pub use pool::{Pool, PoolKind};
-pub use simd::Isa;
-pub use winograd::WinoConv;
