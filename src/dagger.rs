@@ -239,7 +239,7 @@ fn collect(o: &Options, r: usize, conditions: &[Condition]) -> Result<(PathBuf, 
             teacher: Expert::new(t.seed, &t.look()),
             driver: o.driver,
             beta,
-            rng: ChaCha8Rng::seed_from_u64(splitmix(t.seed ^ 0x6d69_78)),
+            rng: ChaCha8Rng::seed_from_u64(splitmix(t.seed ^ 0x006d_6978)),
             expert_drives: false,
             label: None,
         }

@@ -190,7 +190,7 @@ fn corrupt_jpeg_in_one_frame_skips_only_the_windows_that_use_it() {
     let path = dir.path().join("corrupt.mcap");
     write(&path, &t);
     let cfg = DataConfig { flip: false, ..DataConfig::default() };
-    let ds = Arc::new(Dataset::open(&[path.clone()], &TopicMap::default(), &cfg).unwrap());
+    let ds = Arc::new(Dataset::open(std::slice::from_ref(&path), &TopicMap::default(), &cfg).unwrap());
     let loader = Loader::new(ds.clone());
     let all = ds.samples_of(&[0]);
     let batch = loader.batch(&all);

@@ -129,11 +129,10 @@ impl Fuzz {
             if with_inspect {
                 // inspect must agree: an error, or a report (its problems are not
                 // checked here beyond existing: scan's are).
-                if let Err(e) = inspect::inspect(&path, &TopicMap::default(), &DataConfig::default()) {
-                    if let Outcome::Read { error: None, .. } = outcome {
+                if let Err(e) = inspect::inspect(&path, &TopicMap::default(), &DataConfig::default())
+                    && let Outcome::Read { error: None, .. } = outcome {
                         outcome = Outcome::Read { error: Some(format!("inspect: {e:#}")), problems: vec![], complete: false, messages };
                     }
-                }
             }
             outcome
         }));
@@ -260,12 +259,11 @@ fn payload_lengths(f: &mut Fuzz, name: &str, path: &Path, per_channel: usize) {
     let mut seen: std::collections::HashMap<u16, usize> = Default::default();
     mcap_read::scan(path, |m| {
         let n = seen.entry(m.channel.id).or_default();
-        if *n < per_channel {
-            if let Ok(d) = decode::decoder_for(m.channel) {
+        if *n < per_channel
+            && let Ok(d) = decode::decoder_for(m.channel) {
                 *n += 1;
                 samples.push((d, m.data.to_vec()));
             }
-        }
     })
     .unwrap();
     for (d, payload) in samples {

@@ -127,7 +127,7 @@ fn files_without_cameras_or_with_other_encodings_are_clear_errors() {
 #[test]
 fn windows_checked_by_hand() {
     let path = fixture("run-000-day-ccw.mcap");
-    let ds = Arc::new(Dataset::open(&[path.clone()], &TopicMap::default(), &DataConfig::default()).unwrap());
+    let ds = Arc::new(Dataset::open(std::slice::from_ref(&path), &TopicMap::default(), &DataConfig::default()).unwrap());
     let loader = Loader::new(ds.clone());
     let run = &ds.runs[0].index;
     let msgs = messages(&path);

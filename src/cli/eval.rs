@@ -83,10 +83,10 @@ pub fn execute(a: Args, device: DeviceKind) -> Result<()> {
             models.push(*m);
         }
     }
-    if a.sim_trials == 0 || !(a.sim_seconds >= 1.0) {
+    if a.sim_trials == 0 || a.sim_seconds.is_nan() || a.sim_seconds < 1.0 {
         bail!("--sim-trials must be at least 1 and --sim-seconds at least 1");
     }
-    let closed_loop = (!a.no_sim).then(|| closed::Protocol { trials: a.sim_trials, seconds: a.sim_seconds, seed: 1 });
+    let closed_loop = (!a.no_sim).then_some(closed::Protocol { trials: a.sim_trials, seconds: a.sim_seconds, seed: 1 });
     let command = std::env::args().collect::<Vec<_>>().join(" ");
     let interrupt = interrupt_flag();
     let plan = |out: PathBuf, train: TrainConfig, data: drive::runs::config::DataConfig, closed_loop: Option<closed::Protocol>| compare::Plan {

@@ -75,7 +75,7 @@ pub fn execute(a: Args, device: DeviceKind) -> Result<()> {
     if a.trials == 0 {
         bail!("--trials must be at least 1");
     }
-    if !(a.seconds >= 1.0) {
+    if a.seconds.is_nan() || a.seconds < 1.0 {
         bail!("--seconds must be at least 1");
     }
     if a.record.is_some() && a.checkpoint.is_none() {

@@ -352,6 +352,7 @@ mod tests {
         // Different seeds, so Welch. Hand-computed: a = 1, 2, 3 (mean 2, sd 1),
         // b = 5, 6, 7 (mean 6, sd 1): se = sqrt(1/3 + 1/3) = 0.8165,
         // t = 4 / 0.8165 = 4.899 > 2.776 (4 df).
+        #[allow(clippy::type_complexity)]
         let welch = |a: &[f64], b: &[f64]| -> (Vec<(u64, f64)>, Vec<(u64, f64)>) {
             (seeds(a), b.iter().enumerate().map(|(i, &x)| (i as u64 + 11, x)).collect())
         };

@@ -71,6 +71,8 @@ impl Shard {
 }
 
 /// How a comparison ended.
+// One value per comparison: boxing the report buys nothing.
+#[allow(clippy::large_enum_variant)]
 pub enum Outcome {
     Report(Report),
     Interrupted,

@@ -133,7 +133,7 @@ impl Builder {
     /// Appends a node with one output named after `name` and returns that output.
     pub fn node(&mut self, op: &str, name: &str, inputs: &[&str], attrs: Vec<AttributeProto>) -> Value {
         let out = self.fresh(name);
-        self.node_n(op, &out, inputs, &[out.clone()], attrs);
+        self.node_n(op, &out, inputs, std::slice::from_ref(&out), attrs);
         out
     }
 

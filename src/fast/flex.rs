@@ -50,7 +50,7 @@ fn dims4(t: &FlexTensor) -> [usize; 4] {
 
 /// The tile the training convolutions use: two output blocks when they pair up.
 fn tile(cout: usize, lanes: usize) -> (usize, usize) {
-    let nb = if cout.div_ceil(lanes) % 2 == 0 { 2 } else { 1 };
+    let nb = if cout.div_ceil(lanes).is_multiple_of(2) { 2 } else { 1 };
     *crate::kernels::conv::tile_shapes_for_lanes(lanes).iter().rev().find(|t| t.0 == nb).expect("tile")
 }
 

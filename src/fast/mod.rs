@@ -11,6 +11,9 @@
 //! the kernels' layout in thread-local scratch, so a layer never holds a
 //! second copy of the whole batch.
 
+// `Err` hands the input tensor back for the stock path: no error to shrink.
+#![allow(clippy::result_large_err)]
+
 mod autodiff;
 mod flex;
 
@@ -26,6 +29,8 @@ use burn::tensor::{Device, Tensor};
 use crate::kernels::Act;
 
 #[backend_extension(Flex, Autodiff)]
+// The operations return the tuples of tensors their backward passes need.
+#[allow(clippy::type_complexity)]
 pub trait DriveOps: Backend {
     /// `act(conv(x, weight) + bias)`: `[N, cin, H, W]` -> `[N, cout, OH, OW]`,
     /// square kernel, equal strides and padding. `act`: see [`act_code`].

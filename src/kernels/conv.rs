@@ -12,7 +12,7 @@
 use std::ops::Range;
 
 use super::layout::{Block, Layout};
-use super::simd::{Isa, Simd};
+use super::simd::{Isa, Simd, run_tile, tile_lists};
 
 /// What a convolution applies after its bias (then the optional affine).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -141,13 +141,19 @@ impl ConvIo {
     }
 }
 
-/// The (blocks per tile, pixels per tile) shapes compiled for an ISA.
-pub fn tile_shapes(isa: Isa) -> &'static [(usize, usize)] {
-    match isa {
-        Isa::Avx512 => &[(1, 8), (1, 12), (1, 14), (1, 16), (1, 24), (1, 28), (2, 6), (2, 8), (2, 12), (2, 14)],
-        Isa::Avx2 | Isa::Portable => &[(1, 4), (1, 6), (1, 8), (1, 12), (2, 4), (2, 6)],
-    }
+/// The direct convolution's register tiles, (blocks per tile, pixels per
+/// tile), per ISA: handed to `$m!` after the tokens given.
+macro_rules! conv_tiles {
+    ($m:ident { $($pre:tt)* }) => {
+        $m! {
+            $($pre)*
+            avx512: [(1, 8), (1, 12), (1, 14), (1, 16), (1, 24), (1, 28), (2, 6), (2, 8), (2, 12), (2, 14)],
+            avx2: [(1, 4), (1, 6), (1, 8), (1, 12), (2, 4), (2, 6)],
+        }
+    };
 }
+
+conv_tiles!(tile_lists { #[doc = "The (blocks per tile, pixels per tile) shapes compiled for an ISA."] });
 
 /// The tile shapes for kernels of `lanes` lanes (16: AVX-512; 8: AVX2 and portable share theirs).
 pub fn tile_shapes_for_lanes(lanes: usize) -> &'static [(usize, usize)] {
@@ -213,6 +219,7 @@ impl PackedConv {
     }
 
     /// The logical weights `[cout][cin][kh][kw]`, bias and affine it was packed from.
+    #[allow(clippy::type_complexity)]
     pub fn source(&self) -> (&[f32], Option<&[f32]>, Option<(&[f32], &[f32])>) {
         let s = &self.source;
         (&s.weight, s.bias.as_deref(), s.affine.as_ref().map(|(a, b)| (a.as_slice(), b.as_slice())))
@@ -240,11 +247,7 @@ impl PackedConv {
     /// `io` must describe live buffers of the layouts this convolution was
     /// packed for; `isa` must be supported by the CPU (from [`Isa::detect`]).
     pub unsafe fn run(&self, isa: Isa, io: &ConvIo, items: Range<usize>) {
-        super::simd::run_tile!(
-            isa, (self.nb, self.p), rows(c: &PackedConv = self, io: &ConvIo = io, items: Range<usize> = items),
-            avx512: [(1, 8), (1, 12), (1, 14), (1, 16), (1, 24), (1, 28), (2, 6), (2, 8), (2, 12), (2, 14)],
-            avx2: [(1, 4), (1, 6), (1, 8), (1, 12), (2, 4), (2, 6)],
-        )
+        conv_tiles!(run_tile { isa, (self.nb, self.p), rows(c: &PackedConv = self, io: &ConvIo = io, items: Range<usize> = items), })
     }
 }
 
@@ -321,6 +324,8 @@ mod tests {
     use super::*;
 
     /// Plain nested loops over logical NCHW, the reference.
+    // The reference takes what the kernel takes, spelled out.
+    #[allow(clippy::too_many_arguments)]
     fn reference(s: ConvShape, x: &[f32], h: usize, w: usize, wt: &[f32], bias: &[f32], act: Act, aff: (&[f32], &[f32])) -> Vec<f32> {
         let (oh, ow) = s.out(h, w);
         let mut out = vec![0f32; s.cout * oh * ow];

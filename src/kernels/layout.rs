@@ -116,8 +116,8 @@ impl Layout {
     /// Writes logical `[C][H][W]` into a buffer in this layout (halo and unused lanes untouched).
     pub fn from_nchw(&self, src: &[f32], buf: &mut [f32]) {
         assert!(src.len() >= self.nchw_len(), "source smaller than [C][H][W]");
-        // SAFETY: every index `from_nchw_with` asks for is below C * H * W.
-        self.from_nchw_with(buf, |i| unsafe { *src.get_unchecked(i) });
+        // SAFETY: every index `write_nchw_with` asks for is below C * H * W.
+        self.write_nchw_with(buf, |i| unsafe { *src.get_unchecked(i) });
     }
 
     /// Floats of the logical `[C][H][W]` tensor.
@@ -130,7 +130,7 @@ impl Layout {
     /// derivative in the same pass. Pixel-major: each pixel's lanes are
     /// written as one run, reading the channel planes as parallel streams.
     #[inline]
-    fn from_nchw_with(&self, buf: &mut [f32], value: impl Fn(usize) -> f32) {
+    fn write_nchw_with(&self, buf: &mut [f32], value: impl Fn(usize) -> f32) {
         let (h, w, hw, lanes) = (self.h, self.w, self.h * self.w, self.lanes);
         assert!(buf.len() >= self.len(), "buffer smaller than its layout");
         for (b, blk) in self.blocks.iter().enumerate() {

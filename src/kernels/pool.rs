@@ -91,47 +91,6 @@ unsafe fn rows<V: Simd>(p: &Pool, x: *const f32, xl: &Layout, y: *mut f32, yl: &
     }
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn ceil_mode_pools_match_the_reference() {
-        let (c, h, w) = (11, 23, 41);
-        let x: Vec<f32> = (0..c * h * w).map(|i| ((i * 7919) % 997) as f32 / 997.0 - 0.5).collect();
-        for isa in [Isa::Portable, Isa::detect()] {
-            for kind in [PoolKind::Max, PoolKind::Avg] {
-                let p = Pool { kind, k: 3, stride: 2 };
-                let (oh, ow) = p.out(h, w);
-                assert_eq!((oh, ow), (11, 20), "ceil mode: 23 -> 11, 41 -> 20");
-                let xl = Layout::blocked(c, isa.lanes(), h, w, 1);
-                let yl = Layout::blocked(c, isa.lanes(), oh, ow, 1);
-                let mut xb = vec![0f32; xl.len()];
-                xl.from_nchw(&x, &mut xb);
-                let mut yb = vec![0f32; yl.len()];
-                unsafe { p.run(isa, xb.as_ptr(), &xl, yb.as_mut_ptr(), &yl, 0..p.items(&xl)) };
-                let got = yl.to_nchw(&yb);
-                for ch in 0..c {
-                    for oy in 0..oh {
-                        for ox in 0..ow {
-                            let cells: Vec<f32> = (oy * 2..(oy * 2 + 3).min(h))
-                                .flat_map(|iy| (ox * 2..(ox * 2 + 3).min(w)).map(move |ix| (iy, ix)))
-                                .map(|(iy, ix)| x[(ch * h + iy) * w + ix])
-                                .collect();
-                            let want = match kind {
-                                PoolKind::Max => cells.iter().copied().fold(f32::NEG_INFINITY, f32::max),
-                                PoolKind::Avg => cells.iter().sum::<f32>() / cells.len() as f32,
-                            };
-                            let g = got[(ch * oh + oy) * ow + ox];
-                            assert!((g - want).abs() < 1e-6, "{isa:?} {kind:?} ({ch},{oy},{ox}): {g} vs {want}");
-                        }
-                    }
-                }
-            }
-        }
-    }
-}
-
 /// Training: the same pool over plain `[planes][H][W]` (burn's NCHW), one
 /// plane at a time. Returns the `[planes][OH][OW]` output.
 pub fn pool_planes(p: &Pool, x: &[f32], planes: usize, h: usize, w: usize) -> Vec<f32> {
@@ -210,4 +169,45 @@ pub fn pool_planes_backward(p: &Pool, x: &[f32], y: &[f32], dy: &[f32], planes: 
         }
     });
     dx
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn ceil_mode_pools_match_the_reference() {
+        let (c, h, w) = (11, 23, 41);
+        let x: Vec<f32> = (0..c * h * w).map(|i| ((i * 7919) % 997) as f32 / 997.0 - 0.5).collect();
+        for isa in [Isa::Portable, Isa::detect()] {
+            for kind in [PoolKind::Max, PoolKind::Avg] {
+                let p = Pool { kind, k: 3, stride: 2 };
+                let (oh, ow) = p.out(h, w);
+                assert_eq!((oh, ow), (11, 20), "ceil mode: 23 -> 11, 41 -> 20");
+                let xl = Layout::blocked(c, isa.lanes(), h, w, 1);
+                let yl = Layout::blocked(c, isa.lanes(), oh, ow, 1);
+                let mut xb = vec![0f32; xl.len()];
+                xl.from_nchw(&x, &mut xb);
+                let mut yb = vec![0f32; yl.len()];
+                unsafe { p.run(isa, xb.as_ptr(), &xl, yb.as_mut_ptr(), &yl, 0..p.items(&xl)) };
+                let got = yl.to_nchw(&yb);
+                for ch in 0..c {
+                    for oy in 0..oh {
+                        for ox in 0..ow {
+                            let cells: Vec<f32> = (oy * 2..(oy * 2 + 3).min(h))
+                                .flat_map(|iy| (ox * 2..(ox * 2 + 3).min(w)).map(move |ix| (iy, ix)))
+                                .map(|(iy, ix)| x[(ch * h + iy) * w + ix])
+                                .collect();
+                            let want = match kind {
+                                PoolKind::Max => cells.iter().copied().fold(f32::NEG_INFINITY, f32::max),
+                                PoolKind::Avg => cells.iter().sum::<f32>() / cells.len() as f32,
+                            };
+                            let g = got[(ch * oh + oy) * ow + ox];
+                            assert!((g - want).abs() < 1e-6, "{isa:?} {kind:?} ({ch},{oy},{ox}): {g} vs {want}");
+                        }
+                    }
+                }
+            }
+        }
+    }
 }

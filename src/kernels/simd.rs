@@ -48,6 +48,27 @@ macro_rules! run_tile {
 }
 pub(crate) use run_tile;
 
+/// `pub fn tile_shapes(isa)` from the same lists `run_tile!` is given, so
+/// a kernel names its compiled tiles once: the kernel's own list macro
+/// hands them to both (`conv_tiles!(tile_lists { .. })` and
+/// `conv_tiles!(run_tile { .. })`).
+macro_rules! tile_lists {
+    (
+        $(#[$meta:meta])*
+        avx512: [$(($n5:literal, $p5:literal)),* $(,)?],
+        avx2: [$(($n2:literal, $p2:literal)),* $(,)?] $(,)?
+    ) => {
+        $(#[$meta])*
+        pub fn tile_shapes(isa: $crate::kernels::simd::Isa) -> &'static [(usize, usize)] {
+            match isa {
+                $crate::kernels::simd::Isa::Avx512 => &[$(($n5, $p5)),*],
+                $crate::kernels::simd::Isa::Avx2 | $crate::kernels::simd::Isa::Portable => &[$(($n2, $p2)),*],
+            }
+        }
+    };
+}
+pub(crate) use tile_lists;
+
 /// The instruction set the kernels run on.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Isa {
@@ -119,7 +140,8 @@ impl Isa {
 
 /// A vector of `L` f32 lanes. Every method is `unsafe`: pointers must be
 /// valid for `L` floats, and the instruction set must be present (the
-/// per-ISA entry points guarantee it).
+/// per-ISA entry points guarantee it). That is every method's `# Safety`.
+#[allow(clippy::missing_safety_doc)]
 pub trait Simd: Copy {
     const L: usize;
     unsafe fn zero() -> Self;

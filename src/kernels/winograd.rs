@@ -21,7 +21,7 @@ use std::ops::Range;
 
 use super::conv::{Act, ConvIo, ConvShape, activate};
 use super::layout::Layout;
-use super::simd::{Isa, Simd};
+use super::simd::{Isa, Simd, run_tile, tile_lists};
 
 /// Which algorithm 3x3 stride-1 convolutions use: the inference plan's
 /// (`crate::plan`) and, forced, training's (`crate::fast`).
@@ -91,13 +91,19 @@ pub fn default_tile(lanes: usize, out_blocks: usize) -> (usize, usize) {
     (if out_blocks.is_multiple_of(2) { 2 } else { 1 }, if lanes == 16 { 6 } else { 4 })
 }
 
-/// The (output blocks per product, tiles per product) shapes compiled for an ISA.
-pub fn tile_shapes(isa: Isa) -> &'static [(usize, usize)] {
-    match isa {
-        Isa::Avx512 => &[(1, 6), (1, 12), (2, 4), (2, 6), (2, 8)],
-        Isa::Avx2 | Isa::Portable => &[(1, 4), (1, 8), (2, 4)],
-    }
+/// Winograd's register tiles, (output blocks per product, tiles per
+/// product), per ISA: handed to `$m!` after the tokens given.
+macro_rules! wino_tiles {
+    ($m:ident { $($pre:tt)* }) => {
+        $m! {
+            $($pre)*
+            avx512: [(1, 6), (1, 12), (2, 4), (2, 6), (2, 8)],
+            avx2: [(1, 4), (1, 8), (2, 4)],
+        }
+    };
 }
+
+wino_tiles!(tile_lists { #[doc = "The (output blocks per product, tiles per product) shapes compiled for an ISA."] });
 
 /// A run of input lanes one vector load reads at a pixel: one channel
 /// block of a blocked layout, or one vector's share of the net's input
@@ -161,6 +167,8 @@ impl WinoConv {
     /// `weight` is `[cout][cin][3][3]`, the rest as [`super::PackedConv::new`].
     /// `out_blocks` is the output layout's block count (a multiple of `nb`).
     #[allow(clippy::too_many_arguments)]
+    // Matrix indices, as in the transforms they implement.
+    #[allow(clippy::needless_range_loop)]
     pub fn new(
         shape: ConvShape,
         weight: &[f32],
@@ -249,11 +257,7 @@ impl WinoConv {
     /// As [`super::PackedConv::run`]: `io` describes live buffers of the
     /// layouts this convolution was packed for, and `isa` is this CPU's.
     pub unsafe fn run(&self, isa: Isa, io: &ConvIo, items: Range<usize>) {
-        super::simd::run_tile!(
-            isa, (self.nb, self.p), with_scratch(c: &WinoConv = self, io: &ConvIo = io, items: Range<usize> = items),
-            avx512: [(1, 6), (1, 12), (2, 4), (2, 6), (2, 8)],
-            avx2: [(1, 4), (1, 8), (2, 4)],
-        )
+        wino_tiles!(run_tile { isa, (self.nb, self.p), with_scratch(c: &WinoConv = self, io: &ConvIo = io, items: Range<usize> = items), })
     }
 }
 
@@ -319,6 +323,7 @@ unsafe fn output_1d<V: Simd>(m: [V; T]) -> [V; M] {
 
 /// One work item: `P` tiles of one tile row, every output block.
 #[inline(always)]
+#[allow(clippy::needless_range_loop)]
 unsafe fn run_item<V: Simd, const NB: usize, const P: usize>(c: &WinoConv, io: &ConvIo, item: usize, v: *mut f32, m: *mut f32) {
     let tiles_x = c.tiles_x(io.ow);
     let runs = tiles_x.div_ceil(P);

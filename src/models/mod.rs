@@ -105,6 +105,8 @@ impl ModelConfig {
 }
 
 #[derive(Module, Debug)]
+// One net per value, and `#[derive(Module)]` wants the nets unboxed.
+#[allow(clippy::large_enum_variant)]
 pub enum Net {
     Fcn(Fcn),
     SqueezeFcn(SqueezeFcn),

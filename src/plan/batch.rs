@@ -49,6 +49,8 @@ impl Batched {
 
 /// What runs a scoring pass's windows: the plan on flex, burn's own ops on
 /// any other device (the cross-check, and devices the plan does not cover).
+// One per scoring pass.
+#[allow(clippy::large_enum_variant)]
 pub enum Inference {
     Plan(Batched),
     Burn(Net, burn::tensor::Device),

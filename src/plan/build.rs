@@ -41,7 +41,7 @@ fn act(a: ModelAct) -> Act {
 
 /// The first tile shape an ISA offers for `nb` blocks; the plan times the others later.
 fn default_tile(isa: Isa, out_blocks: usize) -> (usize, usize) {
-    let nb = if out_blocks % 2 == 0 { 2 } else { 1 };
+    let nb = if out_blocks.is_multiple_of(2) { 2 } else { 1 };
     *crate::kernels::conv::tile_shapes(isa).iter().find(|t| t.0 == nb).expect("a tile for 1 and 2 blocks")
 }
 

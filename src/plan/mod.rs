@@ -28,6 +28,8 @@ use crate::models::frfcn::EMBED;
 use crate::models::lower;
 use crate::models::{CHANNELS, FRAMES, HEIGHT, ModelKind, Net, STEPS, WIDTH};
 
+// A few per plan, walked in order: unboxed keeps them together.
+#[allow(clippy::large_enum_variant)]
 pub enum Step {
     /// `wino`: the same convolution as Winograd F(4x4, 3x3), where [`ConvAlgo`] put it.
     Conv { conv: PackedConv, wino: Option<Box<WinoConv>>, x: usize, y: usize, block0: usize },

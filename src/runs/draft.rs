@@ -67,11 +67,10 @@ fn scan(path: &Path) -> Result<BTreeMap<String, Seen>> {
                     }
                 }
                 Some(d @ (Decoder::Float32 | Decoder::Float64 | Decoder::UInt8 | Decoder::Int32)) => {
-                    if let Ok(v) = decode::scalar(d, "data", m.data) {
-                        if v.is_finite() {
+                    if let Ok(v) = decode::scalar(d, "data", m.data)
+                        && v.is_finite() {
                             widen(s.fields.entry("data".into()).or_insert([v, v]), v);
                         }
-                    }
                 }
                 // JSON: the first 500 messages are enough to see the fields and their ranges.
                 Some(Decoder::Json) if s.count <= 500 => {
@@ -143,7 +142,7 @@ fn pick_control(seen: &BTreeMap<String, Seen>, words: &[&str], ackermann_field: 
             cands.push((score * 1_000_000 + s.count.min(999_999), Control { topic: topic.clone(), field: field.clone(), range: *range, why }));
         }
     }
-    cands.sort_by(|a, b| b.0.cmp(&a.0));
+    cands.sort_by_key(|c| std::cmp::Reverse(c.0));
     let others = cands.iter().skip(1).map(|(_, c)| format!("{} {}", c.topic, c.field)).collect();
     (cands.into_iter().next().map(|c| c.1), others)
 }
@@ -159,7 +158,7 @@ fn camera_pairs<'a>(path: &Path, seen: &'a BTreeMap<String, Seen>) -> Result<Vec
             Some((*t, other, s.count.min(o.count)))
         })
         .collect();
-    pairs.sort_by(|a, b| camera_rank(b.0, b.2).cmp(&camera_rank(a.0, a.2)));
+    pairs.sort_by_key(|p| std::cmp::Reverse(camera_rank(p.0, p.2)));
     if pairs.is_empty() {
         let names: Vec<&str> = images.iter().map(|(t, _)| t.as_str()).collect();
         bail!(

@@ -58,6 +58,11 @@ impl Segment {
     pub fn len(&self) -> usize {
         self.end + 1 - self.start
     }
+
+    /// Never: a segment holds its first and last frame.
+    pub fn is_empty(&self) -> bool {
+        false
+    }
 }
 
 pub struct RunIndex {
@@ -265,12 +270,11 @@ fn pair_frames(g: &Gathered, map: &TopicMap, cfg: &DataConfig, period_ns: u64, r
         if !in_range(st) || !in_range(mo) {
             report.bad_control += 1;
             ok = false;
-        } else if let Some(s) = state_s {
-            if !s.at(t, &mut state_at).is_some_and(|v| driving.contains(&v)) {
+        } else if let Some(s) = state_s
+            && !s.at(t, &mut state_at).is_some_and(|v| driving.contains(&v)) {
                 report.not_driving += 1;
                 ok = false;
             }
-        }
         if ok && mo <= min_motor {
             report.not_moving += 1;
             ok = false;
@@ -301,8 +305,8 @@ fn segments_and_windows(frames: &[Frame], usable: &[bool], cfg: &DataConfig, rep
             report.gaps += 1;
         }
         let keep = i < frames.len() && usable[i];
-        if let Some(s) = start {
-            if !keep || gap {
+        if let Some(s) = start
+            && (!keep || gap) {
                 let seg = Segment { start: s, end: i - 1 };
                 if seg.len() > cfg.min_segment_frames {
                     segments.push(seg);
@@ -311,7 +315,6 @@ fn segments_and_windows(frames: &[Frame], usable: &[bool], cfg: &DataConfig, rep
                 }
                 start = None;
             }
-        }
         if keep && start.is_none() {
             start = Some(i);
         }

@@ -114,19 +114,21 @@ impl TopicStats {
         self.first = Some(self.first.map_or(log_time, |f| f.min(log_time)));
         self.last = Some(log_time);
         match decoder {
+            // An image's bytes are never a scalar: this arm takes every image
+            // message, and keeps only the first one's payload.
+            #[allow(clippy::collapsible_match)]
             Ok(d) if d.is_image() => {
                 if self.first_payload.is_none() {
                     self.first_payload = Some(data.to_vec());
                 }
             }
             Ok(d) if d != Decoder::Json => {
-                if let Ok(v) = decode::scalar(d, "data", data) {
-                    if v.is_finite() {
+                if let Ok(v) = decode::scalar(d, "data", data)
+                    && v.is_finite() {
                         let r = self.range.get_or_insert([v, v]);
                         r[0] = r[0].min(v);
                         r[1] = r[1].max(v);
                     }
-                }
             }
             _ => {}
         }

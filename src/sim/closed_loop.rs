@@ -327,6 +327,38 @@ pub fn drive(trial: &Trial, rig: Rig, policy: &mut dyn Policy, record: Option<&P
     })
 }
 
+/// The file a trial's drive is recorded to: `base` itself for one trial, else STEM-NN-DIR.mcap.
+fn record_path(base: &Path, trial: &Trial, total: usize) -> PathBuf {
+    if total == 1 {
+        return base.to_path_buf();
+    }
+    let stem = base.file_stem().map_or("drive".into(), |s| s.to_string_lossy().to_string());
+    base.with_file_name(format!("{stem}-{:02}-{}.mcap", trial.index, trial.direction()))
+}
+
+/// Drives every trial with a fresh policy from `make`, trials in parallel
+/// (each is independent and deterministic, so the order does not matter).
+pub fn drive_all<P: Policy>(make: &(dyn Fn(&Trial) -> P + Sync), name: &str, trials: &[Trial], record: Option<&Path>, progress: bool) -> Result<Vec<TrialResult>> {
+    let rig = Rig::new(crate::facts::WIDTH, crate::facts::HEIGHT);
+    let pb = if progress { ProgressBar::new(trials.len() as u64) } else { ProgressBar::hidden() };
+    pb.set_style(
+        ProgressStyle::with_template("{msg} [{bar:25}] {pos}/{len} trials eta {eta}").expect("valid template").progress_chars("=> "),
+    );
+    pb.set_message(format!("driving {name}"));
+    let out = trials
+        .par_iter()
+        .map(|t| {
+            let rec = record.map(|p| record_path(p, t, trials.len()));
+            let mut policy = make(t);
+            let r = drive(t, rig, &mut policy, rec.as_deref());
+            pb.inc(1);
+            r
+        })
+        .collect::<Result<Vec<_>>>();
+    pb.finish_and_clear();
+    out
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -364,36 +396,4 @@ mod tests {
         assert!((tot.autonomy - (200.0 - 24.0) / 200.0).abs() < 1e-12);
         assert!((tot.mean_offset_m - 0.2).abs() < 1e-12);
     }
-}
-
-/// The file a trial's drive is recorded to: `base` itself for one trial, else STEM-NN-DIR.mcap.
-fn record_path(base: &Path, trial: &Trial, total: usize) -> PathBuf {
-    if total == 1 {
-        return base.to_path_buf();
-    }
-    let stem = base.file_stem().map_or("drive".into(), |s| s.to_string_lossy().to_string());
-    base.with_file_name(format!("{stem}-{:02}-{}.mcap", trial.index, trial.direction()))
-}
-
-/// Drives every trial with a fresh policy from `make`, trials in parallel
-/// (each is independent and deterministic, so the order does not matter).
-pub fn drive_all<P: Policy>(make: &(dyn Fn(&Trial) -> P + Sync), name: &str, trials: &[Trial], record: Option<&Path>, progress: bool) -> Result<Vec<TrialResult>> {
-    let rig = Rig::new(crate::facts::WIDTH, crate::facts::HEIGHT);
-    let pb = if progress { ProgressBar::new(trials.len() as u64) } else { ProgressBar::hidden() };
-    pb.set_style(
-        ProgressStyle::with_template("{msg} [{bar:25}] {pos}/{len} trials eta {eta}").expect("valid template").progress_chars("=> "),
-    );
-    pb.set_message(format!("driving {name}"));
-    let out = trials
-        .par_iter()
-        .map(|t| {
-            let rec = record.map(|p| record_path(p, t, trials.len()));
-            let mut policy = make(t);
-            let r = drive(t, rig, &mut policy, rec.as_deref());
-            pb.inc(1);
-            r
-        })
-        .collect::<Result<Vec<_>>>();
-    pb.finish_and_clear();
-    out
 }

@@ -43,7 +43,7 @@ impl Policy for NetPilot {
     }
 
     fn looks(&self, k: u64) -> bool {
-        k % STRIDE == 0
+        k.is_multiple_of(STRIDE)
     }
 
     fn act(&mut self, k: u64, _: &Car, _: &Track, frames: Option<&Frames>) -> Result<Option<(f32, f32)>> {

@@ -215,6 +215,8 @@ impl Scene {
 
     /// Renders one camera's view into `out` (RGB8, `width * height * 3`).
     /// `t` is the time in seconds (moves the flashlight), `frame` seeds sensor noise.
+    // The colour channels index four arrays at once.
+    #[allow(clippy::needless_range_loop)]
     pub fn render(&self, rays: &Rays, car: &Car, t: f32, frame: u64, out: &mut [u8]) {
         let l = &self.look;
         let (s, c) = car.yaw.sin_cos();

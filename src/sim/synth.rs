@@ -117,10 +117,10 @@ impl SynthOptions {
         if self.width < 16 || self.height < 16 || self.width > 4096 || self.height > 4096 {
             bail!("camera size {}x{} is outside 16..4096", self.width, self.height);
         }
-        if !(self.seconds > 0.0) {
+        if self.seconds.is_nan() || self.seconds <= 0.0 {
             bail!("--seconds must be positive");
         }
-        if self.split_every_s.is_some_and(|s| !(s > 0.0)) {
+        if self.split_every_s.is_some_and(|s| s.is_nan() || s <= 0.0) {
             bail!("--split-every must be positive");
         }
         if self.interventions && self.topics.intervention.is_none() {
@@ -294,12 +294,11 @@ fn synth_run(spec: &RunSpec, dir: &Path, topics: &TopicMap, split_every_s: Optio
             .collect();
         for (i, (tick, [l, r])) in batch.iter().zip(&frames).enumerate() {
             let k = (b * 64 + i) as u64;
-            if let (Some(n), Some(f)) = (per_file, &folder) {
-                if k > 0 && k as usize % n == 0 {
+            if let (Some(n), Some(f)) = (per_file, &folder)
+                && k > 0 && (k as usize).is_multiple_of(n) {
                     let next = RunWriter::create(&f.join(format!("{stem}_{}.mcap", k as usize / n)), topics, meta.clone())?;
                     finish(std::mem::replace(&mut w, next), &mut parts)?;
                 }
-            }
             let stamp_ns = start + k * 1_000_000_000 / HZ as u64;
             w.write_tick(&TickMessages {
                 stamp_ns,
