@@ -130,9 +130,10 @@ impl Fuzz {
                 // inspect must agree: an error, or a report (its problems are not
                 // checked here beyond existing: scan's are).
                 if let Err(e) = inspect::inspect(&path, &TopicMap::default(), &DataConfig::default())
-                    && let Outcome::Read { error: None, .. } = outcome {
-                        outcome = Outcome::Read { error: Some(format!("inspect: {e:#}")), problems: vec![], complete: false, messages };
-                    }
+                    && let Outcome::Read { error: None, .. } = outcome
+                {
+                    outcome = Outcome::Read { error: Some(format!("inspect: {e:#}")), problems: vec![], complete: false, messages };
+                }
             }
             outcome
         }));
@@ -260,10 +261,11 @@ fn payload_lengths(f: &mut Fuzz, name: &str, path: &Path, per_channel: usize) {
     mcap_read::scan(path, |m| {
         let n = seen.entry(m.channel.id).or_default();
         if *n < per_channel
-            && let Ok(d) = decode::decoder_for(m.channel) {
-                *n += 1;
-                samples.push((d, m.data.to_vec()));
-            }
+            && let Ok(d) = decode::decoder_for(m.channel)
+        {
+            *n += 1;
+            samples.push((d, m.data.to_vec()));
+        }
     })
     .unwrap();
     for (d, payload) in samples {

@@ -91,9 +91,10 @@ fn trials(p: &Protocol, pass: &Pass) -> Vec<Trial> {
 fn cached(path: &Path, key: &str, drive: impl FnOnce() -> Result<Totals>) -> Result<Totals> {
     if let Ok(text) = std::fs::read_to_string(path)
         && let Ok(s) = serde_json::from_str::<Saved>(&text)
-            && s.key == key {
-                return Ok(s.totals);
-            }
+        && s.key == key
+    {
+        return Ok(s.totals);
+    }
     let totals = drive()?;
     // write_atomic creates the pass folder.
     write_atomic(path, (serde_json::to_string_pretty(&Saved { key: key.to_string(), totals: totals.clone() })? + "\n").as_bytes())?;

@@ -68,9 +68,10 @@ fn scan(path: &Path) -> Result<BTreeMap<String, Seen>> {
                 }
                 Some(d @ (Decoder::Float32 | Decoder::Float64 | Decoder::UInt8 | Decoder::Int32)) => {
                     if let Ok(v) = decode::scalar(d, "data", m.data)
-                        && v.is_finite() {
-                            widen(s.fields.entry("data".into()).or_insert([v, v]), v);
-                        }
+                        && v.is_finite()
+                    {
+                        widen(s.fields.entry("data".into()).or_insert([v, v]), v);
+                    }
                 }
                 // JSON: the first 500 messages are enough to see the fields and their ranges.
                 Some(Decoder::Json) if s.count <= 500 => {

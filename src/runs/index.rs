@@ -54,14 +54,11 @@ pub struct Segment {
     pub end: usize,
 }
 
+// A segment always holds its first and last frame: an `is_empty` would be dead code.
+#[allow(clippy::len_without_is_empty)]
 impl Segment {
     pub fn len(&self) -> usize {
         self.end + 1 - self.start
-    }
-
-    /// Never: a segment holds its first and last frame.
-    pub fn is_empty(&self) -> bool {
-        false
     }
 }
 
@@ -271,10 +268,11 @@ fn pair_frames(g: &Gathered, map: &TopicMap, cfg: &DataConfig, period_ns: u64, r
             report.bad_control += 1;
             ok = false;
         } else if let Some(s) = state_s
-            && !s.at(t, &mut state_at).is_some_and(|v| driving.contains(&v)) {
-                report.not_driving += 1;
-                ok = false;
-            }
+            && !s.at(t, &mut state_at).is_some_and(|v| driving.contains(&v))
+        {
+            report.not_driving += 1;
+            ok = false;
+        }
         if ok && mo <= min_motor {
             report.not_moving += 1;
             ok = false;
@@ -306,15 +304,16 @@ fn segments_and_windows(frames: &[Frame], usable: &[bool], cfg: &DataConfig, rep
         }
         let keep = i < frames.len() && usable[i];
         if let Some(s) = start
-            && (!keep || gap) {
-                let seg = Segment { start: s, end: i - 1 };
-                if seg.len() > cfg.min_segment_frames {
-                    segments.push(seg);
-                } else {
-                    report.short_segment_frames += seg.len();
-                }
-                start = None;
+            && (!keep || gap)
+        {
+            let seg = Segment { start: s, end: i - 1 };
+            if seg.len() > cfg.min_segment_frames {
+                segments.push(seg);
+            } else {
+                report.short_segment_frames += seg.len();
             }
+            start = None;
+        }
         if keep && start.is_none() {
             start = Some(i);
         }

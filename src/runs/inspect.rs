@@ -124,11 +124,12 @@ impl TopicStats {
             }
             Ok(d) if d != Decoder::Json => {
                 if let Ok(v) = decode::scalar(d, "data", data)
-                    && v.is_finite() {
-                        let r = self.range.get_or_insert([v, v]);
-                        r[0] = r[0].min(v);
-                        r[1] = r[1].max(v);
-                    }
+                    && v.is_finite()
+                {
+                    let r = self.range.get_or_insert([v, v]);
+                    r[0] = r[0].min(v);
+                    r[1] = r[1].max(v);
+                }
             }
             _ => {}
         }

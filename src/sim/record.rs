@@ -126,9 +126,10 @@ impl RunWriter {
     fn put(&mut self, channel_id: u16, t: u64, data: &[u8]) -> Result<()> {
         self.seq += 1;
         if let Some(topic) = self.writer_topic(channel_id)
-            && let Some(c) = self.counts.get_mut(&topic) {
-                c.1 += 1;
-            }
+            && let Some(c) = self.counts.get_mut(&topic)
+        {
+            c.1 += 1;
+        }
         let h = MessageHeader { channel_id, sequence: self.seq, log_time: t, publish_time: t };
         self.writer.write_to_known_channel(&h, data)?;
         Ok(())

@@ -295,10 +295,11 @@ fn synth_run(spec: &RunSpec, dir: &Path, topics: &TopicMap, split_every_s: Optio
         for (i, (tick, [l, r])) in batch.iter().zip(&frames).enumerate() {
             let k = (b * 64 + i) as u64;
             if let (Some(n), Some(f)) = (per_file, &folder)
-                && k > 0 && (k as usize).is_multiple_of(n) {
-                    let next = RunWriter::create(&f.join(format!("{stem}_{}.mcap", k as usize / n)), topics, meta.clone())?;
-                    finish(std::mem::replace(&mut w, next), &mut parts)?;
-                }
+                && k > 0 && (k as usize).is_multiple_of(n)
+            {
+                let next = RunWriter::create(&f.join(format!("{stem}_{}.mcap", k as usize / n)), topics, meta.clone())?;
+                finish(std::mem::replace(&mut w, next), &mut parts)?;
+            }
             let stamp_ns = start + k * 1_000_000_000 / HZ as u64;
             w.write_tick(&TickMessages {
                 stamp_ns,

@@ -184,10 +184,11 @@ pub fn train(opts: &Options) -> Result<Summary> {
     let mut end = End::Cap;
     for epoch in first..=trainer.exp.train.epochs {
         if state.mid_epoch.is_none()
-            && let Some(hit) = out_of_patience(&state.history, trainer.exp.train.patience, state.mean_baseline_loss) {
-                end = End::Patience(hit);
-                break;
-            }
+            && let Some(hit) = out_of_patience(&state.history, trainer.exp.train.patience, state.mean_baseline_loss)
+        {
+            end = End::Patience(hit);
+            break;
+        }
         let (n, stats) = trainer.train_epoch(net, &mut optim, &mut state, epoch)?;
         net = n;
         let Some(stats) = stats else {
@@ -201,9 +202,10 @@ pub fn train(opts: &Options) -> Result<Summary> {
         }
     }
     if matches!(end, End::Cap)
-        && let Some(hit) = out_of_patience(&state.history, trainer.exp.train.patience, state.mean_baseline_loss) {
-            end = End::Patience(hit);
-        }
+        && let Some(hit) = out_of_patience(&state.history, trainer.exp.train.patience, state.mean_baseline_loss)
+    {
+        end = End::Patience(hit);
+    }
     let min_loss = state.history.iter().map(|r| r.val_loss).min_by(f64::total_cmp);
     let learned = metrics::beat_the_mean(min_loss, state.mean_baseline_loss);
     let stopped = end.describe(trainer.exp.train.epochs, trainer.exp.train.patience.is_some() && !learned);
