@@ -287,6 +287,7 @@ fn tables_train_both_samplings_stop_on_patience_and_check_the_claims() {
 /// `--shard K/N` over one output folder: two shards at once train disjoint
 /// slices without touching each other's trainings; the final run without
 /// --shard finds all of them done, trains nothing, and writes the report.
+/// A shard skips what another live process is training.
 #[test]
 fn shards_train_disjoint_slices_at_once_and_the_final_run_reports() {
     let dir = tempfile::tempdir().unwrap();
@@ -335,10 +336,18 @@ fn shards_train_disjoint_slices_at_once_and_the_final_run_reports() {
     assert!(!err.contains(": training "), "the final run trained again: {err}");
     assert_eq!(err.matches("reusing the finished run").count(), 8, "{err}");
     assert!(stdout.contains("Table 1 (full sampling)") && out.join("report.md").is_file(), "{stdout}");
-    // A training folder locked by a live process is refused, naming the lock.
+    // A training folder locked by a live process (pid 1): a shard skips it
+    // and goes on with the rest of its slice, so two processes can share a
+    // slice; a run without --shard, which needs every training, refuses,
+    // naming the lock.
     let d = out.join("full/fcn/seed1");
     std::fs::write(d.join(".lock"), format!("{} 1", std::fs::read_to_string("/proc/sys/kernel/hostname").unwrap_or_default().trim())).unwrap();
-    let (ok, _, err) = drive(&args(Some("1/2")).iter().map(String::as_str).collect::<Vec<_>>());
+    let (ok, stdout, err) = drive(&args(Some("1/2")).iter().map(String::as_str).collect::<Vec<_>>());
+    assert!(ok, "{err}");
+    assert!(err.contains("fcn seed 1: skipped, another process holds it") && err.matches("reusing the finished run").count() == 3, "{err}");
+    assert!(stdout.contains("this shard's 3 of the 8 trainings are done") && stdout.contains("1 more of its slice skipped"), "{stdout}");
+    assert!(d.join(".lock").exists(), "a shard removed a live process's lock");
+    let (ok, _, err) = drive(&args(None).iter().map(String::as_str).collect::<Vec<_>>());
     assert!(!ok && err.contains("is being trained by another drive") && err.contains(".lock"), "{err}");
     // A malformed shard is a clear error.
     let (ok, _, err) = drive(&["eval", "--tables", "--shard", "3/2"]);

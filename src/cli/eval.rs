@@ -63,7 +63,8 @@ pub struct Args {
     json: bool,
     /// Train only the K-th of N slices of the trainings (nets x seeds, and with --tables both
     /// samplings: 24 for the preset) into OUT, for a job array over machines; a final run
-    /// without --shard finds them done, drives Table 3 and writes the report.
+    /// without --shard finds them done, drives Table 3 and writes the report. A training another
+    /// live process holds is skipped, so two processes on one slice share it.
     #[arg(long, value_name = "K/N", conflicts_with = "checkpoint")]
     shard: Option<compare::Shard>,
 }
@@ -120,7 +121,9 @@ pub fn execute(a: Args, device: DeviceKind) -> Result<()> {
         };
         let (rf, rs) = match (compare::execute(&full)?, compare::execute(&sparse)?) {
             (compare::Outcome::Report(f), compare::Outcome::Report(s)) => (f, s),
-            (compare::Outcome::Shard { trained: a1, of: b1 }, compare::Outcome::Shard { trained: a2, of: b2 }) => return shard_done(a1 + a2, b1 + b2, &out),
+            (compare::Outcome::Shard { trained: a1, of: b1, held: h1 }, compare::Outcome::Shard { trained: a2, of: b2, held: h2 }) => {
+                return shard_done(a1 + a2, b1 + b2, h1 + h2, &out);
+            }
             _ => return interrupted(),
         };
         let cl = claims::check(Some(&rf), Some(&rs));
@@ -140,7 +143,7 @@ pub fn execute(a: Args, device: DeviceKind) -> Result<()> {
     let p = plan(out.clone(), train.clone(), data.clone(), closed_loop);
     let report = match compare::execute(&p)? {
         compare::Outcome::Report(r) => r,
-        compare::Outcome::Shard { trained, of } => return shard_done(trained, of, &out),
+        compare::Outcome::Shard { trained, of, held } => return shard_done(trained, of, held, &out),
         compare::Outcome::Interrupted => return interrupted(),
     };
     if a.json {
@@ -156,9 +159,10 @@ pub fn execute(a: Args, device: DeviceKind) -> Result<()> {
     Ok(())
 }
 
-fn shard_done(trained: usize, of: usize, out: &std::path::Path) -> Result<()> {
+fn shard_done(trained: usize, of: usize, held: usize, out: &std::path::Path) -> Result<()> {
+    let skipped = if held > 0 { format!(" ({held} more of its slice skipped: other processes are training them)") } else { String::new() };
     println!(
-        "drive eval: this shard's {trained} of the {of} trainings are done in {}; once every shard is, the same command \
+        "drive eval: this shard's {trained} of the {of} trainings are done in {}{skipped}; once every shard is, the same command \
          without --shard drives Table 3 and writes the report",
         out.display()
     );

@@ -76,8 +76,18 @@ impl Shard {
 pub enum Outcome {
     Report(Report),
     Interrupted,
-    /// A shard trained its slice: `trained` of them (finished, or found finished).
-    Shard { trained: usize, of: usize },
+    /// A shard went through its slice: `trained` of them finished (or found
+    /// finished), `held` skipped because another live process is training them.
+    Shard { trained: usize, of: usize, held: usize },
+}
+
+/// One training of a comparison, as [`train_or_reuse`] left it.
+enum Step {
+    Done(Box<TrainingResult>),
+    Interrupted,
+    /// Another live process holds its lock (only under `--shard`, where a
+    /// second process on the same slice takes the next training instead).
+    Held,
 }
 
 /// A training folder in use: `.lock` names the process (host and pid)
@@ -87,8 +97,32 @@ pub enum Outcome {
 /// host is taken over.
 struct TrainingLock(PathBuf);
 
+/// Why a lock was not taken: who holds it (a live process, or one on
+/// another host), for the message.
+#[derive(Debug)]
+struct Held {
+    dir: PathBuf,
+    lock: PathBuf,
+    host: String,
+    pid: String,
+}
+
+impl std::fmt::Display for Held {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "{} is being trained by another drive (host {}, pid {}, {}); if that process is gone, remove the file",
+            self.dir.display(),
+            self.host,
+            self.pid,
+            self.lock.display()
+        )
+    }
+}
+
 impl TrainingLock {
-    fn take(dir: &Path) -> Result<Self> {
+    /// The lock on `dir`, or `Ok(Err(held))` when another process has it.
+    fn take(dir: &Path) -> Result<std::result::Result<Self, Held>> {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
         let path = dir.join(".lock");
         let me = format!("{} {}", hostname(), std::process::id());
@@ -97,7 +131,7 @@ impl TrainingLock {
                 Ok(mut f) => {
                     use std::io::Write;
                     f.write_all(me.as_bytes()).with_context(|| format!("writing {}", path.display()))?;
-                    return Ok(Self(path));
+                    return Ok(Ok(Self(path)));
                 }
                 Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {
                     let holder = std::fs::read_to_string(&path).unwrap_or_default();
@@ -107,11 +141,7 @@ impl TrainingLock {
                         let _ = std::fs::remove_file(&path);
                         continue;
                     }
-                    bail!(
-                        "{} is being trained by another drive (host {host}, pid {pid}, {}); if that process is gone, remove the file",
-                        dir.display(),
-                        path.display()
-                    );
+                    return Ok(Err(Held { dir: dir.to_path_buf(), lock: path, host: host.to_string(), pid: pid.to_string() }));
                 }
                 Err(e) => return Err(e).with_context(|| format!("creating {}", path.display())),
             }
@@ -188,13 +218,22 @@ fn differences(old: &Experiment, new: &Experiment) -> Vec<String> {
 }
 
 /// Trains (or reuses) one run and reads its figures over the first `epochs` epochs.
-fn train_or_reuse(plan: &Plan, model: ModelKind, seed: u64, k: usize, total: usize) -> Result<Option<TrainingResult>> {
+fn train_or_reuse(plan: &Plan, model: ModelKind, seed: u64, k: usize, total: usize) -> Result<Step> {
     let mut exp = plan.base.clone();
     exp.model = model;
     exp.train.seed = seed;
     let epochs = exp.train.epochs;
     let dir = training_dir(&plan.out, model, seed);
-    let _lock = TrainingLock::take(&dir)?;
+    let _lock = match TrainingLock::take(&dir)? {
+        Ok(lock) => lock,
+        Err(held) if plan.shard.is_some() => {
+            if plan.progress {
+                eprintln!("\ndrive eval [{k}/{total}]: {model} seed {seed}: skipped, another process holds it ({} pid {})", held.host, held.pid);
+            }
+            return Ok(Step::Held);
+        }
+        Err(held) => bail!("{held}"),
+    };
     let saved = trainer::saved_progress(&dir)?;
     let (resume, reused) = match &saved {
         None => (false, false),
@@ -231,7 +270,7 @@ fn train_or_reuse(plan: &Plan, model: ModelKind, seed: u64, k: usize, total: usi
         };
         let s = trainer::train(&opts)?;
         if s.interrupted || plan.interrupt.load(Ordering::SeqCst) {
-            return Ok(None);
+            return Ok(Step::Interrupted);
         }
     }
     let summary: Summary = serde_json::from_str(
@@ -243,7 +282,7 @@ fn train_or_reuse(plan: &Plan, model: ModelKind, seed: u64, k: usize, total: usi
     let losses: Vec<f64> = rows.iter().map(|r| r.val_loss).collect();
     let samples: usize = rows.iter().map(|r| r.samples).sum();
     let secs: f64 = rows.iter().map(|r| r.samples as f64 / r.samples_per_s.max(1e-12)).sum();
-    Ok(Some(TrainingResult {
+    Ok(Step::Done(Box::new(TrainingResult {
         model: model.name().to_string(),
         seed,
         dir: dir.display().to_string(),
@@ -261,7 +300,7 @@ fn train_or_reuse(plan: &Plan, model: ModelKind, seed: u64, k: usize, total: usi
         epochs_trained: losses.len(),
         stopped: summary.stopped.clone(),
         val_losses: losses,
-    }))
+    })))
 }
 
 #[derive(Debug, Serialize)]
@@ -297,6 +336,7 @@ pub fn execute(plan: &Plan) -> Result<Outcome> {
     std::fs::create_dir_all(&plan.out).with_context(|| format!("creating {}", plan.out.display()))?;
     let total = plan.models.len() * plan.seeds.len();
     let mut runs = Vec::new();
+    let mut held = 0;
     let mut k = 0;
     for &seed in &plan.seeds {
         for &m in &plan.models {
@@ -305,13 +345,14 @@ pub fn execute(plan: &Plan) -> Result<Outcome> {
                 continue;
             }
             match train_or_reuse(plan, m, seed, k, total)? {
-                Some(r) => runs.push(r),
-                None => return Ok(Outcome::Interrupted),
+                Step::Done(r) => runs.push(*r),
+                Step::Held => held += 1,
+                Step::Interrupted => return Ok(Outcome::Interrupted),
             }
         }
     }
     if plan.shard.is_some() {
-        return Ok(Outcome::Shard { trained: runs.len(), of: total });
+        return Ok(Outcome::Shard { trained: runs.len(), of: total, held });
     }
     let mut report = build(plan, runs);
     if let Some(p) = &plan.closed_loop {
