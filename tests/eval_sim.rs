@@ -353,3 +353,41 @@ fn shards_train_disjoint_slices_at_once_and_the_final_run_reports() {
     let (ok, _, err) = drive(&["eval", "--tables", "--shard", "3/2"]);
     assert!(!ok && err.contains("K must be in 1..=N"), "{err}");
 }
+
+/// Ctrl-C during the full half of `--tables` stops the command there: the
+/// sparse half does not start a training only to be interrupted at once
+/// (which left an empty training folder behind), and the full half's
+/// training is saved for the same command to resume.
+#[test]
+fn an_interrupted_tables_run_stops_before_the_sparse_half() {
+    use std::io::{BufRead, BufReader};
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("tables");
+    let mut child = Command::new(env!("CARGO_BIN_EXE_drive"))
+        .args([
+            "--threads", "1", "eval", "--tables", "--data", &fixtures(), "--models", "fcn", "--seeds", "1", "--epochs", "200",
+            "--samples-per-epoch", "8", "--sparse-epochs", "2", "--no-sim", "--out", s(&out),
+        ])
+        .stderr(std::process::Stdio::piped())
+        .stdout(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut lines = BufReader::new(child.stderr.take().unwrap()).lines();
+    let mut seen = Vec::new();
+    for line in lines.by_ref() {
+        let line = line.unwrap();
+        seen.push(line.clone());
+        if line.trim_start().starts_with("epoch    2") {
+            break;
+        }
+    }
+    assert!(seen.iter().any(|l| l.contains("epoch    2")), "no second epoch: {seen:?}");
+    // SAFETY: signalling our own child.
+    unsafe { libc::kill(child.id() as i32, libc::SIGINT) };
+    let rest: Vec<String> = lines.map(|l| l.unwrap()).collect();
+    let status = child.wait().unwrap();
+    let err = rest.join("\n");
+    assert!(!status.success() && err.contains("interrupted; run the same command again"), "{err}");
+    assert!(!out.join("sparse").exists() && !err.contains("sparse/fcn"), "the sparse half started: {err}");
+    assert!(out.join("full/fcn/seed1/last/train.json").is_file() && !out.join("full/fcn/seed1/.lock").exists());
+}

@@ -119,7 +119,13 @@ pub fn execute(a: Args, device: DeviceKind) -> Result<()> {
             first_index: models.len() * a.seeds as usize,
             ..plan(out.join("sparse"), TrainConfig { epochs: sparse_epochs, ..train.clone() }, sparse_data, None)
         };
-        let (rf, rs) = match (compare::execute(&full)?, compare::execute(&sparse)?) {
+        // An interrupted full half stops here: the sparse half would only
+        // start its first training to be interrupted at once.
+        let full_outcome = compare::execute(&full)?;
+        if matches!(full_outcome, compare::Outcome::Interrupted) {
+            return interrupted();
+        }
+        let (rf, rs) = match (full_outcome, compare::execute(&sparse)?) {
             (compare::Outcome::Report(f), compare::Outcome::Report(s)) => (f, s),
             (compare::Outcome::Shard { trained: a1, of: b1, held: h1 }, compare::Outcome::Shard { trained: a2, of: b2, held: h2 }) => {
                 return shard_done(a1 + a2, b1 + b2, h1 + h2, &out);
