@@ -285,9 +285,10 @@ fn tables_train_both_samplings_stop_on_patience_and_check_the_claims() {
 }
 
 /// `--shard K/N` over one output folder: two shards at once train disjoint
-/// slices without touching each other's trainings; the final run without
-/// --shard finds all of them done, trains nothing, and writes the report.
-/// A shard skips what another live process is training.
+/// slices without touching each other's trainings, and each drives its
+/// own runs for Table 3; the final run without --shard finds all of them
+/// done, trains and drives nothing, and writes the report. A shard skips
+/// what another live process is training.
 #[test]
 fn shards_train_disjoint_slices_at_once_and_the_final_run_reports() {
     let dir = tempfile::tempdir().unwrap();
@@ -295,7 +296,7 @@ fn shards_train_disjoint_slices_at_once_and_the_final_run_reports() {
     let args = |shard: Option<&str>| -> Vec<String> {
         let mut v: Vec<String> = [
             "--threads", "1", "eval", "--tables", "--data", &fixtures(), "--models", "fcn,nvidia", "--seeds", "2", "--epochs", "2",
-            "--samples-per-epoch", "8", "--sparse-epochs", "2", "--no-sim", "--out", s(&out),
+            "--samples-per-epoch", "8", "--sparse-epochs", "2", "--sim-trials", "1", "--sim-seconds", "2", "--out", s(&out),
         ]
         .iter()
         .map(|x| x.to_string())
@@ -331,9 +332,19 @@ fn shards_train_disjoint_slices_at_once_and_the_final_run_reports() {
     }
     assert_eq!(trained, 8);
     assert!(!out.join("report.md").exists(), "a shard wrote the report");
+    // Table 3's drives of the full half's runs, each by the shard that trained it.
+    for pass in ["day", "mixed"] {
+        for net in ["fcn", "nvidia"] {
+            for seed in [1, 2] {
+                assert!(out.join(format!("full/closed-loop/{pass}/{net}-seed{seed}.json")).is_file(), "{pass} {net} seed {seed}");
+                let tag = format!("{pass} pass: {net} seed {seed} drives");
+                assert!(ea.contains(&tag) != eb.contains(&tag), "{tag}: driven by {} shards", usize::from(ea.contains(&tag)) + usize::from(eb.contains(&tag)));
+            }
+        }
+    }
     let (ok, stdout, err) = drive(&args(None).iter().map(String::as_str).collect::<Vec<_>>());
     assert!(ok, "{err}");
-    assert!(!err.contains(": training "), "the final run trained again: {err}");
+    assert!(!err.contains(": training ") && !err.contains(" drives "), "the final run trained or drove again: {err}");
     assert_eq!(err.matches("reusing the finished run").count(), 8, "{err}");
     assert!(stdout.contains("Table 1 (full sampling)") && out.join("report.md").is_file(), "{stdout}");
     // A training folder locked by a live process (pid 1): a shard skips it

@@ -62,8 +62,8 @@ pub struct Args {
     #[arg(long)]
     json: bool,
     /// Train only the K-th of N slices of the trainings (nets x seeds, and with --tables both
-    /// samplings: 24 for the preset) into OUT, for a job array over machines; a final run
-    /// without --shard finds them done, drives Table 3 and writes the report. A training another
+    /// samplings: 24 for the preset) into OUT and drive them for Table 3, for a job array over
+    /// machines; a final run without --shard finds them done and writes the report. A training another
     /// live process holds is skipped, so two processes on one slice share it.
     #[arg(long, value_name = "K/N", conflicts_with = "checkpoint")]
     shard: Option<compare::Shard>,

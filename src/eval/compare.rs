@@ -352,6 +352,15 @@ pub fn execute(plan: &Plan) -> Result<Outcome> {
         }
     }
     if plan.shard.is_some() {
+        // A shard also drives its finished runs for Table 3: each drive is
+        // cached per run (closed::table), so the final run without --shard
+        // only reads them, and the closed loop is spread like the trainings.
+        if let Some(p) = &plan.closed_loop {
+            let order: Vec<String> = plan.models.iter().map(|m| m.name().to_string()).collect();
+            if super::closed::table(&plan.out, &runs, &order, p, plan.device, &plan.interrupt, plan.progress)?.is_none() {
+                return Ok(Outcome::Interrupted);
+            }
+        }
         return Ok(Outcome::Shard { trained: runs.len(), of: total, held });
     }
     let mut report = build(plan, runs);
