@@ -169,7 +169,7 @@ fn shard_done(trained: usize, of: usize, held: usize, out: &std::path::Path) -> 
     let skipped = if held > 0 { format!(" ({held} more of its slice skipped: other processes are training them)") } else { String::new() };
     println!(
         "drive eval: this shard's {trained} of the {of} trainings are done in {}{skipped}; once every shard is, the same command \
-         without --shard drives Table 3 and writes the report",
+         without --shard writes the report (Table 3 included)",
         out.display()
     );
     Ok(())
