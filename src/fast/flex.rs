@@ -74,8 +74,10 @@ impl DriveOps for Flex {
         let wino = (winograd_on() && winograd::wins(&shape, oh, ow)).then(|| {
             WinoConv::new(shape, &ws, Some(&bs), kernel_act(act), None, &xl, lanes, winograd::default_tile(lanes, conv.out_blocks), conv.out_blocks)
         });
-        let mut out = vec![0f32; n * cout * oh * ow];
-        out.par_chunks_mut(cout * oh * ow).enumerate().for_each_init(
+        let img_y = cout * oh * ow;
+        // Written whole by `to_nchw_uninit`: not zeroed first.
+        let mut out: Vec<f32> = Vec::with_capacity(n * img_y);
+        out.spare_capacity_mut()[..n * img_y].par_chunks_mut(img_y).enumerate().for_each_init(
             || (vec![0f32; xl.len()], vec![0f32; yl.len()]),
             |(xb, yb), (i, o)| {
                 xl.from_nchw(&xs[i * cin * h * w..(i + 1) * cin * h * w], xb);
@@ -87,9 +89,11 @@ impl DriveOps for Flex {
                         None => conv.run(isa(), &io, 0..conv.items(oh)),
                     }
                 }
-                yl.to_nchw_into(yb, o);
+                yl.to_nchw_uninit(yb, o);
             },
         );
+        // SAFETY: `to_nchw_uninit` wrote every image's chunk whole.
+        unsafe { out.set_len(n * img_y) };
         tensor(out, [n, cout, oh, ow])
     }
 
@@ -115,9 +119,10 @@ impl DriveOps for Flex {
         let dxl = Layout::blocked(cin, lanes, h, w, 0);
         let ig = need_dx.then(|| InputGrad::new(&shape, &ws, &zl, lanes, h, w, winograd_on()));
         let (img_x, img_y) = (cin * h * w, cout * oh * ow);
-        let mut dx = if need_dx { vec![0f32; n * img_x] } else { Vec::new() };
+        // Written whole by `to_nchw_uninit`: not zeroed first.
+        let mut dx: Vec<f32> = Vec::with_capacity(if need_dx { n * img_x } else { 0 });
         let nw = cout * cin * kh * kw;
-        let per_image = |i: usize, (zb, xb, dxb, dzn): &mut (Vec<f32>, Vec<f32>, Vec<f32>, Vec<f32>), acc: &mut (Vec<f32>, Vec<f32>), dx_out: Option<&mut [f32]>| {
+        let per_image = |i: usize, (zb, xb, dxb, dzn): &mut (Vec<f32>, Vec<f32>, Vec<f32>, Vec<f32>), acc: &mut (Vec<f32>, Vec<f32>), dx_out: Option<&mut [std::mem::MaybeUninit<f32>]>| {
             // dz = dy * act'(y), then the weight gradient from it and, blocked, the input gradient.
             let (yi, gi) = (&ys[i * img_y..(i + 1) * img_y], &gs[i * img_y..(i + 1) * img_y]);
             grad_through_act(act, yi, gi, dzn);
@@ -127,7 +132,7 @@ impl DriveOps for Flex {
             if let (Some(ig), Some(o)) = (&ig, dx_out) {
                 zl.from_nchw(dzn, zb);
                 unsafe { ig.run(isa, zb, &zl, dxb, &dxl) };
-                dxl.to_nchw_into(dxb, o);
+                dxl.to_nchw_uninit(dxb, o);
             }
         };
         let scratch = || {
@@ -135,7 +140,8 @@ impl DriveOps for Flex {
             (bufs, (vec![0f32; nw], vec![0f32; cout]))
         };
         let (dw, db) = if need_dx {
-            dx.par_chunks_mut(img_x)
+            dx.spare_capacity_mut()[..n * img_x]
+                .par_chunks_mut(img_x)
                 .enumerate()
                 .fold(scratch, |mut s, (i, o)| {
                     per_image(i, &mut s.0, &mut s.1, Some(o));
@@ -153,7 +159,13 @@ impl DriveOps for Flex {
                 .map(|s| s.1)
                 .reduce(|| (vec![0f32; nw], vec![0f32; cout]), add_pair)
         };
-        let dx = if need_dx { tensor(dx, [n, cin, h, w]) } else { tensor(vec![0f32; 0], [0, cin, h, w]) };
+        let dx = if need_dx {
+            // SAFETY: `to_nchw_uninit` wrote every image's chunk whole.
+            unsafe { dx.set_len(n * img_x) };
+            tensor(dx, [n, cin, h, w])
+        } else {
+            tensor(vec![0f32; 0], [0, cin, h, w])
+        };
         (dx, tensor(dw, [cout, cin, kh, kw]), tensor(db, [cout]))
     }
 

@@ -92,6 +92,16 @@ impl Layout {
 
     /// As [`Layout::to_nchw`], into `out` (`C * H * W` floats).
     pub fn to_nchw_into(&self, buf: &[f32], out: &mut [f32]) {
+        // SAFETY: `f32` and `MaybeUninit<f32>` share a layout, and
+        // `to_nchw_uninit` only writes through the slice.
+        let out = unsafe { &mut *(out as *mut [f32] as *mut [std::mem::MaybeUninit<f32>]) };
+        self.to_nchw_uninit(buf, out);
+    }
+
+    /// As [`Layout::to_nchw_into`], into memory not yet written: it writes
+    /// every one of `out`'s `C * H * W` floats, so an output vector's spare
+    /// capacity can be handed here without being zeroed first.
+    pub fn to_nchw_uninit(&self, buf: &[f32], out: &mut [std::mem::MaybeUninit<f32>]) {
         let (h, w, lanes) = (self.h, self.w, self.lanes);
         assert_eq!(out.len(), self.channels() * h * w, "output size");
         assert_eq!(self.nchw_len(), out.len(), "channels are not 0..C");
@@ -105,7 +115,7 @@ impl Layout {
                     unsafe {
                         let s = buf.as_ptr().add(self.at(b, y, 0) + l);
                         for (x, o) in row.iter_mut().enumerate() {
-                            *o = *s.add(x * lanes);
+                            o.write(*s.add(x * lanes));
                         }
                     }
                 }
@@ -170,5 +180,9 @@ mod tests {
         assert_eq!(c.to_nchw(&buf), src);
         // The halo stays zero.
         assert_eq!(buf[c.at(0, 0, 0) - c.lanes], 0.0);
+        // Into memory full of NaNs, as reused heap memory may be: every float written.
+        let mut raw = vec![std::mem::MaybeUninit::new(f32::NAN); src.len()];
+        c.to_nchw_uninit(&buf, &mut raw);
+        assert!(raw.iter().zip(&src).all(|(a, b)| unsafe { a.assume_init() }.to_bits() == b.to_bits()));
     }
 }
