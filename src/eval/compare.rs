@@ -280,8 +280,6 @@ fn train_or_reuse(plan: &Plan, model: ModelKind, seed: u64, k: usize, total: usi
     let history = trainer::saved_progress(&dir)?.with_context(|| format!("{}: no training state", dir.display()))?.history;
     let rows: Vec<&EpochRow> = history.iter().take(epochs).collect();
     let losses: Vec<f64> = rows.iter().map(|r| r.val_loss).collect();
-    let samples: usize = rows.iter().map(|r| r.samples).sum();
-    let secs: f64 = rows.iter().map(|r| r.samples as f64 / r.samples_per_s.max(1e-12)).sum();
     Ok(Step::Done(Box::new(TrainingResult {
         model: model.name().to_string(),
         seed,
@@ -291,7 +289,7 @@ fn train_or_reuse(plan: &Plan, model: ModelKind, seed: u64, k: usize, total: usi
         authors: metrics::authors(&losses),
         params: summary.params,
         mean_baseline_loss: summary.mean_baseline_loss,
-        samples_per_s: samples as f64 / secs.max(1e-9),
+        samples_per_s: super::stats::median(&rows.iter().map(|r| r.samples_per_s).collect::<Vec<_>>()),
         wall_s: rows.iter().map(|r| r.wall_s).sum(),
         train_runs: summary.train_runs,
         val_runs: summary.val_runs,

@@ -167,7 +167,7 @@ pub fn render_markdown(r: &Report) -> String {
         let picks: Vec<String> = r.models.iter().filter_map(|n| r.representative.get(n).map(|k| format!("{n} seed {k}"))).collect();
         let _ = writeln!(s, "Closest to the mean minimum loss over seeds (the runs to ship as reference nets): {}.\n", picks.join(", "));
     }
-    let _ = writeln!(s, "| net | seed | folder | epochs | stopped by | wall time | training samples/s | reused |");
+    let _ = writeln!(s, "| net | seed | folder | epochs | stopped by | wall time | training samples/s (median epoch) | reused |");
     let _ = writeln!(s, "|---|---:|---|---:|---|---:|---:|---|");
     for x in &r.runs {
         let _ = writeln!(

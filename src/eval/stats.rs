@@ -50,8 +50,28 @@ pub(super) fn fmt_cell(c: &Cell, digits: usize) -> String {
     s
 }
 
+/// The median of `v` (0 for none): a training's rate over its epochs, so
+/// that one epoch stretched by a pause (a paused process, a suspended
+/// machine) does not move it.
+pub fn median(v: &[f64]) -> f64 {
+    let mut s: Vec<f64> = v.iter().copied().filter(|x| x.is_finite()).collect();
+    if s.is_empty() {
+        return 0.0;
+    }
+    s.sort_by(f64::total_cmp);
+    let m = s.len() / 2;
+    if s.len() % 2 == 1 { s[m] } else { (s[m - 1] + s[m]) / 2.0 }
+}
+
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn median_ignores_one_paused_epoch() {
+        assert_eq!(super::median(&[]), 0.0);
+        assert_eq!(super::median(&[50.0, 52.0, 0.5]), 50.0);
+        assert_eq!(super::median(&[50.0, 54.0, 0.5, 60.0]), 52.0);
+    }
+
     use super::*;
 
     #[test]
