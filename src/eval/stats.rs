@@ -65,14 +65,14 @@ pub fn median(v: &[f64]) -> f64 {
 
 #[cfg(test)]
 mod tests {
+    use super::*;
+
     #[test]
     fn median_ignores_one_paused_epoch() {
-        assert_eq!(super::median(&[]), 0.0);
-        assert_eq!(super::median(&[50.0, 52.0, 0.5]), 50.0);
-        assert_eq!(super::median(&[50.0, 54.0, 0.5, 60.0]), 52.0);
+        assert_eq!(median(&[]), 0.0);
+        assert_eq!(median(&[50.0, 52.0, 0.5]), 50.0);
+        assert_eq!(median(&[50.0, 54.0, 0.5, 60.0]), 52.0);
     }
-
-    use super::*;
 
     #[test]
     fn cells_average_what_exists_and_say_how_much_does() {
