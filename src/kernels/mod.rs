@@ -7,6 +7,7 @@
 pub mod conv;
 pub mod conv_grad;
 pub mod dropout;
+pub mod interleave;
 pub mod layout;
 pub mod lstm;
 pub mod norm;

@@ -98,7 +98,7 @@ macro_rules! wino_tiles {
         $m! {
             $($pre)*
             avx512: [(1, 6), (1, 12), (2, 4), (2, 6), (2, 8)],
-            avx2: [(1, 4), (1, 8), (2, 4)],
+            avx2: [(1, 4), (1, 8), (2, 4), (3, 4)],
         }
     };
 }
@@ -508,6 +508,8 @@ mod tests {
         for isa in Isa::available() {
             check(isa, 16, 16, 13, 22, Act::Relu, "blocked");
             check(isa, 24, 36, 9, 17, Act::Elu, "blocked");
+            check(isa, 16, 24, 9, 13, Act::Relu, "blocked");
+            check(isa, 24, 48, 8, 10, Act::Elu, "blocked");
             check(isa, 6, 12, 10, 11, Act::Elu, "nhwc");
             check(isa, 36, 12, 7, 9, Act::None, "nhwc");
             check(isa, 24, 16, 8, 8, Act::Sigmoid, "concat");

@@ -23,6 +23,7 @@ use self::build::{Builder, HALO};
 use self::recurrent::Recurrent;
 use self::threads::{Workers, share};
 use crate::kernels::conv::tile_shapes;
+use crate::kernels::interleave::interleave;
 use crate::kernels::{ConvIo, Isa, Layout, PackedConv, Pool, WinoConv, winograd};
 use crate::models::frfcn::EMBED;
 use crate::models::lower;
@@ -331,19 +332,15 @@ impl Plan {
         let (lanes, row, halo) = (l.lanes, l.row(), l.halo);
         let dst = self.bufs[0].as_mut_ptr() as usize;
         let src: Vec<usize> = planes.iter().map(|p| p.as_ptr() as usize).collect();
-        let threads = self.workers.threads();
+        let (threads, isa) = (self.workers.threads(), self.isa);
         self.workers.run(&|t| {
             for y in share(HEIGHT, t, threads) {
                 // SAFETY: rows are disjoint per thread; every plane holds
-                // [94][168] (checked) and the buffer its layout.
+                // [94][168] (checked) and the buffer its layout; isa detected.
                 unsafe {
                     let d = (dst as *mut f32).add((y + halo) * row + halo * lanes);
-                    for (c, &s) in src.iter().enumerate() {
-                        let s = (s as *const f32).add(y * WIDTH);
-                        for px in 0..WIDTH {
-                            *d.add(px * lanes + c) = *s.add(px);
-                        }
-                    }
+                    let rows: Vec<*const f32> = src.iter().map(|&s| (s as *const f32).add(y * WIDTH)).collect();
+                    interleave(isa, &rows, WIDTH, d, lanes);
                 }
             }
         });

@@ -1,0 +1,103 @@
+//! Planes to pixels: a window arrives as one plane per channel, and the
+//! first convolution reads a pixel's channels together (one block of all
+//! 36, or 6 for F-RFCN's frames). Copied one element at a time, with a
+//! stride of 36 floats between stores, that gather was about a tenth of
+//! a batch-1 pass on AVX2 (`perf record` of `drive bench --model nvidia`);
+//! 8x8 register transposes move 64 values in 16 vector loads and stores.
+
+#![allow(unsafe_op_in_unsafe_fn)]
+
+use super::simd::Isa;
+
+/// `dst[px * stride + c] = src[c][px]` for every channel `c < src.len()`
+/// and pixel `px < n`.
+///
+/// # Safety
+/// Each `src[c]` must be readable for `n` floats, and `dst` writable at
+/// every index above; `isa` must be supported by this CPU.
+pub unsafe fn interleave(isa: Isa, src: &[*const f32], n: usize, dst: *mut f32, stride: usize) {
+    #[cfg(target_arch = "x86_64")]
+    if isa != Isa::Portable {
+        // Every CPU with AVX-512F the kernels run on has AVX2 as well.
+        return avx2(src, n, dst, stride);
+    }
+    let _ = isa;
+    scalar(src, 0, 0, n, dst, stride);
+}
+
+/// Channels from `c0`, and of the channels below it the pixels from `p0`.
+unsafe fn scalar(src: &[*const f32], c0: usize, p0: usize, n: usize, dst: *mut f32, stride: usize) {
+    for (c, &s) in src.iter().enumerate() {
+        let from = if c < c0 { p0 } else { 0 };
+        for px in from..n {
+            *dst.add(px * stride + c) = *s.add(px);
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn avx2(src: &[*const f32], n: usize, dst: *mut f32, stride: usize) {
+    use std::arch::x86_64::*;
+    let (c8, n8) = (src.len() / 8 * 8, n / 8 * 8);
+    for c0 in (0..c8).step_by(8) {
+        let s = &src[c0..c0 + 8];
+        for p0 in (0..n8).step_by(8) {
+            // Rows are channels, columns pixels; the transpose makes rows pixels.
+            let r: [__m256; 8] = std::array::from_fn(|i| _mm256_loadu_ps(s[i].add(p0)));
+            let t0 = _mm256_unpacklo_ps(r[0], r[1]);
+            let t1 = _mm256_unpackhi_ps(r[0], r[1]);
+            let t2 = _mm256_unpacklo_ps(r[2], r[3]);
+            let t3 = _mm256_unpackhi_ps(r[2], r[3]);
+            let t4 = _mm256_unpacklo_ps(r[4], r[5]);
+            let t5 = _mm256_unpackhi_ps(r[4], r[5]);
+            let t6 = _mm256_unpacklo_ps(r[6], r[7]);
+            let t7 = _mm256_unpackhi_ps(r[6], r[7]);
+            let u0 = _mm256_shuffle_ps::<0x44>(t0, t2);
+            let u1 = _mm256_shuffle_ps::<0xEE>(t0, t2);
+            let u2 = _mm256_shuffle_ps::<0x44>(t1, t3);
+            let u3 = _mm256_shuffle_ps::<0xEE>(t1, t3);
+            let u4 = _mm256_shuffle_ps::<0x44>(t4, t6);
+            let u5 = _mm256_shuffle_ps::<0xEE>(t4, t6);
+            let u6 = _mm256_shuffle_ps::<0x44>(t5, t7);
+            let u7 = _mm256_shuffle_ps::<0xEE>(t5, t7);
+            let out = [
+                _mm256_permute2f128_ps::<0x20>(u0, u4),
+                _mm256_permute2f128_ps::<0x20>(u1, u5),
+                _mm256_permute2f128_ps::<0x20>(u2, u6),
+                _mm256_permute2f128_ps::<0x20>(u3, u7),
+                _mm256_permute2f128_ps::<0x31>(u0, u4),
+                _mm256_permute2f128_ps::<0x31>(u1, u5),
+                _mm256_permute2f128_ps::<0x31>(u2, u6),
+                _mm256_permute2f128_ps::<0x31>(u3, u7),
+            ];
+            for (i, v) in out.into_iter().enumerate() {
+                _mm256_storeu_ps(dst.add((p0 + i) * stride + c0), v);
+            }
+        }
+    }
+    scalar(src, c8, n8, n, dst, stride);
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_isa_interleaves_as_the_plain_loop_does() {
+        for isa in Isa::available() {
+            for (channels, n, stride) in [(36, 168, 36), (6, 168, 8), (12, 13, 16), (5, 7, 5), (17, 9, 20), (8, 8, 8)] {
+                let planes: Vec<Vec<f32>> = (0..channels).map(|c| (0..n).map(|p| (c * 1000 + p) as f32).collect()).collect();
+                let ptrs: Vec<*const f32> = planes.iter().map(|p| p.as_ptr()).collect();
+                let mut got = vec![-1f32; n * stride];
+                unsafe { interleave(isa, &ptrs, n, got.as_mut_ptr(), stride) };
+                for px in 0..n {
+                    for l in 0..stride {
+                        let want = if l < channels { (l * 1000 + px) as f32 } else { -1.0 };
+                        assert_eq!(got[px * stride + l], want, "{isa:?} {channels} channels, {n} pixels: pixel {px} lane {l}");
+                    }
+                }
+            }
+        }
+    }
+}
