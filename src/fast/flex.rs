@@ -48,10 +48,15 @@ fn dims4(t: &FlexTensor) -> [usize; 4] {
     [s[0], s[1], s[2], s[3]]
 }
 
-/// The tile the training convolutions use: two output blocks when they pair up.
+/// The tile the training convolutions use: the most output blocks that
+/// divide the layer's; with 1 or 2 of them the most pixels, with 3 or 5
+/// (AVX2) the fewest, (3, 3) and (5, 2). (3, 4) needs all 16 of AVX2's
+/// vector registers: with it Nvidia* trained at 0.88x the old tiles' rate,
+/// with (3, 3) at 1.06-1.42x (docs/speed.md).
 fn tile(cout: usize, lanes: usize) -> (usize, usize) {
-    let nb = if cout.div_ceil(lanes).is_multiple_of(2) { 2 } else { 1 };
-    *crate::kernels::conv::tile_shapes_for_lanes(lanes).iter().rev().find(|t| t.0 == nb).expect("tile")
+    let nb = crate::kernels::conv::untimed_blocks(lanes, cout.div_ceil(lanes));
+    let mut shapes = crate::kernels::conv::tile_shapes_for_lanes(lanes).iter().filter(|t| t.0 == nb);
+    *if nb > 2 { shapes.next() } else { shapes.next_back() }.expect("tile")
 }
 
 /// An image's `[C][H][W]` in the kernels' input layout: all channels of a

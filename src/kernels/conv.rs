@@ -160,6 +160,16 @@ pub fn tile_shapes_for_lanes(lanes: usize) -> &'static [(usize, usize)] {
     tile_shapes(if lanes == 16 { Isa::Avx512 } else { Isa::Avx2 })
 }
 
+/// The blocks per tile for callers that do not time tiles (training), for
+/// `blocks` output vectors: 2 where they pair up, else 3 or 5 where those
+/// are compiled and divide them (24 and 36 channels on AVX2), else 1. A
+/// wider tile uses each broadcast input for more FMAs; the sums are the
+/// same bits whatever the tile.
+pub fn untimed_blocks(lanes: usize, blocks: usize) -> usize {
+    let shapes = tile_shapes_for_lanes(lanes);
+    [2, 3, 5].into_iter().find(|&nb| blocks.is_multiple_of(nb) && shapes.iter().any(|t| t.0 == nb)).unwrap_or(1)
+}
+
 impl PackedConv {
     /// `weight` is `[cout][cin][kh][kw]`; `affine` the BatchNorm after the
     /// activation as per-channel (scale, shift).

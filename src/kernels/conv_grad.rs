@@ -79,7 +79,7 @@ impl InputGrad {
                     }
                 }
                 let sh = ConvShape { cin: cout, cout: cin, kh: ja, kw: ib, stride: 1, pad: 0 };
-                let nb = if cin.div_ceil(lanes) % 2 == 0 { 2 } else { 1 };
+                let nb = super::conv::untimed_blocks(lanes, cin.div_ceil(lanes));
                 let tile = super::conv::tile_shapes_for_lanes(lanes).iter().copied().find(|t| t.0 == nb).expect("tile");
                 let conv = PackedConv::new(sh, &wt, None, Act::None, None, dz, lanes, tile);
                 // Stride 1, pad 1: one phase, a pad-1 3x3 convolution of dz (its halo is the padding).
