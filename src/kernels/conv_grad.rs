@@ -157,9 +157,11 @@ impl InputGrad {
 /// gradient at its pre-activation output as plain `[cout][OH][OW]`.
 ///
 /// A register tile is an outer product per output pixel: `CT` output
-/// channels (broadcast gradient values) times `CV` input vectors (chunks of
-/// a pixel's channels, or the taps of a kernel row when the channels fit
-/// one vector), so each load feeds several FMAs.
+/// channels (broadcast gradient values) times up to `CV` (at most 3) input
+/// vectors (chunks of a pixel's channels, or the taps of a kernel row when
+/// the channels fit one vector), so each load feeds several FMAs. Every
+/// tile sums each weight's products in the same order (pixels along a
+/// row, then rows), so the tile shape never changes the bits.
 ///
 /// # Safety
 /// `x` a live buffer of layout `xl`; `isa` supported by the CPU.
@@ -176,20 +178,24 @@ pub unsafe fn weight_grad(isa: Isa, shape: &ConvShape, x: &[f32], xl: &Layout, d
         Isa::Avx512 => wgrad_avx512(shape, x, xl, dz, dw),
         #[cfg(target_arch = "x86_64")]
         Isa::Avx2 => wgrad_avx2(shape, x, xl, dz, dw),
-        _ => wgrad::<Portable, 4>(shape, x, xl, dz, dw),
+        _ => wgrad::<Portable, 4, 3>(shape, x, xl, dz, dw),
     }
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
 unsafe fn wgrad_avx512(shape: &ConvShape, x: &[f32], xl: &Layout, dz: &[f32], dw: &mut [f32]) {
-    wgrad::<super::simd::Avx512, 8>(shape, x, xl, dz, dw)
+    wgrad::<super::simd::Avx512, 8, 3>(shape, x, xl, dz, dw)
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 unsafe fn wgrad_avx2(shape: &ConvShape, x: &[f32], xl: &Layout, dz: &[f32], dw: &mut [f32]) {
-    wgrad::<super::simd::Avx2, 4>(shape, x, xl, dz, dw)
+    // 4 x 3 accumulators, 3 input vectors and a broadcast are all 16 of
+    // AVX2's registers: LLVM kept one accumulator on the stack, and the
+    // store-to-load round trip on every pixel bound the loop. 4 x 2 fits
+    // (F-RFCN trained 1.25-1.40x faster, docs/speed.md).
+    wgrad::<super::simd::Avx2, 4, 2>(shape, x, xl, dz, dw)
 }
 
 /// One column of a weight-gradient tile: the input vector at `offset`
@@ -203,7 +209,7 @@ struct Column {
 }
 
 #[inline(always)]
-unsafe fn wgrad<V: Simd, const CT: usize>(shape: &ConvShape, x: &[f32], xl: &Layout, dz: &[f32], dw: &mut [f32]) {
+unsafe fn wgrad<V: Simd, const CT: usize, const CV: usize>(shape: &ConvShape, x: &[f32], xl: &Layout, dz: &[f32], dw: &mut [f32]) {
     let ConvShape { cin, cout, kh, kw, stride, pad } = *shape;
     let (oh, ow) = shape.out(xl.h, xl.w);
     let o = xl.halo - pad;
@@ -222,15 +228,16 @@ unsafe fn wgrad<V: Simd, const CT: usize>(shape: &ConvShape, x: &[f32], xl: &Lay
     let mut lanes = vec![0f32; V::L];
     let mut co0 = 0;
     while co0 < cout {
-        // Tiles of CT output channels, then of 4, then single ones.
-        let ct = if cout - co0 >= CT { CT } else if cout - co0 >= 4 { 4 } else { 1 };
+        // Tiles of CT output channels, then of 4, 2 and 1 for what is left.
+        let ct = [CT, 4, 2, 1].into_iter().find(|&c| c <= CT && c <= cout - co0).expect("1 fits");
         let mut j = 0;
         while j < cols.len() {
-            let cv = 3.min(cols.len() - j);
+            let cv = CV.min(cols.len() - j);
             let tile = pad3(&cols[j..j + cv]);
             let acc: Vec<[V; 3]> = match ct {
                 c if c == CT => tile_sum::<V, CT>(x0, x_oy, x_ox, dz, co0, oh, ow, &tile, cv).to_vec(),
                 4 => tile_sum::<V, 4>(x0, x_oy, x_ox, dz, co0, oh, ow, &tile, cv).to_vec(),
+                2 => tile_sum::<V, 2>(x0, x_oy, x_ox, dz, co0, oh, ow, &tile, cv).to_vec(),
                 _ => tile_sum::<V, 1>(x0, x_oy, x_ox, dz, co0, oh, ow, &tile, cv).to_vec(),
             };
             for (i, row) in acc.iter().enumerate().take(ct) {
