@@ -9,25 +9,28 @@
 
 use super::simd::Isa;
 
-/// `dst[px * stride + c] = src[c][px]` for every channel `c < src.len()`
-/// and pixel `px < n`.
+/// `dst[px * stride + c] = planes[c][first + px]` for every channel
+/// `c < planes.len()` and pixel `px < n` (one image row of every plane).
 ///
 /// # Safety
-/// Each `src[c]` must be readable for `n` floats, and `dst` writable at
-/// every index above; `isa` must be supported by this CPU.
-pub unsafe fn interleave(isa: Isa, src: &[*const f32], n: usize, dst: *mut f32, stride: usize) {
+/// `dst` must be writable at every index above; `isa` must be supported
+/// by this CPU.
+pub unsafe fn interleave(isa: Isa, planes: &[&[f32]], first: usize, n: usize, dst: *mut f32, stride: usize) {
+    assert!(planes.iter().all(|p| p.len() >= first + n), "every plane holds pixels {first}..{}", first + n);
+    let src = |c: usize| planes[c].as_ptr().add(first);
     #[cfg(target_arch = "x86_64")]
     if isa != Isa::Portable {
         // Every CPU with AVX-512F the kernels run on has AVX2 as well.
-        return avx2(src, n, dst, stride);
+        return avx2(planes.len(), src, n, dst, stride);
     }
     let _ = isa;
-    scalar(src, 0, 0, n, dst, stride);
+    scalar(planes.len(), src, 0, 0, n, dst, stride);
 }
 
 /// Channels from `c0`, and of the channels below it the pixels from `p0`.
-unsafe fn scalar(src: &[*const f32], c0: usize, p0: usize, n: usize, dst: *mut f32, stride: usize) {
-    for (c, &s) in src.iter().enumerate() {
+unsafe fn scalar(channels: usize, src: impl Fn(usize) -> *const f32, c0: usize, p0: usize, n: usize, dst: *mut f32, stride: usize) {
+    for c in 0..channels {
+        let s = src(c);
         let from = if c < c0 { p0 } else { 0 };
         for px in from..n {
             *dst.add(px * stride + c) = *s.add(px);
@@ -37,11 +40,11 @@ unsafe fn scalar(src: &[*const f32], c0: usize, p0: usize, n: usize, dst: *mut f
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-unsafe fn avx2(src: &[*const f32], n: usize, dst: *mut f32, stride: usize) {
+unsafe fn avx2(channels: usize, src: impl Fn(usize) -> *const f32, n: usize, dst: *mut f32, stride: usize) {
     use std::arch::x86_64::*;
-    let (c8, n8) = (src.len() / 8 * 8, n / 8 * 8);
+    let (c8, n8) = (channels / 8 * 8, n / 8 * 8);
     for c0 in (0..c8).step_by(8) {
-        let s = &src[c0..c0 + 8];
+        let s: [*const f32; 8] = std::array::from_fn(|i| src(c0 + i));
         for p0 in (0..n8).step_by(8) {
             // Rows are channels, columns pixels; the transpose makes rows pixels.
             let r: [__m256; 8] = std::array::from_fn(|i| _mm256_loadu_ps(s[i].add(p0)));
@@ -76,7 +79,7 @@ unsafe fn avx2(src: &[*const f32], n: usize, dst: *mut f32, stride: usize) {
             }
         }
     }
-    scalar(src, c8, n8, n, dst, stride);
+    scalar(channels, src, c8, n8, n, dst, stride);
 }
 
 #[cfg(test)]
@@ -86,14 +89,14 @@ mod tests {
     #[test]
     fn every_isa_interleaves_as_the_plain_loop_does() {
         for isa in Isa::available() {
-            for (channels, n, stride) in [(36, 168, 36), (6, 168, 8), (12, 13, 16), (5, 7, 5), (17, 9, 20), (8, 8, 8)] {
-                let planes: Vec<Vec<f32>> = (0..channels).map(|c| (0..n).map(|p| (c * 1000 + p) as f32).collect()).collect();
-                let ptrs: Vec<*const f32> = planes.iter().map(|p| p.as_ptr()).collect();
+            for (channels, n, stride, first) in [(36, 168, 36, 0), (6, 168, 8, 3), (12, 13, 16, 0), (5, 7, 5, 2), (17, 9, 20, 9), (8, 8, 8, 0)] {
+                let planes: Vec<Vec<f32>> = (0..channels).map(|c| (0..first + n).map(|p| (c * 1000 + p) as f32).collect()).collect();
+                let refs: Vec<&[f32]> = planes.iter().map(|p| p.as_slice()).collect();
                 let mut got = vec![-1f32; n * stride];
-                unsafe { interleave(isa, &ptrs, n, got.as_mut_ptr(), stride) };
+                unsafe { interleave(isa, &refs, first, n, got.as_mut_ptr(), stride) };
                 for px in 0..n {
                     for l in 0..stride {
-                        let want = if l < channels { (l * 1000 + px) as f32 } else { -1.0 };
+                        let want = if l < channels { (l * 1000 + first + px) as f32 } else { -1.0 };
                         assert_eq!(got[px * stride + l], want, "{isa:?} {channels} channels, {n} pixels: pixel {px} lane {l}");
                     }
                 }

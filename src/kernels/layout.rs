@@ -123,42 +123,30 @@ impl Layout {
         }
     }
 
-    /// Writes logical `[C][H][W]` into a buffer in this layout (halo and unused lanes untouched).
+    /// Writes logical `[C][H][W]` into a buffer in this layout (halo and
+    /// unused lanes untouched). Each block's row is its channels' rows
+    /// interleaved, by 8x8 register transposes where the CPU has them: the
+    /// element-wise gather was a tenth of an FCN training step on AVX2.
     pub fn from_nchw(&self, src: &[f32], buf: &mut [f32]) {
+        static ISA: std::sync::OnceLock<super::simd::Isa> = std::sync::OnceLock::new();
+        let isa = *ISA.get_or_init(super::simd::Isa::detect);
         assert!(src.len() >= self.nchw_len(), "source smaller than [C][H][W]");
-        // SAFETY: every index `write_nchw_with` asks for is below C * H * W.
-        self.write_nchw_with(buf, |i| unsafe { *src.get_unchecked(i) });
+        assert!(buf.len() >= self.len(), "buffer smaller than its layout");
+        let (h, w, hw) = (self.h, self.w, self.h * self.w);
+        for (b, blk) in self.blocks.iter().enumerate() {
+            let planes: Vec<&[f32]> = (blk.first..blk.first + blk.valid).map(|c| &src[c * hw..(c + 1) * hw]).collect();
+            for y in 0..h {
+                // SAFETY: the row's `w` pixels of `lanes` floats lie in the
+                // buffer (`at(b, y, w - 1) + lanes <= len()`, checked above),
+                // and `valid <= lanes`; `isa` was detected on this CPU.
+                unsafe { super::interleave::interleave(isa, &planes, y * w, w, buf.as_mut_ptr().add(self.at(b, y, 0)), self.lanes) };
+            }
+        }
     }
 
     /// Floats of the logical `[C][H][W]` tensor.
     fn nchw_len(&self) -> usize {
         self.blocks.iter().map(|b| b.first + b.valid).max().unwrap_or(0) * self.h * self.w
-    }
-
-    /// As [`Layout::from_nchw`] with each value computed from its NCHW index
-    /// (below [`Layout::nchw_len`]), e.g. a gradient times an activation's
-    /// derivative in the same pass. Pixel-major: each pixel's lanes are
-    /// written as one run, reading the channel planes as parallel streams.
-    #[inline]
-    fn write_nchw_with(&self, buf: &mut [f32], value: impl Fn(usize) -> f32) {
-        let (h, w, hw, lanes) = (self.h, self.w, self.h * self.w, self.lanes);
-        assert!(buf.len() >= self.len(), "buffer smaller than its layout");
-        for (b, blk) in self.blocks.iter().enumerate() {
-            for y in 0..h {
-                let base = self.at(b, y, 0);
-                let i0 = blk.first * hw + y * w;
-                // SAFETY: `base + w * lanes <= len()` (checked above): the row lies in the buffer.
-                unsafe {
-                    let d = buf.as_mut_ptr().add(base);
-                    for x in 0..w {
-                        let px = d.add(x * lanes);
-                        for l in 0..blk.valid {
-                            *px.add(l) = value(i0 + x + l * hw);
-                        }
-                    }
-                }
-            }
-        }
     }
 }
 
@@ -184,5 +172,27 @@ mod tests {
         let mut raw = vec![std::mem::MaybeUninit::new(f32::NAN); src.len()];
         c.to_nchw_uninit(&buf, &mut raw);
         assert!(raw.iter().zip(&src).all(|(a, b)| unsafe { a.assume_init() }.to_bits() == b.to_bits()));
+    }
+
+    #[test]
+    fn from_nchw_writes_every_valid_lane_and_nothing_else() {
+        // Rows of 8 and more pixels and blocks of 8 channels take the
+        // transposes; 16-lane blocks hold two of them, partial blocks the rest.
+        for (channels, lanes, h, w) in [(20, 8, 3, 19), (20, 16, 2, 17), (36, 8, 2, 24), (3, 16, 4, 9)] {
+            let l = Layout::blocked(channels, lanes, h, w, 1);
+            let src: Vec<f32> = (0..channels * h * w).map(|v| v as f32).collect();
+            let mut buf = vec![-1f32; l.len()];
+            l.from_nchw(&src, &mut buf);
+            let mut want = vec![-1f32; l.len()];
+            for c in 0..channels {
+                let (b, lane) = l.locate(c);
+                for y in 0..h {
+                    for x in 0..w {
+                        want[l.at(b, y, x) + lane] = src[(c * h + y) * w + x];
+                    }
+                }
+            }
+            assert_eq!(buf, want, "{channels} channels in blocks of {lanes}, {h}x{w}");
+        }
     }
 }

@@ -331,16 +331,14 @@ impl Plan {
         assert!(planes.iter().all(|p| p.len() == hw), "planes are [94][168]");
         let (lanes, row, halo) = (l.lanes, l.row(), l.halo);
         let dst = self.bufs[0].as_mut_ptr() as usize;
-        let src: Vec<usize> = planes.iter().map(|p| p.as_ptr() as usize).collect();
         let (threads, isa) = (self.workers.threads(), self.isa);
         self.workers.run(&|t| {
             for y in share(HEIGHT, t, threads) {
-                // SAFETY: rows are disjoint per thread; every plane holds
-                // [94][168] (checked) and the buffer its layout; isa detected.
+                // SAFETY: rows are disjoint per thread and the buffer has
+                // its layout; isa detected.
                 unsafe {
                     let d = (dst as *mut f32).add((y + halo) * row + halo * lanes);
-                    let rows: Vec<*const f32> = src.iter().map(|&s| (s as *const f32).add(y * WIDTH)).collect();
-                    interleave(isa, &rows, WIDTH, d, lanes);
+                    interleave(isa, planes, y * WIDTH, WIDTH, d, lanes);
                 }
             }
         });
