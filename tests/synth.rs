@@ -76,6 +76,31 @@ fn default_dataset_is_built_once_and_reused() {
 }
 
 #[test]
+fn a_second_synthesis_waits_for_the_first_and_stale_temporaries_go() {
+    let cache = tempfile::tempdir().unwrap();
+    let opts = SynthOptions { runs: 1, seconds: 2.0, ..SynthOptions::default() };
+    // A temporary folder a killed synthesis left, and a live holder of the lock.
+    let stale = cache.path().join(".tiny.tmp-999999");
+    std::fs::create_dir_all(&stale).unwrap();
+    std::fs::write(stale.join("run-000-day-ccw.mcap"), b"half a run").unwrap();
+    let held = drive::fsutil::ProcessLock::take(&cache.path().join(".tiny.lock")).unwrap().expect("lock free");
+    let waiter = {
+        let (c, o) = (cache.path().to_path_buf(), opts.clone());
+        std::thread::spawn(move || sim::default_dataset(&c, "tiny", &o, false).unwrap())
+    };
+    std::thread::sleep(std::time::Duration::from_millis(500));
+    assert!(!waiter.is_finished() && !cache.path().join("tiny").exists(), "synthesized while another process held the lock");
+    // A second take while it is held names the holder.
+    let again = drive::fsutil::ProcessLock::take(&cache.path().join(".tiny.lock")).unwrap();
+    assert!(again.is_err_and(|h| h.pid == std::process::id().to_string()));
+    drop(held);
+    let dir = waiter.join().unwrap();
+    assert!(dir.join("COMPLETE").is_file());
+    let names: Vec<_> = std::fs::read_dir(cache.path()).unwrap().map(|e| e.unwrap().file_name()).collect();
+    assert_eq!(names, vec![std::ffi::OsString::from("tiny")], "lock or temporary folders left behind");
+}
+
+#[test]
 fn fixtures_regenerate_byte_for_byte() {
     // data-fixtures/README.md's command: if this fails, the recorder's output
     // changed and the fixtures (and their README hashes) must be regenerated.

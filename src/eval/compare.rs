@@ -13,7 +13,7 @@ use anyhow::{Context, Result, bail};
 use serde::Serialize;
 
 use crate::device::DeviceKind;
-use crate::fsutil::write_atomic;
+use crate::fsutil::{Held, ProcessLock, write_atomic};
 use crate::models::ModelKind;
 use crate::train::config::Experiment;
 use crate::train::metrics;
@@ -90,74 +90,12 @@ enum Step {
     Held,
 }
 
-/// A training folder in use: `.lock` names the process (host and pid)
-/// training it, so that a second process (another shard run twice, an
-/// unsharded run beside the shards) refuses instead of interleaving
-/// writes. Released on drop; a lock left by a process that died on this
-/// host is taken over.
-struct TrainingLock(PathBuf);
-
-/// Why a lock was not taken: who holds it (a live process, or one on
-/// another host), for the message.
-#[derive(Debug)]
-struct Held {
-    dir: PathBuf,
-    lock: PathBuf,
-    host: String,
-    pid: String,
-}
-
-impl std::fmt::Display for Held {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        write!(
-            f,
-            "{} is being trained by another drive (host {}, pid {}, {}); if that process is gone, remove the file",
-            self.dir.display(),
-            self.host,
-            self.pid,
-            self.lock.display()
-        )
-    }
-}
-
-impl TrainingLock {
-    /// The lock on `dir`, or `Ok(Err(held))` when another process has it.
-    fn take(dir: &Path) -> Result<std::result::Result<Self, Held>> {
-        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
-        let path = dir.join(".lock");
-        let me = format!("{} {}", hostname(), std::process::id());
-        for _ in 0..2 {
-            match std::fs::OpenOptions::new().write(true).create_new(true).open(&path) {
-                Ok(mut f) => {
-                    use std::io::Write;
-                    f.write_all(me.as_bytes()).with_context(|| format!("writing {}", path.display()))?;
-                    return Ok(Ok(Self(path)));
-                }
-                Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {
-                    let holder = std::fs::read_to_string(&path).unwrap_or_default();
-                    let (host, pid) = holder.trim().rsplit_once(' ').unwrap_or(("", ""));
-                    let alive = pid.parse::<i32>().is_ok_and(|p| unsafe { libc::kill(p, 0) } == 0);
-                    if host == hostname() && !alive {
-                        let _ = std::fs::remove_file(&path);
-                        continue;
-                    }
-                    return Ok(Err(Held { dir: dir.to_path_buf(), lock: path, host: host.to_string(), pid: pid.to_string() }));
-                }
-                Err(e) => return Err(e).with_context(|| format!("creating {}", path.display())),
-            }
-        }
-        bail!("{}: could not take the training lock", dir.display())
-    }
-}
-
-impl Drop for TrainingLock {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_file(&self.0);
-    }
-}
-
-fn hostname() -> String {
-    std::fs::read_to_string("/proc/sys/kernel/hostname").or_else(|_| std::env::var("HOSTNAME")).map(|h| h.trim().to_string()).unwrap_or_else(|_| "localhost".into())
+/// A training folder in use: its `.lock` ([`ProcessLock`]) makes a second
+/// process (another shard run twice, an unsharded run beside the shards)
+/// refuse instead of interleaving writes.
+fn take_training_lock(dir: &Path) -> Result<std::result::Result<ProcessLock, Held>> {
+    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    ProcessLock::take(&dir.join(".lock"))
 }
 
 /// A table row: how to read one figure off a run.
@@ -224,7 +162,7 @@ fn train_or_reuse(plan: &Plan, model: ModelKind, seed: u64, k: usize, total: usi
     exp.train.seed = seed;
     let epochs = exp.train.epochs;
     let dir = training_dir(&plan.out, model, seed);
-    let _lock = match TrainingLock::take(&dir)? {
+    let _lock = match take_training_lock(&dir)? {
         Ok(lock) => lock,
         Err(held) if plan.shard.is_some() => {
             if plan.progress {
@@ -232,7 +170,7 @@ fn train_or_reuse(plan: &Plan, model: ModelKind, seed: u64, k: usize, total: usi
             }
             return Ok(Step::Held);
         }
-        Err(held) => bail!("{held}"),
+        Err(held) => bail!("{} is being trained by another drive ({held})", dir.display()),
     };
     let saved = trainer::saved_progress(&dir)?;
     let (resume, reused) = match &saved {

@@ -5,6 +5,8 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
 
+use crate::fsutil::ProcessLock;
+
 use super::render::Condition;
 use super::synth::{SynthOptions, synth};
 
@@ -90,25 +92,55 @@ pub fn default_dataset(cache: &Path, name: &str, opts: &SynthOptions, show_progr
     if stamp.is_file() {
         return Ok(dir);
     }
+    std::fs::create_dir_all(cache).with_context(|| format!("creating {}", cache.display()))?;
+    // One process synthesizes, the others wait for it: two table shards
+    // started together each synthesized the large set, twice the work.
+    let lock = cache.join(format!(".{name}.lock"));
+    let mut told = false;
+    let _lock = loop {
+        match ProcessLock::take(&lock)? {
+            Ok(l) => break l,
+            Err(held) => {
+                if show_progress && !told {
+                    eprintln!("drive: waiting for another drive to finish synthesizing {name} ({held})");
+                    told = true;
+                }
+                std::thread::sleep(std::time::Duration::from_secs(2));
+            }
+        }
+        if stamp.is_file() {
+            return Ok(dir);
+        }
+    };
+    if stamp.is_file() {
+        return Ok(dir);
+    }
     if show_progress {
         eprintln!(
-            "drive: synthesizing the built-in data set {name} into {} ({} runs x {} s, once)",
+            "drive: synthesizing the built-in data set {name} into {} ({} runs x {} s, once, on every core)",
             dir.display(),
             opts.runs,
             opts.seconds
         );
     }
-    let tmp = cache.join(format!(".{name}.tmp-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&tmp);
-    let files = synth(opts, &tmp, show_progress)?;
+    // Holding the lock, any other temporary folder of this set was left by
+    // a process that died (each is up to the whole set, 1.4 GB for large).
+    let prefix = format!(".{name}.tmp-");
+    for e in std::fs::read_dir(cache).with_context(|| format!("reading {}", cache.display()))?.flatten() {
+        if e.file_name().to_string_lossy().starts_with(&prefix) {
+            let _ = std::fs::remove_dir_all(e.path());
+        }
+    }
+    let tmp = cache.join(format!("{prefix}{}", std::process::id()));
+    // Every core, whatever `--threads` gave the tensor kernels: the frames
+    // are the same on any number of threads, and a process that runs one
+    // kernel thread beside another (table shards) has the machine to
+    // itself until the data set it waits for exists.
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(cores).build().context("starting the synthesis threads")?;
+    let files = pool.install(|| synth(opts, &tmp, show_progress))?;
     let done = tmp.join("COMPLETE");
     std::fs::write(&done, format!("{} runs\n", files.len())).with_context(|| format!("writing {}", done.display()))?;
-    // Another drive process (an eval beside a sim, say) may have finished the same
-    // deterministic set meanwhile and be reading it: keep theirs, drop ours.
-    if stamp.is_file() {
-        let _ = std::fs::remove_dir_all(&tmp);
-        return Ok(dir);
-    }
     if dir.exists() {
         std::fs::remove_dir_all(&dir).with_context(|| format!("removing the incomplete {}", dir.display()))?;
     }
