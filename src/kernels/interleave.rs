@@ -48,38 +48,93 @@ unsafe fn avx2(channels: usize, src: impl Fn(usize) -> *const f32, n: usize, dst
         for p0 in (0..n8).step_by(8) {
             // Rows are channels, columns pixels; the transpose makes rows pixels.
             let r: [__m256; 8] = std::array::from_fn(|i| _mm256_loadu_ps(s[i].add(p0)));
-            let t0 = _mm256_unpacklo_ps(r[0], r[1]);
-            let t1 = _mm256_unpackhi_ps(r[0], r[1]);
-            let t2 = _mm256_unpacklo_ps(r[2], r[3]);
-            let t3 = _mm256_unpackhi_ps(r[2], r[3]);
-            let t4 = _mm256_unpacklo_ps(r[4], r[5]);
-            let t5 = _mm256_unpackhi_ps(r[4], r[5]);
-            let t6 = _mm256_unpacklo_ps(r[6], r[7]);
-            let t7 = _mm256_unpackhi_ps(r[6], r[7]);
-            let u0 = _mm256_shuffle_ps::<0x44>(t0, t2);
-            let u1 = _mm256_shuffle_ps::<0xEE>(t0, t2);
-            let u2 = _mm256_shuffle_ps::<0x44>(t1, t3);
-            let u3 = _mm256_shuffle_ps::<0xEE>(t1, t3);
-            let u4 = _mm256_shuffle_ps::<0x44>(t4, t6);
-            let u5 = _mm256_shuffle_ps::<0xEE>(t4, t6);
-            let u6 = _mm256_shuffle_ps::<0x44>(t5, t7);
-            let u7 = _mm256_shuffle_ps::<0xEE>(t5, t7);
-            let out = [
-                _mm256_permute2f128_ps::<0x20>(u0, u4),
-                _mm256_permute2f128_ps::<0x20>(u1, u5),
-                _mm256_permute2f128_ps::<0x20>(u2, u6),
-                _mm256_permute2f128_ps::<0x20>(u3, u7),
-                _mm256_permute2f128_ps::<0x31>(u0, u4),
-                _mm256_permute2f128_ps::<0x31>(u1, u5),
-                _mm256_permute2f128_ps::<0x31>(u2, u6),
-                _mm256_permute2f128_ps::<0x31>(u3, u7),
-            ];
+            let out = transpose8(r);
             for (i, v) in out.into_iter().enumerate() {
                 _mm256_storeu_ps(dst.add((p0 + i) * stride + c0), v);
             }
         }
     }
     scalar(channels, src, c8, n8, n, dst, stride);
+}
+
+/// The 8x8 transpose of `r` (row i, lane j to row j, lane i).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+#[inline]
+unsafe fn transpose8(r: [std::arch::x86_64::__m256; 8]) -> [std::arch::x86_64::__m256; 8] {
+    use std::arch::x86_64::*;
+    let t0 = _mm256_unpacklo_ps(r[0], r[1]);
+    let t1 = _mm256_unpackhi_ps(r[0], r[1]);
+    let t2 = _mm256_unpacklo_ps(r[2], r[3]);
+    let t3 = _mm256_unpackhi_ps(r[2], r[3]);
+    let t4 = _mm256_unpacklo_ps(r[4], r[5]);
+    let t5 = _mm256_unpackhi_ps(r[4], r[5]);
+    let t6 = _mm256_unpacklo_ps(r[6], r[7]);
+    let t7 = _mm256_unpackhi_ps(r[6], r[7]);
+    let u0 = _mm256_shuffle_ps::<0x44>(t0, t2);
+    let u1 = _mm256_shuffle_ps::<0xEE>(t0, t2);
+    let u2 = _mm256_shuffle_ps::<0x44>(t1, t3);
+    let u3 = _mm256_shuffle_ps::<0xEE>(t1, t3);
+    let u4 = _mm256_shuffle_ps::<0x44>(t4, t6);
+    let u5 = _mm256_shuffle_ps::<0xEE>(t4, t6);
+    let u6 = _mm256_shuffle_ps::<0x44>(t5, t7);
+    let u7 = _mm256_shuffle_ps::<0xEE>(t5, t7);
+    [
+        _mm256_permute2f128_ps::<0x20>(u0, u4),
+        _mm256_permute2f128_ps::<0x20>(u1, u5),
+        _mm256_permute2f128_ps::<0x20>(u2, u6),
+        _mm256_permute2f128_ps::<0x20>(u3, u7),
+        _mm256_permute2f128_ps::<0x31>(u0, u4),
+        _mm256_permute2f128_ps::<0x31>(u1, u5),
+        _mm256_permute2f128_ps::<0x31>(u2, u6),
+        _mm256_permute2f128_ps::<0x31>(u3, u7),
+    ]
+}
+
+/// The way back, pixels to planes: `planes(c)[px] = src[px * stride + c]`
+/// for every channel `c < channels` and pixel `px < n`, where `planes(c)`
+/// points at channel `c`'s row. A layer's output leaves the kernels' layout
+/// this way for burn's NCHW tensors (training).
+///
+/// # Safety
+/// `src` must be readable at every index above, each `planes(c)` writable
+/// for `n` floats; `isa` must be supported by this CPU.
+pub unsafe fn deinterleave(isa: Isa, src: *const f32, stride: usize, channels: usize, n: usize, planes: impl Fn(usize) -> *mut f32) {
+    #[cfg(target_arch = "x86_64")]
+    if isa != Isa::Portable {
+        return deinterleave_avx2(src, stride, channels, n, planes);
+    }
+    let _ = isa;
+    deinterleave_scalar(src, stride, channels, 0, 0, n, planes);
+}
+
+/// Channels from `c0`, and of the channels below it the pixels from `p0`.
+unsafe fn deinterleave_scalar(src: *const f32, stride: usize, channels: usize, c0: usize, p0: usize, n: usize, planes: impl Fn(usize) -> *mut f32) {
+    for c in 0..channels {
+        let d = planes(c);
+        let from = if c < c0 { p0 } else { 0 };
+        for px in from..n {
+            *d.add(px) = *src.add(px * stride + c);
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn deinterleave_avx2(src: *const f32, stride: usize, channels: usize, n: usize, planes: impl Fn(usize) -> *mut f32) {
+    use std::arch::x86_64::*;
+    let (c8, n8) = (channels / 8 * 8, n / 8 * 8);
+    for c0 in (0..c8).step_by(8) {
+        let d: [*mut f32; 8] = std::array::from_fn(|i| planes(c0 + i));
+        for p0 in (0..n8).step_by(8) {
+            // Rows are pixels, columns channels; the transpose makes rows channels.
+            let r: [__m256; 8] = std::array::from_fn(|i| _mm256_loadu_ps(src.add((p0 + i) * stride + c0)));
+            for (i, v) in transpose8(r).into_iter().enumerate() {
+                _mm256_storeu_ps(d[i].add(p0), v);
+            }
+        }
+    }
+    deinterleave_scalar(src, stride, channels, c8, n8, n, planes);
 }
 
 #[cfg(test)]
@@ -99,6 +154,22 @@ mod tests {
                         let want = if l < channels { (l * 1000 + first + px) as f32 } else { -1.0 };
                         assert_eq!(got[px * stride + l], want, "{isa:?} {channels} channels, {n} pixels: pixel {px} lane {l}");
                     }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn every_isa_deinterleaves_as_the_plain_loop_does() {
+        for isa in Isa::available() {
+            for (channels, n, stride) in [(8, 168, 8), (16, 24, 16), (5, 19, 8), (13, 17, 16), (8, 8, 8)] {
+                let src: Vec<f32> = (0..n * stride).map(|v| v as f32).collect();
+                let mut got = vec![vec![-1f32; n + 3]; channels];
+                let rows: Vec<usize> = got.iter_mut().map(|r| r.as_mut_ptr() as usize).collect();
+                unsafe { deinterleave(isa, src.as_ptr(), stride, channels, n, |c| rows[c] as *mut f32) };
+                for (c, row) in got.iter().enumerate() {
+                    let want: Vec<f32> = (0..n + 3).map(|px| if px < n { src[px * stride + c] } else { -1.0 }).collect();
+                    assert_eq!(row, &want, "{isa:?} {channels} channels, {n} pixels, stride {stride}: channel {c}");
                 }
             }
         }

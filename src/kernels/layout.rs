@@ -102,22 +102,19 @@ impl Layout {
     /// every one of `out`'s `C * H * W` floats, so an output vector's spare
     /// capacity can be handed here without being zeroed first.
     pub fn to_nchw_uninit(&self, buf: &[f32], out: &mut [std::mem::MaybeUninit<f32>]) {
-        let (h, w, lanes) = (self.h, self.w, self.lanes);
+        let (h, w) = (self.h, self.w);
         assert_eq!(out.len(), self.channels() * h * w, "output size");
         assert_eq!(self.nchw_len(), out.len(), "channels are not 0..C");
         assert!(buf.len() >= self.len(), "buffer smaller than its layout");
+        let out = out.as_mut_ptr() as *mut f32;
         for (b, blk) in self.blocks.iter().enumerate() {
-            for l in 0..blk.valid {
-                let c = blk.first + l;
-                for y in 0..h {
-                    let row = &mut out[(c * h + y) * w..(c * h + y + 1) * w];
-                    // SAFETY: the row's reads end at `at(b, y, w-1) + l < len()` (checked above).
-                    unsafe {
-                        let s = buf.as_ptr().add(self.at(b, y, 0) + l);
-                        for (x, o) in row.iter_mut().enumerate() {
-                            o.write(*s.add(x * lanes));
-                        }
-                    }
+            for y in 0..h {
+                // SAFETY: the row's reads end at `at(b, y, w-1) + valid <= len()`
+                // (checked above); channel `first + l`'s row `y` lies in `out`
+                // (C * H * W floats, channels 0..C); `isa()` is this CPU's.
+                unsafe {
+                    let planes = |l: usize| out.add(((blk.first + l) * h + y) * w);
+                    super::interleave::deinterleave(isa(), buf.as_ptr().add(self.at(b, y, 0)), self.lanes, blk.valid, w, planes);
                 }
             }
         }
@@ -128,8 +125,7 @@ impl Layout {
     /// interleaved, by 8x8 register transposes where the CPU has them: the
     /// element-wise gather was a tenth of an FCN training step on AVX2.
     pub fn from_nchw(&self, src: &[f32], buf: &mut [f32]) {
-        static ISA: std::sync::OnceLock<super::simd::Isa> = std::sync::OnceLock::new();
-        let isa = *ISA.get_or_init(super::simd::Isa::detect);
+        let isa = isa();
         assert!(src.len() >= self.nchw_len(), "source smaller than [C][H][W]");
         assert!(buf.len() >= self.len(), "buffer smaller than its layout");
         let (h, w, hw) = (self.h, self.w, self.h * self.w);
@@ -148,6 +144,12 @@ impl Layout {
     fn nchw_len(&self) -> usize {
         self.blocks.iter().map(|b| b.first + b.valid).max().unwrap_or(0) * self.h * self.w
     }
+}
+
+/// The kernels' instruction set, detected once (the conversions run per image).
+fn isa() -> super::simd::Isa {
+    static ISA: std::sync::OnceLock<super::simd::Isa> = std::sync::OnceLock::new();
+    *ISA.get_or_init(super::simd::Isa::detect)
 }
 
 #[cfg(test)]
