@@ -2,8 +2,6 @@
 //! kernels, tensors out. Batches are split over rayon's pool (the
 //! `--threads` pool burn runs on), one image at a time per thread.
 
-use std::sync::OnceLock;
-
 use burn::backend::Flex;
 use burn::backend::flex::FlexTensor;
 use burn::backend::TensorMetadata;
@@ -16,8 +14,7 @@ use crate::kernels::pool::{pool_planes, pool_planes_backward};
 use crate::kernels::{ConvIo, ConvShape, Isa, Layout, PackedConv, Pool, PoolKind, WinoConv, lstm, norm, winograd};
 
 fn isa() -> Isa {
-    static ISA: OnceLock<Isa> = OnceLock::new();
-    *ISA.get_or_init(Isa::detect)
+    Isa::detected()
 }
 
 /// Whether training's 3x3 stride-1 convolutions and their input gradients

@@ -111,10 +111,10 @@ impl Layout {
             for y in 0..h {
                 // SAFETY: the row's reads end at `at(b, y, w-1) + valid <= len()`
                 // (checked above); channel `first + l`'s row `y` lies in `out`
-                // (C * H * W floats, channels 0..C); `isa()` is this CPU's.
+                // (C * H * W floats, channels 0..C); `Isa::detected()` is this CPU's.
                 unsafe {
                     let planes = |l: usize| out.add(((blk.first + l) * h + y) * w);
-                    super::interleave::deinterleave(isa(), buf.as_ptr().add(self.at(b, y, 0)), self.lanes, blk.valid, w, planes);
+                    super::interleave::deinterleave(super::simd::Isa::detected(), buf.as_ptr().add(self.at(b, y, 0)), self.lanes, blk.valid, w, planes);
                 }
             }
         }
@@ -125,7 +125,7 @@ impl Layout {
     /// interleaved, by 8x8 register transposes where the CPU has them: the
     /// element-wise gather was a tenth of an FCN training step on AVX2.
     pub fn from_nchw(&self, src: &[f32], buf: &mut [f32]) {
-        let isa = isa();
+        let isa = super::simd::Isa::detected();
         assert!(src.len() >= self.nchw_len(), "source smaller than [C][H][W]");
         assert!(buf.len() >= self.len(), "buffer smaller than its layout");
         let (h, w, hw) = (self.h, self.w, self.h * self.w);
@@ -144,12 +144,6 @@ impl Layout {
     fn nchw_len(&self) -> usize {
         self.blocks.iter().map(|b| b.first + b.valid).max().unwrap_or(0) * self.h * self.w
     }
-}
-
-/// The kernels' instruction set, detected once (the conversions run per image).
-fn isa() -> super::simd::Isa {
-    static ISA: std::sync::OnceLock<super::simd::Isa> = std::sync::OnceLock::new();
-    *ISA.get_or_init(super::simd::Isa::detect)
 }
 
 #[cfg(test)]

@@ -92,6 +92,12 @@ impl Isa {
         }
     }
 
+    /// [`Isa::detect`], once per process: for code that asks per image.
+    pub fn detected() -> Self {
+        static ISA: std::sync::OnceLock<Isa> = std::sync::OnceLock::new();
+        *ISA.get_or_init(Isa::detect)
+    }
+
     fn best() -> Self {
         #[cfg(target_arch = "x86_64")]
         {
