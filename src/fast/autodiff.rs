@@ -83,15 +83,15 @@ impl<B: Backend + DriveOps> Backward<B, 1> for PoolBackward {
 struct DropoutBackward;
 
 impl<B: Backend + DriveOps> Backward<B, 1> for DropoutBackward {
-    type State = (f64, u64, usize);
+    type State = (B::FloatTensorPrimitive, f64, u64, usize);
 
     fn backward(self, ops: Ops<Self::State, 1>, grads: &mut Gradients, _checkpointer: &mut Checkpointer) {
         let [node_x] = ops.parents;
         let dy = grads.consume::<B>(&ops.node);
-        let (keep, seed, group) = ops.state;
+        let (y, keep, seed, group) = ops.state;
         if let Some(node) = node_x {
-            // The same mask, from the same seed.
-            grads.register::<B>(node.id, B::drive_dropout(dy, keep, seed, group));
+            // The same mask, from the same seed (and the output's zeros).
+            grads.register::<B>(node.id, B::drive_dropout_backward(y, dy, keep, seed, group));
         }
     }
 }
@@ -176,9 +176,16 @@ impl<B: Backend + DriveOps, C: CheckpointStrategy> DriveOps for Autodiff<B, C> {
 
     fn drive_dropout(x: FloatTensor<Self>, keep: f64, seed: u64, group: usize) -> FloatTensor<Self> {
         match DropoutBackward.prepare::<C>([x.node()]).compute_bound().stateful() {
-            OpsKind::Tracked(prep) => prep.finish((keep, seed, group), B::drive_dropout(x.into_primitive(), keep, seed, group)),
+            OpsKind::Tracked(prep) => {
+                let y = B::drive_dropout(x.into_primitive(), keep, seed, group);
+                prep.finish((y.clone(), keep, seed, group), y)
+            }
             OpsKind::UnTracked(prep) => prep.finish(B::drive_dropout(x.into_primitive(), keep, seed, group)),
         }
+    }
+
+    fn drive_dropout_backward(_y: FloatTensor<Self>, _dy: FloatTensor<Self>, _keep: f64, _seed: u64, _group: usize) -> FloatTensor<Self> {
+        unreachable!("drive's dropout has no second derivative; only its own backward pass calls this, below autodiff")
     }
 
     fn drive_conv2d(x: FloatTensor<Self>, weight: FloatTensor<Self>, bias: FloatTensor<Self>, stride: usize, pad: usize, act: u8) -> FloatTensor<Self> {

@@ -199,6 +199,11 @@ impl DriveOps for Flex {
         tensor(crate::kernels::dropout::apply(&values(&x), keep, seed, group), shape)
     }
 
+    fn drive_dropout_backward(y: FlexTensor, dy: FlexTensor, keep: f64, seed: u64, group: usize) -> FlexTensor {
+        let shape = dy.shape();
+        tensor(crate::kernels::dropout::backward(&values(&y), &values(&dy), keep, seed, group), shape)
+    }
+
     fn drive_lstm(x: FlexTensor, h0: FlexTensor, c0: FlexTensor, w_ih: FlexTensor, w_hh: FlexTensor, b: FlexTensor) -> (FlexTensor, FlexTensor) {
         let (sx, sh) = (x.shape(), h0.shape());
         let (batch, t, din, hid) = (sx[0], sx[1], sx[2], sh[1]);

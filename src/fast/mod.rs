@@ -62,8 +62,10 @@ pub trait DriveOps: Backend {
 
     /// `x * mask / keep` with the mask a function of `seed` and the index of
     /// each run of `group` elements (1: element-wise, H*W: whole channels).
-    /// Its own gradient: the same mask on the output gradient.
     fn drive_dropout(x: FloatTensor<Self>, keep: f64, seed: u64, group: usize) -> FloatTensor<Self>;
+
+    /// The input gradient of [`DriveOps::drive_dropout`] given its output `y`.
+    fn drive_dropout_backward(y: FloatTensor<Self>, dy: FloatTensor<Self>, keep: f64, seed: u64, group: usize) -> FloatTensor<Self>;
 
     /// A one-layer LSTM, `x [B, T, In]` from `(h0, c0) [B, H]`, weights
     /// stacked i, f, g, o (`w_ih [In, 4H]`, `w_hh [H, 4H]`, `b [4H]`).

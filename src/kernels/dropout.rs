@@ -57,6 +57,30 @@ pub fn apply(x: &[f32], keep: f64, seed: u64, group: usize) -> Vec<f32> {
     unsafe { super::written_vec(x.len(), fill) }
 }
 
+/// The gradient of [`apply`] given its output `y`: the same mask on `dy`.
+/// A non-zero output was kept (a dropped one is exactly 0, and scaling by
+/// `1 / keep > 1` sends no non-zero input to 0), so only the zeros, mostly
+/// the dropped units, hash their mask again: the mask stays bit for bit
+/// [`apply`]'s at a fraction of its hashing.
+pub fn backward(y: &[f32], dy: &[f32], keep: f64, seed: u64, group: usize) -> Vec<f32> {
+    if group > 1 {
+        return apply(dy, keep, seed, group);
+    }
+    let scale = (1.0 / keep) as f32;
+    let t = threshold(keep);
+    let fill = |dx: &mut [std::mem::MaybeUninit<f32>]| {
+        dx.par_chunks_mut(CHUNK).zip(y.par_chunks(CHUNK).zip(dy.par_chunks(CHUNK))).enumerate().for_each(|(c, (o, (yc, gc)))| {
+            let start = c * CHUNK;
+            for (j, ((o, yv), g)) in o.iter_mut().zip(yc).zip(gc).enumerate() {
+                let on = *yv != 0.0 || (splitmix(seed ^ splitmix((start + j) as u64)) >> 11) < t;
+                o.write(if on { g * scale } else { 0.0 });
+            }
+        });
+    };
+    // SAFETY: the chunks cover the output, and each writes all of its elements.
+    unsafe { super::written_vec(dy.len(), fill) }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -73,6 +97,17 @@ mod tests {
         // Channel masks: whole groups kept or dropped.
         let z = apply(&x, 0.5, 3, 100);
         assert!(z.chunks(100).all(|c| c.iter().all(|v| *v == c[0])));
+    }
+
+    #[test]
+    fn the_backward_pass_applies_the_forward_mask() {
+        // Inputs with exact zeros (kept zeros must still pass their gradient), across work items.
+        for (n, group, keep) in [(2 * CHUNK + 9, 1, 0.9), (CHUNK + 5, 1, 0.5), (3000, 10, 0.5)] {
+            let x: Vec<f32> = (0..n).map(|i| if i % 7 == 0 { 0.0 } else { (i % 13) as f32 - 6.5 }).collect();
+            let dy: Vec<f32> = (0..n).map(|i| 1.0 + (i % 5) as f32).collect();
+            let y = apply(&x, keep, 21, group);
+            assert_eq!(backward(&y, &dy, keep, 21, group), apply(&dy, keep, 21, group), "n {n}, group {group}, keep {keep}");
+        }
     }
 
     #[test]

@@ -29,6 +29,11 @@ impl Pool {
         (o(h), o(w))
     }
 
+    /// The nets' max pool, which the training passes run on split rows.
+    fn is_max_3x3_s2(&self) -> bool {
+        self.kind == PoolKind::Max && self.k == 3 && self.stride == 2
+    }
+
     /// Work items: (block, output row) pairs.
     pub fn items(&self, x: &Layout) -> usize {
         x.blocks.len() * self.out(x.h, x.w).0
@@ -91,12 +96,133 @@ unsafe fn rows<V: Simd>(p: &Pool, x: *const f32, xl: &Layout, y: *mut f32, yl: &
     }
 }
 
+/// `f32::max` as it compiles here (`maxss`, NaN fix-up aside): the
+/// greater, else the running value; a select the compiler vectorises. A
+/// running maximum starts at -inf and never becomes NaN, so both agree.
+#[inline(always)]
+fn max(m: f32, v: f32) -> f32 {
+    if v > m { v } else { m }
+}
+
+/// No cell found yet.
+const NONE: u32 = u32::MAX;
+
+/// One input row split into its even and odd cells, so that the three
+/// cells of each 3-wide, stride-2 window come as three contiguous slices
+/// (window `ox`'s cells are `even[ox]`, `odd[ox]`, `even[ox + 1]`): the
+/// loops over a row of outputs then vectorise.
+#[derive(Default)]
+struct RowSplit {
+    even: Vec<f32>,
+    odd: Vec<f32>,
+}
+
+impl RowSplit {
+    /// The windows' first, second and third cells for `ow` outputs; a
+    /// slice is shorter where the last windows stop at the row's end.
+    #[inline(always)]
+    fn split(&mut self, row: &[f32], ow: usize) -> [&[f32]; 3] {
+        let w = row.len();
+        // Every cell is overwritten: resized (zeroed) only when the width changes.
+        self.even.resize(w.div_ceil(2), 0.0);
+        self.odd.resize(w / 2, 0.0);
+        for ((e, o), pair) in self.even.iter_mut().zip(self.odd.iter_mut()).zip(row.chunks_exact(2)) {
+            (*e, *o) = (pair[0], pair[1]);
+        }
+        if w % 2 == 1 {
+            self.even[w / 2] = row[w - 1];
+        }
+        let n1 = ow.min(w / 2);
+        let n2 = ow.min(w.saturating_sub(1) / 2);
+        [&self.even[..ow], &self.odd[..n1], &self.even[1..1 + n2]]
+    }
+}
+
+/// One `[H][W]` plane of the 3x3, stride-2 max pool into `o` (`[OH][OW]`),
+/// each window's cells taken in row-major order, as the general loop does.
+#[inline(always)]
+fn max_plane(s: &mut RowSplit, xi: &[f32], yo: &mut [f32], h: usize, w: usize, ow: usize) {
+    for (oy, o) in yo.chunks_mut(ow).enumerate() {
+        o.fill(f32::NEG_INFINITY);
+        for iy in oy * 2..(oy * 2 + 3).min(h) {
+            for c in s.split(&xi[iy * w..(iy + 1) * w], ow) {
+                for (o, v) in o.iter_mut().zip(c) {
+                    *o = max(*o, *v);
+                }
+            }
+        }
+    }
+}
+
+/// The gradient of [`max_plane`] added into the zeroed plane `d`.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn max_plane_backward(s: &mut RowSplit, sel: &mut [u32], xi: &[f32], yo: &[f32], g: &[f32], d: &mut [f32], h: usize, w: usize) {
+    let ow = sel.len();
+    for (oy, (m, g)) in yo.chunks(ow).zip(g.chunks(ow)).enumerate() {
+        // Each output's first cell equal to it in the window's row-major
+        // order, found for the whole row at once: a cell's index in the
+        // plane grows in that order, so the first is the least index among
+        // the equal cells ...
+        sel.fill(NONE);
+        for iy in oy * 2..(oy * 2 + 3).min(h) {
+            let cells = s.split(&xi[iy * w..(iy + 1) * w], ow);
+            for (dxi, c) in cells.into_iter().enumerate() {
+                let first = (iy * w + dxi) as u32;
+                for (ox, ((sl, v), m)) in sel.iter_mut().zip(c).zip(m).enumerate() {
+                    let at = if *v == *m { first + 2 * ox as u32 } else { NONE };
+                    *sl = (*sl).min(at);
+                }
+            }
+        }
+        // ... then the gradients added in the outputs' order, as the general loop does.
+        for (sl, gv) in sel.iter().zip(g) {
+            if *sl != NONE {
+                d[*sl as usize] += gv;
+            }
+        }
+    }
+}
+
+/// [`max_plane`] compiled for AVX2, where its loops vectorise 8 wide.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn max_plane_avx2(s: &mut RowSplit, xi: &[f32], yo: &mut [f32], h: usize, w: usize, ow: usize) {
+    max_plane(s, xi, yo, h, w, ow)
+}
+
+/// [`max_plane_backward`] compiled for AVX2.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+#[allow(clippy::too_many_arguments)]
+unsafe fn max_plane_backward_avx2(s: &mut RowSplit, sel: &mut [u32], xi: &[f32], yo: &[f32], g: &[f32], d: &mut [f32], h: usize, w: usize) {
+    max_plane_backward(s, sel, xi, yo, g, d, h, w)
+}
+
 /// Training: the same pool over plain `[planes][H][W]` (burn's NCHW), one
 /// plane at a time. Returns the `[planes][OH][OW]` output.
 pub fn pool_planes(p: &Pool, x: &[f32], planes: usize, h: usize, w: usize) -> Vec<f32> {
     use rayon::prelude::*;
     let (oh, ow) = p.out(h, w);
     let mut y = vec![0f32; planes * oh * ow];
+    if p.is_max_3x3_s2() {
+        let isa = Isa::detected();
+        y.par_chunks_mut(oh * ow).zip(x.par_chunks(h * w)).for_each_init(RowSplit::default, |s, (yo, xi)| match isa {
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: the detected ISA runs here.
+            Isa::Avx2 | Isa::Avx512 => unsafe { max_plane_avx2(s, xi, yo, h, w, ow) },
+            _ => max_plane(s, xi, yo, h, w, ow),
+        });
+        return y;
+    }
+    general_planes(p, x, &mut y, h, w);
+    y
+}
+
+/// [`pool_planes`] for any window, stride and kind.
+fn general_planes(p: &Pool, x: &[f32], y: &mut [f32], h: usize, w: usize) {
+    use rayon::prelude::*;
+    let (oh, ow) = p.out(h, w);
     y.par_chunks_mut(oh * ow).zip(x.par_chunks(h * w)).for_each(|(yo, xi)| {
         for oy in 0..oh {
             let (y0, y1) = (oy * p.stride, (oy * p.stride + p.k).min(h));
@@ -125,7 +251,6 @@ pub fn pool_planes(p: &Pool, x: &[f32], planes: usize, h: usize, w: usize) -> Ve
             }
         }
     });
-    y
 }
 
 /// The gradient of [`pool_planes`]: average pooling spreads each output's
@@ -137,6 +262,30 @@ pub fn pool_planes_backward(p: &Pool, x: &[f32], y: &[f32], dy: &[f32], planes: 
     use rayon::prelude::*;
     let (oh, ow) = p.out(h, w);
     let mut dx = vec![0f32; planes * h * w];
+    if p.is_max_3x3_s2() {
+        let isa = Isa::detected();
+        dx.par_chunks_mut(h * w).enumerate().for_each_init(
+            || (RowSplit::default(), vec![0u32; ow]),
+            |(s, sel), (pl, d)| {
+                let (xi, yo, g) = (&x[pl * h * w..(pl + 1) * h * w], &y[pl * oh * ow..(pl + 1) * oh * ow], &dy[pl * oh * ow..(pl + 1) * oh * ow]);
+                match isa {
+                    #[cfg(target_arch = "x86_64")]
+                    // SAFETY: the detected ISA runs here.
+                    Isa::Avx2 | Isa::Avx512 => unsafe { max_plane_backward_avx2(s, sel, xi, yo, g, d, h, w) },
+                    _ => max_plane_backward(s, sel, xi, yo, g, d, h, w),
+                }
+            },
+        );
+        return dx;
+    }
+    general_planes_backward(p, x, y, dy, &mut dx, h, w);
+    dx
+}
+
+/// [`pool_planes_backward`] for any window, stride and kind, into a zeroed `dx`.
+fn general_planes_backward(p: &Pool, x: &[f32], y: &[f32], dy: &[f32], dx: &mut [f32], h: usize, w: usize) {
+    use rayon::prelude::*;
+    let (oh, ow) = p.out(h, w);
     dx.par_chunks_mut(h * w).enumerate().for_each(|(pl, d)| {
         let (xi, yo, g) = (&x[pl * h * w..(pl + 1) * h * w], &y[pl * oh * ow..(pl + 1) * oh * ow], &dy[pl * oh * ow..(pl + 1) * oh * ow]);
         for oy in 0..oh {
@@ -168,12 +317,30 @@ pub fn pool_planes_backward(p: &Pool, x: &[f32], y: &[f32], dy: &[f32], planes: 
             }
         }
     });
-    dx
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn split_row_max_pools_equal_the_general_loops_bit_for_bit() {
+        let p = Pool { kind: PoolKind::Max, k: 3, stride: 2 };
+        // Odd and even sizes (windows cut at the edges), and few distinct values, so windows tie.
+        for (planes, h, w) in [(3, 46, 83), (2, 11, 20), (2, 5, 10), (1, 7, 1), (1, 2, 2), (2, 9, 4)] {
+            let x: Vec<f32> = (0..planes * h * w).map(|i| ((i * 7919) % 13) as f32 - 6.0).collect();
+            let (oh, ow) = p.out(h, w);
+            let y = pool_planes(&p, &x, planes, h, w);
+            let mut want = vec![0f32; planes * oh * ow];
+            general_planes(&p, &x, &mut want, h, w);
+            assert_eq!(y, want, "forward, {planes} x {h} x {w}");
+            let dy: Vec<f32> = (0..y.len()).map(|i| 0.1 + (i % 17) as f32 * 0.37).collect();
+            let dx = pool_planes_backward(&p, &x, &y, &dy, planes, h, w);
+            let mut want = vec![0f32; planes * h * w];
+            general_planes_backward(&p, &x, &y, &dy, &mut want, h, w);
+            assert_eq!(dx, want, "backward, {planes} x {h} x {w}");
+        }
+    }
 
     #[test]
     fn ceil_mode_pools_match_the_reference() {
