@@ -13,6 +13,8 @@
 
 #![allow(unsafe_op_in_unsafe_fn)]
 
+use std::ops::Range;
+
 use super::conv::{Act, ConvIo, ConvShape, PackedConv};
 use super::winograd::{self, WinoConv};
 use super::layout::Layout;
@@ -225,7 +227,8 @@ unsafe fn wgrad<V: Simd, const CT: usize, const CV: usize>(shape: &ConvShape, x:
             }
         }
     }
-    let mut lanes = vec![0f32; V::L];
+    // Tiles: (first output channel, channels, first column, columns).
+    let mut tiles = Vec::new();
     let mut co0 = 0;
     while co0 < cout {
         // Tiles of CT output channels, then of 4, 2 and 1 for what is left.
@@ -233,26 +236,52 @@ unsafe fn wgrad<V: Simd, const CT: usize, const CV: usize>(shape: &ConvShape, x:
         let mut j = 0;
         while j < cols.len() {
             let cv = CV.min(cols.len() - j);
-            let tile = pad3(&cols[j..j + cv]);
-            let acc: Vec<[V; 3]> = match ct {
-                c if c == CT => tile_sum::<V, CT>(x0, x_oy, x_ox, dz, co0, oh, ow, &tile, cv).to_vec(),
-                4 => tile_sum::<V, 4>(x0, x_oy, x_ox, dz, co0, oh, ow, &tile, cv).to_vec(),
-                2 => tile_sum::<V, 2>(x0, x_oy, x_ox, dz, co0, oh, ow, &tile, cv).to_vec(),
-                _ => tile_sum::<V, 1>(x0, x_oy, x_ox, dz, co0, oh, ow, &tile, cv).to_vec(),
-            };
-            for (i, row) in acc.iter().enumerate().take(ct) {
-                for (c, col) in tile.iter().enumerate().take(cv) {
-                    row[c].store(lanes.as_mut_ptr());
-                    for (l, v) in lanes.iter().enumerate().take(cin.saturating_sub(col.ci0).min(V::L)) {
-                        let ci = col.ci0 + l;
-                        dw[(((co0 + i) * cin + ci) * kh + col.ky) * kw + col.kx] += v;
-                    }
-                }
-            }
+            tiles.push((co0, ct, j, cv));
             j += cv;
         }
         co0 += ct;
     }
+    // Bands of output rows whose input rows stay in the core's L2 while
+    // every tile passes over them: a tile reads only a few of each input
+    // pixel's channels, so tile after tile over the whole image streamed
+    // the image from memory once per tile. Each tile's row sums are added
+    // to its total in row order, as before: the band never changes the bits.
+    let band = (L2_BUDGET / (xl.row() * 4)).saturating_sub(kh) / stride + 1;
+    let mut totals = vec![[[V::zero(); 3]; CT]; tiles.len()];
+    let mut r0 = 0;
+    while r0 < oh {
+        let rows = r0..(r0 + band).min(oh);
+        for (&(co0, ct, j, cv), total) in tiles.iter().zip(&mut totals) {
+            let tile = pad3(&cols[j..j + cv]);
+            match ct {
+                c if c == CT => tile_sum::<V, CT>(x0, x_oy, x_ox, dz, co0, oh * ow, rows.clone(), ow, &tile, cv, total),
+                4 => tile_sum::<V, 4>(x0, x_oy, x_ox, dz, co0, oh * ow, rows.clone(), ow, &tile, cv, sub(total)),
+                2 => tile_sum::<V, 2>(x0, x_oy, x_ox, dz, co0, oh * ow, rows.clone(), ow, &tile, cv, sub(total)),
+                _ => tile_sum::<V, 1>(x0, x_oy, x_ox, dz, co0, oh * ow, rows.clone(), ow, &tile, cv, sub(total)),
+            }
+        }
+        r0 = rows.end;
+    }
+    let mut lanes = vec![0f32; V::L];
+    for (&(co0, ct, j, cv), total) in tiles.iter().zip(&totals) {
+        for (i, row) in total.iter().enumerate().take(ct) {
+            for (c, col) in cols[j..j + cv].iter().enumerate() {
+                row[c].store(lanes.as_mut_ptr());
+                for (l, v) in lanes.iter().enumerate().take(cin.saturating_sub(col.ci0).min(V::L)) {
+                    let ci = col.ci0 + l;
+                    dw[(((co0 + i) * cin + ci) * kh + col.ky) * kw + col.kx] += v;
+                }
+            }
+        }
+    }
+}
+
+/// Bytes of input rows a band of output rows may span (half of a 512 KB L2).
+const L2_BUDGET: usize = 256 << 10;
+
+/// The first `N` rows of a tile's totals.
+fn sub<V, const CT: usize, const N: usize>(total: &mut [[V; 3]; CT]) -> &mut [[V; 3]; N] {
+    (&mut total[..N]).try_into().expect("N <= CT")
 }
 
 /// A tile of up to three columns, padded to three with repeats of the first.
@@ -261,8 +290,8 @@ fn pad3(t: &[Column]) -> [Column; 3] {
 }
 
 /// `CT` output channels from `co0` times `cv` (1 to 3) columns, summed
-/// over every output pixel (row sums first, then their total: short
-/// addition chains).
+/// over the output pixels of `rows` into `total` (row sums first, then
+/// their total: short addition chains).
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
 unsafe fn tile_sum<V: Simd, const CT: usize>(
@@ -271,15 +300,17 @@ unsafe fn tile_sum<V: Simd, const CT: usize>(
     x_ox: usize,
     dz: &[f32],
     co0: usize,
-    oh: usize,
+    plane: usize,
+    rows: Range<usize>,
     ow: usize,
     cols: &[Column; 3],
     cv: usize,
-) -> [[V; 3]; CT] {
+    total: &mut [[V; 3]; CT],
+) {
     match cv {
-        3 => tile_cv::<V, CT, 3>(x0, x_oy, x_ox, dz, co0, oh, ow, cols),
-        2 => tile_cv::<V, CT, 2>(x0, x_oy, x_ox, dz, co0, oh, ow, cols),
-        _ => tile_cv::<V, CT, 1>(x0, x_oy, x_ox, dz, co0, oh, ow, cols),
+        3 => tile_cv::<V, CT, 3>(x0, x_oy, x_ox, dz, co0, plane, rows, ow, cols, total),
+        2 => tile_cv::<V, CT, 2>(x0, x_oy, x_ox, dz, co0, plane, rows, ow, cols, total),
+        _ => tile_cv::<V, CT, 1>(x0, x_oy, x_ox, dz, co0, plane, rows, ow, cols, total),
     }
 }
 
@@ -291,18 +322,18 @@ unsafe fn tile_cv<V: Simd, const CT: usize, const CV: usize>(
     x_ox: usize,
     dz: &[f32],
     co0: usize,
-    oh: usize,
+    plane: usize,
+    rows: Range<usize>,
     ow: usize,
     cols: &[Column; 3],
-) -> [[V; 3]; CT] {
-    let mut total = [[V::zero(); 3]; CT];
-    let plane = oh * ow;
+    total: &mut [[V; 3]; CT],
+) {
     let dzp = dz.as_ptr().add(co0 * plane);
     let mut offs = [0usize; CV];
     for (o, c) in offs.iter_mut().zip(cols) {
         *o = c.offset;
     }
-    for oy in 0..oh {
+    for oy in rows {
         let mut acc = [[V::zero(); CV]; CT];
         let xr = x0.add(oy * x_oy);
         let zr = dzp.add(oy * ow);
@@ -325,7 +356,6 @@ unsafe fn tile_cv<V: Simd, const CT: usize, const CV: usize>(
             }
         }
     }
-    total
 }
 
 #[cfg(test)]
