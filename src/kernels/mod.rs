@@ -4,6 +4,37 @@
 //! ([`simd::Isa::detect`]). The inference plan (`crate::plan`) runs the
 //! nets on them.
 
+/// A function of plain loops, compiled twice: for AVX2 where the CPU has
+/// it (the loops then vectorise 8 wide) and for the baseline (SSE2's 4).
+/// The operations are the same, so the results are the same bits; Rust
+/// never fuses a multiply and an add into an FMA on its own.
+macro_rules! widened {
+    ($(#[$m:meta])* $vis:vis fn $name:ident($($a:ident: $t:ty),* $(,)?) $body:block) => {
+        widened! { $(#[$m])* $vis fn $name($($a: $t),*) -> () $body }
+    };
+    ($(#[$m:meta])* $vis:vis fn $name:ident($($a:ident: $t:ty),* $(,)?) -> $r:ty $body:block) => {
+        $(#[$m])*
+        $vis fn $name($($a: $t),*) -> $r {
+            #[inline(always)]
+            #[allow(clippy::too_many_arguments)]
+            fn body($($a: $t),*) -> $r $body
+            #[cfg(target_arch = "x86_64")]
+            {
+                #[target_feature(enable = "avx2")]
+                #[allow(clippy::too_many_arguments)]
+                unsafe fn wide($($a: $t),*) -> $r {
+                    body($($a),*)
+                }
+                if matches!($crate::kernels::simd::Isa::detected(), $crate::kernels::simd::Isa::Avx2 | $crate::kernels::simd::Isa::Avx512) {
+                    // SAFETY: the CPU has AVX2.
+                    return unsafe { wide($($a),*) };
+                }
+            }
+            body($($a),*)
+        }
+    };
+}
+
 pub mod conv;
 pub mod conv_grad;
 pub mod dropout;

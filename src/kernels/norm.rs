@@ -4,8 +4,11 @@
 //! Parallel over channels; each plane is a contiguous run, summed in
 //! 16 independent lanes (which vectorises) and combined in f64.
 
+use std::mem::MaybeUninit;
+
 use rayon::prelude::*;
 
+widened! {
 /// Sum of a slice in 16 lanes, combined in f64.
 pub fn sum(v: &[f32]) -> f64 {
     let mut acc = [0f32; 16];
@@ -18,7 +21,9 @@ pub fn sum(v: &[f32]) -> f64 {
     }
     acc.iter().map(|&a| a as f64).sum::<f64>() + rest.iter().map(|&x| x as f64).sum::<f64>()
 }
+}
 
+widened! {
 fn sum_sq_dev(v: &[f32], mean: f32) -> f64 {
     let mut acc = [0f32; 16];
     let chunks = v.chunks_exact(16);
@@ -31,7 +36,9 @@ fn sum_sq_dev(v: &[f32], mean: f32) -> f64 {
     }
     acc.iter().map(|&a| a as f64).sum::<f64>() + rest.iter().map(|&x| ((x - mean) * (x - mean)) as f64).sum::<f64>()
 }
+}
 
+widened! {
 fn dot_dev(dy: &[f32], x: &[f32], mean: f32) -> f64 {
     let mut acc = [0f32; 16];
     let (dc, xc) = (dy.chunks_exact(16), x.chunks_exact(16));
@@ -42,6 +49,25 @@ fn dot_dev(dy: &[f32], x: &[f32], mean: f32) -> f64 {
         }
     }
     acc.iter().map(|&a| a as f64).sum::<f64>() + dr.iter().zip(xr).map(|(g, v)| (g * (v - mean)) as f64).sum::<f64>()
+}
+}
+
+widened! {
+/// `x * s + t` into `y`.
+fn affine(y: &mut [MaybeUninit<f32>], x: &[f32], s: f32, t: f32) {
+    for (o, v) in y.iter_mut().zip(x) {
+        o.write(v * s + t);
+    }
+}
+}
+
+widened! {
+/// BatchNorm's input gradient of one plane: `k * (dy - mean_dy - (x - mu) * proj)`.
+fn input_grad(dx: &mut [MaybeUninit<f32>], dy: &[f32], x: &[f32], k: f32, mean_dy: f32, mu: f32, proj: f32) {
+    for ((o, g), xv) in dx.iter_mut().zip(dy).zip(x) {
+        o.write(k * (g - mean_dy - (xv - mu) * proj));
+    }
+}
 }
 
 /// The planes of channel `c`.
@@ -67,14 +93,12 @@ pub fn batch_stats(x: &[f32], n: usize, c: usize, hw: usize) -> (Vec<f32>, Vec<f
 /// `(x - mean) / sqrt(var + eps) * gamma + beta`.
 #[allow(clippy::too_many_arguments)]
 pub fn normalize(x: &[f32], n: usize, c: usize, hw: usize, mean: &[f32], var: &[f32], gamma: &[f32], beta: &[f32], eps: f64) -> Vec<f32> {
-    let fill = |y: &mut [std::mem::MaybeUninit<f32>]| {
+    let fill = |y: &mut [MaybeUninit<f32>]| {
         y.par_chunks_mut(hw).zip(x.par_chunks(hw)).enumerate().for_each(|(i, (yo, xi))| {
             let ch = i % c;
             let s = gamma[ch] / (var[ch] as f64 + eps).sqrt() as f32;
             let t = beta[ch] - mean[ch] * s;
-            for (o, v) in yo.iter_mut().zip(xi) {
-                o.write(v * s + t);
-            }
+            affine(yo, xi, s, t);
         });
     };
     let _ = n;
@@ -100,16 +124,14 @@ pub fn backward(x: &[f32], dy: &[f32], n: usize, c: usize, hw: usize, mean: &[f3
     let dbeta: Vec<f32> = sums.iter().map(|s| s.0 as f32).collect();
     let dgamma: Vec<f32> = sums.iter().zip(&inv).map(|(s, i)| (s.1 * i) as f32).collect();
     // dx = gamma * inv / m * (m dy - sum(dy) - xhat * sum(dy xhat))
-    let fill = |dx: &mut [std::mem::MaybeUninit<f32>]| {
+    let fill = |dx: &mut [MaybeUninit<f32>]| {
         dx.par_chunks_mut(hw).zip(dy.par_chunks(hw).zip(x.par_chunks(hw))).enumerate().for_each(|(i, (o, (d, v)))| {
             let ch = i % c;
             let k = (gamma[ch] as f64 * inv[ch]) as f32;
             let mean_dy = (sums[ch].0 / m) as f32;
             let proj = (sums[ch].1 * inv[ch] * inv[ch] / m) as f32; // mean(dy xhat) / std
             let mu = mean[ch];
-            for ((o, g), xv) in o.iter_mut().zip(d).zip(v) {
-                o.write(k * (g - mean_dy - (xv - mu) * proj));
-            }
+            input_grad(o, d, v, k, mean_dy, mu, proj);
         });
     };
     // SAFETY: the planes cover the output, and each writes all of its elements.

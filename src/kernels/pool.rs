@@ -29,9 +29,9 @@ impl Pool {
         (o(h), o(w))
     }
 
-    /// The nets' max pool, which the training passes run on split rows.
-    fn is_max_3x3_s2(&self) -> bool {
-        self.kind == PoolKind::Max && self.k == 3 && self.stride == 2
+    /// The nets' pools, which the training passes run on split rows.
+    fn is_3x3_s2(&self) -> bool {
+        self.k == 3 && self.stride == 2
     }
 
     /// Work items: (block, output row) pairs.
@@ -136,28 +136,55 @@ impl RowSplit {
         let n2 = ow.min(w.saturating_sub(1) / 2);
         [&self.even[..ow], &self.odd[..n1], &self.even[1..1 + n2]]
     }
-}
 
-/// One `[H][W]` plane of the 3x3, stride-2 max pool into `o` (`[OH][OW]`),
-/// each window's cells taken in row-major order, as the general loop does.
-#[inline(always)]
-fn max_plane(s: &mut RowSplit, xi: &[f32], yo: &mut [f32], h: usize, w: usize, ow: usize) {
-    for (oy, o) in yo.chunks_mut(ow).enumerate() {
-        o.fill(f32::NEG_INFINITY);
-        for iy in oy * 2..(oy * 2 + 3).min(h) {
-            for c in s.split(&xi[iy * w..(iy + 1) * w], ow) {
-                for (o, v) in o.iter_mut().zip(c) {
-                    *o = max(*o, *v);
-                }
-            }
+    /// The split row put back together into `row`.
+    #[inline(always)]
+    fn merge(&self, row: &mut [f32]) {
+        let w = row.len();
+        for ((e, o), pair) in self.even.iter().zip(&self.odd).zip(row.chunks_exact_mut(2)) {
+            (pair[0], pair[1]) = (*e, *o);
+        }
+        if w % 2 == 1 {
+            row[w - 1] = self.even[w / 2];
         }
     }
 }
 
-/// The gradient of [`max_plane`] added into the zeroed plane `d`.
+/// Cells of window `ox` in a row of `w` (3 wide, stride 2, cut at the end).
 #[inline(always)]
-#[allow(clippy::too_many_arguments)]
-fn max_plane_backward(s: &mut RowSplit, sel: &mut [u32], xi: &[f32], yo: &[f32], g: &[f32], d: &mut [f32], h: usize, w: usize) {
+fn width(ox: usize, w: usize) -> usize {
+    (2 * ox + 3).min(w) - 2 * ox
+}
+
+widened! {
+/// One `[H][W]` plane of the 3x3, stride-2 pool into `yo` (`[OH][OW]`),
+/// each window's cells taken in row-major order, as the general loop does
+/// (so sums round as they did).
+fn plane(kind: PoolKind, s: &mut RowSplit, xi: &[f32], yo: &mut [f32], h: usize, w: usize) {
+    let ow = yo.len() / (h.saturating_sub(3).div_ceil(2) + 1);
+    for (oy, o) in yo.chunks_mut(ow).enumerate() {
+        let rows = oy * 2..(oy * 2 + 3).min(h);
+        o.fill(if kind == PoolKind::Max { f32::NEG_INFINITY } else { 0.0 });
+        for iy in rows.clone() {
+            for c in s.split(&xi[iy * w..(iy + 1) * w], ow) {
+                match kind {
+                    PoolKind::Max => o.iter_mut().zip(c).for_each(|(o, v)| *o = max(*o, *v)),
+                    PoolKind::Avg => o.iter_mut().zip(c).for_each(|(o, v)| *o += v),
+                }
+            }
+        }
+        if kind == PoolKind::Avg {
+            for (ox, o) in o.iter_mut().enumerate() {
+                *o /= (rows.len() * width(ox, w)) as f32;
+            }
+        }
+    }
+}
+}
+
+widened! {
+/// The gradient of [`plane`]'s max pool, added into the zeroed plane `d`.
+fn max_backward(s: &mut RowSplit, sel: &mut [u32], xi: &[f32], yo: &[f32], g: &[f32], d: &mut [f32], h: usize, w: usize) {
     let ow = sel.len();
     for (oy, (m, g)) in yo.chunks(ow).zip(g.chunks(ow)).enumerate() {
         // Each output's first cell equal to it in the window's row-major
@@ -183,20 +210,33 @@ fn max_plane_backward(s: &mut RowSplit, sel: &mut [u32], xi: &[f32], yo: &[f32],
         }
     }
 }
-
-/// [`max_plane`] compiled for AVX2, where its loops vectorise 8 wide.
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
-unsafe fn max_plane_avx2(s: &mut RowSplit, xi: &[f32], yo: &mut [f32], h: usize, w: usize, ow: usize) {
-    max_plane(s, xi, yo, h, w, ow)
 }
 
-/// [`max_plane_backward`] compiled for AVX2.
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
-#[allow(clippy::too_many_arguments)]
-unsafe fn max_plane_backward_avx2(s: &mut RowSplit, sel: &mut [u32], xi: &[f32], yo: &[f32], g: &[f32], d: &mut [f32], h: usize, w: usize) {
-    max_plane_backward(s, sel, xi, yo, g, d, h, w)
+widened! {
+/// The gradient of [`plane`]'s average pool, added into the zeroed plane
+/// `d`: each output's share added to its cells in the outputs' order, as
+/// the general loop does. An even cell `2j` of a row takes window `j - 1`'s
+/// share (as its third cell) before window `j`'s (as its first), so the
+/// third cells go first.
+fn avg_backward(s: &mut RowSplit, share: &mut [f32], g: &[f32], d: &mut [f32], h: usize, w: usize) {
+    let ow = share.len();
+    for (oy, g) in g.chunks(ow).enumerate() {
+        let rows = oy * 2..(oy * 2 + 3).min(h);
+        for (ox, (sh, gv)) in share.iter_mut().zip(g).enumerate() {
+            *sh = gv / (rows.len() * width(ox, w)) as f32;
+        }
+        for iy in rows {
+            let row = &mut d[iy * w..(iy + 1) * w];
+            let n1 = ow.min(w / 2);
+            let n2 = ow.min(w.saturating_sub(1) / 2);
+            s.split(row, ow);
+            s.even[1..1 + n2].iter_mut().zip(&*share).for_each(|(c, v)| *c += v);
+            s.even[..ow].iter_mut().zip(&*share).for_each(|(c, v)| *c += v);
+            s.odd[..n1].iter_mut().zip(&*share).for_each(|(c, v)| *c += v);
+            s.merge(row);
+        }
+    }
+}
 }
 
 /// Training: the same pool over plain `[planes][H][W]` (burn's NCHW), one
@@ -205,14 +245,8 @@ pub fn pool_planes(p: &Pool, x: &[f32], planes: usize, h: usize, w: usize) -> Ve
     use rayon::prelude::*;
     let (oh, ow) = p.out(h, w);
     let mut y = vec![0f32; planes * oh * ow];
-    if p.is_max_3x3_s2() {
-        let isa = Isa::detected();
-        y.par_chunks_mut(oh * ow).zip(x.par_chunks(h * w)).for_each_init(RowSplit::default, |s, (yo, xi)| match isa {
-            #[cfg(target_arch = "x86_64")]
-            // SAFETY: the detected ISA runs here.
-            Isa::Avx2 | Isa::Avx512 => unsafe { max_plane_avx2(s, xi, yo, h, w, ow) },
-            _ => max_plane(s, xi, yo, h, w, ow),
-        });
+    if p.is_3x3_s2() {
+        y.par_chunks_mut(oh * ow).zip(x.par_chunks(h * w)).for_each_init(RowSplit::default, |s, (yo, xi)| plane(p.kind, s, xi, yo, h, w));
         return y;
     }
     general_planes(p, x, &mut y, h, w);
@@ -262,17 +296,14 @@ pub fn pool_planes_backward(p: &Pool, x: &[f32], y: &[f32], dy: &[f32], planes: 
     use rayon::prelude::*;
     let (oh, ow) = p.out(h, w);
     let mut dx = vec![0f32; planes * h * w];
-    if p.is_max_3x3_s2() {
-        let isa = Isa::detected();
+    if p.is_3x3_s2() {
         dx.par_chunks_mut(h * w).enumerate().for_each_init(
-            || (RowSplit::default(), vec![0u32; ow]),
-            |(s, sel), (pl, d)| {
+            || (RowSplit::default(), vec![0u32; ow], vec![0f32; ow]),
+            |(s, sel, share), (pl, d)| {
                 let (xi, yo, g) = (&x[pl * h * w..(pl + 1) * h * w], &y[pl * oh * ow..(pl + 1) * oh * ow], &dy[pl * oh * ow..(pl + 1) * oh * ow]);
-                match isa {
-                    #[cfg(target_arch = "x86_64")]
-                    // SAFETY: the detected ISA runs here.
-                    Isa::Avx2 | Isa::Avx512 => unsafe { max_plane_backward_avx2(s, sel, xi, yo, g, d, h, w) },
-                    _ => max_plane_backward(s, sel, xi, yo, g, d, h, w),
+                match p.kind {
+                    PoolKind::Max => max_backward(s, sel, xi, yo, g, d, h, w),
+                    PoolKind::Avg => avg_backward(s, share, g, d, h, w),
                 }
             },
         );
@@ -324,21 +355,30 @@ mod tests {
     use super::*;
 
     #[test]
-    fn split_row_max_pools_equal_the_general_loops_bit_for_bit() {
-        let p = Pool { kind: PoolKind::Max, k: 3, stride: 2 };
-        // Odd and even sizes (windows cut at the edges), and few distinct values, so windows tie.
+    fn split_row_pools_equal_the_general_loops_bit_for_bit() {
+        for kind in [PoolKind::Max, PoolKind::Avg] {
+            split_row_pool_equals_the_general_loops(Pool { kind, k: 3, stride: 2 });
+        }
+    }
+
+    fn split_row_pool_equals_the_general_loops(p: Pool) {
+        // Odd and even sizes (windows cut at the edges).
         for (planes, h, w) in [(3, 46, 83), (2, 11, 20), (2, 5, 10), (1, 7, 1), (1, 2, 2), (2, 9, 4)] {
-            let x: Vec<f32> = (0..planes * h * w).map(|i| ((i * 7919) % 13) as f32 - 6.0).collect();
+            // Max: few distinct values, so windows tie; average: values whose sums round.
+            let x: Vec<f32> = match p.kind {
+                PoolKind::Max => (0..planes * h * w).map(|i| ((i * 7919) % 13) as f32 - 6.0).collect(),
+                PoolKind::Avg => (0..planes * h * w).map(|i| ((i * 7919) % 997) as f32 / 97.0 - 5.1).collect(),
+            };
             let (oh, ow) = p.out(h, w);
             let y = pool_planes(&p, &x, planes, h, w);
             let mut want = vec![0f32; planes * oh * ow];
             general_planes(&p, &x, &mut want, h, w);
-            assert_eq!(y, want, "forward, {planes} x {h} x {w}");
+            assert_eq!(y, want, "{:?} forward, {planes} x {h} x {w}", p.kind);
             let dy: Vec<f32> = (0..y.len()).map(|i| 0.1 + (i % 17) as f32 * 0.37).collect();
             let dx = pool_planes_backward(&p, &x, &y, &dy, planes, h, w);
             let mut want = vec![0f32; planes * h * w];
             general_planes_backward(&p, &x, &y, &dy, &mut want, h, w);
-            assert_eq!(dx, want, "backward, {planes} x {h} x {w}");
+            assert_eq!(dx, want, "{:?} backward, {planes} x {h} x {w}", p.kind);
         }
     }
 
