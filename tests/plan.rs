@@ -48,8 +48,9 @@ fn the_plan_matches_burn_on_every_net_isa_and_thread_count() {
             for algo in [ConvAlgo::Direct, ConvAlgo::Winograd] {
                 for threads in if best { vec![1, 2] } else { vec![2] } {
                     let mut plan = Plan::with_algo(&net, threads, isa, algo).unwrap();
-                    // Nvidia's only 3x3 layers are unpadded: Winograd has nothing to take.
-                    let forced = algo == ConvAlgo::Winograd && kind != ModelKind::Nvidia;
+                    // Nvidia's 3x3 layers are unpadded: Winograd takes only its first
+                    // layer, 5x5 stride 2, rearranged space-to-depth into a 3x3 one.
+                    let forced = algo == ConvAlgo::Winograd;
                     assert_eq!(plan.winograd_steps() > 0, forced, "{kind} {algo:?}: {} Winograd layers", plan.winograd_steps());
                     for (x, w) in xs.iter().zip(&want).take(if best { 3 } else { 1 }) {
                         let got: Vec<f32> = plan.forward(x).iter().flatten().copied().collect();

@@ -27,6 +27,20 @@ pub unsafe fn interleave(isa: Isa, planes: &[&[f32]], first: usize, n: usize, ds
     scalar(planes.len(), src, 0, 0, n, dst, stride);
 }
 
+widened! {
+/// `src`'s even cells into `even`, its odd cells into `odd` (a pixel row
+/// split into its two phases).
+pub fn split_phases(src: &[f32], even: &mut [f32], odd: &mut [f32]) {
+    assert!(even.len() == src.len().div_ceil(2) && odd.len() == src.len() / 2, "the phases of {} cells", src.len());
+    for ((e, o), pair) in even.iter_mut().zip(odd.iter_mut()).zip(src.chunks_exact(2)) {
+        (*e, *o) = (pair[0], pair[1]);
+    }
+    if src.len() % 2 == 1 {
+        even[src.len() / 2] = src[src.len() - 1];
+    }
+}
+}
+
 /// Channels from `c0`, and of the channels below it the pixels from `p0`.
 unsafe fn scalar(channels: usize, src: impl Fn(usize) -> *const f32, c0: usize, p0: usize, n: usize, dst: *mut f32, stride: usize) {
     for c in 0..channels {

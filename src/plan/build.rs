@@ -49,11 +49,46 @@ pub struct Builder {
     pub isa: Isa,
     pub layouts: Vec<Layout>,
     pub steps: Vec<Step>,
+    /// Whether a 5x5 stride-2 first layer may read its input space-to-depth.
+    pub space_to_depth: bool,
+    /// The first layer's own shape where it does ([`space_to_depth`]): the
+    /// input buffer then holds the window's four phases.
+    pub input_s2d: Option<ConvShape>,
+}
+
+/// A 5x5, stride-2, unpadded convolution of an `H x W` input is a 3x3,
+/// stride-1 one of its space-to-depth rearrangement: the four phases of
+/// the pixel grid (the pixels of even or odd rows and columns, `ceil(H/2)
+/// x ceil(W/2)` each) stacked as `4 cin` channels, phase `2 py + px` from
+/// channel `(2 py + px) cin`. Tap `(ky, kx)` becomes tap `(ky / 2, kx / 2)`
+/// of phase `(ky % 2, kx % 2)`; the taps past the 5x5 kernel are zero. The
+/// 3x3 layer can then run as Winograd F(4x4, 3x3): 2.25 multiplies per
+/// output and input channel, 9 x 36 = 324 per output and output channel
+/// against the direct 5x5's 25 x 36 = 900. It is declared padded by 1 on
+/// an `OH x OW` image whose halo holds the phases' outer rows and columns
+/// (`OH + 2 = ceil(H/2)`), so the padded 3x3 convolution reads exactly the
+/// unpadded one's cells. Returns the new shape and weights.
+pub fn space_to_depth(shape: &ConvShape, w: &[f32]) -> (ConvShape, Vec<f32>) {
+    let ConvShape { cin, cout, kh, kw, .. } = *shape;
+    assert!(kh == 5 && kw == 5 && shape.stride == 2 && shape.pad == 0, "space-to-depth is for 5x5 stride-2 unpadded layers");
+    let c4 = 4 * cin;
+    let mut out = vec![0f32; cout * c4 * 9];
+    for o in 0..cout {
+        for c in 0..cin {
+            for ky in 0..5 {
+                for kx in 0..5 {
+                    let ch = (ky % 2 * 2 + kx % 2) * cin + c;
+                    out[((o * c4 + ch) * 3 + ky / 2) * 3 + kx / 2] = w[((o * cin + c) * 5 + ky) * 5 + kx];
+                }
+            }
+        }
+    }
+    (ConvShape { cin: c4, cout, kh: 3, kw: 3, stride: 1, pad: 1 }, out)
 }
 
 impl Builder {
-    pub fn new(isa: Isa, input: Layout) -> Self {
-        Self { isa, layouts: vec![input], steps: Vec::new() }
+    pub fn new(isa: Isa, input: Layout, space_to_depth: bool) -> Self {
+        Self { isa, layouts: vec![input], steps: Vec::new(), space_to_depth, input_s2d: None }
     }
 
     fn add(&mut self, l: Layout) -> usize {
@@ -65,6 +100,16 @@ impl Builder {
     /// block `block0` of buffer `y` (None: a new buffer).
     #[allow(clippy::too_many_arguments)]
     fn conv(&mut self, x: usize, shape: ConvShape, w: &[f32], bias: Option<&[f32]>, a: Act, aff: Option<(&[f32], &[f32])>) -> PackedConv {
+        let first = x == 0 && self.steps.is_empty() && self.layouts[0].blocks.len() == 1;
+        if first && self.space_to_depth && (shape.kh, shape.kw, shape.stride, shape.pad) == (5, 5, 2, 0) {
+            let input = &self.layouts[0];
+            let (oh, ow) = shape.out(input.h, input.w);
+            debug_assert_eq!((oh + 2, ow + 2), (input.h.div_ceil(2), input.w.div_ceil(2)));
+            let (s2d, w2) = space_to_depth(&shape, w);
+            self.layouts[0] = Layout::blocked(s2d.cin, s2d.cin, oh, ow, 1);
+            self.input_s2d = Some(shape);
+            return self.conv(x, s2d, &w2, bias, a, aff);
+        }
         let xl = &self.layouts[x];
         let lanes = self.isa.lanes();
         let blocks = shape.cout.div_ceil(lanes);
@@ -194,5 +239,54 @@ impl Lower for Builder {
 
     fn steps(&mut self, x: &usize) -> Result<usize> {
         Ok(*x)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn space_to_depth_is_the_same_convolution() {
+        // Odd and even sides; the phases as the plan's input load lays them out.
+        for (cin, cout, h, w) in [(3, 2, 11, 13), (2, 3, 12, 10)] {
+            let shape = ConvShape { cin, cout, kh: 5, kw: 5, stride: 2, pad: 0 };
+            let x: Vec<f32> = (0..cin * h * w).map(|i| ((i * 37) % 101) as f32 / 50.0 - 1.0).collect();
+            let wt: Vec<f32> = (0..cout * cin * 25).map(|i| ((i * 53) % 89) as f32 / 44.0 - 1.0).collect();
+            let (oh, ow) = shape.out(h, w);
+            let (s2d, w2) = space_to_depth(&shape, &wt);
+            assert_eq!((s2d.cin, s2d.kh, s2d.stride, s2d.pad), (4 * cin, 3, 1, 1));
+            let (ph, pw) = (h.div_ceil(2), w.div_ceil(2));
+            assert_eq!((oh + 2, ow + 2), (ph, pw));
+            let phase = |ch: usize, i: usize, j: usize| {
+                let (p, c) = (ch / cin, ch % cin);
+                let (r, q) = (2 * i + p / 2, 2 * j + p % 2);
+                if r < h && q < w { x[(c * h + r) * w + q] } else { 0.0 }
+            };
+            for o in 0..cout {
+                for oy in 0..oh {
+                    for ox in 0..ow {
+                        let mut want = 0f64;
+                        for c in 0..cin {
+                            for ky in 0..5 {
+                                for kx in 0..5 {
+                                    want += (wt[((o * cin + c) * 5 + ky) * 5 + kx] * x[(c * h + 2 * oy + ky) * w + 2 * ox + kx]) as f64;
+                                }
+                            }
+                        }
+                        // The padded 3x3 at (oy, ox) of the OH x OW image reads phase cells (oy..oy + 3, ox..ox + 3).
+                        let mut got = 0f64;
+                        for ch in 0..4 * cin {
+                            for a in 0..3 {
+                                for b in 0..3 {
+                                    got += (w2[((o * 4 * cin + ch) * 3 + a) * 3 + b] * phase(ch, oy + a, ox + b)) as f64;
+                                }
+                            }
+                        }
+                        assert!((got - want).abs() < 1e-4, "{cin}x{h}x{w} out {o} ({oy}, {ox}): {got} vs {want}");
+                    }
+                }
+            }
+        }
     }
 }

@@ -13,6 +13,7 @@ mod build;
 mod recurrent;
 pub mod threads;
 
+use std::cell::RefCell;
 use std::sync::Arc;
 use std::time::Instant;
 
@@ -23,8 +24,8 @@ use self::build::{Builder, HALO};
 use self::recurrent::Recurrent;
 use self::threads::{Workers, share};
 use crate::kernels::conv::tile_shapes;
-use crate::kernels::interleave::interleave;
-use crate::kernels::{ConvIo, Isa, Layout, PackedConv, Pool, WinoConv, winograd};
+use crate::kernels::interleave::{interleave, split_phases};
+use crate::kernels::{ConvIo, ConvShape, Isa, Layout, PackedConv, Pool, WinoConv, winograd};
 use crate::models::frfcn::EMBED;
 use crate::models::lower;
 use crate::models::{CHANNELS, FRAMES, HEIGHT, ModelKind, Net, STEPS, WIDTH};
@@ -72,8 +73,17 @@ pub struct Plan {
     out: usize,
     /// F-RFCN: the recurrent half after the per-frame CNN.
     recurrent: Option<Arc<Recurrent>>,
+    /// The first layer's own shape where it reads the window space-to-depth
+    /// ([`build::space_to_depth`]).
+    input_s2d: Option<ConvShape>,
     profiling: bool,
     spent: Vec<f64>,
+}
+
+thread_local! {
+    /// One input row's channels split into their even and odd cells, per
+    /// plan worker (the space-to-depth load).
+    static PHASES: RefCell<Vec<f32>> = const { RefCell::new(Vec::new()) };
 }
 
 fn bufs_of(layouts: &[Layout]) -> Vec<Vec<f32>> {
@@ -188,7 +198,8 @@ impl Plan {
         let in_channels = if matches!(net, Net::Frfcn(_)) { 6 } else { CHANNELS };
         // The input is one block holding every channel of a pixel (NHWC).
         let input = Layout::blocked(in_channels, in_channels, HEIGHT, WIDTH, HALO);
-        let mut b = Builder::new(isa, input);
+        // Space-to-depth only where the 3x3 layer it makes may run as Winograd.
+        let mut b = Builder::new(isa, input, algo != ConvAlgo::Direct);
         let (out, recurrent) = match &net {
             Net::Frfcn(m) => (lower::frame_cnn(&mut b, &0, &m.cnn)?, Some(Recurrent::new(m)?)),
             other => (lower::feed_forward(&mut b, &0, other)?.expect("feed-forward net"), None),
@@ -207,6 +218,7 @@ impl Plan {
             bufs,
             out,
             recurrent: recurrent.map(Arc::new),
+            input_s2d: b.input_s2d,
             profiling: std::env::var_os("DRIVE_PLAN_PROFILE").is_some(),
         })
     }
@@ -224,6 +236,7 @@ impl Plan {
             bufs: bufs_of(&self.layouts),
             out: self.out,
             recurrent: self.recurrent.clone(),
+            input_s2d: self.input_s2d,
             profiling: self.profiling,
             spent: vec![0.0; self.steps.len()],
         }
@@ -249,7 +262,11 @@ impl Plan {
     /// Time spent per step since the plan was built, when `DRIVE_PLAN_PROFILE` is set
     /// (what to optimise next), as (step description, seconds).
     pub fn profile(&self) -> Vec<(String, f64)> {
-        self.steps.iter().zip(&self.spent).map(|(s, t)| (s.describe(), *t)).collect()
+        let label = |i: usize, s: &Step| match (i, self.input_s2d) {
+            (0, Some(o)) => format!("conv {}->{} {}x{} s{} p{} as {}", o.cin, o.cout, o.kh, o.kw, o.stride, o.pad, s.describe().replacen("conv ", "", 1)),
+            _ => s.describe(),
+        };
+        self.steps.iter().zip(&self.spent).enumerate().map(|(i, (s, t))| (label(i, s), *t)).collect()
     }
 
     /// Times every step from now on (`drive bench --layers`), from zero.
@@ -264,9 +281,12 @@ impl Plan {
         let frames = if self.recurrent.is_some() { FRAMES as u64 } else { 1 };
         self.steps
             .iter()
-            .map(|s| match s {
+            .enumerate()
+            .map(|(i, s)| match s {
                 Step::Conv { conv, y, .. } => {
-                    let (l, c) = (&self.layouts[*y], conv.shape);
+                    // The net's own multiply-adds, not the zero taps of a space-to-depth layer.
+                    let c = if i == 0 { self.input_s2d.unwrap_or(conv.shape) } else { conv.shape };
+                    let l = &self.layouts[*y];
                     (l.h * l.w * c.cout * c.cin * c.kh * c.kw) as u64 * frames
                 }
                 _ => 0,
@@ -325,6 +345,9 @@ impl Plan {
     /// over the threads, each pixel's channels gathered from the planes
     /// and written as one contiguous run.
     fn load_input(&mut self, planes: &[&[f32]]) {
+        if self.input_s2d.is_some() {
+            return self.load_input_s2d(planes);
+        }
         let hw = HEIGHT * WIDTH;
         let l = &self.layouts[0];
         assert_eq!(l.lanes, planes.len(), "one plane per input channel");
@@ -341,6 +364,46 @@ impl Plan {
                     interleave(isa, planes, y * WIDTH, WIDTH, d, lanes);
                 }
             }
+        });
+    }
+
+    /// The window space-to-depth ([`build::space_to_depth`]): pixel `(i,
+    /// j)` of the input buffer, halo included, holds every channel of the
+    /// four input pixels `(2i + py, 2j + px)`, phase `2 py + px` from lane
+    /// `(2 py + px) C`. Each input row is split into its even and odd cells,
+    /// and each half interleaved as [`Plan::load_input`] does a whole row.
+    fn load_input_s2d(&mut self, planes: &[&[f32]]) {
+        let l = &self.layouts[0];
+        let c = planes.len();
+        assert_eq!(l.lanes, 4 * c, "four phases of every input channel");
+        assert!(planes.iter().all(|p| p.len() == HEIGHT * WIDTH), "planes are [94][168]");
+        let (lanes, row, rows) = (l.lanes, l.row(), l.h + 2 * l.halo);
+        let (ne, no) = (WIDTH.div_ceil(2), WIDTH / 2);
+        assert_eq!((rows, l.w + 2 * l.halo), (HEIGHT.div_ceil(2), ne), "the phases fill the buffer, halo included");
+        let dst = self.bufs[0].as_mut_ptr() as usize;
+        let (threads, isa) = (self.workers.threads(), self.isa);
+        self.workers.run(&|t| {
+            PHASES.with(|s| {
+                let mut s = s.borrow_mut();
+                s.resize(c * (ne + no), 0.0);
+                let (even, odd) = s.split_at_mut(c * ne);
+                for i in share(rows, t, threads) {
+                    // An odd height's last odd-row phase stays zero, as the buffer was made.
+                    for py in (0..2).filter(|py| 2 * i + py < HEIGHT) {
+                        let r = 2 * i + py;
+                        for (k, p) in planes.iter().enumerate() {
+                            split_phases(&p[r * WIDTH..(r + 1) * WIDTH], &mut even[k * ne..(k + 1) * ne], &mut odd[k * no..(k + 1) * no]);
+                        }
+                        let (ev, od): (Vec<&[f32]>, Vec<&[f32]>) = (even.chunks(ne).collect(), odd.chunks(no.max(1)).collect());
+                        // SAFETY: rows are disjoint per thread and the buffer has its layout; isa detected.
+                        unsafe {
+                            let d = (dst as *mut f32).add(i * row);
+                            interleave(isa, &ev, 0, ne, d.add(2 * py * c), lanes);
+                            interleave(isa, &od, 0, no, d.add((2 * py + 1) * c), lanes);
+                        }
+                    }
+                }
+            })
         });
     }
 
