@@ -45,9 +45,13 @@ fn bench_frfcn_json_reports_both_rates_and_threads() {
     let v: serde_json::Value = serde_json::from_str(&out).unwrap();
     assert_eq!(v["model"], "frfcn");
     assert_eq!(v["threads"], 2);
-    assert!(v["fps"].as_f64().unwrap() > 0.0);
-    // Streaming runs one CNN pass per step instead of six: it must be faster.
-    assert!(v["streaming_fps"].as_f64().unwrap() > v["fps"].as_f64().unwrap(), "{v}");
+    // Both rates measured, and consistent with their medians. Which is faster
+    // is a benchmark's to say (docs/bench.md): two iterations on a loaded
+    // CI machine once timed streaming below the windowed rate.
+    for (rate, ms) in [("fps", "median_ms"), ("streaming_fps", "streaming_median_ms")] {
+        let (r, m) = (v[rate].as_f64().unwrap(), v[ms].as_f64().unwrap());
+        assert!(r.is_finite() && r > 0.0 && (r * m / 1000.0 - 1.0).abs() < 1e-6, "{rate} is not 1000 / {ms}: {v}");
+    }
 }
 
 #[test]
