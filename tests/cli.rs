@@ -143,6 +143,34 @@ fn train_from_the_command_line_then_resume_errors_are_clear() {
 }
 
 #[test]
+fn training_gives_the_same_losses_on_every_run_at_one_and_two_threads() {
+    // F-RFCN's per-frame convolutions have the most images a batch: a
+    // weight gradient summed in an order that follows work stealing made
+    // two runs at two threads train different weights.
+    let dir = tempfile::tempdir().unwrap();
+    let data = format!("{}/data-fixtures", env!("CARGO_MANIFEST_DIR"));
+    let losses = |threads: &str, name: &str| {
+        let out = dir.path().join(name);
+        let (ok, _, err) = drive(&["--threads", threads, "train", "--model", "frfcn", "--data", &data, "--epochs", "2", "--samples-per-epoch", "64", "--out", out.to_str().unwrap()]);
+        assert!(ok, "{err}");
+        let metrics = std::fs::read_to_string(out.join("metrics.jsonl")).unwrap();
+        // Every loss in full (f64) precision, epoch by epoch.
+        let lines: Vec<String> = metrics
+            .lines()
+            .map(|l| {
+                let v: serde_json::Value = serde_json::from_str(l).unwrap();
+                format!("{} {} {}", v["epoch"], v["train_loss"], v["val_loss"])
+            })
+            .collect();
+        assert_eq!(lines.len(), 2, "{metrics}");
+        lines
+    };
+    let two = losses("2", "a");
+    assert_eq!(losses("2", "b"), two, "two runs at two threads");
+    assert_eq!(losses("1", "c"), two, "one thread against two");
+}
+
+#[test]
 fn a_config_cannot_change_the_window_the_nets_take() {
     // frames_in = 8 once reached the first convolution and panicked there.
     let dir = tempfile::tempdir().unwrap();

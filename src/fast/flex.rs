@@ -9,7 +9,7 @@ use burn::tensor::{Shape, TensorData};
 use rayon::prelude::*;
 
 use super::{DriveOps, kernel_act};
-use crate::kernels::conv_grad::{InputGrad, weight_grad};
+use crate::kernels::conv_grad::{InputGrad, WeightGrad};
 use crate::kernels::pool::{pool_planes, pool_planes_backward};
 use crate::kernels::{ConvIo, ConvShape, Isa, Layout, PackedConv, Pool, PoolKind, WinoConv, lstm, norm, winograd};
 
@@ -120,17 +120,18 @@ impl DriveOps for Flex {
         let xl = input_layout(cin, h, w, pad);
         let dxl = Layout::blocked(cin, lanes, h, w, 0);
         let ig = need_dx.then(|| InputGrad::new(&shape, &ws, &zl, lanes, h, w, winograd_on()));
+        let wg = WeightGrad::new(isa, &shape, &xl);
         let (img_x, img_y) = (cin * h * w, cout * oh * ow);
         // Written whole by `to_nchw_uninit`: not zeroed first.
         let mut dx: Vec<f32> = Vec::with_capacity(if need_dx { n * img_x } else { 0 });
         let nw = cout * cin * kh * kw;
-        let per_image = |i: usize, (zb, xb, dxb, dzn): &mut (Vec<f32>, Vec<f32>, Vec<f32>, Vec<f32>), acc: &mut (Vec<f32>, Vec<f32>), dx_out: Option<&mut [std::mem::MaybeUninit<f32>]>| {
+        let per_image = |i: usize, (zb, xb, dxb, dzn, totals): &mut (Vec<f32>, Vec<f32>, Vec<f32>, Vec<f32>, Vec<f32>), acc: &mut (Vec<f32>, Vec<f32>), dx_out: Option<&mut [std::mem::MaybeUninit<f32>]>| {
             // dz = dy * act'(y), then the weight gradient from it and, blocked, the input gradient.
             let (yi, gi) = (&ys[i * img_y..(i + 1) * img_y], &gs[i * img_y..(i + 1) * img_y]);
             grad_through_act(act, yi, gi, dzn);
             xl.from_nchw(&xs[i * img_x..(i + 1) * img_x], xb);
             // SAFETY: buffers of the layouts the kernels were built for; ISA detected.
-            unsafe { weight_grad(isa, &shape, xb, &xl, dzn, &mut acc.0, &mut acc.1) };
+            unsafe { wg.run(xb, dzn, &mut acc.0, &mut acc.1, totals) };
             if let (Some(ig), Some(o)) = (&ig, dx_out) {
                 zl.from_nchw(dzn, zb);
                 unsafe { ig.run(isa, zb, &zl, dxb, &dxl) };
@@ -138,29 +139,19 @@ impl DriveOps for Flex {
             }
         };
         let scratch = || {
-            let bufs = (vec![0f32; if need_dx { zl.len() } else { 0 }], vec![0f32; xl.len()], vec![0f32; if need_dx { dxl.len() } else { 0 }], vec![0f32; img_y]);
+            let bufs = (vec![0f32; if need_dx { zl.len() } else { 0 }], vec![0f32; xl.len()], vec![0f32; if need_dx { dxl.len() } else { 0 }], vec![0f32; img_y], vec![0f32; wg.scratch_len()]);
             (bufs, (vec![0f32; nw], vec![0f32; cout]))
         };
-        let (dw, db) = if need_dx {
-            dx.spare_capacity_mut()[..n * img_x]
-                .par_chunks_mut(img_x)
-                .enumerate()
-                .fold(scratch, |mut s, (i, o)| {
-                    per_image(i, &mut s.0, &mut s.1, Some(o));
-                    s
-                })
-                .map(|s| s.1)
-                .reduce(|| (vec![0f32; nw], vec![0f32; cout]), add_pair)
-        } else {
-            (0..n)
-                .into_par_iter()
-                .fold(scratch, |mut s, i| {
-                    per_image(i, &mut s.0, &mut s.1, None);
-                    s
-                })
-                .map(|s| s.1)
-                .reduce(|| (vec![0f32; nw], vec![0f32; cout]), add_pair)
+        let leaf = |images: std::ops::Range<usize>, mut out: Option<&mut [std::mem::MaybeUninit<f32>]>| {
+            let (mut bufs, mut acc) = scratch();
+            for i in images.clone() {
+                let o = out.as_deref_mut().map(|o| &mut o[(i - images.start) * img_x..(i - images.start + 1) * img_x]);
+                per_image(i, &mut bufs, &mut acc, o);
+            }
+            acc
         };
+        let out = need_dx.then(|| &mut dx.spare_capacity_mut()[..n * img_x]);
+        let (dw, db) = image_tree(0..n, tree_depth(rayon::current_num_threads()), img_x, out, &leaf);
         let dx = if need_dx {
             // SAFETY: `to_nchw_uninit` wrote every image's chunk whole.
             unsafe { dx.set_len(n * img_x) };
@@ -297,6 +288,37 @@ fn map2(y: &[f32], dy: &[f32], out: &mut [f32], f: impl Fn(f32, f32) -> f32) {
 
 fn pool_of(kind: u8, k: usize, stride: usize) -> Pool {
     Pool { kind: if kind == 0 { PoolKind::Max } else { PoolKind::Avg }, k, stride }
+}
+
+/// Images split in halves `depth` times, the halves run in parallel and
+/// their weight and bias gradients added left + right: the same sums in
+/// the same order on every run, where a rayon fold's partition follows
+/// work stealing (two runs of F-RFCN at two threads trained different
+/// weights). One thread and two share a depth, so they train the same bits.
+#[allow(clippy::type_complexity)]
+fn image_tree<L>(images: std::ops::Range<usize>, depth: u32, img_x: usize, out: Option<&mut [std::mem::MaybeUninit<f32>]>, leaf: &L) -> (Vec<f32>, Vec<f32>)
+where
+    L: Fn(std::ops::Range<usize>, Option<&mut [std::mem::MaybeUninit<f32>]>) -> (Vec<f32>, Vec<f32>) + Sync,
+{
+    if depth == 0 || images.len() < 2 {
+        return leaf(images, out);
+    }
+    // Split where rayon's splitter does (half the length, rounded down).
+    let mid = images.start + images.len() / 2;
+    let (lo, hi) = match out {
+        Some(o) => {
+            let (a, b) = o.split_at_mut((mid - images.start) * img_x);
+            (Some(a), Some(b))
+        }
+        None => (None, None),
+    };
+    let (a, b) = rayon::join(|| image_tree(images.start..mid, depth - 1, img_x, lo, leaf), || image_tree(mid..images.end, depth - 1, img_x, hi, leaf));
+    add_pair(a, b)
+}
+
+/// Halvings that give every one of `threads` threads a part, at least one.
+fn tree_depth(threads: usize) -> u32 {
+    threads.max(2).next_power_of_two().trailing_zeros()
 }
 
 fn add_pair(mut a: (Vec<f32>, Vec<f32>), b: (Vec<f32>, Vec<f32>)) -> (Vec<f32>, Vec<f32>) {

@@ -153,10 +153,9 @@ impl InputGrad {
     }
 }
 
-/// Adds one image's weight and bias gradients to `dw` (`[cout][cin][kh][kw]`)
-/// and `db` (`[cout]`). `x` is the convolution's input with all channels of
-/// a pixel together (one block, halo at least the padding), `dz` the
-/// gradient at its pre-activation output as plain `[cout][OH][OW]`.
+/// The weight and bias gradients of one convolution, laid out once per
+/// layer shape and input layout: its columns, register tiles and band of
+/// rows serve every image of a batch.
 ///
 /// A register tile is an outer product per output pixel: `CT` output
 /// channels (broadcast gradient values) times up to `CV` (at most 3) input
@@ -164,45 +163,145 @@ impl InputGrad {
 /// the channels fit one vector), so each load feeds several FMAs. Every
 /// tile sums each weight's products in the same order (pixels along a
 /// row, then rows), so the tile shape never changes the bits.
-///
-/// # Safety
-/// `x` a live buffer of layout `xl`; `isa` supported by the CPU.
-pub unsafe fn weight_grad(isa: Isa, shape: &ConvShape, x: &[f32], xl: &Layout, dz: &[f32], dw: &mut [f32], db: &mut [f32]) {
-    let (oh, ow) = shape.out(xl.h, xl.w);
-    assert!(xl.halo >= shape.pad && x.len() >= xl.len() && xl.blocks.len() == 1 && xl.lanes >= shape.cin);
-    assert_eq!(dz.len(), shape.cout * oh * ow, "dz is [cout][OH][OW]");
-    assert_eq!(dw.len(), shape.cout * shape.cin * shape.kh * shape.kw);
-    for (co, d) in db.iter_mut().enumerate() {
-        *d += super::norm::sum(&dz[co * oh * ow..(co + 1) * oh * ow]) as f32;
-    }
+#[derive(Clone, Debug)]
+pub struct WeightGrad {
+    isa: Isa,
+    shape: ConvShape,
+    xl: Layout,
+    cols: Vec<Column>,
+    tiles: Vec<Tile>,
+    /// Output rows per band.
+    band: usize,
+}
+
+/// One register tile: output channels `co0..co0 + ct` times columns `j..j + cv`.
+#[derive(Clone, Copy, Debug)]
+struct Tile {
+    co0: usize,
+    ct: usize,
+    j: usize,
+    cv: usize,
+}
+
+/// Lanes, output channels and columns of a register tile on `isa`.
+fn tile_dims(isa: Isa) -> (usize, usize, usize) {
     match isa {
-        #[cfg(target_arch = "x86_64")]
-        Isa::Avx512 => wgrad_avx512(shape, x, xl, dz, dw),
-        #[cfg(target_arch = "x86_64")]
-        Isa::Avx2 => wgrad_avx2(shape, x, xl, dz, dw),
-        _ => wgrad::<Portable, 4, 3>(shape, x, xl, dz, dw),
+        Isa::Avx512 => (16, 8, 3),
+        // 4 x 3 accumulators, 3 input vectors and a broadcast are all 16 of
+        // AVX2's registers: LLVM kept one accumulator on the stack, and the
+        // store-to-load round trip on every pixel bound the loop. 4 x 2 fits
+        // (F-RFCN trained 1.25-1.40x faster, docs/speed.md).
+        Isa::Avx2 => (8, 4, 2),
+        _ => (Portable::L, 4, 3),
+    }
+}
+
+impl WeightGrad {
+    /// For inputs of layout `xl`: all channels of a pixel together (one
+    /// block), halo at least the padding.
+    pub fn new(isa: Isa, shape: &ConvShape, xl: &Layout) -> Self {
+        assert!(xl.halo >= shape.pad && xl.blocks.len() == 1 && xl.lanes >= shape.cin, "one block of every channel, halo at least the padding");
+        let ConvShape { cin, cout, kh, kw, stride, .. } = *shape;
+        let (lanes, ct_max, cv_max) = tile_dims(isa);
+        // Columns: every (tap, chunk of `lanes` channels).
+        let chunks = cin.div_ceil(lanes);
+        let mut cols = Vec::with_capacity(kh * kw * chunks);
+        for ky in 0..kh {
+            for kx in 0..kw {
+                for c in 0..chunks {
+                    cols.push(Column { offset: ky * xl.row() + kx * xl.lanes + c * lanes, ci0: c * lanes, ky, kx });
+                }
+            }
+        }
+        let mut tiles = Vec::new();
+        let mut co0 = 0;
+        while co0 < cout {
+            // Tiles of the widest channel count, then of 4, 2 and 1 for what is left.
+            let ct = [ct_max, 4, 2, 1].into_iter().find(|&c| c <= ct_max && c <= cout - co0).expect("1 fits");
+            let mut j = 0;
+            while j < cols.len() {
+                let cv = cv_max.min(cols.len() - j);
+                tiles.push(Tile { co0, ct, j, cv });
+                j += cv;
+            }
+            co0 += ct;
+        }
+        // Bands of output rows whose input rows stay in the core's L2 while
+        // every tile passes over them: a tile reads only a few of each input
+        // pixel's channels, so tile after tile over the whole image streamed
+        // the image from memory once per tile. Each tile's row sums are added
+        // to its total in row order, as before: the band never changes the bits.
+        let band = (L2_BUDGET / (xl.row() * 4)).saturating_sub(kh) / stride + 1;
+        WeightGrad { isa, shape: *shape, xl: xl.clone(), cols, tiles, band }
+    }
+
+    /// Floats of the per-tile totals [`WeightGrad::run`] keeps.
+    pub fn scratch_len(&self) -> usize {
+        let (lanes, ct, _) = tile_dims(self.isa);
+        self.tiles.len() * ct * 3 * lanes
+    }
+
+    /// Adds one image's gradients to `dw` (`[cout][cin][kh][kw]`) and `db`
+    /// (`[cout]`). `x` is the convolution's input in the layout given to
+    /// [`WeightGrad::new`], `dz` the gradient at its pre-activation output as
+    /// plain `[cout][OH][OW]`; `totals` is scratch, resized as needed.
+    ///
+    /// # Safety
+    /// The ISA given to [`WeightGrad::new`] must be supported by this CPU.
+    pub unsafe fn run(&self, x: &[f32], dz: &[f32], dw: &mut [f32], db: &mut [f32], totals: &mut Vec<f32>) {
+        let s = &self.shape;
+        let (oh, ow) = s.out(self.xl.h, self.xl.w);
+        assert!(x.len() >= self.xl.len(), "x holds the layout");
+        assert_eq!(dz.len(), s.cout * oh * ow, "dz is [cout][OH][OW]");
+        assert_eq!(dw.len(), s.cout * s.cin * s.kh * s.kw);
+        assert_eq!(db.len(), s.cout);
+        for (co, d) in db.iter_mut().enumerate() {
+            *d += super::norm::sum(&dz[co * oh * ow..(co + 1) * oh * ow]) as f32;
+        }
+        // Every total is zeroed: resized (also zeroed) only for a new shape.
+        totals.resize(self.scratch_len(), 0.0);
+        totals.fill(0.0);
+        match self.isa {
+            #[cfg(target_arch = "x86_64")]
+            Isa::Avx512 => wgrad_avx512(self, x, dz, totals),
+            #[cfg(target_arch = "x86_64")]
+            Isa::Avx2 => wgrad_avx2(self, x, dz, totals),
+            _ => wgrad::<Portable, 4>(self, x, dz, totals),
+        }
+        self.add_totals(totals, dw);
+    }
+
+    /// Each tile's totals (`[CT][3][lanes]`) added to its weights.
+    fn add_totals(&self, totals: &[f32], dw: &mut [f32]) {
+        let (lanes, ct_max, _) = tile_dims(self.isa);
+        let ConvShape { cin, kh, kw, .. } = self.shape;
+        for (t, total) in self.tiles.iter().zip(totals.chunks(ct_max * 3 * lanes)) {
+            for (i, row) in total.chunks(3 * lanes).enumerate().take(t.ct) {
+                for (col, v) in self.cols[t.j..t.j + t.cv].iter().zip(row.chunks(lanes)) {
+                    for (l, v) in v.iter().enumerate().take(cin.saturating_sub(col.ci0).min(lanes)) {
+                        dw[(((t.co0 + i) * cin + col.ci0 + l) * kh + col.ky) * kw + col.kx] += v;
+                    }
+                }
+            }
+        }
     }
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
-unsafe fn wgrad_avx512(shape: &ConvShape, x: &[f32], xl: &Layout, dz: &[f32], dw: &mut [f32]) {
-    wgrad::<super::simd::Avx512, 8, 3>(shape, x, xl, dz, dw)
+unsafe fn wgrad_avx512(g: &WeightGrad, x: &[f32], dz: &[f32], totals: &mut [f32]) {
+    wgrad::<super::simd::Avx512, 8>(g, x, dz, totals)
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
-unsafe fn wgrad_avx2(shape: &ConvShape, x: &[f32], xl: &Layout, dz: &[f32], dw: &mut [f32]) {
-    // 4 x 3 accumulators, 3 input vectors and a broadcast are all 16 of
-    // AVX2's registers: LLVM kept one accumulator on the stack, and the
-    // store-to-load round trip on every pixel bound the loop. 4 x 2 fits
-    // (F-RFCN trained 1.25-1.40x faster, docs/speed.md).
-    wgrad::<super::simd::Avx2, 4, 2>(shape, x, xl, dz, dw)
+unsafe fn wgrad_avx2(g: &WeightGrad, x: &[f32], dz: &[f32], totals: &mut [f32]) {
+    wgrad::<super::simd::Avx2, 4>(g, x, dz, totals)
 }
 
 /// One column of a weight-gradient tile: the input vector at `offset`
 /// (floats from the tap-(0, 0) pixel), for channels `ci0..` and tap `(ky, kx)`.
-#[derive(Clone, Copy)]
+#[derive(Clone, Copy, Debug)]
 struct Column {
     offset: usize,
     ci0: usize,
@@ -210,79 +309,34 @@ struct Column {
     kx: usize,
 }
 
+/// Every tile over every band of rows; `CT` is the widest tile's channels.
 #[inline(always)]
-unsafe fn wgrad<V: Simd, const CT: usize, const CV: usize>(shape: &ConvShape, x: &[f32], xl: &Layout, dz: &[f32], dw: &mut [f32]) {
-    let ConvShape { cin, cout, kh, kw, stride, pad } = *shape;
-    let (oh, ow) = shape.out(xl.h, xl.w);
+unsafe fn wgrad<V: Simd, const CT: usize>(g: &WeightGrad, x: &[f32], dz: &[f32], totals: &mut [f32]) {
+    let (xl, stride, pad) = (&g.xl, g.shape.stride, g.shape.pad);
+    let (oh, ow) = g.shape.out(xl.h, xl.w);
     let o = xl.halo - pad;
     let x0 = x.as_ptr().add(o * xl.row() + o * xl.lanes);
     let (x_oy, x_ox) = (stride * xl.row(), stride * xl.lanes);
-    // Columns: every (tap, chunk of V::L channels).
-    let chunks = cin.div_ceil(V::L);
-    let mut cols = Vec::with_capacity(kh * kw * chunks);
-    for ky in 0..kh {
-        for kx in 0..kw {
-            for c in 0..chunks {
-                cols.push(Column { offset: ky * xl.row() + kx * xl.lanes + c * V::L, ci0: c * V::L, ky, kx });
-            }
-        }
-    }
-    // Tiles: (first output channel, channels, first column, columns).
-    let mut tiles = Vec::new();
-    let mut co0 = 0;
-    while co0 < cout {
-        // Tiles of CT output channels, then of 4, 2 and 1 for what is left.
-        let ct = [CT, 4, 2, 1].into_iter().find(|&c| c <= CT && c <= cout - co0).expect("1 fits");
-        let mut j = 0;
-        while j < cols.len() {
-            let cv = CV.min(cols.len() - j);
-            tiles.push((co0, ct, j, cv));
-            j += cv;
-        }
-        co0 += ct;
-    }
-    // Bands of output rows whose input rows stay in the core's L2 while
-    // every tile passes over them: a tile reads only a few of each input
-    // pixel's channels, so tile after tile over the whole image streamed
-    // the image from memory once per tile. Each tile's row sums are added
-    // to its total in row order, as before: the band never changes the bits.
-    let band = (L2_BUDGET / (xl.row() * 4)).saturating_sub(kh) / stride + 1;
-    let mut totals = vec![[[V::zero(); 3]; CT]; tiles.len()];
+    let per_tile = CT * 3 * V::L;
     let mut r0 = 0;
     while r0 < oh {
-        let rows = r0..(r0 + band).min(oh);
-        for (&(co0, ct, j, cv), total) in tiles.iter().zip(&mut totals) {
-            let tile = pad3(&cols[j..j + cv]);
-            match ct {
-                c if c == CT => tile_sum::<V, CT>(x0, x_oy, x_ox, dz, co0, oh * ow, rows.clone(), ow, &tile, cv, total),
-                4 => tile_sum::<V, 4>(x0, x_oy, x_ox, dz, co0, oh * ow, rows.clone(), ow, &tile, cv, sub(total)),
-                2 => tile_sum::<V, 2>(x0, x_oy, x_ox, dz, co0, oh * ow, rows.clone(), ow, &tile, cv, sub(total)),
-                _ => tile_sum::<V, 1>(x0, x_oy, x_ox, dz, co0, oh * ow, rows.clone(), ow, &tile, cv, sub(total)),
+        let rows = r0..(r0 + g.band).min(oh);
+        for (t, total) in g.tiles.iter().zip(totals.chunks_exact_mut(per_tile)) {
+            let tile = pad3(&g.cols[t.j..t.j + t.cv]);
+            let total = total.as_mut_ptr();
+            match t.ct {
+                c if c == CT => tile_sum::<V, CT>(x0, x_oy, x_ox, dz, t.co0, oh * ow, rows.clone(), ow, &tile, t.cv, total),
+                4 => tile_sum::<V, 4>(x0, x_oy, x_ox, dz, t.co0, oh * ow, rows.clone(), ow, &tile, t.cv, total),
+                2 => tile_sum::<V, 2>(x0, x_oy, x_ox, dz, t.co0, oh * ow, rows.clone(), ow, &tile, t.cv, total),
+                _ => tile_sum::<V, 1>(x0, x_oy, x_ox, dz, t.co0, oh * ow, rows.clone(), ow, &tile, t.cv, total),
             }
         }
         r0 = rows.end;
-    }
-    let mut lanes = vec![0f32; V::L];
-    for (&(co0, ct, j, cv), total) in tiles.iter().zip(&totals) {
-        for (i, row) in total.iter().enumerate().take(ct) {
-            for (c, col) in cols[j..j + cv].iter().enumerate() {
-                row[c].store(lanes.as_mut_ptr());
-                for (l, v) in lanes.iter().enumerate().take(cin.saturating_sub(col.ci0).min(V::L)) {
-                    let ci = col.ci0 + l;
-                    dw[(((co0 + i) * cin + ci) * kh + col.ky) * kw + col.kx] += v;
-                }
-            }
-        }
     }
 }
 
 /// Bytes of input rows a band of output rows may span (half of a 512 KB L2).
 const L2_BUDGET: usize = 256 << 10;
-
-/// The first `N` rows of a tile's totals.
-fn sub<V, const CT: usize, const N: usize>(total: &mut [[V; 3]; CT]) -> &mut [[V; 3]; N] {
-    (&mut total[..N]).try_into().expect("N <= CT")
-}
 
 /// A tile of up to three columns, padded to three with repeats of the first.
 fn pad3(t: &[Column]) -> [Column; 3] {
@@ -305,7 +359,7 @@ unsafe fn tile_sum<V: Simd, const CT: usize>(
     ow: usize,
     cols: &[Column; 3],
     cv: usize,
-    total: &mut [[V; 3]; CT],
+    total: *mut f32,
 ) {
     match cv {
         3 => tile_cv::<V, CT, 3>(x0, x_oy, x_ox, dz, co0, plane, rows, ow, cols, total),
@@ -326,7 +380,7 @@ unsafe fn tile_cv<V: Simd, const CT: usize, const CV: usize>(
     rows: Range<usize>,
     ow: usize,
     cols: &[Column; 3],
-    total: &mut [[V; 3]; CT],
+    total: *mut f32,
 ) {
     let dzp = dz.as_ptr().add(co0 * plane);
     let mut offs = [0usize; CV];
@@ -350,9 +404,11 @@ unsafe fn tile_cv<V: Simd, const CT: usize, const CV: usize>(
                 }
             }
         }
-        for (t, a) in total.iter_mut().zip(&acc) {
-            for (tv, av) in t.iter_mut().zip(a) {
-                *tv = V::add(*tv, *av);
+        // Totals are `[CT][3][L]` floats (rows of a narrower tile first).
+        for (i, a) in acc.iter().enumerate() {
+            for (c, av) in a.iter().enumerate() {
+                let t = total.add((i * 3 + c) * V::L);
+                V::add(V::load(t), *av).store(t);
             }
         }
     }
@@ -426,7 +482,8 @@ mod tests {
         xl.from_nchw(&x, &mut xb);
         let mut dw = vec![0f32; wt.len()];
         let mut db = vec![0f32; s.cout];
-        unsafe { weight_grad(isa, &s, &xb, &xl, &g, &mut dw, &mut db) };
+        let wg = WeightGrad::new(isa, &s, &xl);
+        unsafe { wg.run(&xb, &g, &mut dw, &mut db, &mut Vec::new()) };
         for (i, (a, b)) in dw.iter().zip(&rdw).enumerate() {
             assert!((*a as f64 - b).abs() < 1e-3 * (1.0 + b.abs()), "{isa:?} {s:?} dw[{i}] {a} vs {b}");
         }

@@ -27,9 +27,27 @@ pub unsafe fn interleave(isa: Isa, planes: &[&[f32]], first: usize, n: usize, ds
     scalar(planes.len(), src, 0, 0, n, dst, stride);
 }
 
-widened! {
+/// [`interleave`] from planes stored one after another in `block`, `plane`
+/// floats apart: `dst[px * stride + c] = block[c * plane + px]` for
+/// `c < channels`, `px < n`.
+///
+/// # Safety
+/// As [`interleave`].
+pub unsafe fn interleave_block(isa: Isa, block: &[f32], plane: usize, channels: usize, n: usize, dst: *mut f32, stride: usize) {
+    assert!(n <= plane && block.len() >= channels.saturating_sub(1) * plane + n, "{channels} planes of {n} pixels, {plane} apart");
+    let src = |c: usize| block.as_ptr().add(c * plane);
+    #[cfg(target_arch = "x86_64")]
+    if isa != Isa::Portable {
+        return avx2(channels, src, n, dst, stride);
+    }
+    let _ = isa;
+    scalar(channels, src, 0, 0, n, dst, stride);
+}
+
 /// `src`'s even cells into `even`, its odd cells into `odd` (a pixel row
-/// split into its two phases).
+/// split into its two phases). Inlined, so that a caller compiled for AVX2
+/// (a `widened!` body, as the pools are) runs the loop at that width.
+#[inline(always)]
 pub fn split_phases(src: &[f32], even: &mut [f32], odd: &mut [f32]) {
     assert!(even.len() == src.len().div_ceil(2) && odd.len() == src.len() / 2, "the phases of {} cells", src.len());
     for ((e, o), pair) in even.iter_mut().zip(odd.iter_mut()).zip(src.chunks_exact(2)) {
@@ -39,6 +57,25 @@ pub fn split_phases(src: &[f32], even: &mut [f32], odd: &mut [f32]) {
         even[src.len() / 2] = src[src.len() - 1];
     }
 }
+
+widened! {
+/// [`split_phases`] at the CPU's width, for a caller not widened itself.
+pub fn split_phases_wide(src: &[f32], even: &mut [f32], odd: &mut [f32]) {
+    split_phases(src, even, odd)
+}
+}
+
+/// The way back from [`split_phases`]: `even` and `odd` interleaved into
+/// `dst` (inlined, as that is).
+#[inline(always)]
+pub fn merge_phases(even: &[f32], odd: &[f32], dst: &mut [f32]) {
+    assert!(even.len() == dst.len().div_ceil(2) && odd.len() == dst.len() / 2, "the phases of {} cells", dst.len());
+    for ((e, o), pair) in even.iter().zip(odd).zip(dst.chunks_exact_mut(2)) {
+        (pair[0], pair[1]) = (*e, *o);
+    }
+    if dst.len() % 2 == 1 {
+        dst[dst.len() - 1] = even[dst.len() / 2];
+    }
 }
 
 /// Channels from `c0`, and of the channels below it the pixels from `p0`.
@@ -169,7 +206,25 @@ mod tests {
                         assert_eq!(got[px * stride + l], want, "{isa:?} {channels} channels, {n} pixels: pixel {px} lane {l}");
                     }
                 }
+                // The same planes one after another, from pixel `first`.
+                let block: Vec<f32> = planes.iter().flatten().copied().collect();
+                let mut from_block = vec![-1f32; n * stride];
+                unsafe { interleave_block(isa, &block[first..], first + n, channels, n, from_block.as_mut_ptr(), stride) };
+                assert_eq!(from_block, got, "{isa:?} {channels} channels, {n} pixels: from a block");
             }
+        }
+    }
+
+    #[test]
+    fn merging_the_phases_undoes_splitting_them() {
+        for w in [0usize, 1, 2, 7, 8, 168] {
+            let row: Vec<f32> = (0..w).map(|v| v as f32).collect();
+            let (mut even, mut odd) = (vec![0f32; w.div_ceil(2)], vec![0f32; w / 2]);
+            split_phases(&row, &mut even, &mut odd);
+            assert!(even.iter().enumerate().all(|(j, v)| *v == (2 * j) as f32) && odd.iter().enumerate().all(|(j, v)| *v == (2 * j + 1) as f32), "{w}");
+            let mut back = vec![-1f32; w];
+            merge_phases(&even, &odd, &mut back);
+            assert_eq!(back, row, "{w}");
         }
     }
 

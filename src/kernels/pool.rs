@@ -6,6 +6,7 @@
 
 use std::ops::Range;
 
+use super::interleave::{merge_phases, split_phases};
 use super::layout::Layout;
 use super::simd::{Isa, Portable, Simd};
 
@@ -126,28 +127,22 @@ impl RowSplit {
         // Every cell is overwritten: resized (zeroed) only when the width changes.
         self.even.resize(w.div_ceil(2), 0.0);
         self.odd.resize(w / 2, 0.0);
-        for ((e, o), pair) in self.even.iter_mut().zip(self.odd.iter_mut()).zip(row.chunks_exact(2)) {
-            (*e, *o) = (pair[0], pair[1]);
-        }
-        if w % 2 == 1 {
-            self.even[w / 2] = row[w - 1];
-        }
-        let n1 = ow.min(w / 2);
-        let n2 = ow.min(w.saturating_sub(1) / 2);
+        split_phases(row, &mut self.even, &mut self.odd);
+        let (n1, n2) = tails(ow, w);
         [&self.even[..ow], &self.odd[..n1], &self.even[1..1 + n2]]
     }
 
     /// The split row put back together into `row`.
     #[inline(always)]
     fn merge(&self, row: &mut [f32]) {
-        let w = row.len();
-        for ((e, o), pair) in self.even.iter().zip(&self.odd).zip(row.chunks_exact_mut(2)) {
-            (pair[0], pair[1]) = (*e, *o);
-        }
-        if w % 2 == 1 {
-            row[w - 1] = self.even[w / 2];
-        }
+        merge_phases(&self.even, &self.odd, row);
     }
+}
+
+/// How many of `ow` windows in a row of `w` have a second and a third cell.
+#[inline(always)]
+fn tails(ow: usize, w: usize) -> (usize, usize) {
+    (ow.min(w / 2), ow.min(w.saturating_sub(1) / 2))
 }
 
 /// Cells of window `ox` in a row of `w` (3 wide, stride 2, cut at the end).
@@ -160,8 +155,7 @@ widened! {
 /// One `[H][W]` plane of the 3x3, stride-2 pool into `yo` (`[OH][OW]`),
 /// each window's cells taken in row-major order, as the general loop does
 /// (so sums round as they did).
-fn plane(kind: PoolKind, s: &mut RowSplit, xi: &[f32], yo: &mut [f32], h: usize, w: usize) {
-    let ow = yo.len() / (h.saturating_sub(3).div_ceil(2) + 1);
+fn plane(kind: PoolKind, s: &mut RowSplit, xi: &[f32], yo: &mut [f32], h: usize, w: usize, ow: usize) {
     for (oy, o) in yo.chunks_mut(ow).enumerate() {
         let rows = oy * 2..(oy * 2 + 3).min(h);
         o.fill(if kind == PoolKind::Max { f32::NEG_INFINITY } else { 0.0 });
@@ -227,8 +221,7 @@ fn avg_backward(s: &mut RowSplit, share: &mut [f32], g: &[f32], d: &mut [f32], h
         }
         for iy in rows {
             let row = &mut d[iy * w..(iy + 1) * w];
-            let n1 = ow.min(w / 2);
-            let n2 = ow.min(w.saturating_sub(1) / 2);
+            let (n1, n2) = tails(ow, w);
             s.split(row, ow);
             s.even[1..1 + n2].iter_mut().zip(&*share).for_each(|(c, v)| *c += v);
             s.even[..ow].iter_mut().zip(&*share).for_each(|(c, v)| *c += v);
@@ -246,7 +239,7 @@ pub fn pool_planes(p: &Pool, x: &[f32], planes: usize, h: usize, w: usize) -> Ve
     let (oh, ow) = p.out(h, w);
     let mut y = vec![0f32; planes * oh * ow];
     if p.is_3x3_s2() {
-        y.par_chunks_mut(oh * ow).zip(x.par_chunks(h * w)).for_each_init(RowSplit::default, |s, (yo, xi)| plane(p.kind, s, xi, yo, h, w));
+        y.par_chunks_mut(oh * ow).zip(x.par_chunks(h * w)).for_each_init(RowSplit::default, |s, (yo, xi)| plane(p.kind, s, xi, yo, h, w, ow));
         return y;
     }
     general_planes(p, x, &mut y, h, w);

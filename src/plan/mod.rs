@@ -24,7 +24,7 @@ use self::build::{Builder, HALO};
 use self::recurrent::Recurrent;
 use self::threads::{Workers, share};
 use crate::kernels::conv::tile_shapes;
-use crate::kernels::interleave::{interleave, split_phases};
+use crate::kernels::interleave::{interleave, interleave_block, split_phases_wide};
 use crate::kernels::{ConvIo, ConvShape, Isa, Layout, PackedConv, Pool, WinoConv, winograd};
 use crate::models::frfcn::EMBED;
 use crate::models::lower;
@@ -392,14 +392,13 @@ impl Plan {
                     for py in (0..2).filter(|py| 2 * i + py < HEIGHT) {
                         let r = 2 * i + py;
                         for (k, p) in planes.iter().enumerate() {
-                            split_phases(&p[r * WIDTH..(r + 1) * WIDTH], &mut even[k * ne..(k + 1) * ne], &mut odd[k * no..(k + 1) * no]);
+                            split_phases_wide(&p[r * WIDTH..(r + 1) * WIDTH], &mut even[k * ne..(k + 1) * ne], &mut odd[k * no..(k + 1) * no]);
                         }
-                        let (ev, od): (Vec<&[f32]>, Vec<&[f32]>) = (even.chunks(ne).collect(), odd.chunks(no.max(1)).collect());
                         // SAFETY: rows are disjoint per thread and the buffer has its layout; isa detected.
                         unsafe {
                             let d = (dst as *mut f32).add(i * row);
-                            interleave(isa, &ev, 0, ne, d.add(2 * py * c), lanes);
-                            interleave(isa, &od, 0, no, d.add((2 * py + 1) * c), lanes);
+                            interleave_block(isa, even, ne, c, ne, d.add(2 * py * c), lanes);
+                            interleave_block(isa, odd, no, c, no, d.add((2 * py + 1) * c), lanes);
                         }
                     }
                 }
