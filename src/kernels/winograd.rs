@@ -98,12 +98,25 @@ macro_rules! wino_tiles {
         $m! {
             $($pre)*
             avx512: [(1, 6), (1, 12), (2, 4), (2, 6), (2, 8)],
-            avx2: [(1, 4), (1, 8), (2, 4), (3, 4)],
+            avx2: [(1, 4), (1, 6), (1, 8), (1, 12), (2, 4), (3, 3), (3, 4)],
         }
     };
 }
 
 wino_tiles!(tile_lists { #[doc = "The (output blocks per product, tiles per product) shapes compiled for an ISA."] });
+
+/// Tiles a long work item transforms before its products: Nvidia*'s
+/// 144-channel first layer ran 1.08x faster with 12 than with one
+/// product's 3 tiles (6: 1.04x, 24: 1.01x), its transformed weights (498
+/// KB) no longer streamed from L3 once per 3 tiles. Where the weights fit
+/// in L2, a short item's transformed input stays in L1 instead: timed
+/// alone, long items tied there, but SqueezeFCN's pass ran about 3% slower
+/// with them, so they are offered only past [`LONG_ITEMS_FROM`].
+pub const TILES_PER_ITEM: usize = 12;
+
+/// Bytes of transformed weights per run of output blocks (a quarter of a
+/// 512 KB L2) above which long work items are worth timing.
+const LONG_ITEMS_FROM: usize = 128 << 10;
 
 /// A run of input lanes one vector load reads at a pixel: one channel
 /// block of a blocked layout, or one vector's share of the net's input
@@ -127,6 +140,9 @@ pub struct WinoConv {
     /// Output blocks per matrix product and tiles per product (what the plan tunes).
     pub nb: usize,
     pub p: usize,
+    /// Products of `p` tiles per work item: each position's weights are
+    /// read from L1 `k` times over, not streamed again for every `p` tiles.
+    pub k: usize,
     pub out_blocks: usize,
     groups: Vec<Group>,
     /// Valid input lanes over all groups: the products' depth.
@@ -229,7 +245,16 @@ impl WinoConv {
             Some((s, h)) => (per(Some(s), 1.0), per(Some(h), 0.0)),
             None => (per(None, 1.0), per(None, 0.0)),
         };
-        Self { shape, act, lanes, nb, p, out_blocks, groups, depth, weights, bias: per(bias, 0.0), scale, shift }
+        Self { shape, act, lanes, nb, p, k: 1, out_blocks, groups, depth, weights, bias: per(bias, 0.0), scale, shift }
+    }
+
+    /// The same with runs of `p` tiles enough for [`TILES_PER_ITEM`] per
+    /// work item (one run is the default), where that can pay: None when the
+    /// weights a run of output blocks reads fit in L2, or one run is as long.
+    pub fn long_items(&self) -> Option<Self> {
+        let weights = POS * self.depth * self.nb * self.lanes * 4;
+        let k = TILES_PER_ITEM / self.p;
+        (weights > LONG_ITEMS_FROM && k > 1).then(|| Self { k, ..self.clone() })
     }
 
     /// The same convolution as a direct one, for its output layout, with tile `tile`;
@@ -246,9 +271,9 @@ impl WinoConv {
         ow.div_ceil(M)
     }
 
-    /// Work items: (tile row, run of `p` tiles along it) pairs.
+    /// Work items: (tile row, `k` runs of `p` tiles along it) pairs.
     pub fn items(&self, oh: usize, ow: usize) -> usize {
-        oh.div_ceil(M) * self.tiles_x(ow).div_ceil(self.p)
+        oh.div_ceil(M) * self.tiles_x(ow).div_ceil(self.k * self.p)
     }
 
     /// Runs work items `items` on `isa`.
@@ -285,8 +310,8 @@ fn scratch(len: usize) -> *mut f32 {
 #[inline(always)]
 unsafe fn with_scratch<V: Simd, const NB: usize, const P: usize>(c: &WinoConv, io: &ConvIo, items: Range<usize>) {
     debug_assert_eq!(V::L, c.lanes);
-    let vlen = POS * P * c.groups.len() * V::L;
-    let mlen = P * POS * NB * V::L;
+    let vlen = POS * c.k * P * c.groups.len() * V::L;
+    let mlen = c.k * P * POS * NB * V::L;
     let v = scratch(vlen + mlen);
     for item in items {
         run_item::<V, NB, P>(c, io, item, v, v.add(vlen));
@@ -326,12 +351,13 @@ unsafe fn output_1d<V: Simd>(m: [V; T]) -> [V; M] {
 #[allow(clippy::needless_range_loop)]
 unsafe fn run_item<V: Simd, const NB: usize, const P: usize>(c: &WinoConv, io: &ConvIo, item: usize, v: *mut f32, m: *mut f32) {
     let tiles_x = c.tiles_x(io.ow);
-    let runs = tiles_x.div_ceil(P);
-    let (ty, tx0) = (item / runs, (item % runs) * P);
+    let per = c.k * P;
+    let runs = tiles_x.div_ceil(per);
+    let (ty, tx0) = (item / runs, (item % runs) * per);
     let ng = c.groups.len();
     // The padded input: rows and columns 0..oh + 2, 0..ow + 2 from `io.x`.
     let (rows, cols) = (io.oh + 2, io.ow + 2);
-    for t in 0..P {
+    for t in 0..per {
         let tx = tx0 + t;
         for (gi, g) in c.groups.iter().enumerate() {
             let mut d = [[V::zero(); T]; T];
@@ -361,7 +387,7 @@ unsafe fn run_item<V: Simd, const NB: usize, const P: usize>(c: &WinoConv, io: &
             for (i, row) in e.iter().enumerate() {
                 let r = input_1d(*row);
                 for (j, x) in r.iter().enumerate() {
-                    x.store(v.add(((i * T + j) * P + t) * ng * V::L + gi * V::L));
+                    x.store(v.add(((i * T + j) * per + t) * ng * V::L + gi * V::L));
                 }
             }
         }
@@ -369,34 +395,39 @@ unsafe fn run_item<V: Simd, const NB: usize, const P: usize>(c: &WinoConv, io: &
     let lanes_ct = NB * V::L;
     for ct in 0..c.out_blocks / NB {
         let ch = ct * lanes_ct;
-        // The 36 products: [P tiles] x [depth] times [depth] x [NB vectors].
+        // The 36 products: [P tiles] x [depth] times [depth] x [NB vectors],
+        // for each run of P tiles while the position's weights are in L1.
+        let runs_here = (tiles_x - tx0).div_ceil(P).min(c.k);
         for pos in 0..POS {
-            let mut acc = [[V::zero(); NB]; P];
-            let mut wp = c.weights.as_ptr().add((ct * POS + pos) * c.depth * lanes_ct);
-            let vp = v.add(pos * P * ng * V::L);
-            for (gi, g) in c.groups.iter().enumerate() {
-                for l in 0..g.valid {
-                    let mut wv = [V::zero(); NB];
-                    for (b, w) in wv.iter_mut().enumerate() {
-                        *w = V::load(wp.add(b * V::L));
-                    }
-                    wp = wp.add(lanes_ct);
-                    for (p, a) in acc.iter_mut().enumerate() {
-                        let xv = V::splat(*vp.add((p * ng + gi) * V::L + l));
-                        for b in 0..NB {
-                            a[b] = V::fma(xv, wv[b], a[b]);
+            let w0 = c.weights.as_ptr().add((ct * POS + pos) * c.depth * lanes_ct);
+            for run in 0..runs_here {
+                let mut acc = [[V::zero(); NB]; P];
+                let mut wp = w0;
+                let vp = v.add((pos * per + run * P) * ng * V::L);
+                for (gi, g) in c.groups.iter().enumerate() {
+                    for l in 0..g.valid {
+                        let mut wv = [V::zero(); NB];
+                        for (b, w) in wv.iter_mut().enumerate() {
+                            *w = V::load(wp.add(b * V::L));
+                        }
+                        wp = wp.add(lanes_ct);
+                        for (p, a) in acc.iter_mut().enumerate() {
+                            let xv = V::splat(*vp.add((p * ng + gi) * V::L + l));
+                            for b in 0..NB {
+                                a[b] = V::fma(xv, wv[b], a[b]);
+                            }
                         }
                     }
                 }
-            }
-            for (p, a) in acc.iter().enumerate() {
-                for (b, x) in a.iter().enumerate() {
-                    x.store(m.add(((p * POS + pos) * NB + b) * V::L));
+                for (p, a) in acc.iter().enumerate() {
+                    for (b, x) in a.iter().enumerate() {
+                        x.store(m.add((((run * P + p) * POS + pos) * NB + b) * V::L));
+                    }
                 }
             }
         }
         // A^T M A, then bias, activation and affine on the store.
-        for t in 0..P.min(tiles_x - tx0) {
+        for t in 0..per.min(tiles_x - tx0) {
             let tx = tx0 + t;
             for b in 0..NB {
                 let cb = ch + b * V::L;
@@ -473,33 +504,42 @@ mod tests {
             while yl.blocks.len() < 1 + out_blocks {
                 yl.blocks.push(Block { first: lanes + cout, valid: 0 });
             }
-            let wino = WinoConv::new(s, &wt, Some(&bias), act, Some((&sc, &sh)), &xl, lanes, shape, out_blocks);
-            let mut got = vec![0f32; yl.len()];
-            let io = ConvIo::new(&s, &xb, &xl, &mut got, &yl, 1);
-            let n = wino.items(h, w);
-            // In two halves, as two threads would.
-            unsafe {
-                wino.run(isa, &io, 0..n / 2);
-                wino.run(isa, &io, n / 2..n);
-            }
-            for bi in 0..one.blocks.len() {
-                for y in 0..h {
-                    for xx in 0..w {
-                        for l in 0..lanes {
-                            let i = yl.at(1 + bi, y, xx) + l;
-                            let (g, e) = (got[i], want[i]);
-                            assert!((g - e).abs() <= 1e-4 * (1.0 + e.abs()), "{isa:?} {s:?} {input} tile {shape:?} at block {bi} ({y}, {xx}) lane {l}: {g} vs {e}");
+            let short = WinoConv::new(s, &wt, Some(&bias), act, Some((&sc, &sh)), &xl, lanes, shape, out_blocks);
+            // Work items of one run of tiles and of several: the same sums, the same bits.
+            let mut first: Option<Vec<f32>> = None;
+            for k in [1, 2, 5] {
+                let wino = WinoConv { k, ..short.clone() };
+                let mut got = vec![0f32; yl.len()];
+                let io = ConvIo::new(&s, &xb, &xl, &mut got, &yl, 1);
+                let n = wino.items(h, w);
+                // In two halves, as two threads would.
+                unsafe {
+                    wino.run(isa, &io, 0..n / 2);
+                    wino.run(isa, &io, n / 2..n);
+                }
+                match &first {
+                    None => first = Some(got.clone()),
+                    Some(f) => assert!(f == &got, "{isa:?} {s:?} {input} tile {shape:?}: {k} runs per item changed the bits"),
+                }
+                for bi in 0..one.blocks.len() {
+                    for y in 0..h {
+                        for xx in 0..w {
+                            for l in 0..lanes {
+                                let i = yl.at(1 + bi, y, xx) + l;
+                                let (g, e) = (got[i], want[i]);
+                                assert!((g - e).abs() <= 1e-4 * (1.0 + e.abs()), "{isa:?} {s:?} {input} tile {shape:?} at block {bi} ({y}, {xx}) lane {l}: {g} vs {e}");
+                            }
                         }
                     }
                 }
+                // Block 0, the halo and everything outside the interior stay untouched.
+                let interior: std::collections::HashSet<usize> = (0..one.blocks.len())
+                    .flat_map(|bi| (0..h).flat_map(move |y| (0..w).map(move |x| (bi, y, x))))
+                    .flat_map(|(bi, y, x)| (0..lanes).map(move |l| (bi, y, x, l)))
+                    .map(|(bi, y, x, l)| yl.at(1 + bi, y, x) + l)
+                    .collect();
+                assert!(got.iter().enumerate().all(|(i, v)| interior.contains(&i) || *v == 0.0), "{isa:?} {s:?} {input}: wrote outside its output");
             }
-            // Block 0, the halo and everything outside the interior stay untouched.
-            let interior: std::collections::HashSet<usize> = (0..one.blocks.len())
-                .flat_map(|bi| (0..h).flat_map(move |y| (0..w).map(move |x| (bi, y, x))))
-                .flat_map(|(bi, y, x)| (0..lanes).map(move |l| (bi, y, x, l)))
-                .map(|(bi, y, x, l)| yl.at(1 + bi, y, x) + l)
-                .collect();
-            assert!(got.iter().enumerate().all(|(i, v)| interior.contains(&i) || *v == 0.0), "{isa:?} {s:?} {input}: wrote outside its output");
         }
     }
 
@@ -515,6 +555,19 @@ mod tests {
             check(isa, 24, 16, 8, 8, Act::Sigmoid, "concat");
             check(isa, 5, 3, 3, 2, Act::Elu, "blocked");
         }
+    }
+
+    #[test]
+    fn long_work_items_are_offered_where_the_weights_outgrow_l2() {
+        let make = |cin: usize, cout: usize| {
+            let s = ConvShape { cin, cout, kh: 3, kw: 3, stride: 1, pad: 1 };
+            let xl = Layout::blocked(cin, cin, 16, 16, 1);
+            WinoConv::new(s, &vec![0.1; cin * cout * 9], None, Act::None, None, &xl, 8, (3, 3), cout.div_ceil(8))
+        };
+        // Nvidia*'s first layer, space-to-depth: 36 x 144 x 24 floats of weights.
+        let long = make(144, 24).long_items().expect("498 KB of weights");
+        assert_eq!((long.k, long.items(45, 82)), (4, 12 * 2));
+        assert!(make(36, 24).long_items().is_none(), "124 KB fit");
     }
 
     #[test]

@@ -46,6 +46,7 @@ impl Step {
             Step::Conv { conv, wino, .. } => {
                 let s = conv.shape;
                 let how = match wino {
+                    Some(w) if w.k > 1 => format!("winograd {}x{} x{}", w.nb, w.p, w.k),
                     Some(w) => format!("winograd {}x{}", w.nb, w.p),
                     None => format!("tile {}x{}", conv.nb, conv.p),
                 };
@@ -128,7 +129,9 @@ fn tune(isa: Isa, algo: ConvAlgo, steps: &mut [Step], layouts: &[Layout], bufs: 
             ConvAlgo::Winograd => (!winograd::eligible(&conv.shape), true),
         };
         let winos: Vec<Candidate> = if wino_ok {
-            winograd::tile_shapes(isa).iter().filter_map(|&t| WinoConv::from_direct(conv, xl, t)).map(Candidate::Wino).collect()
+            // Each tile shape with short work items, and with long ones where they can pay (bit-identical too).
+            let short = winograd::tile_shapes(isa).iter().filter_map(|&t| WinoConv::from_direct(conv, xl, t));
+            short.flat_map(|w| [w.long_items(), Some(w)].into_iter().flatten()).map(Candidate::Wino).collect()
         } else {
             Vec::new()
         };
@@ -162,11 +165,22 @@ fn tune(isa: Isa, algo: ConvAlgo, steps: &mut [Step], layouts: &[Layout], bufs: 
             eprintln!("plan: {:?} at {oh}x{ow}: direct {:.1} us, winograd {:.1} us", conv.shape, best(false) * 1e6, best(true) * 1e6);
         }
         let (i, t) = fastest.iter().enumerate().fold((0, f64::MAX), |a, (i, &t)| if t < a.1 { (i, t) } else { a });
+        if std::env::var_os("DRIVE_PLAN_DEBUG").is_some() {
+            let each: Vec<String> = candidates
+                .iter()
+                .zip(&fastest)
+                .map(|(c, t)| match c {
+                    Candidate::Direct(c) => format!("direct ({}, {}) {:.1}", c.nb, c.p, t * 1e6),
+                    Candidate::Wino(w) => format!("winograd ({}, {}) x{} {:.1}", w.nb, w.p, w.k, t * 1e6),
+                })
+                .collect();
+            eprintln!("plan: {:?} candidates, us: {}", conv.shape, each.join(", "));
+        }
         if let Some(c) = candidates.into_iter().nth(i) {
             if std::env::var_os("DRIVE_PLAN_DEBUG").is_some() {
                 match &c {
                     Candidate::Direct(c) => eprintln!("plan: conv {:?} tile ({}, {}) {:.1} us", c.shape, c.nb, c.p, t * 1e6),
-                    Candidate::Wino(w) => eprintln!("plan: conv {:?} winograd ({}, {}) {:.1} us", w.shape, w.nb, w.p, t * 1e6),
+                    Candidate::Wino(w) => eprintln!("plan: conv {:?} winograd ({}, {}) x{} {:.1} us", w.shape, w.nb, w.p, w.k, t * 1e6),
                 }
             }
             match c {
