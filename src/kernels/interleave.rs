@@ -58,11 +58,36 @@ pub fn split_phases(src: &[f32], even: &mut [f32], odd: &mut [f32]) {
     }
 }
 
-widened! {
-/// [`split_phases`] at the CPU's width, for a caller not widened itself.
+/// [`split_phases`] with AVX2's shuffles where the CPU has them: compiled
+/// from the plain loop, the split was 9% of Nvidia*'s batch-1 pass (`perf
+/// record` of `drive bench --model nvidia`), more than the transposes after it.
 pub fn split_phases_wide(src: &[f32], even: &mut [f32], odd: &mut [f32]) {
+    assert!(even.len() == src.len().div_ceil(2) && odd.len() == src.len() / 2, "the phases of {} cells", src.len());
+    #[cfg(target_arch = "x86_64")]
+    if Isa::detected() != Isa::Portable {
+        // SAFETY: the CPU has AVX2 (every CPU with AVX-512F the kernels run on has it too).
+        return unsafe { split_avx2(src, even, odd) };
+    }
     split_phases(src, even, odd)
 }
+
+/// Sixteen cells at a time: two loads, two shuffles, two lane permutes.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn split_avx2(src: &[f32], even: &mut [f32], odd: &mut [f32]) {
+    use std::arch::x86_64::*;
+    let n16 = src.len() / 16;
+    let (s, e, o) = (src.as_ptr(), even.as_mut_ptr(), odd.as_mut_ptr());
+    for i in 0..n16 {
+        let (a, b) = (_mm256_loadu_ps(s.add(16 * i)), _mm256_loadu_ps(s.add(16 * i + 8)));
+        // Per 128-bit lane: a0 a2 b0 b2 and a1 a3 b1 b3; the 64-bit pairs
+        // then go from (a0 a2)(b0 b2)(a4 a6)(b4 b6) to (a0 a2)(a4 a6)(b0 b2)(b4 b6).
+        let ev = _mm256_shuffle_ps::<0b10_00_10_00>(a, b);
+        let od = _mm256_shuffle_ps::<0b11_01_11_01>(a, b);
+        _mm256_storeu_ps(e.add(8 * i), _mm256_castpd_ps(_mm256_permute4x64_pd::<0b11_01_10_00>(_mm256_castps_pd(ev))));
+        _mm256_storeu_ps(o.add(8 * i), _mm256_castpd_ps(_mm256_permute4x64_pd::<0b11_01_10_00>(_mm256_castps_pd(od))));
+    }
+    split_phases(&src[16 * n16..], &mut even[8 * n16..], &mut odd[8 * n16..]);
 }
 
 /// The way back from [`split_phases`]: `even` and `odd` interleaved into
@@ -212,6 +237,18 @@ mod tests {
                 unsafe { interleave_block(isa, &block[first..], first + n, channels, n, from_block.as_mut_ptr(), stride) };
                 assert_eq!(from_block, got, "{isa:?} {channels} channels, {n} pixels: from a block");
             }
+        }
+    }
+
+    #[test]
+    fn the_wide_split_is_the_plain_one() {
+        for w in [0usize, 1, 15, 16, 17, 31, 32, 33, 168, 169] {
+            let row: Vec<f32> = (0..w).map(|v| v as f32 * 0.5 - 3.0).collect();
+            let (mut even, mut odd) = (vec![0f32; w.div_ceil(2)], vec![0f32; w / 2]);
+            split_phases(&row, &mut even, &mut odd);
+            let (mut e2, mut o2) = (vec![-1f32; w.div_ceil(2)], vec![-1f32; w / 2]);
+            split_phases_wide(&row, &mut e2, &mut o2);
+            assert_eq!((e2, o2), (even, odd), "{w} cells");
         }
     }
 
