@@ -48,10 +48,15 @@ fn the_plan_matches_burn_on_every_net_isa_and_thread_count() {
             for algo in [ConvAlgo::Direct, ConvAlgo::Winograd] {
                 for threads in if best { vec![1, 2] } else { vec![2] } {
                     let mut plan = Plan::with_algo(&net, threads, isa, algo).unwrap();
-                    // Nvidia's 3x3 layers are unpadded: Winograd takes only its first
-                    // layer, 5x5 stride 2, rearranged space-to-depth into a 3x3 one.
+                    // Nvidia's 3x3 layers are unpadded: Winograd takes only its 5x5
+                    // stride-2 layers rearranged space-to-depth into 3x3 ones (the
+                    // first, from the window; the second, after a copy step, where
+                    // its 24 channels fill whole vectors: 8 lanes).
                     let forced = algo == ConvAlgo::Winograd;
                     assert_eq!(plan.winograd_steps() > 0, forced, "{kind} {algo:?}: {} Winograd layers", plan.winograd_steps());
+                    let copies = plan.profile().iter().filter(|(l, _)| l == "space-to-depth").count();
+                    let want_copies = usize::from(kind == ModelKind::Nvidia && forced && isa.lanes() == 8);
+                    assert_eq!(copies, want_copies, "{kind} on {isa:?} ({algo:?}): space-to-depth copies");
                     for (x, w) in xs.iter().zip(&want).take(if best { 3 } else { 1 }) {
                         let got: Vec<f32> = plan.forward(x).iter().flatten().copied().collect();
                         let diff = got.iter().zip(w).map(|(a, b)| (a - b).abs()).fold(0f32, f32::max);

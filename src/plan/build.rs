@@ -86,6 +86,34 @@ pub fn space_to_depth(shape: &ConvShape, w: &[f32]) -> (ConvShape, Vec<f32>) {
     (ConvShape { cin: c4, cout, kh: 3, kw: 3, stride: 1, pad: 1 }, out)
 }
 
+/// Rows `rows` of the space-to-depth buffer `y` (its grid, halo included)
+/// from `x` ([`Step::SpaceToDepth`]).
+///
+/// # Safety
+/// `x` and `y` live buffers of their layouts; no other thread writes those rows.
+pub unsafe fn space_to_depth_rows(x: *const f32, xl: &Layout, y: *mut f32, yl: &Layout, rows: std::ops::Range<usize>) {
+    let (nb, lanes) = (xl.blocks.len(), xl.lanes);
+    debug_assert!(yl.lanes == lanes && yl.blocks.len() == 4 * nb && yl.halo == 1);
+    for i in rows {
+        for j in 0..yl.w + 2 {
+            for phase in 0..4 {
+                let (sy, sx) = (2 * i + phase / 2, 2 * j + phase % 2);
+                for b in 0..nb {
+                    // SAFETY: in both buffers, as the caller promised.
+                    unsafe {
+                        let d = y.add((phase * nb + b) * yl.block_stride() + i * yl.row() + j * lanes);
+                        if sy < xl.h && sx < xl.w {
+                            std::ptr::copy_nonoverlapping(x.add(xl.at(b, sy, sx)), d, lanes);
+                        } else {
+                            std::ptr::write_bytes(d, 0, lanes);
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
+
 impl Builder {
     pub fn new(isa: Isa, input: Layout, space_to_depth: bool) -> Self {
         Self { isa, layouts: vec![input], steps: Vec::new(), space_to_depth, input_s2d: None }
@@ -96,27 +124,42 @@ impl Builder {
         self.layouts.len() - 1
     }
 
-    /// A conv (weights `[cout][cin][kh][kw]`) from buffer `x`, written at
-    /// block `block0` of buffer `y` (None: a new buffer).
+    /// A conv (weights `[cout][cin][kh][kw]`) from buffer `x`. Returns the
+    /// buffer it reads (a space-to-depth copy of `x` where it takes one),
+    /// the packed conv, and the net's own shape where that differs.
     #[allow(clippy::too_many_arguments)]
-    fn conv(&mut self, x: usize, shape: ConvShape, w: &[f32], bias: Option<&[f32]>, a: Act, aff: Option<(&[f32], &[f32])>) -> PackedConv {
-        let first = x == 0 && self.steps.is_empty() && self.layouts[0].blocks.len() == 1;
-        if first && self.space_to_depth && (shape.kh, shape.kw, shape.stride, shape.pad) == (5, 5, 2, 0) {
-            let input = &self.layouts[0];
-            let (oh, ow) = shape.out(input.h, input.w);
-            debug_assert_eq!((oh + 2, ow + 2), (input.h.div_ceil(2), input.w.div_ceil(2)));
-            let (s2d, w2) = space_to_depth(&shape, w);
-            self.layouts[0] = Layout::blocked(s2d.cin, s2d.cin, oh, ow, 1);
-            self.input_s2d = Some(shape);
-            return self.conv(x, s2d, &w2, bias, a, aff);
+    fn conv(&mut self, x: usize, shape: ConvShape, w: &[f32], bias: Option<&[f32]>, a: Act, aff: Option<(&[f32], &[f32])>) -> (usize, PackedConv, Option<ConvShape>) {
+        let lanes = self.isa.lanes();
+        if self.space_to_depth && (shape.kh, shape.kw, shape.stride, shape.pad) == (5, 5, 2, 0) {
+            let xl = &self.layouts[x];
+            let (oh, ow) = shape.out(xl.h, xl.w);
+            debug_assert_eq!((oh + 2, ow + 2), (xl.h.div_ceil(2), xl.w.div_ceil(2)));
+            let first = x == 0 && self.steps.is_empty() && xl.blocks.len() == 1;
+            // Inside the net: a copy step, where `x`'s blocks are whole
+            // (each block's phases move as vectors).
+            let whole = xl.lanes == lanes && xl.blocks.iter().enumerate().all(|(b, k)| k.first == b * lanes && k.valid == lanes);
+            if first || whole {
+                let (s2d, w2) = space_to_depth(&shape, w);
+                let x = if first {
+                    self.layouts[0] = Layout::blocked(s2d.cin, s2d.cin, oh, ow, 1);
+                    self.input_s2d = Some(shape);
+                    x
+                } else {
+                    let y = self.add(Layout::blocked(s2d.cin, lanes, oh, ow, 1));
+                    self.steps.push(Step::SpaceToDepth { x, y });
+                    y
+                };
+                let blocks = s2d.cout.div_ceil(lanes);
+                let conv = PackedConv::new(s2d, &w2, bias, a, aff, &self.layouts[x], lanes, default_tile(self.isa, blocks));
+                return (x, conv, Some(shape));
+            }
         }
         let xl = &self.layouts[x];
-        let lanes = self.isa.lanes();
         let blocks = shape.cout.div_ceil(lanes);
-        PackedConv::new(shape, w, bias, a, aff, xl, lanes, default_tile(self.isa, blocks))
+        (x, PackedConv::new(shape, w, bias, a, aff, xl, lanes, default_tile(self.isa, blocks)), None)
     }
 
-    fn push_conv(&mut self, x: usize, conv: PackedConv, y: Option<(usize, usize)>) -> usize {
+    fn push_conv(&mut self, (x, conv, net): (usize, PackedConv, Option<ConvShape>), y: Option<(usize, usize)>) -> usize {
         let xl = &self.layouts[x];
         let (h, w) = (xl.h, xl.w);
         let (y, block0) = match y {
@@ -126,11 +169,11 @@ impl Builder {
                 (self.add(l), 0)
             }
         };
-        self.steps.push(Step::Conv { conv, wino: None, x, y, block0 });
+        self.steps.push(Step::Conv { conv, wino: None, x, y, block0, net });
         y
     }
 
-    fn burn_conv(&mut self, x: usize, c: &Conv2d, a: Act, bn: Option<&BatchNorm>, name: &str) -> Result<PackedConv> {
+    fn burn_conv(&mut self, x: usize, c: &Conv2d, a: Act, bn: Option<&BatchNorm>, name: &str) -> Result<(usize, PackedConv, Option<ConvShape>)> {
         let w = c.weight.val();
         let [cout, cin, kh, kw] = w.dims();
         if c.groups != 1 || c.dilation != [1, 1] {
@@ -157,7 +200,7 @@ impl Lower for Builder {
 
     fn conv_act(&mut self, x: &usize, m: &ConvAct, name: &str) -> Result<usize> {
         let c = self.burn_conv(*x, &m.conv, act(m.act), m.bn.as_ref(), name)?;
-        Ok(self.push_conv(*x, c, None))
+        Ok(self.push_conv(c, None))
     }
 
     fn pool(&mut self, x: &usize, p: &ModelPool, _name: &str) -> Result<usize> {
@@ -179,13 +222,13 @@ impl Lower for Builder {
 
     fn fire(&mut self, x: &usize, m: &Fire, name: &str) -> Result<usize> {
         let sq = self.burn_conv(*x, &m.squeeze, Act::Elu, None, &format!("{name}.squeeze"))?;
-        let s = self.push_conv(*x, sq, None);
+        let s = self.push_conv(sq, None);
         // BatchNorm over the concatenation is per channel: each branch takes its share.
         let (scale, shift) = affine(&m.bn)?;
         let e1 = m.expand1.weight.val().dims()[0];
         let part = |r: std::ops::Range<usize>| (scale[r.clone()].to_vec(), shift[r].to_vec());
         let (a_aff, c_aff) = (part(0..e1), part(e1..scale.len()));
-        let conv_part = |b: &mut Self, c: &Conv2d, aff: &(Vec<f32>, Vec<f32>), n: &str| -> Result<PackedConv> {
+        let conv_part = |b: &mut Self, c: &Conv2d, aff: &(Vec<f32>, Vec<f32>), n: &str| -> Result<(usize, PackedConv, Option<ConvShape>)> {
             let w = c.weight.val();
             let [cout, cin, kh, kw] = w.dims();
             let pad = if kh == 3 { 1 } else { 0 };
@@ -197,11 +240,11 @@ impl Lower for Builder {
         let a = conv_part(self, &m.expand1, &a_aff, name)?;
         let c = conv_part(self, &m.expand3, &c_aff, name)?;
         let sl = &self.layouts[s];
-        let (al, cl) = (a.out_layout(sl.h, sl.w, HALO), c.out_layout(sl.h, sl.w, HALO));
+        let (al, cl) = (a.1.out_layout(sl.h, sl.w, HALO), c.1.out_layout(sl.h, sl.w, HALO));
         let a_blocks = al.blocks.len();
         let y = self.add(Layout::concat(&al, &cl));
-        self.push_conv(s, a, Some((y, 0)));
-        self.push_conv(s, c, Some((y, a_blocks)));
+        self.push_conv(a, Some((y, 0)));
+        self.push_conv(c, Some((y, a_blocks)));
         Ok(y)
     }
 
@@ -230,10 +273,10 @@ impl Lower for Builder {
         let b = m.linear.bias.as_ref().map(|b| values(b.val())).transpose()?;
         let aff = m.bn.as_ref().map(affine).transpose()?;
         let shape = ConvShape { cin: din, cout: dout, kh: 1, kw: 1, stride: 1, pad: 0 };
-        let c = self.conv(*x, shape, &wt, b.as_deref(), act(m.act), aff.as_ref().map(|(s, t)| (s.as_slice(), t.as_slice())));
+        let (x, c, net) = self.conv(*x, shape, &wt, b.as_deref(), act(m.act), aff.as_ref().map(|(s, t)| (s.as_slice(), t.as_slice())));
         let l = c.out_layout(1, 1, 0);
         let y = self.add(l);
-        self.steps.push(Step::Conv { conv: c, wino: None, x: *x, y, block0: 0 });
+        self.steps.push(Step::Conv { conv: c, wino: None, x, y, block0: 0, net });
         Ok(y)
     }
 

@@ -33,8 +33,13 @@ use crate::models::{CHANNELS, FRAMES, HEIGHT, ModelKind, Net, STEPS, WIDTH};
 // A few per plan, walked in order: unboxed keeps them together.
 #[allow(clippy::large_enum_variant)]
 pub enum Step {
-    /// `wino`: the same convolution as Winograd F(4x4, 3x3), where [`ConvAlgo`] put it.
-    Conv { conv: PackedConv, wino: Option<Box<WinoConv>>, x: usize, y: usize, block0: usize },
+    /// `wino`: the same convolution as Winograd F(4x4, 3x3), where [`ConvAlgo`] put it;
+    /// `net`: the net's own shape where `conv` is its space-to-depth form.
+    Conv { conv: PackedConv, wino: Option<Box<WinoConv>>, x: usize, y: usize, block0: usize, net: Option<ConvShape> },
+    /// `x`'s four pixel phases stacked as channels ([`build::space_to_depth`]):
+    /// pixel `(i, j)` of `y`'s grid (halo included), block `(2 py + px) B + b`,
+    /// is block `b` of `x` at pixel `(2 i + py, 2 j + px)`, zero past `x`'s edge.
+    SpaceToDepth { x: usize, y: usize },
     Pool { pool: Pool, x: usize, y: usize },
     /// Blocked `[C][H][W]` -> one pixel of `C*H*W` lanes, channel-major.
     Flatten { x: usize, y: usize },
@@ -43,15 +48,20 @@ pub enum Step {
 impl Step {
     fn describe(&self) -> String {
         match self {
-            Step::Conv { conv, wino, .. } => {
+            Step::Conv { conv, wino, net, .. } => {
                 let s = conv.shape;
                 let how = match wino {
                     Some(w) if w.k > 1 => format!("winograd {}x{} x{}", w.nb, w.p, w.k),
                     Some(w) => format!("winograd {}x{}", w.nb, w.p),
                     None => format!("tile {}x{}", conv.nb, conv.p),
                 };
-                format!("conv {}->{} {}x{} s{} p{} {how}", s.cin, s.cout, s.kh, s.kw, s.stride, s.pad)
+                let this = format!("{}->{} {}x{} s{} p{} {how}", s.cin, s.cout, s.kh, s.kw, s.stride, s.pad);
+                match net {
+                    Some(o) => format!("conv {}->{} {}x{} s{} p{} as {this}", o.cin, o.cout, o.kh, o.kw, o.stride, o.pad),
+                    None => format!("conv {this}"),
+                }
             }
+            Step::SpaceToDepth { .. } => "space-to-depth".into(),
             Step::Pool { pool, .. } => format!("{:?} pool", pool.kind),
             Step::Flatten { .. } => "flatten".into(),
         }
@@ -114,7 +124,7 @@ enum Candidate {
 fn tune(isa: Isa, algo: ConvAlgo, steps: &mut [Step], layouts: &[Layout], bufs: &mut [Vec<f32>]) {
     const ROUNDS: usize = 5;
     for step in steps.iter_mut() {
-        let Step::Conv { conv, wino, x, y, block0 } = step else { continue };
+        let Step::Conv { conv, wino, x, y, block0, .. } = step else { continue };
         let (x, y, block0) = (*x, *y, *block0);
         let xl = &layouts[x];
         let (oh, ow) = conv.shape.out(xl.h, xl.w);
@@ -276,11 +286,7 @@ impl Plan {
     /// Time spent per step since the plan was built, when `DRIVE_PLAN_PROFILE` is set
     /// (what to optimise next), as (step description, seconds).
     pub fn profile(&self) -> Vec<(String, f64)> {
-        let label = |i: usize, s: &Step| match (i, self.input_s2d) {
-            (0, Some(o)) => format!("conv {}->{} {}x{} s{} p{} as {}", o.cin, o.cout, o.kh, o.kw, o.stride, o.pad, s.describe().replacen("conv ", "", 1)),
-            _ => s.describe(),
-        };
-        self.steps.iter().zip(&self.spent).enumerate().map(|(i, (s, t))| (label(i, s), *t)).collect()
+        self.steps.iter().zip(&self.spent).map(|(s, t)| (s.describe(), *t)).collect()
     }
 
     /// Times every step from now on (`drive bench --layers`), from zero.
@@ -295,11 +301,10 @@ impl Plan {
         let frames = if self.recurrent.is_some() { FRAMES as u64 } else { 1 };
         self.steps
             .iter()
-            .enumerate()
-            .map(|(i, s)| match s {
-                Step::Conv { conv, y, .. } => {
+            .map(|s| match s {
+                Step::Conv { conv, y, net, .. } => {
                     // The net's own multiply-adds, not the zero taps of a space-to-depth layer.
-                    let c = if i == 0 { self.input_s2d.unwrap_or(conv.shape) } else { conv.shape };
+                    let c = net.unwrap_or(conv.shape);
                     let l = &self.layouts[*y];
                     (l.h * l.w * c.cout * c.cin * c.kh * c.kw) as u64 * frames
                 }
@@ -315,7 +320,7 @@ impl Plan {
         for (si, step) in self.steps.iter().enumerate() {
             let t0 = profile.then(Instant::now);
             match step {
-                Step::Conv { conv, wino, x, y, block0 } => {
+                Step::Conv { conv, wino, x, y, block0, .. } => {
                     let (xl, yl) = (&self.layouts[*x], &self.layouts[*y]);
                     // SAFETY: the buffers were allocated for these layouts.
                     let io = unsafe { ConvIo::from_ptrs(&conv.shape, ptrs.0[*x], xl, ptrs.0[*y], yl, *block0) };
@@ -337,6 +342,13 @@ impl Plan {
                     let (xp, yp) = (ptrs.0[*x] as *const f32, ptrs.0[*y]);
                     let (xp, yp) = (xp as usize, yp as usize);
                     self.workers.run(&|t| unsafe { pool.run(self.isa, xp as *const f32, xl, yp as *mut f32, yl, share(n, t, threads)) });
+                }
+                Step::SpaceToDepth { x, y } => {
+                    let (xl, yl) = (&self.layouts[*x], &self.layouts[*y]);
+                    let n = yl.h + 2 * yl.halo;
+                    let (xp, yp) = (ptrs.0[*x] as usize, ptrs.0[*y] as usize);
+                    // SAFETY: disjoint rows of `y` per thread; buffers of these layouts.
+                    self.workers.run(&|t| unsafe { build::space_to_depth_rows(xp as *const f32, xl, yp as *mut f32, yl, share(n, t, threads)) });
                 }
                 Step::Flatten { x, y } => {
                     let xl = &self.layouts[*x];
