@@ -131,7 +131,7 @@ impl DriveOps for Flex {
             grad_through_act(act, yi, gi, dzn);
             xl.from_nchw(&xs[i * img_x..(i + 1) * img_x], xb);
             // SAFETY: buffers of the layouts the kernels were built for; ISA detected.
-            unsafe { wg.run(xb, dzn, &mut acc.0, &mut acc.1, totals) };
+            unsafe { wg.add_image(xb, dzn, &mut acc.1, totals) };
             if let (Some(ig), Some(o)) = (&ig, dx_out) {
                 zl.from_nchw(dzn, zb);
                 unsafe { ig.run(isa, zb, &zl, dxb, &dxl) };
@@ -148,6 +148,7 @@ impl DriveOps for Flex {
                 let o = out.as_deref_mut().map(|o| &mut o[(i - images.start) * img_x..(i - images.start + 1) * img_x]);
                 per_image(i, &mut bufs, &mut acc, o);
             }
+            wg.finish(&mut bufs.4, &mut acc.0);
             acc
         };
         let out = need_dx.then(|| &mut dx.spare_capacity_mut()[..n * img_x]);

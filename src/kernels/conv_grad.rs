@@ -241,26 +241,28 @@ impl WeightGrad {
         self.tiles.len() * ct * 3 * lanes
     }
 
-    /// Adds one image's gradients to `dw` (`[cout][cin][kh][kw]`) and `db`
-    /// (`[cout]`). `x` is the convolution's input in the layout given to
-    /// [`WeightGrad::new`], `dz` the gradient at its pre-activation output as
-    /// plain `[cout][OH][OW]`; `totals` is scratch, resized as needed.
+    /// Adds one image's bias gradient to `db` (`[cout]`) and its weight
+    /// gradient to the tiles' running `totals` (scratch of
+    /// [`WeightGrad::scratch_len`] floats, zeroed, between calls of
+    /// [`WeightGrad::finish`]). `x` is the convolution's input in the layout
+    /// given to [`WeightGrad::new`], `dz` the gradient at its pre-activation
+    /// output as plain `[cout][OH][OW]`. The totals are added into the
+    /// weights once per run of images, not per image: scattered over a
+    /// `[cout][cin][kh][kw]` array, those adds were 5% of Nvidia*'s
+    /// training step (`perf record`).
     ///
     /// # Safety
     /// The ISA given to [`WeightGrad::new`] must be supported by this CPU.
-    pub unsafe fn run(&self, x: &[f32], dz: &[f32], dw: &mut [f32], db: &mut [f32], totals: &mut Vec<f32>) {
+    pub unsafe fn add_image(&self, x: &[f32], dz: &[f32], db: &mut [f32], totals: &mut [f32]) {
         let s = &self.shape;
         let (oh, ow) = s.out(self.xl.h, self.xl.w);
         assert!(x.len() >= self.xl.len(), "x holds the layout");
         assert_eq!(dz.len(), s.cout * oh * ow, "dz is [cout][OH][OW]");
-        assert_eq!(dw.len(), s.cout * s.cin * s.kh * s.kw);
         assert_eq!(db.len(), s.cout);
+        assert_eq!(totals.len(), self.scratch_len(), "the totals of this layer's tiles");
         for (co, d) in db.iter_mut().enumerate() {
             *d += super::norm::sum(&dz[co * oh * ow..(co + 1) * oh * ow]) as f32;
         }
-        // Every total is zeroed: resized (also zeroed) only for a new shape.
-        totals.resize(self.scratch_len(), 0.0);
-        totals.fill(0.0);
         match self.isa {
             #[cfg(target_arch = "x86_64")]
             Isa::Avx512 => wgrad_avx512(self, x, dz, totals),
@@ -268,7 +270,16 @@ impl WeightGrad {
             Isa::Avx2 => wgrad_avx2(self, x, dz, totals),
             _ => wgrad::<Portable, 4>(self, x, dz, totals),
         }
+    }
+
+    /// The images' weight gradient so far added to `dw` (`[cout][cin][kh][kw]`),
+    /// and the totals zeroed for the next run of images.
+    pub fn finish(&self, totals: &mut [f32], dw: &mut [f32]) {
+        let s = &self.shape;
+        assert_eq!(dw.len(), s.cout * s.cin * s.kh * s.kw);
+        assert_eq!(totals.len(), self.scratch_len(), "the totals of this layer's tiles");
         self.add_totals(totals, dw);
+        totals.fill(0.0);
     }
 
     /// Each tile's totals (`[CT][3][lanes]`) added to its weights.
@@ -483,7 +494,15 @@ mod tests {
         let mut dw = vec![0f32; wt.len()];
         let mut db = vec![0f32; s.cout];
         let wg = WeightGrad::new(isa, &s, &xl);
-        unsafe { wg.run(&xb, &g, &mut dw, &mut db, &mut Vec::new()) };
+        let mut totals = vec![0f32; wg.scratch_len()];
+        // Two images' worth (the same one twice) into the totals, then the weights.
+        unsafe {
+            wg.add_image(&xb, &g, &mut db, &mut totals);
+            wg.add_image(&xb, &g, &mut db, &mut totals);
+        }
+        wg.finish(&mut totals, &mut dw);
+        assert!(totals.iter().all(|t| *t == 0.0), "finish leaves the totals zeroed");
+        let (rdw, rdb): (Vec<f64>, Vec<f64>) = (rdw.iter().map(|v| 2.0 * v).collect(), rdb.iter().map(|v| 2.0 * v).collect());
         for (i, (a, b)) in dw.iter().zip(&rdw).enumerate() {
             assert!((*a as f64 - b).abs() < 1e-3 * (1.0 + b.abs()), "{isa:?} {s:?} dw[{i}] {a} vs {b}");
         }
