@@ -235,7 +235,7 @@ impl WeightGrad {
         WeightGrad { isa, shape: *shape, xl: xl.clone(), cols, tiles, band }
     }
 
-    /// Floats of the per-tile totals [`WeightGrad::run`] keeps.
+    /// Floats of the per-tile totals [`WeightGrad::add_image`] keeps.
     pub fn scratch_len(&self) -> usize {
         let (lanes, ct, _) = tile_dims(self.isa);
         self.tiles.len() * ct * 3 * lanes
@@ -323,6 +323,9 @@ struct Column {
 /// Every tile over every band of rows; `CT` is the widest tile's channels.
 #[inline(always)]
 unsafe fn wgrad<V: Simd, const CT: usize>(g: &WeightGrad, x: &[f32], dz: &[f32], totals: &mut [f32]) {
+    // The tiles were laid out for `tile_dims`'s widths: the entry points must pass the same.
+    let (lanes, ct, _) = tile_dims(g.isa);
+    assert_eq!((lanes, ct), (V::L, CT), "tile widths of {:?}", g.isa);
     let (xl, stride, pad) = (&g.xl, g.shape.stride, g.shape.pad);
     let (oh, ow) = g.shape.out(xl.h, xl.w);
     let o = xl.halo - pad;
