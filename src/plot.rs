@@ -42,6 +42,7 @@ where
     chart
         .configure_mesh()
         .x_desc("epoch")
+        .x_label_formatter(&|v| epoch_label(*v))
         .y_desc("MSE (log scale)")
         .y_label_formatter(&|v| format!("{v:.0e}"))
         .draw()
@@ -63,6 +64,12 @@ where
     chart.configure_series_labels().background_style(WHITE.mix(0.8)).border_style(BLACK).draw().map_err(err)?;
     root.present().map_err(err)?;
     Ok(())
+}
+
+/// An epoch tick as the number people count: plotters' default wrote the
+/// whole epochs of a 30-epoch run as 5.0, 10.0, ...
+fn epoch_label(v: f64) -> String {
+    if (v - v.round()).abs() < 1e-9 { format!("{}", v.round() as i64) } else { format!("{v:.1}") }
 }
 
 /// 1, 2 and 5 times the powers of ten within `lo..hi` (1 to 9 times where
@@ -199,6 +206,14 @@ where
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn whole_epochs_are_labelled_without_a_decimal() {
+        assert_eq!(super::epoch_label(5.0), "5");
+        assert_eq!(super::epoch_label(150.0), "150");
+        assert_eq!(super::epoch_label(0.0), "0");
+        assert_eq!(super::epoch_label(2.5), "2.5");
+    }
+
     #[test]
     fn log_ticks_label_every_decade_the_curve_spans() {
         // The validation curve of docs/train.md's F-RFCN: 6e-3 down to 1.4e-3.
