@@ -54,6 +54,51 @@ pub struct Scoring {
     /// The whole recordings held out of training, when the split held out
     /// whole runs; None for a time split (scoring then rebuilds the split).
     pub held_out: Option<HeldOutRuns>,
+    /// The windows' step and the training recordings' median camera rate
+    /// (absent in checkpoints before them: 0.1 s at 30 Hz).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub timing: Option<Timing>,
+}
+
+/// When a net's input frames were taken, as its training data had them.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Timing {
+    pub step_s: f64,
+    pub camera_hz: f64,
+}
+
+impl Default for Timing {
+    fn default() -> Self {
+        Timing { step_s: crate::facts::STEP_S, camera_hz: crate::facts::BUILTIN_HZ }
+    }
+}
+
+impl Timing {
+    /// The input frames in words, for metadata and help.
+    pub fn describe(&self) -> String {
+        let per = self.step_s * self.camera_hz;
+        let every = if (per - per.round()).abs() < 0.05 && per.round() >= 1.0 {
+            format!("every {}frame of a {:.0} Hz camera", ordinal(per.round() as usize), self.camera_hz)
+        } else {
+            format!("the frame nearest each step of a {:.1} Hz camera", self.camera_hz)
+        };
+        format!("{} s apart ({every})", self.step_s)
+    }
+
+    /// How far ahead the last of `steps` steps is, in seconds.
+    pub fn horizon_s(&self, steps: usize) -> f64 {
+        steps.saturating_sub(1) as f64 * self.step_s
+    }
+}
+
+/// "second ", "third ", "4th ": the word before "frame" ("" for every frame).
+fn ordinal(n: usize) -> String {
+    match n {
+        1 => String::new(),
+        2 => "second ".into(),
+        3 => "third ".into(),
+        n => format!("{n}th "),
+    }
 }
 
 /// Where the held-out recordings are found again.
@@ -166,7 +211,8 @@ pub fn experiment(dir: &Path) -> Result<Option<crate::train::config::Experiment>
         return Ok(None);
     }
     let text = fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?;
-    let saved: Saved = serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))?;
+    let mut saved: Saved = serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))?;
+    saved.experiment.data.normalize();
     Ok(Some(saved.experiment))
 }
 

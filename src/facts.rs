@@ -15,8 +15,11 @@ pub const WIDTH: usize = 168;
 pub const STEREO_CHANNELS: usize = 2 * 3;
 /// 6 frames x 2 cameras x RGB, stacked on channels: `6*frame + 3*camera + colour`.
 pub const CHANNELS: usize = FRAMES * STEREO_CHANNELS;
-/// One window step in recorded frames: every third frame at 30 Hz is 10 FPS.
-pub const FRAME_STRIDE: usize = 3;
+/// Seconds between a window's frames and between its target steps (10 FPS).
+pub const STEP_S: f64 = 0.1;
+/// The built-in world's camera rate, and the rate the legacy `stride` of
+/// configs and checkpoints counted frames at.
+pub const BUILTIN_HZ: f64 = 30.0;
 /// Top of the built-in data's command scale (BDD's 0..99: 49 is straight
 /// ahead and stop).
 pub const COMMAND_MAX: f32 = 99.0;

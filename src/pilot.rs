@@ -4,15 +4,21 @@
 //! exactly as training did; F-RFCN runs streaming (one CNN pass per frame,
 //! [`FrfcnStream`]), the other nets on the window of their last six frames.
 //!
-//! The caller pushes one frame per control step, 0.1 s apart (the windows'
-//! 10 FPS); `drive sim` and `drive predict` drive the nets through this type.
+//! A car's loop pushes every frame its camera gives with the frame's stamp
+//! (`push_jpeg_at` and its siblings): the pilot keeps the frames that lie
+//! on its own 0.1 s grid (the windows' step, [`Spacing`]), as training
+//! picked them, so any camera rate works, and answers with a command
+//! whenever one is due (10 a second); the frames in between cost nothing.
+//! The stamp-less `push_*` take every frame given as the next step, for a
+//! caller that spaces frames itself (`drive sim` at 30 Hz looks at every
+//! third tick).
 //!
 //! ```no_run
 //! # fn main() -> anyhow::Result<()> {
 //! let engine = drive::pilot::Engine::all_cores();
 //! let mut pilot = drive::pilot::Pilot::load(std::path::Path::new("models/frfcn"), &engine)?;
-//! # let (left_jpeg, right_jpeg): (Vec<u8>, Vec<u8>) = (vec![], vec![]);
-//! if let Some(cmd) = pilot.push_jpeg(&left_jpeg, &right_jpeg)? {
+//! # let (stamp_ns, left_jpeg, right_jpeg): (u64, Vec<u8>, Vec<u8>) = (0, vec![], vec![]);
+//! if let Some(cmd) = pilot.push_jpeg_at(stamp_ns, &left_jpeg, &right_jpeg)? {
 //!     println!("steering {} motor {}", cmd.steering, cmd.motor);
 //! }
 //! # Ok(()) }
@@ -93,6 +99,82 @@ pub struct Pilot {
     runner: Runner,
     lut: [f32; 256],
     map: TopicMap,
+    spacing: Spacing,
+}
+
+/// Which stamped frames a pilot keeps: the first at or after each point
+/// of a grid `step` apart, less half a frame period (so of two frames
+/// equally near a point the earlier, as the training windows pick them),
+/// the grid anchored at the first frame kept. A frame later than half a
+/// period past its point (one was dropped) anchors the grid anew; a gap
+/// longer than `max_gap` also forgets the frames before it, as a
+/// training segment would end there.
+#[derive(Clone, Debug)]
+pub struct Spacing {
+    step_ns: u64,
+    max_gap_ns: u64,
+    due: Option<u64>,
+    last: Option<u64>,
+    last_kept: Option<u64>,
+    /// The last few frame intervals, for the period's median.
+    intervals: VecDeque<u64>,
+}
+
+/// What [`Spacing::offer`] says of a frame.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Keep {
+    /// Between grid points, or not newer than the last frame: ignored.
+    Skip,
+    Keep,
+    /// Kept after a gap: the frames before it no longer make a window with it.
+    KeepAfterGap,
+}
+
+impl Spacing {
+    pub fn new(step_s: f64, max_gap_s: f64) -> Self {
+        Self { step_ns: (step_s * 1e9).round() as u64, max_gap_ns: (max_gap_s * 1e9) as u64, due: None, last: None, last_kept: None, intervals: VecDeque::new() }
+    }
+
+    /// Half the median interval of the frames offered so far.
+    fn tolerance(&self) -> u64 {
+        let mut v: Vec<u64> = self.intervals.iter().copied().collect();
+        v.sort_unstable();
+        v.get(v.len() / 2).map_or(0, |m| m / 2)
+    }
+
+    /// Whether the frame stamped `t_ns` is one to keep.
+    pub fn offer(&mut self, t_ns: u64) -> Keep {
+        if let Some(last) = self.last {
+            if t_ns <= last {
+                return Keep::Skip;
+            }
+            if self.intervals.len() == 9 {
+                self.intervals.pop_front();
+            }
+            self.intervals.push_back(t_ns - last);
+        }
+        self.last = Some(t_ns);
+        let tol = self.tolerance();
+        let keep = match self.due {
+            Some(due) if t_ns + tol < due => return Keep::Skip,
+            Some(due) if t_ns <= due + tol => {
+                self.due = Some(due + self.step_ns);
+                Keep::Keep
+            }
+            _ => {
+                self.due = Some(t_ns + self.step_ns);
+                Keep::Keep
+            }
+        };
+        let gap = self.last_kept.is_some_and(|k| t_ns - k > self.max_gap_ns.max(self.step_ns + tol));
+        self.last_kept = Some(t_ns);
+        if gap { Keep::KeepAfterGap } else { keep }
+    }
+
+    pub fn reset(&mut self) {
+        (self.due, self.last, self.last_kept) = (None, None, None);
+        self.intervals.clear();
+    }
 }
 
 impl Pilot {
@@ -110,13 +192,13 @@ impl Pilot {
             Net::Frfcn(m) => Runner::Stream(FrfcnStream::new(m), device.clone()),
             other => Runner::Window { net: other.valid(), frames: VecDeque::with_capacity(FRAMES), device: device.clone() },
         };
-        Self { runner, lut: pixel_lut(), map }
+        Self { runner, lut: pixel_lut(), map, spacing: default_spacing() }
     }
 
     /// A pilot on a plan built before (e.g. `plan.fork(1)` per simulated trial).
     pub fn with_plan(plan: Plan, map: TopicMap) -> Self {
         let runner = Runner::Plan { plan, frames: VecDeque::with_capacity(FRAMES), embeddings: VecDeque::with_capacity(FRAMES), windowed: false };
-        Self { runner, lut: pixel_lut(), map }
+        Self { runner, lut: pixel_lut(), map, spacing: default_spacing() }
     }
 
     /// Any net, F-RFCN included, on the window of its last six frames: the
@@ -131,7 +213,7 @@ impl Pilot {
             },
             Engine::Burn(d) => Runner::Window { net: net.valid(), frames: VecDeque::with_capacity(FRAMES), device: d.clone() },
         };
-        Ok(Self { runner, lut: pixel_lut(), map })
+        Ok(Self { runner, lut: pixel_lut(), map, spacing: default_spacing() })
     }
 
     /// Loads a checkpoint; commands come out in the units of the topic map
@@ -139,7 +221,17 @@ impl Pilot {
     pub fn load(dir: &Path, engine: &Engine) -> Result<Self> {
         let (net, meta) = checkpoint::load(dir, &engine.device())?;
         let map = crate::checkpoint::topics(dir, &meta)?;
-        Self::new(&net, map, engine)
+        let mut pilot = Self::new(&net, map, engine)?;
+        if let Some(e) = checkpoint::experiment(dir)? {
+            pilot.set_step(e.data.step_s, e.data.max_gap_s);
+        }
+        Ok(pilot)
+    }
+
+    /// Keeps stamped frames `step_s` apart (the checkpoint's windows' step;
+    /// 0.1 s unless it was trained otherwise).
+    pub fn set_step(&mut self, step_s: f64, max_gap_s: f64) {
+        self.spacing = Spacing::new(step_s, max_gap_s);
     }
 
     pub fn topics(&self) -> &TopicMap {
@@ -157,6 +249,11 @@ impl Pilot {
 
     /// Forgets all frames, e.g. after the car was put back on the track.
     pub fn reset(&mut self) {
+        self.spacing.reset();
+        self.forget();
+    }
+
+    fn forget(&mut self) {
         match &mut self.runner {
             Runner::Plan { frames, embeddings, .. } => {
                 frames.clear();
@@ -167,7 +264,47 @@ impl Pilot {
         }
     }
 
-    /// One stereo frame as compressed images (JPEG or PNG, any size).
+    /// Whether the frame stamped `t_ns` is one to push ([`Spacing`]);
+    /// after a gap the frames before it are forgotten. The `push_*_at`
+    /// calls ask this first; a caller that renders or decodes frames only
+    /// when needed asks it itself and pushes the kept ones stamp-less.
+    pub fn takes(&mut self, t_ns: u64) -> bool {
+        match self.spacing.offer(t_ns) {
+            Keep::Skip => false,
+            Keep::Keep => true,
+            Keep::KeepAfterGap => {
+                self.forget();
+                true
+            }
+        }
+    }
+
+    /// A camera frame stamped `t_ns` (the left image's header stamp):
+    /// decoded and run only if it is due ([`Spacing`]); a command when it was.
+    pub fn push_jpeg_at(&mut self, t_ns: u64, left: &[u8], right: &[u8]) -> Result<Option<Command>> {
+        if !self.takes(t_ns) {
+            return Ok(None);
+        }
+        self.push_jpeg(left, right)
+    }
+
+    /// As [`Pilot::push_jpeg_at`], RGB8 pixels.
+    pub fn push_rgb_at(&mut self, t_ns: u64, left: &[u8], right: &[u8], width: usize, height: usize) -> Result<Option<Command>> {
+        if !self.takes(t_ns) {
+            return Ok(None);
+        }
+        self.push_rgb(left, right, width, height)
+    }
+
+    /// As [`Pilot::push_jpeg_at`], decoded images.
+    pub fn push_image_at(&mut self, t_ns: u64, left: RgbImage, right: RgbImage) -> Result<Option<Command>> {
+        if !self.takes(t_ns) {
+            return Ok(None);
+        }
+        self.push_image(left, right)
+    }
+
+    /// One stereo frame as compressed images (JPEG or PNG, any size), taken as the next step.
     pub fn push_jpeg(&mut self, left: &[u8], right: &[u8]) -> Result<Option<Command>> {
         let l = decode::compressed(left, "").context("left camera image")?;
         let r = decode::compressed(right, "").context("right camera image")?;
@@ -197,9 +334,7 @@ impl Pilot {
 
     /// Both cameras already at the nets' 168x94.
     fn push_planes(&mut self, left: &[u8], right: &[u8]) -> Result<Option<Command>> {
-        let mut x = vec![0f32; STEREO];
-        write_planes(&self.lut, left, false, &mut x[..STEREO / 2]);
-        write_planes(&self.lut, right, false, &mut x[STEREO / 2..]);
+        let x = planes_of(&self.lut, left, right);
         let keep = |q: &mut VecDeque<Vec<f32>>, x: Vec<f32>| {
             if q.len() == FRAMES {
                 q.pop_front();
@@ -241,6 +376,26 @@ impl Pilot {
         let [s, m] = steps[0];
         Command { steering: self.map.steering.unscale(s as f64), motor: self.map.motor.unscale(m as f64), scaled: [s, m], steps }
     }
+}
+
+/// Both cameras at the nets' size as one stereo frame's input planes.
+fn planes_of(lut: &[f32; 256], left: &[u8], right: &[u8]) -> Vec<f32> {
+    let mut x = vec![0f32; STEREO];
+    write_planes(lut, left, false, &mut x[..STEREO / 2]);
+    write_planes(lut, right, false, &mut x[STEREO / 2..]);
+    x
+}
+
+/// One stereo frame, any size, as the nets take it (`[6][94][168]`): resized and scaled as training does.
+pub fn stereo_planes(lut: &[f32; 256], left: RgbImage, right: RgbImage) -> Vec<f32> {
+    let l = decode::to_net_size(left, WIDTH as u32, HEIGHT as u32);
+    let r = decode::to_net_size(right, WIDTH as u32, HEIGHT as u32);
+    planes_of(lut, l.as_raw(), r.as_raw())
+}
+
+fn default_spacing() -> Spacing {
+    let d = crate::runs::config::DataConfig::default();
+    Spacing::new(d.step_s, d.max_gap_s)
 }
 
 fn read_steps(pred: Tensor<3>) -> Result<Vec<[f32; 2]>> {

@@ -1,8 +1,9 @@
 //! A trained net over a whole recording, as the car would run it: every
 //! stereo frame gets the command the net would have sent at that moment,
-//! from that frame and the five before it 0.1 s apart. The recording is
-//! 30 Hz and a window's frames are three apart, so one [`Pilot`] per phase
-//! (frame index mod 3) sees every third frame; F-RFCN streams.
+//! from that frame and the five frames nearest the 0.1 s steps before it
+//! (picked by stamp as the training windows are, so at any camera rate).
+//! F-RFCN streams: each frame's CNN half runs once, whatever windows share
+//! it; the other nets run on their windows' frames, each decoded once.
 //!
 //! The result can be written as an MCAP beside the recording's own camera
 //! and control topics, with `/drive/predicted/steering` and `/motor` in the
@@ -19,13 +20,20 @@ use mcap::records::{MessageHeader, Metadata};
 use mcap::{Compression, WriteOptions, Writer};
 use serde::Serialize;
 
+use burn::module::Module;
+use burn::tensor::{Tensor, TensorData};
+
 use crate::checkpoint;
-use crate::pilot::{Engine, Pilot};
+use crate::facts::{CHANNELS, FRAMES, HEIGHT, STEPS, WIDTH};
+use crate::models::frfcn::EMBED;
+use crate::models::{ModelKind, Net};
+use crate::pilot::{Engine, stereo_planes};
 use crate::plan::Plan;
 use crate::ros::msgs;
 use crate::runs::config::DataConfig;
 use crate::runs::decode;
 use crate::runs::index::RunIndex;
+use crate::runs::loader::pixel_lut;
 use crate::runs::mcap_read;
 use crate::runs::recording::RecordingReader;
 use crate::topics::TopicMap;
@@ -90,42 +98,34 @@ pub fn predict(o: &Options) -> Result<Report> {
     }
     let index = RunIndex::build(&o.data, &map, &cfg)?;
     let mut reader = RecordingReader::open(&index.scans, 4)?;
-    let stride = cfg.stride.max(1);
-    let mut pilots: Vec<Pilot> = match &o.engine {
-        // One compiled plan, one fork per phase (each phase has its own frame history).
-        Engine::Plan { threads } => {
-            let plan = Plan::new(&net, *threads)?;
-            (0..stride).map(|_| Pilot::with_plan(plan.fork(*threads), map.clone())).collect()
-        }
-        burn => (0..stride).map(|_| Pilot::new(&net, map.clone(), burn)).collect::<Result<_>>()?,
-    };
+    let mut runner = WindowRunner::new(&net, &o.engine)?;
     let max_gap = (cfg.max_gap_s * 1e9) as u64;
     let pb = progress_bar(o.progress, index.frames.len());
     let (mut predictions, mut skipped) = (Vec::new(), Vec::new());
+    let mut chain_start = 0;
     for (i, f) in index.frames.iter().enumerate() {
         pb.inc(1);
         if i > 0 && f.t_ns - index.frames[i - 1].t_ns > max_gap {
-            pilots.iter_mut().for_each(Pilot::reset); // a gap: no window spans it
+            chain_start = i; // a gap: no window spans it
         }
-        let pilot = &mut pilots[i % stride];
-        let pushed = frame_images(&index, &mut reader, i).and_then(|(l, r)| pilot.push_image(l, r));
-        match pushed {
-            Ok(Some(cmd)) => predictions.push(Prediction {
-                frame: i as u32,
-                frames: (0..cfg.frames_in).rev().map(|k| (i - k * stride) as u32).collect(),
-                log_time_ns: f.t_ns,
-                steering: cmd.steering,
-                motor: cmd.motor,
-                recorded_steering: map.steering.unscale(f.steering as f64),
-                recorded_motor: map.motor.unscale(f.motor as f64),
-                steps: cmd.steps,
-            }),
-            Ok(None) => {}
-            Err(e) => {
-                pilot.reset();
-                skipped.push(format!("frame {i} (t = {} ns): {e:#}", f.t_ns));
+        let Some(inputs) = index.inputs_among(chain_start, i) else { continue };
+        match runner.run(&index, &mut reader, &inputs, &mut skipped) {
+            Some(steps) => {
+                let [s, m] = steps[0];
+                predictions.push(Prediction {
+                    frame: i as u32,
+                    frames: inputs.to_vec(),
+                    log_time_ns: f.t_ns,
+                    steering: map.steering.unscale(s as f64),
+                    motor: map.motor.unscale(m as f64),
+                    recorded_steering: map.steering.unscale(f.steering as f64),
+                    recorded_motor: map.motor.unscale(f.motor as f64),
+                    steps: steps.to_vec(),
+                })
             }
+            None => continue,
         }
+        runner.forget_before(inputs[0]);
     }
     pb.finish_and_clear();
     if predictions.is_empty() {
@@ -159,6 +159,93 @@ fn progress_bar(on: bool, len: usize) -> ProgressBar {
     let pb = ProgressBar::new(len as u64);
     pb.set_style(ProgressStyle::with_template("predicting [{bar:25}] {pos}/{len} frames eta {eta}").expect("valid template").progress_chars("=> "));
     pb
+}
+
+/// A net on windows of a recording's frames, named by index: each frame's
+/// work (F-RFCN's embedding, or the planes the other nets take) done once
+/// and kept while later windows may use it.
+enum WindowRunner {
+    Embed { plan: Plan, done: HashMap<u32, [f32; EMBED]> },
+    Planes { run: Box<dyn FnMut(&[&[f32]]) -> Result<[[f32; 2]; STEPS]>>, done: HashMap<u32, Vec<f32>> },
+}
+
+impl WindowRunner {
+    fn new(net: &Net, engine: &Engine) -> Result<Self> {
+        Ok(match engine {
+            Engine::Plan { threads } => {
+                let mut plan = Plan::new(net, *threads)?;
+                if plan.kind() == ModelKind::Frfcn {
+                    WindowRunner::Embed { plan, done: HashMap::new() }
+                } else {
+                    WindowRunner::Planes { run: Box::new(move |f: &[&[f32]]| Ok(plan.forward_frames(f))), done: HashMap::new() }
+                }
+            }
+            Engine::Burn(device) => {
+                let (net, device) = (net.valid(), device.clone());
+                let run = move |f: &[&[f32]]| -> Result<[[f32; 2]; STEPS]> {
+                    let flat: Vec<f32> = f.iter().flat_map(|p| p.iter().copied()).collect();
+                    let x = Tensor::<4>::from_data(TensorData::new(flat, [1, CHANNELS, HEIGHT, WIDTH]), &device);
+                    let v = net.forward(x).into_data().try_to_vec::<f32>().map_err(|e| anyhow::anyhow!("reading the prediction: {e:?}"))?;
+                    Ok(std::array::from_fn(|k| [v[2 * k], v[2 * k + 1]]))
+                };
+                WindowRunner::Planes { run: Box::new(run), done: HashMap::new() }
+            }
+        })
+    }
+
+    /// The twelve steps from the window of frames `inputs`, or `None`
+    /// when one of its frames cannot be read (said once in `skipped`).
+    fn run(&mut self, index: &RunIndex, reader: &mut RecordingReader, inputs: &[u32; FRAMES], skipped: &mut Vec<String>) -> Option<[[f32; 2]; STEPS]> {
+        let lut = pixel_lut();
+        let mut planes = |i: u32, skipped: &mut Vec<String>| -> Option<Vec<f32>> {
+            match frame_images(index, reader, i as usize) {
+                Ok((l, r)) => Some(stereo_planes(&lut, l, r)),
+                Err(e) => {
+                    let msg = format!("frame {i} (t = {} ns): {e:#}", index.frames[i as usize].t_ns);
+                    if !skipped.contains(&msg) {
+                        skipped.push(msg);
+                    }
+                    None
+                }
+            }
+        };
+        match self {
+            WindowRunner::Embed { plan, done } => {
+                for &i in inputs {
+                    if !done.contains_key(&i) {
+                        let x = planes(i, skipped)?;
+                        done.insert(i, plan.embed(&x));
+                    }
+                }
+                let emb: Vec<[f32; EMBED]> = inputs.iter().map(|i| done[i]).collect();
+                Some(plan.predict(&emb))
+            }
+            WindowRunner::Planes { run, done } => {
+                for &i in inputs {
+                    if !done.contains_key(&i) {
+                        let x = planes(i, skipped)?;
+                        done.insert(i, x);
+                    }
+                }
+                let frames: Vec<&[f32]> = inputs.iter().map(|i| done[i].as_slice()).collect();
+                match run(&frames) {
+                    Ok(steps) => Some(steps),
+                    Err(e) => {
+                        skipped.push(format!("window ending at frame {}: {e:#}", inputs[FRAMES - 1]));
+                        None
+                    }
+                }
+            }
+        }
+    }
+
+    /// Drops the work of frames before `first`: no later window reaches back that far.
+    fn forget_before(&mut self, first: u32) {
+        match self {
+            WindowRunner::Embed { done, .. } => done.retain(|&i, _| i >= first),
+            WindowRunner::Planes { done, .. } => done.retain(|&i, _| i >= first),
+        }
+    }
 }
 
 fn frame_images(index: &RunIndex, reader: &mut RecordingReader, i: usize) -> Result<(image::RgbImage, image::RgbImage)> {

@@ -95,14 +95,27 @@ impl Default for TopicMap {
 }
 
 impl TopicMap {
+    /// A map without `[right]` is a mono car's: its one camera feeds both
+    /// of the net's camera inputs.
     pub fn parse(text: &str, origin: &str) -> Result<Self> {
-        let map: TopicMap = toml::from_str(text).with_context(|| format!("parsing topic map {origin}"))?;
+        let mut table: toml::Table = toml::from_str(text).with_context(|| format!("parsing topic map {origin}"))?;
+        if !table.contains_key("right")
+            && let Some(left) = table.get("left").cloned()
+        {
+            table.insert("right".into(), left);
+        }
+        let map: TopicMap = table.try_into().with_context(|| format!("parsing topic map {origin}"))?;
         for (name, c) in [("steering", &map.steering), ("motor", &map.motor)] {
             if !(c.max - c.min).is_normal() {
                 bail!("topic map {origin}: [{name}] min ({}) and max ({}) must differ", c.min, c.max);
             }
         }
         Ok(map)
+    }
+
+    /// One camera for both inputs (a mono car).
+    pub fn mono(&self) -> bool {
+        self.left.topic == self.right.topic
     }
 
     pub fn load(path: &Path) -> Result<Self> {
@@ -122,6 +135,15 @@ mod tests {
         assert_eq!(m.steering.scale(99.0), 1.0);
         assert!((m.steering.scale(49.0) - 49.0 / 99.0).abs() < 1e-12);
         assert_eq!(m.state.unwrap().driving, vec![1]);
+    }
+
+    #[test]
+    fn a_map_without_a_right_camera_is_mono() {
+        let text = DEFAULT_TOML.replace("[right]\ntopic = \"/camera/right/image_raw/compressed\"\n", "");
+        assert_ne!(text, DEFAULT_TOML);
+        let m = TopicMap::parse(&text, "mono.toml").unwrap();
+        assert!(m.mono() && m.right.topic == "/camera/left/image_raw/compressed");
+        assert!(!TopicMap::default().mono());
     }
 
     #[test]

@@ -49,11 +49,13 @@ fn one_recording_trains_on_time_blocks_that_never_touch() {
     let ds = Dataset::open(std::slice::from_ref(&rec), &TopicMap::default(), &cfg).unwrap();
     let sp = split(&ds, 1);
     assert_eq!(sp.rule, SplitRule::Time);
-    let (back, ahead) = cfg.reach();
+    let index = &ds.runs[0].index;
+    let (back, ahead) = index.reach();
     let span = (back + ahead + 1) as i64;
     assert!(!sp.train_pool.is_empty() && !sp.held_out.is_empty() && !sp.val.is_empty());
-    let last_train = sp.train_pool.iter().map(|s| s.end as i64 + ahead as i64).max().unwrap();
-    let first_val = sp.held_out.iter().map(|s| s.end as i64 - back as i64).min().unwrap();
+    let window = |s: &drive::runs::dataset::Sample| index.window(s.end).expect("a sample is a window");
+    let last_train = sp.train_pool.iter().map(|s| *window(s).targets.last().unwrap() as i64).max().unwrap();
+    let first_val = sp.held_out.iter().map(|s| window(s).inputs[0] as i64).min().unwrap();
     assert!(first_val - last_train > span, "train spans end at frame {last_train}, validation spans start at {first_val}");
     // The command line: the split line says which rule, and a validation loss comes out.
     let out = dir.path().join("t");
@@ -64,6 +66,140 @@ fn one_recording_trains_on_time_blocks_that_never_touch() {
     // Forcing whole runs on one recording is a clear error that says what to do.
     let (ok, _, err) = drive(&["train", "--model", "nvidia", "--data", s(&rec), "--split", "runs", "--epochs", "1", "--out", s(&dir.path().join("r"))]);
     assert!(!ok && err.contains("at least 2 usable runs") && err.contains("--split time"), "{err}");
+}
+
+#[test]
+fn a_users_recording_validates_on_every_held_out_window_or_on_val_windows() {
+    let dir = tempfile::tempdir().unwrap();
+    let rec = record(dir.path(), "24", None, None);
+    let cfg = DataConfig { val_min: 1000, ..DataConfig::default() };
+    let ds = Dataset::open(std::slice::from_ref(&rec), &TopicMap::default(), &cfg).unwrap();
+    let held = split(&ds, 1).held_out.len();
+    assert!(held > 64 && held < 1000, "{held} held-out samples: the test wants fewer than the default's 1000 and more than the old 64");
+    let val_samples = |out: &Path| -> u64 {
+        let text = std::fs::read_to_string(out.join("summary.json")).unwrap();
+        serde_json::from_str::<serde_json::Value>(&text).unwrap()["val_samples"].as_u64().unwrap()
+    };
+    // By default a user's data validates on at least 1000 windows: here all of them.
+    let out = dir.path().join("all");
+    let (ok, _, err) = drive(&["train", "--model", "nvidia", "--data", s(&rec), "--epochs", "1", "--samples-per-epoch", "8", "--out", s(&out)]);
+    assert!(ok, "{err}");
+    assert_eq!(val_samples(&out), held as u64);
+    // --val-windows sets the size (drawn once, so about it).
+    let out = dir.path().join("some");
+    let (ok, _, err) = drive(&["train", "--model", "nvidia", "--data", s(&rec), "--epochs", "1", "--samples-per-epoch", "8", "--val-windows", "40", "--out", s(&out)]);
+    assert!(ok, "{err}");
+    let n = val_samples(&out);
+    assert!((20..=60).contains(&n), "--val-windows 40 gave {n}");
+    let (ok, _, err) = drive(&["train", "--model", "nvidia", "--data", s(&rec), "--val-windows", "0", "--out", s(&dir.path().join("z"))]);
+    assert!(!ok && err.contains("--val-windows must be at least 1"), "{err}");
+}
+
+#[test]
+fn a_users_recording_without_epochs_trains_until_patience_on_the_ship_recipe() {
+    let dir = tempfile::tempdir().unwrap();
+    let rec = record(dir.path(), "24", None, None);
+    let setup = |out: &Path| -> serde_json::Value {
+        let text = std::fs::read_to_string(out.join("last/train.json")).unwrap();
+        serde_json::from_str::<serde_json::Value>(&text).unwrap()["experiment"]["train"].clone()
+    };
+    // No --epochs: the recipe (cosine, a cap of 30), stopped by patience; small epochs keep the test short.
+    let out = dir.path().join("auto");
+    let (ok, stdout, err) = drive(&["train", "--model", "nvidia", "--data", s(&rec), "--samples-per-epoch", "16", "--patience", "2", "--out", s(&out)]);
+    assert!(ok, "{err}");
+    let t = setup(&out);
+    assert_eq!((t["epochs"].as_u64(), t["patience"].as_u64(), t["lr_schedule"].as_str()), (Some(30), Some(2), Some("cosine")), "{t}");
+    assert!(stdout.contains("stopped by") && (stdout.contains("patience") || stdout.contains("epoch cap")), "{stdout}");
+    // With --epochs: a fixed count and the constant rate, as before.
+    let (ok, _, err) = drive(&["train", "--model", "nvidia", "--data", s(&rec), "--epochs", "1", "--samples-per-epoch", "8", "--out", s(&dir.path().join("fixed"))]);
+    assert!(ok, "{err}");
+    let t = setup(&dir.path().join("fixed"));
+    assert_eq!((t["epochs"].as_u64(), t["patience"].as_u64(), t["lr_schedule"].as_str()), (Some(1), None, Some("constant")), "--epochs: a fixed count, as before: {t}");
+}
+
+/// The messages of `rec` that `keep` keeps (given each one's time since the first), into `out`.
+fn copy_some(rec: &Path, out: &Path, keep: impl Fn(&mcap::Message, f64) -> bool) {
+    let bytes = std::fs::read(rec).unwrap();
+    let mut w = mcap::Writer::new(std::io::BufWriter::new(std::fs::File::create(out).unwrap())).unwrap();
+    let mut t0 = None;
+    for m in mcap::MessageStream::new(&bytes).unwrap() {
+        let m = m.unwrap();
+        let t0 = *t0.get_or_insert(m.log_time);
+        if keep(&m, (m.log_time - t0) as f64 / 1e9) {
+            w.write(&m).unwrap();
+        }
+    }
+    w.finish().unwrap();
+}
+
+/// `rec` without its first `skip_s` seconds: a recording that starts
+/// while the car already drives, so no message shows it standing.
+fn crop_start(rec: &Path, skip_s: f64, out: &Path) {
+    copy_some(rec, out, |_, t| t >= skip_s);
+}
+
+#[test]
+fn a_mono_cars_recording_drafts_one_camera_for_both_inputs_and_trains() {
+    let dir = tempfile::tempdir().unwrap();
+    let rec = record(dir.path(), "24", None, None);
+    let mono = dir.path().join("mono.mcap");
+    copy_some(&rec, &mono, |m, _| !m.channel.topic.contains("right"));
+    let (ok, draft, err) = drive(&["inspect", s(&mono), "--draft-topics"]);
+    assert!(ok, "{err}");
+    assert!(draft.contains("mono car") && !draft.lines().any(|l| l == "[right]"), "{draft}");
+    let map = TopicMap::parse(&draft, "the draft").unwrap();
+    assert!(map.mono());
+    let index = RunIndex::build(&mono, &map, &DataConfig::default()).unwrap();
+    assert!(index.windows.len() > 300 && index.report.no_stereo_partner == 0, "{:?}", index.report);
+    let toml = dir.path().join("mono.toml");
+    std::fs::write(&toml, &draft).unwrap();
+    let (ok, stdout, err) = drive(&["train", "--model", "fcn", "--data", s(&mono), "--topics", s(&toml), "--epochs", "1", "--samples-per-epoch", "8", "--out", s(&dir.path().join("t"))]);
+    assert!(ok && stdout.contains("min validation loss"), "{err}");
+}
+
+#[test]
+fn a_drafted_map_keeps_the_slow_driving_of_a_speed_with_a_floor() {
+    // The built-in motor command with its idle start cut off: its slowest
+    // value is the expert slowing for curves, well above a stop.
+    let dir = tempfile::tempdir().unwrap();
+    let rec = record(dir.path(), "40", None, None);
+    let cropped = dir.path().join("driving.mcap");
+    crop_start(&rec, 3.0, &cropped);
+    let (ok, draft, err) = drive(&["inspect", s(&cropped), "--draft-topics"]);
+    assert!(ok, "{err}");
+    assert!(draft.contains("clearly driving"), "{draft}");
+    let drafted = TopicMap::parse(&draft, "the draft").unwrap();
+    let windows = |map: &TopicMap| RunIndex::build(&cropped, map, &DataConfig::default()).unwrap().windows.len();
+    let (got, hand) = (windows(&drafted), windows(&TopicMap::default()));
+    assert!(hand > 500 && got as f64 >= 0.95 * hand as f64, "drafted map: {got} windows, hand-written: {hand}");
+    // The old draft's cut, 5% of the range above the slowest value, drops
+    // the curves; inspect says so, naming the rule.
+    let index = RunIndex::build(&cropped, &drafted, &DataConfig::default()).unwrap();
+    let lo = index.frames.iter().map(|f| drafted.motor.unscale(f.motor as f64)).fold(f64::INFINITY, f64::min);
+    let cut = format!("{}\n[motor]\ntopic = \"/car/motor\"\nmin = {lo}\nmax = {}\nmoving_above = {}\n", strip_motor(&draft), drafted.motor.max, lo + 0.05 * (drafted.motor.max - lo));
+    let cut_map = dir.path().join("cut.toml");
+    std::fs::write(&cut_map, cut).unwrap();
+    let (ok, out, err) = drive(&["inspect", s(&cropped), "--topics", s(&cut_map)]);
+    assert!(ok, "{err}");
+    assert!(out.contains("the 'not moving' rule drops"), "{out}\n{err}");
+    let old = windows(&TopicMap::load(&cut_map).unwrap());
+    println!("windows: drafted map {got}, hand-written {hand}, cut at the floor {old}");
+}
+
+/// A drafted map's text without its [motor] table.
+fn strip_motor(toml: &str) -> String {
+    let mut out = String::new();
+    let mut skip = false;
+    for line in toml.lines() {
+        if line.starts_with('[') {
+            skip = line == "[motor]";
+        }
+        if !skip {
+            out.push_str(line);
+            out.push('\n');
+        }
+    }
+    out
 }
 
 #[test]

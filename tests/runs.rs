@@ -26,7 +26,9 @@ fn synth_fixture_indexes_as_expected() {
     assert_eq!(run.windows[0], 45);
     assert_eq!(*run.windows.last().unwrap(), 179 - 33);
     assert!((run.period_s - 1.0 / 30.0).abs() < 1e-6);
-    assert!(run.warnings.is_empty(), "{:?}", run.warnings);
+    // The idle second is 17% of this 6-s run: over the 10% that is worth a word.
+    assert_eq!(run.warnings.len(), 1, "{:?}", run.warnings);
+    assert!(run.warnings[0].starts_with("the 'not in a driving state' rule drops 30 of 180 frames (17%)"), "{:?}", run.warnings);
 }
 
 use std::sync::Arc;

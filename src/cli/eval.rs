@@ -220,12 +220,13 @@ fn run_offline(a: &Args, checkpoint: PathBuf, device: DeviceKind) -> Result<()> 
     ] {
         println!("  {:<22} {} {}", label, fmt(f(&r.net.step0) * span, span, 10), fmt(f(&r.mean_baseline.step0) * span, span, 16));
     }
-    println!("\n  per step (0 = now, 11 = 1.1 s ahead): RMSE steering / motor, net vs training mean");
+    let last = r.net.per_step.len().saturating_sub(1);
+    println!("\n  per step (0 = now, {last} = {:.1} s ahead): RMSE steering / motor, net vs training mean", last as f64 * r.step_s);
     for (n, b) in r.net.per_step.iter().zip(&r.mean_baseline.per_step) {
         println!(
             "  step {:>2} ({:.1} s)  {} / {}   vs {} / {}",
             n.step,
-            n.step as f64 * 0.1,
+            n.step as f64 * r.step_s,
             fmt(n.rmse_steering * us, us, 7),
             fmt(n.rmse_motor * um, um, 7),
             fmt(b.rmse_steering * us, us, 7),

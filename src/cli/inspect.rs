@@ -168,6 +168,7 @@ fn print_training(out: &mut impl Write, t: &drive::runs::inspect::TrainingReport
         t.windows,
         t.windows_with_flips
     )?;
+    writeln!(out, "  windows: {}", t.windows_are)?;
     let drops = [
         ("no stereo partner", d.no_stereo_partner),
         ("no control yet", d.no_control_yet),
@@ -179,6 +180,9 @@ fn print_training(out: &mut impl Write, t: &drive::runs::inspect::TrainingReport
         ("duplicate timestamps", d.duplicate_timestamps),
         ("time gaps", d.gaps),
     ];
+    if d.windows_without_frames > 0 {
+        writeln!(out, "  windows dropped: {} lacked a frame within half a frame period of one of their steps", d.windows_without_frames)?;
+    }
     let listed: Vec<String> = drops.iter().filter(|(_, n)| *n > 0).map(|(w, n)| format!("{n} {w}")).collect();
     if !listed.is_empty() {
         writeln!(out, "  dropped frames: {}", listed.join(", "))?;

@@ -46,6 +46,11 @@ pub struct Args {
     /// Seed for the trials' tracks and looks.
     #[arg(long, default_value_t = 1)]
     seed: u64,
+    /// The cameras' frames per second (10-60). The car ticks at 30 Hz whatever the camera
+    /// does; at another rate each frame shows the car where it is then, and the net takes the
+    /// frames its pilot's 0.1 s spacing keeps, as on a car with that camera.
+    #[arg(long, default_value_t = 30)]
+    fps: u32,
     /// Record the net's drive as MCAP (synth layout, viewable in Foxglove); with several
     /// trials, one file per trial named STEM-NN-DIR.mcap.
     #[arg(long, value_name = "OUT.mcap")]
@@ -86,7 +91,16 @@ pub fn execute(a: Args, device: DeviceKind) -> Result<()> {
         (_, Directions::Ccw) => vec![false],
         (_, Directions::Cw) => vec![true],
     };
-    let trials = closed_loop::trials(a.trials, &dirs, &a.conditions, a.seconds, a.seed);
+    if !(drive::sim::synth::MIN_FPS..=drive::sim::synth::MAX_FPS).contains(&a.fps) {
+        bail!("--fps {}: cameras from {} to {} frames per second are supported", a.fps, drive::sim::synth::MIN_FPS, drive::sim::synth::MAX_FPS);
+    }
+    if a.fps != 30 && a.record.is_some() {
+        bail!("--record writes the 30 Hz ticks' frames; drop --fps {} to record a drive", a.fps);
+    }
+    let mut trials = closed_loop::trials(a.trials, &dirs, &a.conditions, a.seconds, a.seed);
+    for t in &mut trials {
+        t.fps = a.fps;
+    }
     let progress = !a.json || std::io::IsTerminal::is_terminal(&std::io::stderr());
     let mut rows: Rows = Vec::new();
     let mut net_desc = None;
@@ -126,7 +140,7 @@ fn drive_checkpoint(
     let desc = json!({ "checkpoint": ck.display().to_string(), "model": name, "params": meta.params });
     if !a.json {
         eprintln!(
-            "drive: {} ({}, {} params) drives {} trials ({} tracks x {}), {}, {} s each, seed {}",
+            "drive: {} ({}, {} params) drives {} trials ({} tracks x {}), {}, {} s each, seed {}{}",
             ck.display(),
             name,
             meta.params,
@@ -135,7 +149,8 @@ fn drive_checkpoint(
             if dirs.len() == 2 { "ccw and cw" } else if dirs[0] { "cw" } else { "ccw" },
             a.conditions.iter().map(|c| c.name()).collect::<Vec<_>>().join(","),
             a.seconds,
-            a.seed
+            a.seed,
+            if a.fps == 30 { String::new() } else { format!(", camera at {} Hz", a.fps) }
         );
     }
     let started = Instant::now();

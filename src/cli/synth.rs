@@ -16,9 +16,13 @@ pub struct Args {
     /// Number of runs (tracks); directions alternate, conditions cycle.
     #[arg(long, default_value_t = 4)]
     runs: usize,
-    /// Length of each run in seconds (30 frames per second).
+    /// Length of each run in seconds.
     #[arg(long, default_value_t = 60.0)]
     seconds: f32,
+    /// Camera frames per second (10-60). The car and its controls tick at 30 Hz whatever the
+    /// camera does; a frame between two ticks shows the car where it is then.
+    #[arg(long, default_value_t = 30)]
+    fps: u32,
     /// Seed for tracks, looks and the driver.
     #[arg(long, default_value_t = 1)]
     seed: u64,
@@ -80,6 +84,7 @@ pub fn execute(a: Args) -> Result<()> {
         height: a.height,
         jpeg_quality: a.quality,
         split_every_s: a.split_every,
+        fps: a.fps,
         topics: match (&a.topics, a.interventions) {
             (Some(p), _) => drive::topics::TopicMap::load(p)?,
             (None, true) => drive::topics::TopicMap::parse(drive::topics::INTERVENTIONS_TOML, "configs/topics-interventions.toml (built in)")?,
@@ -97,7 +102,7 @@ pub fn execute(a: Args) -> Result<()> {
         }
     };
     let bytes: u64 = files.iter().map(size).sum();
-    let frames = (opts.seconds * 30.0).round() as f64 * files.len() as f64;
+    let frames = opts.frames_per_run() as f64 * files.len() as f64;
     for f in &files {
         println!("{}", f.display());
     }
@@ -108,7 +113,7 @@ pub fn execute(a: Args) -> Result<()> {
         secs,
         frames / secs,
         bytes as f64 / 1e6,
-        bytes as f64 / 1e6 / (frames / 30.0 / 60.0)
+        bytes as f64 / 1e6 / (frames / opts.fps as f64 / 60.0)
     );
     Ok(())
 }

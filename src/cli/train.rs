@@ -72,11 +72,14 @@ pub(crate) struct ProtocolFlags {
     /// Topic map for --data (default: configs/topics.toml, built in).
     #[arg(long, value_name = "TOML")]
     pub topics: Option<PathBuf>,
-    /// Number of epochs [default: 30, or the config's]; with --patience, the cap.
+    /// Number of epochs [default: 30, or the config's]; with --patience, the cap. With --data
+    /// and no --config, leaving it out trains until patience runs out (at most 30 epochs of
+    /// 4,096 samples, the rate on a cosine from --lr to 2e-5: configs/ship.toml's recipe).
     #[arg(long)]
     pub epochs: Option<usize>,
     /// Stop early when the validation loss has not improved for N epochs (best/ keeps the best);
-    /// counted only once it beats predicting the training mean, so a net that has not begun is not stopped.
+    /// counted only once it beats predicting the training mean, so a net that has not begun is not
+    /// stopped [default: off, or 8 for --data without --config and --epochs].
     #[arg(long, value_name = "N")]
     pub patience: Option<usize>,
     /// Sparse sampling: only this fixed share of training windows is ever drawn (the paper's 0.1).
@@ -97,6 +100,25 @@ pub(crate) struct ProtocolFlags {
     /// loss (the topic map's [intervention] signal) [default: 1, no weighting].
     #[arg(long, value_name = "K", allow_hyphen_values = true)]
     pub intervention_weight: Option<f64>,
+    /// Validate on about N held-out windows (all of them when there are fewer), drawn once
+    /// [default with --data and no --config: about 1000, so that best/ is picked on more
+    /// than noise; else the config's share, 1% and at least 64]
+    #[arg(long, value_name = "N")]
+    pub val_windows: Option<usize>,
+}
+
+/// Validation windows of a user's recordings by default: the best epoch is
+/// picked on this sample, and 64 windows pick it on noise.
+const USER_VAL_WINDOWS: usize = 1000;
+
+/// What `drive train --data X` does without `--config` and `--epochs`:
+/// configs/ship.toml's training (epochs of 4,096 samples, Adam at 1e-3 on
+/// a cosine to 2e-5 at the cap of 30 epochs) stopped by a patience of 8,
+/// so a user's net trains until it stops improving rather than for a
+/// count that suits no data set in particular.
+fn user_recipe() -> (TrainConfig, DataConfig) {
+    let train = TrainConfig { epochs: 30, patience: Some(8), lr_schedule: LrSchedule::Cosine, lr_min: 2e-5, ..TrainConfig::default() };
+    (train, DataConfig { samples_per_epoch: Some(4096), ..config::default_data() })
 }
 
 impl ProtocolFlags {
@@ -112,12 +134,16 @@ impl ProtocolFlags {
             || self.lr.is_some()
             || self.lr_schedule.is_some()
             || self.intervention_weight.is_some()
+            || self.val_windows.is_some()
     }
 
-    /// The protocol from a preset and the flags on top of it.
+    /// The protocol from a preset and the flags on top of it. A user's
+    /// recordings (`--data`) without a preset and without `--epochs` get
+    /// the recipe the shipped nets were trained with ([`user_recipe`]).
     pub fn protocol(&self) -> Result<(TrainConfig, DataConfig)> {
         let (mut train, mut data) = match &self.config {
             Some(p) => config::load(p)?,
+            None if self.data.is_some() && self.epochs.is_none() => user_recipe(),
             None => (TrainConfig::default(), config::default_data()),
         };
         if let Some(e) = self.epochs {
@@ -150,6 +176,12 @@ impl ProtocolFlags {
         if let Some(k) = self.intervention_weight {
             data.intervention_weight = k;
             data.check().context("--intervention-weight")?;
+        }
+        match self.val_windows {
+            Some(0) => anyhow::bail!("--val-windows must be at least 1"),
+            Some(n) => (data.val_min, data.val_fraction) = (n, 0.0),
+            None if self.data.is_some() && self.config.is_none() => data.val_min = data.val_min.max(USER_VAL_WINDOWS),
+            None => {}
         }
         train.check().context("the training flags")?;
         Ok((train, data))

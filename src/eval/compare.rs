@@ -123,16 +123,20 @@ fn training_dir(out: &Path, model: ModelKind, seed: u64) -> PathBuf {
 /// Whether a saved run can be reused or resumed: the same setup, except
 /// that the epoch cap and the patience may change.
 fn same_setup(a: &Experiment, b: &Experiment) -> bool {
-    let mut a = a.clone();
+    let (mut a, mut b) = (a.clone(), b.clone());
     a.train.epochs = b.train.epochs;
     a.train.patience = b.train.patience;
-    &a == b
+    a.data.normalize();
+    b.data.normalize();
+    a == b
 }
 
 /// The settings in which two setups differ (epochs aside), as `name: old -> new`.
 fn differences(old: &Experiment, new: &Experiment) -> Vec<String> {
     let flat = |e: &Experiment| -> Vec<(String, String)> {
-        let v = serde_json::to_value(e).unwrap_or_default();
+        let mut e = e.clone();
+        e.data.normalize();
+        let v = serde_json::to_value(&e).unwrap_or_default();
         let mut out = Vec::new();
         for (table, inner) in v.as_object().into_iter().flatten() {
             match inner.as_object() {

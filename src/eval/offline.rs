@@ -67,6 +67,8 @@ pub struct Report {
     /// into the recording's own units (radians, m/s, 0..99, ...).
     pub steering: Units,
     pub motor: Units,
+    /// Seconds between the prediction steps (the windows' step of the checkpoint's training).
+    pub step_s: f64,
 }
 
 #[derive(Clone, Debug, Serialize)]
@@ -251,11 +253,11 @@ fn held_out_saved(e: &Experiment, sc: &checkpoint::Scoring, runs: &checkpoint::H
     Ok((dir, h))
 }
 
-/// Unmirrored windows at 10 Hz (every third of each run's), thinned evenly to at most `max`.
-fn at_10_hz(held: &[Sample], max: usize) -> Vec<Sample> {
+/// Unmirrored windows one step apart (every third of a 30 Hz run's), thinned evenly to at most `max`.
+fn one_per_step(ds: &Dataset, held: &[Sample], max: usize) -> Vec<Sample> {
     let mut samples: Vec<Sample> = Vec::new();
     for chunk in held.chunk_by(|a, b| a.run == b.run) {
-        samples.extend(chunk.iter().step_by(crate::facts::FRAME_STRIDE).copied());
+        samples.extend(chunk.iter().step_by(ds.runs[chunk[0].run as usize].index.frames_per_step()).copied());
     }
     let max = max.max(1);
     if samples.len() > max {
@@ -318,7 +320,7 @@ pub fn score(o: &Options) -> Result<Report> {
             slow_held_out(o, trained.as_ref(), meta.scoring.as_ref(), &cfg, &map)?
         }
     };
-    let samples = at_10_hz(&h.held, o.max_windows);
+    let samples = one_per_step(&h.ds, &h.held, o.max_windows);
     if samples.is_empty() {
         bail!("no windows in the held-out runs of {}: see `drive inspect`", data.display());
     }
@@ -358,13 +360,14 @@ pub fn score(o: &Options) -> Result<Report> {
         baseline_from: h.baseline_from.clone(),
         steering: Units::of(&map.steering),
         motor: Units::of(&map.motor),
+        step_s: cfg.step_s,
     })
 }
 
 /// Predicted vs recorded step-0 steering and motor over one run, in recorded units.
 fn plot_run(png: &Path, inference: &mut Inference, loader: &Loader, ds: &Dataset, run: u32, [su, mu]: [&Units; 2]) -> Result<()> {
     let idx = &ds.runs[run as usize].index;
-    let samples: Vec<Sample> = idx.windows.iter().step_by(crate::facts::FRAME_STRIDE).map(|&end| Sample { run, end, flip: false }).collect();
+    let samples: Vec<Sample> = idx.windows.iter().step_by(idx.frames_per_step()).map(|&end| Sample { run, end, flip: false }).collect();
     let preds = predict(inference, loader, &samples, &indicatif::ProgressBar::hidden())?;
     let t0 = idx.frames.first().map_or(0, |f| f.t_ns);
     let pts: Vec<(f64, [f64; 4])> = preds

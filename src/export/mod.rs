@@ -38,6 +38,7 @@ pub fn contract(meta: &Meta, map: &TopicMap) -> Result<Vec<(String, String)>> {
         })
         .to_string()
     };
+    let timing = meta.scoring.as_ref().and_then(|s| s.timing).unwrap_or_default();
     Ok(vec![
         ("drive.net".into(), meta.model.kind.name().into()),
         ("drive.params".into(), meta.params.to_string()),
@@ -46,15 +47,18 @@ pub fn contract(meta: &Meta, map: &TopicMap) -> Result<Vec<(String, String)>> {
             "drive.input".into(),
             format!(
                 "frames: float32 [N, {CHANNELS}, {HEIGHT}, {WIDTH}]; channel = 6*frame + 3*camera + colour \
-                 (camera 0 = left, colour R,G,B; frames oldest first, {FRAMES} frames 0.1 s apart: every third frame \
-                 of a 30 Hz recording); each camera resized to {WIDTH}x{HEIGHT} (triangle filter); pixel = u8 / 255 - 0.5"
+                 (camera 0 = left, colour R,G,B; frames oldest first, {FRAMES} frames {}, picked by their stamps \
+                 as in training); each camera resized to \
+                 {WIDTH}x{HEIGHT} (triangle filter); pixel = u8 / 255 - 0.5",
+                timing.describe()
             ),
         ),
         (
             "drive.output".into(),
             format!(
-                "commands: float32 [N, {STEPS}, 2] in [0, 1]; [n, k] = (steering, motor) k * 0.1 s ahead; \
-                 step 0 is the command to send now"
+                "commands: float32 [N, {STEPS}, 2] in [0, 1]; [n, k] = (steering, motor) k * {} s ahead; \
+                 step 0 is the command to send now",
+                timing.step_s
             ),
         ),
         ("drive.steering".into(), control(&map.steering)),

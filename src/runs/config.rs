@@ -13,9 +13,18 @@ pub struct DataConfig {
     /// Target steps per window; step 0 is the command at the newest frame.
     /// The nets predict exactly `facts::STEPS` (12).
     pub steps_out: usize,
-    /// Frame stride inside a window: 3 at 30 Hz recording = 10 FPS.
-    pub stride: usize,
-    /// Segments must be longer than this many frames.
+    /// Seconds between a window's frames, and between its target steps
+    /// (0.1: 10 FPS in, commands 0 to 1.1 s ahead). Frames are picked by
+    /// their stamps, so this holds at any camera rate.
+    pub step_s: f64,
+    /// The same in frames of a 30 Hz recording (3 = 0.1 s), as configs and
+    /// checkpoints before `step_s` said it; read and folded into `step_s`
+    /// ([`DataConfig::normalize`]), never written.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub stride: Option<usize>,
+    /// Segments must be longer than this many frames of a 30 Hz recording
+    /// (110: 3.7 s); at another camera rate, as many frames as that time
+    /// holds ([`DataConfig::min_segment_frames_at`]).
     pub min_segment_frames: usize,
     /// A gap between consecutive camera frames longer than this ends a segment.
     pub max_gap_s: f64,
@@ -69,7 +78,8 @@ impl Default for DataConfig {
         Self {
             frames_in: crate::facts::FRAMES,
             steps_out: crate::facts::STEPS,
-            stride: crate::facts::FRAME_STRIDE,
+            step_s: crate::facts::STEP_S,
+            stride: None,
             min_segment_frames: 110,
             max_gap_s: 0.3,
             min_motor: 0.53,
@@ -140,7 +150,12 @@ impl DataConfig {
             self.frames_in,
             self.steps_out
         );
-        anyhow::ensure!(self.stride >= 1, "stride = 0: the frames of a window must be at least one recorded frame apart");
+        anyhow::ensure!(self.stride != Some(0), "stride = 0: the frames of a window must be at least one recorded frame apart");
+        anyhow::ensure!(
+            self.step_s.is_finite() && (0.01..=1.0).contains(&self.step_s),
+            "step_s = {}: the seconds between a window's frames must lie in 0.01..1 (the nets were designed for 0.1)",
+            self.step_s
+        );
         anyhow::ensure!(
             self.intervention_weight.is_finite() && self.intervention_weight > 0.0,
             "intervention_weight must be a positive number, got {}",
@@ -150,19 +165,22 @@ impl DataConfig {
         Ok(())
     }
 
-    /// Frame offsets of the inputs relative to the window's newest frame.
-    pub fn input_offsets(&self) -> impl Iterator<Item = isize> + '_ {
-        (0..self.frames_in).map(move |i| -(((self.frames_in - 1 - i) * self.stride) as isize))
+    /// Folds the legacy `stride` (frames at 30 Hz) into `step_s`, so that
+    /// a setup written either way compares equal.
+    pub fn normalize(&mut self) {
+        if let Some(n) = self.stride.take() {
+            self.step_s = n as f64 / crate::facts::BUILTIN_HZ;
+        }
     }
 
-    /// Frame offsets of the targets.
-    pub fn target_offsets(&self) -> impl Iterator<Item = isize> + '_ {
-        (0..self.steps_out).map(move |i| (i * self.stride) as isize)
+    /// `min_segment_frames` at a camera whose frames are `period_ns` apart.
+    pub fn min_segment_frames_at(&self, period_ns: u64) -> usize {
+        (self.min_segment_frames as f64 * 1e9 / crate::facts::BUILTIN_HZ / period_ns.max(1) as f64).round() as usize
     }
 
-    /// Frames a window reaches back / ahead of its newest frame.
-    pub fn reach(&self) -> (usize, usize) {
-        ((self.frames_in - 1) * self.stride, (self.steps_out - 1) * self.stride)
+    /// `step_s` in nanoseconds.
+    pub fn step_ns(&self) -> u64 {
+        (self.step_s * 1e9).round() as u64
     }
 }
 
@@ -172,10 +190,11 @@ pub fn load_data_config(path: &std::path::Path) -> anyhow::Result<DataConfig> {
     use anyhow::Context;
     let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
     let table: toml::Table = toml::from_str(&text).with_context(|| format!("parsing {}", path.display()))?;
-    let cfg: DataConfig = match table.get("data") {
+    let mut cfg: DataConfig = match table.get("data") {
         Some(v) => v.clone().try_into().with_context(|| format!("{}: [data]", path.display()))?,
         None => DataConfig::default(),
     };
     cfg.check().with_context(|| format!("{}: [data]", path.display()))?;
+    cfg.normalize();
     Ok(cfg)
 }

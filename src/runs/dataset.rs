@@ -122,10 +122,14 @@ impl Dataset {
     }
 
     /// As [`Dataset::targets`], into `out` (`steps_out * 2` floats).
+    /// Samples are made of windows only, so a window is there to read;
+    /// a frame that ends none (a bug) gets the newest frame's command at
+    /// every step rather than a panic mid-training.
     pub fn targets_into(&self, s: Sample, out: &mut [f32]) {
-        let frames = &self.runs[s.run as usize].index.frames;
-        for (j, off) in self.cfg.target_offsets().enumerate() {
-            out[2 * j..2 * j + 2].copy_from_slice(&command(&frames[(s.end as isize + off) as usize], s.flip));
+        let index = &self.runs[s.run as usize].index;
+        let targets = index.window(s.end).map_or([s.end; crate::facts::STEPS], |w| w.targets);
+        for (j, &f) in targets.iter().enumerate().take(out.len() / 2) {
+            out[2 * j..2 * j + 2].copy_from_slice(&command(&index.frames[f as usize], s.flip));
         }
     }
 }

@@ -22,6 +22,9 @@ struct Seen {
     count: usize,
     /// Numeric fields (`data`, `drive.speed`, JSON paths) and their ranges.
     fields: BTreeMap<String, [f64; 2]>,
+    /// The values of the non-JSON numeric fields by log time: whether the
+    /// car stood still is read from a wheel speed and the motor together.
+    series: BTreeMap<String, Vec<(u64, f64)>>,
 }
 
 fn widen(r: &mut [f64; 2], v: f64) {
@@ -63,6 +66,7 @@ fn scan(path: &Path) -> Result<BTreeMap<String, Seen>> {
                     for field in ["drive.steering_angle", "drive.speed"] {
                         if let Ok(v) = decode::scalar(Decoder::Ackermann, field, m.data) {
                             widen(s.fields.entry(field.into()).or_insert([v, v]), v);
+                            s.series.entry(field.into()).or_default().push((m.log_time, v));
                         }
                     }
                 }
@@ -71,6 +75,7 @@ fn scan(path: &Path) -> Result<BTreeMap<String, Seen>> {
                         && v.is_finite()
                     {
                         widen(s.fields.entry("data".into()).or_insert([v, v]), v);
+                        s.series.entry("data".into()).or_default().push((m.log_time, v));
                     }
                 }
                 // JSON: the first 500 messages are enough to see the fields and their ranges.
@@ -148,7 +153,9 @@ fn pick_control(seen: &BTreeMap<String, Seen>, words: &[&str], ackermann_field: 
     (cands.into_iter().next().map(|c| c.1), others)
 }
 
-/// The left/right image pairs found by topic name, the best first, with their frame counts.
+/// The left/right image pairs found by topic name, the best first, with
+/// their frame counts; without a pair, the one best image topic as both
+/// (a mono car: its camera feeds both of the net's inputs).
 fn camera_pairs<'a>(path: &Path, seen: &'a BTreeMap<String, Seen>) -> Result<Vec<(&'a String, String, usize)>> {
     let images: Vec<(&String, &Seen)> = seen.iter().filter(|(_, s)| s.decoder.is_some_and(Decoder::is_image)).collect();
     let mut pairs: Vec<(&String, String, usize)> = images
@@ -160,6 +167,11 @@ fn camera_pairs<'a>(path: &Path, seen: &'a BTreeMap<String, Seen>) -> Result<Vec
         })
         .collect();
     pairs.sort_by_key(|p| std::cmp::Reverse(camera_rank(p.0, p.2)));
+    if pairs.is_empty()
+        && let Some((t, s)) = images.iter().max_by_key(|(t, s)| camera_rank(t, s.count))
+    {
+        return Ok(vec![(*t, (*t).clone(), s.count)]);
+    }
     if pairs.is_empty() {
         let names: Vec<&str> = images.iter().map(|(t, _)| t.as_str()).collect();
         bail!(
@@ -175,8 +187,112 @@ fn round4(v: f64) -> f64 {
     (v * 1e4).round() / 1e4
 }
 
-/// A `[steering]` or `[motor]` table with comments on where its range came from.
-fn write_control(t: &mut String, name: &str, c: &Control, others: &[String], motor: bool) {
+/// Below this share of the largest recorded magnitude a speed counts as
+/// "near zero": evidence that the car stood still in the recording.
+const NEAR_ZERO: f64 = 0.05;
+
+/// What a wheel-speed topic says of the motor: the motor's values while
+/// the wheels stood (wheel speed near zero) and while they turned.
+#[derive(Clone, Debug, PartialEq)]
+struct WheelEvidence {
+    topic: String,
+    /// Wheel samples near zero, and the median motor value at those times
+    /// (a start from rest has the motor up for a sample or two before the
+    /// wheels turn: the median is the value the car stands at).
+    standing: usize,
+    stood: f64,
+    /// The smallest motor value while the wheels turned.
+    driving_min: f64,
+}
+
+/// Reads the motor's value at every wheel-speed sample (the last motor
+/// message before it) and sorts them into standing and driving.
+fn wheel_evidence(topic: &str, wheel: &[(u64, f64)], motor: &[(u64, f64)]) -> Option<WheelEvidence> {
+    let (mut wheel, mut motor) = (wheel.to_vec(), motor.to_vec());
+    wheel.sort_by_key(|p| p.0);
+    motor.sort_by_key(|p| p.0);
+    let wmax = wheel.iter().map(|p| p.1.abs()).fold(0.0, f64::max);
+    if wmax <= 0.0 || motor.is_empty() {
+        return None;
+    }
+    let (mut at, mut stood, mut driving_min) = (0usize, Vec::new(), f64::INFINITY);
+    for &(t, w) in &wheel {
+        while at + 1 < motor.len() && motor[at + 1].0 <= t {
+            at += 1;
+        }
+        if motor[at].0 > t {
+            continue;
+        }
+        let m = motor[at].1;
+        if w.abs() <= NEAR_ZERO * wmax {
+            stood.push(m);
+        } else {
+            driving_min = driving_min.min(m);
+        }
+    }
+    stood.sort_by(f64::total_cmp);
+    let median = stood.get(stood.len() / 2).copied().unwrap_or(f64::NAN);
+    Some(WheelEvidence { topic: topic.to_string(), standing: stood.len(), stood: median, driving_min })
+}
+
+/// The motor's `min` and `moving_above`, with why, from the evidence of
+/// standstill: a wheel-speed topic where there is one (the motor values
+/// while the wheels stood), else speeds near zero in the motor topic
+/// itself; without either nothing stood still and the threshold goes
+/// below every recorded frame (a target-speed topic with a floor, as many
+/// simulators and autopilots publish, never shows a stop; cutting at its
+/// floor drops the slow driving in curves).
+fn motor_threshold(range: [f64; 2], min: f64, max: f64, wheel: Option<&WheelEvidence>) -> (f64, f64, Vec<String>) {
+    let [lo, hi] = range;
+    let scale = lo.abs().max(hi.abs()).max(f64::MIN_POSITIVE);
+    if let Some(w) = wheel.filter(|w| w.standing > 0 && w.stood < w.driving_min) {
+        let why = vec![format!(
+            "The wheel speed on {} is near zero in {} samples, with the motor at {} then (median), and the motor is at least {} \
+             while the wheels turn: moving_above = {}, so the frames at the standing value count as standing still.",
+            w.topic,
+            w.standing,
+            round4(w.stood),
+            round4(w.driving_min),
+            round4(w.stood)
+        )];
+        return (min, round4(w.stood), why);
+    }
+    if wheel.is_none() && (lo <= NEAR_ZERO * scale || hi <= lo) {
+        let why = vec![format!(
+            "Frames at or below moving_above count as standing still: the slowest recorded value ({}) is near zero, so the \
+             car stood at times; the threshold is 5% of the range above its minimum.",
+            round4(lo)
+        )];
+        return (min, round4(min + 0.05 * (max - min)), why);
+    }
+    let mut why = vec![format!(
+        "The slowest recorded value ({}) is {:.0}% of the fastest: clearly driving, no sample near zero (a target speed with a floor?).",
+        round4(lo),
+        100.0 * lo / scale
+    )];
+    match wheel {
+        Some(w) if w.standing > 0 => why.push(format!(
+            "The wheel speed on {} is near zero in {} samples, but the motor then ({}, median) lies among its values \
+             while driving (from {}): standing frames cannot be told apart by the motor; check them.",
+            w.topic,
+            w.standing,
+            round4(w.stood),
+            round4(w.driving_min)
+        )),
+        Some(w) => why.push(format!("The wheel speed on {} never nears zero: the car did not stand still.", w.topic)),
+        None => {}
+    }
+    why.push(format!(
+        "So min = 0 (a stop maps to 0, not to the slowest driving) and moving_above = {}, half the slowest recorded value: \
+         no recorded frame counts as standing still.",
+        round4(lo / 2.0)
+    ));
+    (0.0, round4(lo / 2.0), why)
+}
+
+/// A `[steering]` or `[motor]` table with comments on where its range came
+/// from; `wheel` (motor only): a wheel-speed topic and its range.
+fn write_control(t: &mut String, name: &str, c: &Control, others: &[String], motor: bool, wheel: Option<&WheelEvidence>) {
     let [lo, hi] = c.range;
     let (mut min, mut max) = if hi > lo { (lo, hi) } else { (lo - 1.0, lo + 1.0) };
     let _ = writeln!(t, "# {name}: {}.", c.why);
@@ -192,14 +308,21 @@ fn write_control(t: &mut String, name: &str, c: &Control, others: &[String], mot
     } else if !motor {
         let _ = writeln!(t, "# Mirrored windows take s to 1 - s: the middle of min..max must be straight ahead; adjust if it is not.");
     }
-    let (min, max) = (round4(min), round4(max));
+    let (mut min, max) = (round4(min), round4(max));
+    let moving = motor.then(|| {
+        let (m, above, why) = motor_threshold(c.range, min, max, wheel);
+        min = m;
+        (above, why)
+    });
     for o in others.iter().take(4) {
         let _ = writeln!(t, "# Also seen: {o}");
     }
     let _ = writeln!(t, "[{name}]\ntopic = {:?}\nfield = {:?}\nmin = {min}\nmax = {max}", c.topic, c.field);
-    if motor {
-        let _ = writeln!(t, "# Frames at or below this count as standing still (5% of the range above its minimum).");
-        let _ = writeln!(t, "moving_above = {}", round4(min + 0.05 * (max - min)));
+    if let Some((above, why)) = moving {
+        for w in why {
+            let _ = writeln!(t, "# {w}");
+        }
+        let _ = writeln!(t, "moving_above = {above}");
     }
     let _ = writeln!(t);
 }
@@ -223,9 +346,14 @@ fn write_extras(t: &mut String, seen: &BTreeMap<String, Seen>) {
     if let Some((topic, _)) = seen.iter().find(|(_, s)| s.decoder == Some(Decoder::Imu)) {
         let _ = writeln!(t, "[imu]\ntopic = {topic:?}\n");
     }
-    if let Some((topic, _)) = seen.iter().find(|(topic, s)| matches!(s.decoder, Some(Decoder::Float32 | Decoder::Float64)) && matches_any(topic, &["wheel"])) {
+    if let Some((topic, _)) = wheel_topic(seen) {
         let _ = writeln!(t, "[wheel_speed]\ntopic = {topic:?}\n");
     }
+}
+
+/// A wheel-speed topic: a number named like one.
+fn wheel_topic(seen: &BTreeMap<String, Seen>) -> Option<(&String, &Seen)> {
+    seen.iter().find(|(topic, s)| matches!(s.decoder, Some(Decoder::Float32 | Decoder::Float64)) && matches_any(topic, &["wheel"]))
 }
 
 /// The proposed topic map for the recording at `path`, as TOML.
@@ -246,13 +374,23 @@ pub fn draft_topics(path: &Path) -> Result<String> {
     let mut t = String::new();
     let _ = writeln!(t, "# Topic map drafted by `drive inspect --draft-topics` from {}.", path.display());
     let _ = writeln!(t, "# Check every choice below; the comments say why each was made and what else there was.\n");
-    let _ = writeln!(t, "# Cameras: the left/right pair with the most frames ({frames}), compressed and rectified preferred.");
-    for (l, r, n) in pairs.iter().skip(1) {
-        let _ = writeln!(t, "# Other pair: {l} / {r} ({n} frames)");
+    if *left == right {
+        let _ = writeln!(t, "# Camera: no left/right pair of image topics, so the one with the most frames ({frames}) is both of the");
+        let _ = writeln!(t, "# net's camera inputs (a mono car; a map without [right] means that). Add [right] if there is a second camera.");
+        let _ = writeln!(t, "[left]\ntopic = {left:?}\n");
+    } else {
+        let _ = writeln!(t, "# Cameras: the left/right pair with the most frames ({frames}), compressed and rectified preferred.");
+        for (l, r, n) in pairs.iter().skip(1) {
+            let _ = writeln!(t, "# Other pair: {l} / {r} ({n} frames)");
+        }
+        let _ = writeln!(t, "[left]\ntopic = {:?}\n\n[right]\ntopic = {:?}\n", left, right);
     }
-    let _ = writeln!(t, "[left]\ntopic = {:?}\n\n[right]\ntopic = {:?}\n", left, right);
-    write_control(&mut t, "steering", &steer, &steer_others, false);
-    write_control(&mut t, "motor", &motor, &motor_others, true);
+    write_control(&mut t, "steering", &steer, &steer_others, false, None);
+    let wheel = wheel_topic(&seen).and_then(|(topic, w)| {
+        let motor_series = seen.get(&motor.topic)?.series.get(&motor.field)?;
+        wheel_evidence(topic, w.series.get("data")?, motor_series)
+    });
+    write_control(&mut t, "motor", &motor, &motor_others, true, wheel.as_ref());
     write_extras(&mut t, &seen);
     Ok(t)
 }
@@ -268,5 +406,29 @@ mod tests {
         assert_eq!(partner("/front/image"), None);
         assert!(camera_rank("/a/compressed", 10) > camera_rank("/a/raw", 10));
         assert!(camera_rank("/a/raw", 11) > camera_rank("/a/compressed", 10));
+    }
+
+    #[test]
+    fn a_speed_floor_well_above_zero_is_driving_and_a_stop_near_zero_is_not() {
+        // A target speed between 56 and 130: nothing recorded stands still.
+        let (min, above, why) = motor_threshold([56.0, 130.0], 56.0, 130.0, None);
+        assert_eq!((min, above), (0.0, 28.0));
+        assert!(why.iter().any(|w| w.contains("clearly driving")), "{why:?}");
+        // Speeds that reach zero: the car stood, and the old 5% rule holds.
+        let (min, above, _) = motor_threshold([0.0, 2.0], 0.0, 2.0, None);
+        assert_eq!((min, above), (0.0, 0.1));
+        // A wheel speed that stops while the motor holds a value it never drives at: that value is standing.
+        let wheel: Vec<(u64, f64)> = (0..100).map(|i| (i * 10, if i < 20 { 0.0 } else { 2.0 })).collect();
+        let motor: Vec<(u64, f64)> = (0..100).map(|i| (i * 10, if i < 20 { 49.0 } else { 55.0 + (i % 7) as f64 })).collect();
+        let w = wheel_evidence("/wheel", &wheel, &motor).unwrap();
+        assert_eq!((w.standing, w.stood, w.driving_min), (20, 49.0, 55.0));
+        let (min, above, _) = motor_threshold([49.0, 61.0], 49.0, 61.0, Some(&w));
+        assert_eq!((min, above), (49.0, 49.0));
+        // One whose stops overlap the driving values cannot tell them apart, and says so.
+        let motor: Vec<(u64, f64)> = (0..100).map(|i| (i * 10, 56.0 + (i % 7) as f64)).collect();
+        let w = wheel_evidence("/wheel", &wheel, &motor).unwrap();
+        let (min, above, why) = motor_threshold([56.0, 62.0], 56.0, 62.0, Some(&w));
+        assert_eq!((min, above), (0.0, 28.0));
+        assert!(why.iter().any(|w| w.contains("/wheel") && w.contains("cannot be told apart")), "{why:?}");
     }
 }

@@ -14,6 +14,7 @@ use super::config::DataConfig;
 use super::decode::{self, Decoder};
 use super::mcap_read::{self, Scan};
 use super::recording::{self, FileLoc};
+use crate::facts::{FRAMES, STEPS};
 use crate::topics::TopicMap;
 
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -42,6 +43,10 @@ pub struct DropReport {
     pub not_moving: usize,
     pub gaps: usize,
     pub short_segment_frames: usize,
+    /// Frames that could end a window but lack a frame within half a frame
+    /// period of one of the window's 0.1 s steps (a dropped frame, a camera
+    /// whose rate does not divide into 0.1 s steps evenly).
+    pub windows_without_frames: usize,
     pub usable_frames: usize,
     pub segments: usize,
     pub windows: usize,
@@ -78,6 +83,10 @@ pub struct RunIndex {
     pub right_decoder: Decoder,
     /// Median camera frame period.
     pub period_s: f64,
+    /// The windows' step (`DataConfig::step_s`), and how far from a step's
+    /// time its frame may lie: half the median frame period.
+    pub step_ns: u64,
+    pub tolerance_ns: u64,
     /// The topic map's intervention topic, if it names one.
     pub intervention_topic: Option<String>,
     /// Decode problems of control/state messages (first few, with counts).
@@ -161,9 +170,11 @@ fn gather(path: &Path, files: &[PathBuf], mut warnings: Vec<String>, map: &Topic
         let scanned = mcap_read::scan(file, |m| {
             let topic = m.channel.topic.as_str();
             let at = FileLoc { file: fi, loc: m.loc };
+            // A mono car's one camera is both.
             if topic == map.left.topic {
                 left.push((m.log_time, at));
-            } else if topic == map.right.topic {
+            }
+            if topic == map.right.topic {
                 right.push((m.log_time, at));
             }
             for (role, t, field) in &roles {
@@ -293,7 +304,7 @@ fn pair_frames(g: &Gathered, map: &TopicMap, cfg: &DataConfig, period_ns: u64, r
 
 /// Segments (runs of usable frames with no gap, longer than the minimum)
 /// and the newest frame of every window that fits inside one.
-fn segments_and_windows(frames: &[Frame], usable: &[bool], cfg: &DataConfig, report: &mut DropReport) -> (Vec<Segment>, Vec<u32>) {
+fn segments_and_windows(frames: &[Frame], usable: &[bool], cfg: &DataConfig, period_ns: u64, report: &mut DropReport) -> (Vec<Segment>, Vec<u32>) {
     let max_gap = (cfg.max_gap_s * 1e9) as u64;
     let mut segments = Vec::new();
     let mut start: Option<usize> = None;
@@ -307,7 +318,7 @@ fn segments_and_windows(frames: &[Frame], usable: &[bool], cfg: &DataConfig, rep
             && (!keep || gap)
         {
             let seg = Segment { start: s, end: i - 1 };
-            if seg.len() > cfg.min_segment_frames {
+            if seg.len() > cfg.min_segment_frames_at(period_ns) {
                 segments.push(seg);
             } else {
                 report.short_segment_frames += seg.len();
@@ -318,17 +329,114 @@ fn segments_and_windows(frames: &[Frame], usable: &[bool], cfg: &DataConfig, rep
             start = Some(i);
         }
     }
-    let (back, ahead) = cfg.reach();
+    let grid = Grid { step_ns: cfg.step_ns(), tolerance_ns: period_ns / 2 };
     let mut windows = Vec::new();
     for s in &segments {
-        if s.len() > back + ahead {
-            windows.extend((s.start + back..=s.end - ahead).map(|t| t as u32));
+        for end in s.start..=s.end {
+            if grid.window(frames, s, end).is_some() {
+                windows.push(end as u32);
+            } else if frames[end].t_ns >= frames[s.start].t_ns + grid.back_ns().saturating_sub(grid.tolerance_ns)
+                && frames[end].t_ns + grid.ahead_ns() <= frames[s.end].t_ns + grid.tolerance_ns
+            {
+                // The window's span fits in the segment, yet a step has no frame.
+                report.windows_without_frames += 1;
+            }
         }
     }
     report.usable_frames = segments.iter().map(Segment::len).sum();
     report.segments = segments.len();
     report.windows = windows.len();
     (segments, windows)
+}
+
+/// A window's frames: the inputs `FRAMES - 1 .. 0` steps before its
+/// newest frame and the targets `0 .. STEPS - 1` steps after it, each the
+/// frame nearest its step's time, within half a frame period, inside the
+/// segment. At 30 Hz with a 0.1 s step these are every third frame, as
+/// windows counted in frames were.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Window {
+    /// Oldest first; the last is the window's newest frame.
+    pub inputs: [u32; FRAMES],
+    /// Step 0 (the newest frame) first.
+    pub targets: [u32; STEPS],
+}
+
+/// The windows' time grid.
+#[derive(Clone, Copy, Debug)]
+struct Grid {
+    step_ns: u64,
+    tolerance_ns: u64,
+}
+
+impl Grid {
+    fn back_ns(&self) -> u64 {
+        (FRAMES as u64 - 1) * self.step_ns
+    }
+
+    fn ahead_ns(&self) -> u64 {
+        (STEPS as u64 - 1) * self.step_ns
+    }
+
+    /// The frame of `seg` nearest `t` (the earlier of two equally near),
+    /// if it lies within the tolerance.
+    fn nearest(&self, frames: &[Frame], seg: &Segment, t: i128) -> Option<u32> {
+        let span = &frames[seg.start..=seg.end];
+        let i = span.partition_point(|f| (f.t_ns as i128) < t);
+        let dist = |j: usize| (span[j].t_ns as i128 - t).unsigned_abs();
+        let best = match (i.checked_sub(1), (i < span.len()).then_some(i)) {
+            (Some(a), Some(b)) => if dist(b) < dist(a) { b } else { a },
+            (Some(a), None) => a,
+            (None, Some(b)) => b,
+            (None, None) => return None,
+        };
+        (dist(best) <= self.tolerance_ns as u128).then_some((seg.start + best) as u32)
+    }
+
+    fn inputs(&self, frames: &[Frame], seg: &Segment, end: usize) -> Option<[u32; FRAMES]> {
+        let t = frames[end].t_ns as i128;
+        let mut inputs = [0; FRAMES];
+        for (k, slot) in inputs.iter_mut().enumerate() {
+            *slot = self.nearest(frames, seg, t - (FRAMES - 1 - k) as i128 * self.step_ns as i128)?;
+        }
+        Some(inputs)
+    }
+
+    fn window(&self, frames: &[Frame], seg: &Segment, end: usize) -> Option<Window> {
+        let t = frames[end].t_ns as i128;
+        let step = self.step_ns as i128;
+        let mut w = Window { inputs: self.inputs(frames, seg, end)?, targets: [0; STEPS] };
+        for (k, slot) in w.targets.iter_mut().enumerate() {
+            *slot = self.nearest(frames, seg, t + k as i128 * step)?;
+        }
+        Some(w)
+    }
+}
+
+/// A filter that drops more than this share of a recording's frames is
+/// worth a warning: it may be dropping driving, not noise.
+const HEAVY_DROP: f64 = 0.10;
+
+/// One warning per filter that dropped more than [`HEAVY_DROP`] of the
+/// frames, naming the rule, the count and what to change.
+fn heavy_drops(r: &DropReport, map: &TopicMap, cfg: &DataConfig) -> Vec<String> {
+    let total = r.left_frames.max(1);
+    let moving = match map.motor.moving_above {
+        Some(v) => format!("the topic map's [motor] moving_above = {v}"),
+        None => format!("min_motor = {} on the 0..1 scale ({} in recorded units)", cfg.min_motor, map.motor.unscale(cfg.min_motor)),
+    };
+    let rules = [
+        ("not moving", r.not_moving, format!("frames with {} at or below {moving} count as standing still; if the car was driving then, lower it", map.motor.topic)),
+        ("not in a driving state", r.not_driving, "only frames whose [state] value is in `driving` train; check that list".to_string()),
+        ("bad control value", r.bad_control, "controls outside the topic map's min..max; widen the range".to_string()),
+        ("no stereo partner", r.no_stereo_partner, "no right frame within half a frame period of the left one".to_string()),
+        ("in segments too short", r.short_segment_frames, format!("segments shorter than {:.1} s (min_segment_frames = {} at 30 Hz) are dropped", cfg.min_segment_frames as f64 / crate::facts::BUILTIN_HZ, cfg.min_segment_frames)),
+    ];
+    rules
+        .into_iter()
+        .filter(|(_, n, _)| *n as f64 > HEAVY_DROP * total as f64)
+        .map(|(rule, n, why)| format!("the '{rule}' rule drops {n} of {total} frames ({:.0}%): {why}", 100.0 * n as f64 / total as f64))
+        .collect()
 }
 
 impl RunIndex {
@@ -347,8 +455,9 @@ impl RunIndex {
         let mut report = DropReport::default();
         let period_ns = order_cameras(&mut g, &mut report);
         let (frames, usable) = pair_frames(&g, map, cfg, period_ns, &mut report);
-        let (segments, windows) = segments_and_windows(&frames, &usable, cfg, &mut report);
+        let (segments, windows) = segments_and_windows(&frames, &usable, cfg, period_ns, &mut report);
         let mut warnings = std::mem::take(&mut g.warnings);
+        warnings.extend(heavy_drops(&report, map, cfg));
         for scan in &g.scans {
             let name = if g.scans.len() > 1 { format!("{}: ", scan.path.display()) } else { String::new() };
             for p in &scan.problems {
@@ -366,9 +475,41 @@ impl RunIndex {
             left_decoder,
             right_decoder,
             period_s: period_ns as f64 / 1e9,
+            step_ns: cfg.step_ns(),
+            tolerance_ns: period_ns / 2,
             warnings,
             intervention_topic: map.intervention.as_ref().map(|i| i.topic.clone()),
         })
+    }
+
+    /// The frames of the window whose newest frame is `end` (one of
+    /// [`RunIndex::windows`]); `None` for a frame that ends no window.
+    pub fn window(&self, end: u32) -> Option<Window> {
+        let e = end as usize;
+        let si = self.segments.partition_point(|s| s.end < e);
+        let seg = self.segments.get(si).filter(|s| s.start <= e)?;
+        Grid { step_ns: self.step_ns, tolerance_ns: self.tolerance_ns }.window(&self.frames, seg, e)
+    }
+
+    /// The input frames of a window ending at frame `end`, picked among
+    /// frames `first..=end` whether or not training could use them: what
+    /// `drive predict` answers a frame from.
+    pub fn inputs_among(&self, first: usize, end: usize) -> Option<[u32; FRAMES]> {
+        Grid { step_ns: self.step_ns, tolerance_ns: self.tolerance_ns }.inputs(&self.frames, &Segment { start: first, end }, end)
+    }
+
+    /// Recorded frames in one window step, rounded (3 at 30 Hz): how far
+    /// apart windows must start to share no frame, and the phases of a
+    /// recording's frames at the windows' rate.
+    pub fn frames_per_step(&self) -> usize {
+        ((self.step_ns as f64 / (self.period_s * 1e9)).round() as usize).max(1)
+    }
+
+    /// Frames a window reaches back and ahead of its newest frame, at this
+    /// recording's rate (15 and 33 at 30 Hz).
+    pub fn reach(&self) -> (usize, usize) {
+        let k = self.frames_per_step();
+        ((FRAMES - 1) * k, (STEPS - 1) * k)
     }
 
     /// How much of the recording a person drove, where the topic map names
@@ -402,4 +543,78 @@ pub struct Interventions {
     pub seconds: f64,
     /// All paired frames of the recording.
     pub of_frames: usize,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::runs::mcap_read::MsgLoc;
+
+    /// `n` usable frames stamped `period_ns` apart, less the frames in `missing`.
+    fn frames(n: usize, period_ns: u64, missing: &[usize]) -> (Vec<Frame>, Vec<bool>) {
+        let loc = FileLoc { file: 0, loc: MsgLoc::File { offset: 0, len: 0 } };
+        let f: Vec<Frame> = (0..n)
+            .filter(|i| !missing.contains(i))
+            .map(|i| Frame { t_ns: 1_000_000_000 + i as u64 * period_ns, left: loc, right: loc, steering: 0.5, motor: 0.8, intervened: false })
+            .collect();
+        let usable = vec![true; f.len()];
+        (f, usable)
+    }
+
+    fn index_of(f: Vec<Frame>, usable: &[bool], period_ns: u64) -> (Vec<Segment>, Vec<u32>, DropReport, Grid) {
+        let cfg = DataConfig { min_segment_frames: 10, ..DataConfig::default() };
+        let mut report = DropReport::default();
+        let (segs, wins) = segments_and_windows(&f, usable, &cfg, period_ns, &mut report);
+        (segs, wins, report, Grid { step_ns: cfg.step_ns(), tolerance_ns: period_ns / 2 })
+    }
+
+    #[test]
+    fn at_30_hz_a_window_is_every_third_frame() {
+        // Stamps as the synthesizer writes them: k * 1e9 / 30, rounded down.
+        let loc = FileLoc { file: 0, loc: MsgLoc::File { offset: 0, len: 0 } };
+        let f: Vec<Frame> =
+            (0..300u64).map(|k| Frame { t_ns: k * 1_000_000_000 / 30, left: loc, right: loc, steering: 0.5, motor: 0.8, intervened: false }).collect();
+        let usable = vec![true; f.len()];
+        let (segs, wins, report, grid) = index_of(f.clone(), &usable, 33_333_333);
+        assert_eq!(wins, (15..=299 - 33).collect::<Vec<u32>>(), "the windows counted in frames");
+        assert_eq!(report.windows_without_frames, 0);
+        for &e in &wins {
+            let w = grid.window(&f, &segs[0], e as usize).unwrap();
+            assert_eq!(w.inputs, std::array::from_fn(|k| e - 15 + 3 * k as u32));
+            assert_eq!(w.targets, std::array::from_fn(|k| e + 3 * k as u32));
+        }
+    }
+
+    #[test]
+    fn at_25_and_60_hz_each_step_takes_the_frame_nearest_its_time() {
+        for (hz, period) in [(25, 40_000_000u64), (60, 16_666_667), (15, 66_666_667), (10, 100_000_000)] {
+            let (f, usable) = frames(40 * hz, period, &[]);
+            let (segs, wins, report, grid) = index_of(f.clone(), &usable, period);
+            assert!(!wins.is_empty() && report.windows_without_frames == 0, "{hz} Hz: {report:?}");
+            for &e in &wins {
+                let w = grid.window(&f, &segs[0], e as usize).unwrap();
+                let t0 = f[e as usize].t_ns as i64;
+                for (k, &i) in w.inputs.iter().enumerate() {
+                    let want = t0 - (5 - k as i64) * 100_000_000;
+                    assert!((f[i as usize].t_ns as i64 - want).abs() <= period as i64 / 2, "{hz} Hz, window {e}, input {k}");
+                }
+                for (k, &i) in w.targets.iter().enumerate() {
+                    let want = t0 + k as i64 * 100_000_000;
+                    assert!((f[i as usize].t_ns as i64 - want).abs() <= period as i64 / 2, "{hz} Hz, window {e}, target {k}");
+                }
+                // The window spans 1.6 s whatever the rate.
+                let span = f[w.targets[11] as usize].t_ns - f[w.inputs[0] as usize].t_ns;
+                assert!(span.abs_diff(1_600_000_000) <= period, "{hz} Hz: span {span} ns");
+            }
+        }
+    }
+
+    #[test]
+    fn a_dropped_frame_drops_the_windows_that_need_it_and_counts_them() {
+        // 30 Hz with frame 150 missing: windows whose steps land on it have no frame within 16.7 ms.
+        let (f, usable) = frames(300, 33_333_333, &[150]);
+        let (_, wins, report, _) = index_of(f, &usable, 33_333_333);
+        assert!(report.windows_without_frames > 0);
+        assert_eq!(wins.len() + report.windows_without_frames, 300 - 1 - 15 - 33, "every frame whose span fits is a window or counted");
+    }
 }

@@ -85,6 +85,9 @@ pub struct FileReport {
 pub struct TrainingReport {
     pub frames: usize,
     pub period_s: f64,
+    /// The windows at this camera rate, in words: frames `step_s` apart,
+    /// which frames those are, and how far ahead the targets reach.
+    pub windows_are: String,
     pub segments: Vec<[usize; 2]>,
     pub windows: usize,
     pub windows_with_flips: usize,
@@ -248,6 +251,15 @@ fn training_report(path: &Path, map: &TopicMap, cfg: &DataConfig, problems: &mut
     Ok(TrainingReport {
         frames: run.frames.len(),
         period_s: run.period_s,
+        windows_are: {
+            let timing = crate::checkpoint::Timing { step_s: cfg.step_s, camera_hz: 1.0 / run.period_s };
+            format!(
+                "{} input frames {}; targets 0 to {:.1} s ahead",
+                crate::facts::FRAMES,
+                timing.describe(),
+                timing.horizon_s(crate::facts::STEPS)
+            )
+        },
         segments: run.segments.iter().map(|s| [s.start, s.end]).collect(),
         windows: run.windows.len(),
         windows_with_flips: run.windows.len() * if cfg.flip { 2 } else { 1 },

@@ -116,9 +116,9 @@ impl Loader {
 
     /// Writes one sample's input (`channels * H * W`) and targets (`steps * 2`).
     pub fn sample(&self, s: Sample, x: &mut [f32], y: &mut [f32]) -> Result<()> {
-        let cfg = &self.ds.cfg;
-        for (i, off) in cfg.input_offsets().enumerate() {
-            let fi = (s.end as isize + off) as u32;
+        let r = &self.ds.runs[s.run as usize];
+        let w = r.index.window(s.end).with_context(|| format!("{}: frame {} ends no window", r.index.path.display(), s.end))?;
+        for (i, &fi) in w.inputs.iter().enumerate() {
             for cam in 0..2u8 {
                 // The mirrored twin: the left input sees the mirrored right camera.
                 let src = if s.flip { 1 - cam } else { cam };

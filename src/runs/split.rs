@@ -112,13 +112,15 @@ fn split_runs(ds: &Dataset, seed: u64) -> Split {
 /// target with a validation window, nor comes right up to one.
 fn split_time(ds: &Dataset, seed: u64) -> Split {
     let cfg = &ds.cfg;
-    let (back, ahead) = cfg.reach();
-    let span = back + ahead + 1;
     let flips: &[bool] = if cfg.flip { &[false, true] } else { &[false] };
     let (mut train, mut held) = (Vec::new(), Vec::new());
     let runs = usable(ds);
+    let mut spans = Vec::new();
     for &r in &runs {
         let index = &ds.runs[r as usize].index;
+        let (back, ahead) = index.reach();
+        let span = back + ahead + 1;
+        spans.push((span, span as f64 * index.period_s));
         for seg in &index.segments {
             let cut = seg.end + 1 - ((seg.len() as f64 * cfg.val_time_fraction).round() as usize).min(seg.len());
             for &end in &index.windows {
@@ -148,11 +150,16 @@ fn split_time(ds: &Dataset, seed: u64) -> Split {
     let val = validation_sample(ds, &held, cfg, seed);
     let mut val_runs: Vec<u32> = held.iter().map(|s| s.run).collect();
     val_runs.dedup();
+    // One window's span of frames (inputs and targets) apart: 49 at 30 Hz.
+    spans.dedup_by_key(|s| s.0);
+    let apart = match spans.as_slice() {
+        [(n, s)] => format!("{n} frames ({s:.1} s)"),
+        _ => "one window's span of frames".to_string(),
+    };
     let describe = format!(
-        "time blocks held out: the last {:.0}% of every segment of {} run(s) validates, {} frames apart from training",
+        "time blocks held out: the last {:.0}% of every segment of {} run(s) validates, {apart} apart from training",
         cfg.val_time_fraction * 100.0,
         runs.len(),
-        span
     );
     Split { rule: SplitRule::Time, describe, train_runs: runs, val_runs, train_pool: train, held_out: held, val }
 }

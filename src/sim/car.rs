@@ -54,6 +54,15 @@ pub fn motor_for_speed(v: f32) -> f32 {
 }
 
 impl Car {
+    /// The car `a` (0..1) of the way to `next`, one tick later: where a
+    /// camera frame between two ticks sees it (the heading the short way round).
+    pub fn towards(&self, next: &Car, a: f32) -> Car {
+        let lerp = |x: f32, y: f32| x + (y - x) * a;
+        let mut dyaw = next.yaw - self.yaw;
+        dyaw -= std::f32::consts::TAU * (dyaw / std::f32::consts::TAU).round();
+        Car { x: lerp(self.x, next.x), y: lerp(self.y, next.y), yaw: self.yaw + dyaw * a, v: lerp(self.v, next.v), steer: lerp(self.steer, next.steer), accel: self.accel }
+    }
+
     pub fn step(&mut self, steer_cmd: f32, motor_cmd: f32) {
         let target = steer_angle(steer_cmd);
         self.steer += (target - self.steer) * (DT / STEER_TAU).min(1.0);

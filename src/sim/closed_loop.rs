@@ -53,6 +53,13 @@ pub trait Policy {
     /// The command (steering, motor on the 0..99 scale) from tick `k` on,
     /// or None to keep the previous one (the car starts stopped).
     fn act(&mut self, k: u64, car: &Car, track: &Track, frames: Option<&Frames>) -> Result<Option<(f32, f32)>>;
+    /// For a camera that is not at the tick rate (`drive sim --fps`):
+    /// whether it looks at the frame stamped `t_ns` after the last
+    /// (re)start. Frames are rendered only then. Policies that never look
+    /// keep the default.
+    fn looks_at(&mut self, _t_ns: u64) -> bool {
+        false
+    }
     /// The car was put back on the track: forget the past.
     fn reset(&mut self);
     /// What a teacher would have commanded on the tick just acted on, for a
@@ -122,6 +129,9 @@ pub struct Trial {
     pub condition: Condition,
     pub shape: Shape,
     pub seconds: f32,
+    /// The cameras' rate; the car ticks at 30 Hz whatever it is.
+    #[serde(skip_serializing_if = "super::synth::is_tick_rate")]
+    pub fps: u32,
 }
 
 impl Trial {
@@ -151,6 +161,7 @@ pub fn trials(per_direction: usize, directions: &[bool], conditions: &[Condition
                 condition: conditions[k % conditions.len().max(1)],
                 shape: if k % 4 == 3 { Shape::Oval } else { Shape::Random },
                 seconds,
+                fps: HZ as u32,
             });
         }
     }
@@ -259,6 +270,11 @@ fn record_tick(w: &mut RunWriter, trial: &Trial, tick: u64, car: &Car, [l, r]: &
 /// written as a run in the synth layout (mode 2 while the policy drives,
 /// 0 while it waits for its first frames).
 pub fn drive(trial: &Trial, rig: Rig, policy: &mut dyn Policy, record: Option<&Path>) -> Result<TrialResult> {
+    anyhow::ensure!(
+        trial.fps == HZ as u32 || record.is_none(),
+        "recording a drive writes the 30 Hz ticks' frames; it takes no --fps (here {})",
+        trial.fps
+    );
     let track = Track::generate(trial.seed, trial.shape, trial.reverse);
     let scene = Scene::new(track, trial.look(), trial.seed);
     let track = &scene.track;
@@ -271,9 +287,36 @@ pub fn drive(trial: &Trial, rig: Rig, policy: &mut dyn Policy, record: Option<&P
     let mut hint = Some(0);
     let (mut failures, mut distance, mut offset_sum) = (0usize, 0f64, 0f64);
     policy.reset();
+    let camera = (trial.fps != HZ as u32).then_some(trial.fps as u64);
     for tick in 0..n {
         let t = tick as f32 * DT;
-        let looks = policy.looks(since_start);
+        if let Some(fps) = camera {
+            // The frames of this tick's 1/30 s, each showing the car where it
+            // is then on the way to the next tick under the command in force.
+            let mut next = car;
+            let (st, mo) = cmd.unwrap_or((STEER_CENTRE, MOTOR_STOP));
+            next.step(st, mo);
+            let tick_ns = |k: u64| k * 1_000_000_000 / HZ as u64;
+            let (from, to) = (tick_ns(since_start), tick_ns(since_start + 1));
+            let first = (from * fps).div_ceil(1_000_000_000);
+            for j in first.. {
+                let stamp = j * 1_000_000_000 / fps;
+                if stamp >= to {
+                    break;
+                }
+                if !policy.looks_at(stamp) {
+                    continue;
+                }
+                let a = (stamp - from) as f32 / (to - from) as f32;
+                let seen = car.towards(&next, a);
+                let [l, r] = renderer.render_jpeg(&scene, &seen, t + a * DT, tick * 2 + j, JPEG_QUALITY);
+                let frames = Frames { left: decode_jpeg(&l)?, right: decode_jpeg(&r)?, width: rig.width, height: rig.height };
+                if let Some(c) = policy.act(since_start, &car, track, Some(&frames))? {
+                    cmd = Some((c.0.clamp(0.0, crate::facts::COMMAND_MAX), c.1.clamp(0.0, crate::facts::COMMAND_MAX)));
+                }
+            }
+        }
+        let looks = camera.is_none() && policy.looks(since_start);
         let jpegs = (looks || writer.is_some()).then(|| renderer.render_jpeg(&scene, &car, t, tick, JPEG_QUALITY));
         let frames = match (&jpegs, looks) {
             (Some([l, r]), true) => Some(Frames { left: decode_jpeg(l)?, right: decode_jpeg(r)?, width: rig.width, height: rig.height }),

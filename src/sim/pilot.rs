@@ -1,6 +1,7 @@
 //! A trained net as a closed-loop [`Policy`]: every third 30 Hz tick (10 Hz)
-//! it takes the newest stereo frame, and once it holds six (0.5 s) it sends
-//! its step-0 prediction as the command. It is [`crate::pilot::Pilot`], the
+//! it takes the newest stereo frame (with `drive sim --fps`, the camera
+//! frames its pilot's 0.1 s spacing keeps), and once it holds six (0.5 s)
+//! it sends its step-0 prediction as the command. It is [`crate::pilot::Pilot`], the
 //! type a car's control loop uses, so the simulator drives the nets exactly
 //! as a car would (F-RFCN streaming).
 
@@ -46,8 +47,13 @@ impl Policy for NetPilot {
         k.is_multiple_of(STRIDE)
     }
 
-    fn act(&mut self, k: u64, _: &Car, _: &Track, frames: Option<&Frames>) -> Result<Option<(f32, f32)>> {
-        let Some(f) = frames.filter(|_| self.looks(k)) else { return Ok(None) };
+    fn looks_at(&mut self, t_ns: u64) -> bool {
+        self.pilot.takes(t_ns)
+    }
+
+    // The loop renders frames only on the ticks it looks (or the frames it takes).
+    fn act(&mut self, _: u64, _: &Car, _: &Track, frames: Option<&Frames>) -> Result<Option<(f32, f32)>> {
+        let Some(f) = frames else { return Ok(None) };
         let cmd = self.pilot.push_rgb(&f.left, &f.right, f.width, f.height)?;
         Ok(cmd.map(|c| (c.steering as f32, c.motor as f32)))
     }

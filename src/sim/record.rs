@@ -202,9 +202,16 @@ impl RunWriter {
     pub fn write_tick(&mut self, m: &TickMessages) -> Result<()> {
         self.write_image(0, m.stamp_ns, m.left_jpeg)?;
         self.write_image(1, m.stamp_ns, m.right_jpeg)?;
-        self.write_controls(m.stamp_ns, m.steering, m.motor, m.mode, &m.imu, m.wheel_speed)?;
+        self.write_tick_controls(m.stamp_ns, m.steering, m.motor, m.mode, &m.imu, m.wheel_speed, m.intervened)
+    }
+
+    /// A tick's controls, state and sensors, and its intervention flag
+    /// where the map names one: what a tick records besides the images.
+    #[allow(clippy::too_many_arguments)]
+    pub fn write_tick_controls(&mut self, t: u64, steering: f32, motor: f32, mode: u8, imu: &Imu, wheel_speed: f32, intervened: bool) -> Result<()> {
+        self.write_controls(t, steering, motor, mode, imu, wheel_speed)?;
         if let Some(ch) = self.ch.intervention {
-            self.put(ch, m.stamp_ns, &msgs::encode_bool(m.intervened))?;
+            self.put(ch, t, &msgs::encode_bool(intervened))?;
         }
         Ok(())
     }

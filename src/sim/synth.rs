@@ -13,7 +13,7 @@ use serde::Serialize;
 
 use super::car::{Car, DT, HZ, MOTOR_STOP, STEER_CENTRE};
 use super::expert::Expert;
-use super::record::{MODE_AUTONOMOUS, MODE_HUMAN, MODE_IDLE, RunWriter, TickMessages};
+use super::record::{MODE_AUTONOMOUS, MODE_HUMAN, MODE_IDLE, RunWriter};
 use rand::{Rng, SeedableRng};
 use super::render::{Condition, Look, Rig, Scene};
 pub use super::stereo::StereoRenderer;
@@ -36,6 +36,16 @@ pub struct RunSpec {
     pub reverse: bool,
     pub rig: Rig,
     pub jpeg_quality: u8,
+    /// Camera frames per second; the car and its controls tick at 30 Hz.
+    /// Written into the file's metadata only when it is not 30, so the
+    /// built-in sets' bytes stay as they were.
+    #[serde(skip_serializing_if = "is_tick_rate")]
+    pub fps: u32,
+}
+
+/// Whether a camera runs at the tick rate (what serialised specs and trials leave out).
+pub(crate) fn is_tick_rate(fps: &u32) -> bool {
+    *fps == HZ as u32
 }
 
 impl RunSpec {
@@ -67,6 +77,11 @@ pub struct SynthOptions {
     /// seconds (`NAME/metadata.yaml`, `NAME/NAME_0.mcap`, ...), as rosbag2's
     /// `--max-bag-duration` does.
     pub split_every_s: Option<f32>,
+    /// The cameras' rate (10..60 Hz). The car, the expert and the controls
+    /// tick at 30 Hz whatever it is; a frame between two ticks shows the
+    /// car where it is then (its pose interpolated), so at 30 Hz every
+    /// frame is a tick's, as the built-in sets are.
+    pub fps: u32,
     /// The topics and units to record in (default: configs/topics.toml). A
     /// map whose controls are `drive.*` fields of one topic records them as
     /// `ackermann_msgs/msg/AckermannDriveStamped`.
@@ -89,6 +104,7 @@ impl Default for SynthOptions {
             height: crate::facts::HEIGHT,
             jpeg_quality: 85,
             split_every_s: None,
+            fps: HZ as u32,
             topics: TopicMap::default(),
             interventions: false,
         }
@@ -107,7 +123,13 @@ impl SynthOptions {
             reverse: i % 2 == 1,
             rig: Rig::new(self.width, self.height),
             jpeg_quality: self.jpeg_quality,
+            fps: self.fps,
         }
+    }
+
+    /// Camera frames in one run: every tick's at 30 Hz.
+    pub fn frames_per_run(&self) -> u64 {
+        ((self.seconds * HZ).round() as u64).saturating_sub(1) * self.fps as u64 / HZ as u64 + 1
     }
 
     fn check(&self) -> Result<()> {
@@ -119,6 +141,9 @@ impl SynthOptions {
         }
         if self.seconds.is_nan() || self.seconds <= 0.0 {
             bail!("--seconds must be positive");
+        }
+        if !(MIN_FPS..=MAX_FPS).contains(&self.fps) {
+            bail!("--fps {}: cameras from {MIN_FPS} to {MAX_FPS} frames per second are supported", self.fps);
         }
         if self.split_every_s.is_some_and(|s| s.is_nan() || s <= 0.0) {
             bail!("--split-every must be positive");
@@ -253,6 +278,63 @@ fn metadata(spec: &RunSpec, scene: &Scene, top_speed: f32) -> BTreeMap<String, S
     ])
 }
 
+/// The camera rates `--fps` takes.
+pub const MIN_FPS: u32 = 10;
+pub const MAX_FPS: u32 = 60;
+
+/// The car as a camera frame at `pos` ticks (fractional) sees it: between
+/// two ticks, position, heading and speed interpolated; on a tick, that
+/// tick's car exactly.
+fn car_at(ticks: &[Tick], k: usize, a: f32) -> Car {
+    match ticks.get(k + 1).filter(|_| a > 0.0) {
+        Some(next) => ticks[k].car.towards(&next.car, a),
+        None => ticks[k].car,
+    }
+}
+
+/// One camera frame of a run: its stamp, the tick at or before it and how
+/// far towards the next tick it lies.
+#[derive(Clone, Copy)]
+struct CameraFrame {
+    index: u64,
+    stamp_ns: u64,
+    tick: usize,
+    frac: f32,
+}
+
+/// What a run records at one stamp: a tick's controls, or a frame's images.
+enum Msg<'a> {
+    Tick(&'a Tick),
+    Frame(&'a [u8], &'a [u8]),
+}
+
+/// The tick at or before `ns` after the run's start.
+fn at_tick(ns: u64) -> usize {
+    // Tick k is at floor(k * 1e9 / 30) ns: the largest such k.
+    let mut k = (ns as u128 * HZ as u128 / 1_000_000_000) as u64;
+    while (k + 1) * 1_000_000_000 / HZ as u64 <= ns {
+        k += 1;
+    }
+    while k > 0 && k * 1_000_000_000 / HZ as u64 > ns {
+        k -= 1;
+    }
+    k as usize
+}
+
+/// The frames of a run of `ticks` 30 Hz ticks at `fps`, up to its last tick.
+fn camera_frames(ticks: usize, fps: u32, start: u64) -> Vec<CameraFrame> {
+    let hz = HZ as u64;
+    let last = ticks.saturating_sub(1) as u64;
+    // Frame j is at j / fps s, tick j * 30 / fps: exact rationals, so at 30 Hz frame j is tick j.
+    (0..=last * fps as u64 / hz)
+        .map(|j| {
+            let num = j * hz;
+            let (k, rem) = (num / fps as u64, num % fps as u64);
+            CameraFrame { index: j, stamp_ns: start + j * 1_000_000_000 / fps as u64, tick: k as usize, frac: rem as f32 / fps as f32 }
+        })
+        .collect()
+}
+
 /// Records one run to `dir` (one MCAP file, or a bag folder split every
 /// `split_every_s` seconds). `progress` advances by one per frame.
 fn synth_run(spec: &RunSpec, dir: &Path, topics: &TopicMap, split_every_s: Option<f32>, interventions: bool, progress: &ProgressBar) -> Result<PathBuf> {
@@ -285,35 +367,49 @@ fn synth_run(spec: &RunSpec, dir: &Path, topics: &TopicMap, split_every_s: Optio
         Ok(())
     };
     let start = spec.start_ns();
-    // Render in parallel a batch at a time, write in order: memory stays bounded for long runs.
-    for (b, batch) in ticks.chunks(64).enumerate() {
+    let tick_stamp = |k: usize| start + k as u64 * 1_000_000_000 / HZ as u64;
+    // A new file before the messages of tick k, k a multiple of per_file:
+    // every message stamped at or after that tick goes into it.
+    let mut next_split = per_file.map(|n| (n, tick_stamp(n)));
+    let mut emit = |w: &mut RunWriter, parts: &mut Vec<String>, stamp: u64, msg: Msg| -> Result<()> {
+        if let (Some((n, at)), Some(f)) = (next_split, &folder)
+            && stamp >= at
+        {
+            let file = at_tick(stamp - start) / n;
+            let next = RunWriter::create(&f.join(format!("{stem}_{file}.mcap")), topics, meta.clone())?;
+            finish(std::mem::replace(w, next), parts)?;
+            next_split = Some((n, tick_stamp((file + 1) * n)));
+        }
+        match msg {
+            Msg::Tick(tick) => w.write_tick_controls(stamp, tick.steering, tick.motor, tick.mode, &imu_for(tick, Time::from_nanos(stamp)), tick.car.v, tick.intervened),
+            Msg::Frame(l, r) => {
+                w.write_image(0, stamp, l)?;
+                w.write_image(1, stamp, r)
+            }
+        }
+    };
+    let mut ticks_written = 0usize;
+    // Render in parallel a batch at a time, write in time order (a frame's
+    // images before its tick's controls): memory stays bounded for long runs.
+    for batch in camera_frames(ticks.len(), spec.fps, start).chunks(64) {
         let frames: Vec<[Vec<u8>; 2]> = batch
             .par_iter()
-            .enumerate()
-            .map(|(i, tick)| renderer.render_jpeg(&scene, &tick.car, tick.t, (b * 64 + i) as u64, spec.jpeg_quality))
+            .map(|f| {
+                let (car, t) = if f.frac == 0.0 { (ticks[f.tick].car, ticks[f.tick].t) } else { (car_at(&ticks, f.tick, f.frac), f.index as f32 / spec.fps as f32) };
+                renderer.render_jpeg(&scene, &car, t, f.index, spec.jpeg_quality)
+            })
             .collect();
-        for (i, (tick, [l, r])) in batch.iter().zip(&frames).enumerate() {
-            let k = (b * 64 + i) as u64;
-            if let (Some(n), Some(f)) = (per_file, &folder)
-                && k > 0 && (k as usize).is_multiple_of(n)
-            {
-                let next = RunWriter::create(&f.join(format!("{stem}_{}.mcap", k as usize / n)), topics, meta.clone())?;
-                finish(std::mem::replace(&mut w, next), &mut parts)?;
+        for (f, [l, r]) in batch.iter().zip(&frames) {
+            while ticks_written < ticks.len() && tick_stamp(ticks_written) < f.stamp_ns {
+                emit(&mut w, &mut parts, tick_stamp(ticks_written), Msg::Tick(&ticks[ticks_written]))?;
+                ticks_written += 1;
             }
-            let stamp_ns = start + k * 1_000_000_000 / HZ as u64;
-            w.write_tick(&TickMessages {
-                stamp_ns,
-                left_jpeg: l,
-                right_jpeg: r,
-                steering: tick.steering,
-                motor: tick.motor,
-                mode: tick.mode,
-                imu: imu_for(tick, Time::from_nanos(stamp_ns)),
-                wheel_speed: tick.car.v,
-                intervened: tick.intervened,
-            })?;
+            emit(&mut w, &mut parts, f.stamp_ns, Msg::Frame(l, r))?;
         }
         progress.inc(batch.len() as u64);
+    }
+    for (k, tick) in ticks.iter().enumerate().skip(ticks_written) {
+        emit(&mut w, &mut parts, tick_stamp(k), Msg::Tick(tick))?;
     }
     finish(w, &mut parts)?;
     let Some(tmp) = folder else { return Ok(target) };
@@ -334,7 +430,7 @@ fn synth_run(spec: &RunSpec, dir: &Path, topics: &TopicMap, split_every_s: Optio
 pub fn synth(opts: &SynthOptions, dir: &Path, show_progress: bool) -> Result<Vec<PathBuf>> {
     opts.check()?;
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
-    let frames_per_run = (opts.seconds * HZ).round() as u64;
+    let frames_per_run = opts.frames_per_run();
     let pb = if show_progress { ProgressBar::new(frames_per_run * opts.runs as u64) } else { ProgressBar::hidden() };
     pb.set_style(
         ProgressStyle::with_template("{msg} [{bar:30}] {pos}/{len} frames {per_sec} eta {eta}")
@@ -367,7 +463,7 @@ pub fn synth_named(opts: &SynthOptions, names: &[String], dir: &Path, show_progr
         wanted.push(spec);
     }
     let missing: Vec<&RunSpec> = wanted.iter().copied().filter(|s| !dir.join(s.file_name()).is_file()).collect();
-    let frames_per_run = (opts.seconds * HZ).round() as u64;
+    let frames_per_run = opts.frames_per_run();
     let pb = if show_progress && !missing.is_empty() { ProgressBar::new(frames_per_run * missing.len() as u64) } else { ProgressBar::hidden() };
     pb.set_style(
         ProgressStyle::with_template("{msg} [{bar:30}] {pos}/{len} frames {per_sec} eta {eta}")

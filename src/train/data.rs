@@ -53,6 +53,15 @@ pub fn open_data(exp: &Experiment, map: &TopicMap, progress: bool) -> Result<(Pa
     for (p, why) in &ds.rejected {
         eprintln!("drive: warning: skipping {}: {why}", p.display());
     }
+    // A user's recordings say what their filters dropped (the built-in
+    // sets are known to be clean).
+    if exp.data_path.is_some() {
+        for run in &ds.runs {
+            for w in &run.index.warnings {
+                eprintln!("drive: warning: {}: {w}", run.index.path.display());
+            }
+        }
+    }
     let seed = exp.train.seed;
     let sp = if val_files.is_empty() {
         split(&ds, seed)
@@ -94,6 +103,9 @@ pub(super) fn scoring(exp: &Experiment, ds: &Dataset, sp: &Split) -> checkpoint:
         }),
         _ => Some(checkpoint::HeldOutRuns::Files { paths }),
     };
-    checkpoint::Scoring { mean_targets: ds.mean_targets(&sp.train_pool), split: sp.describe.clone(), held_out }
+    let mut rates: Vec<f64> = sp.train_runs.iter().map(|&r| 1.0 / ds.runs[r as usize].index.period_s).collect();
+    rates.sort_by(f64::total_cmp);
+    let timing = rates.get(rates.len() / 2).map(|&camera_hz| checkpoint::Timing { step_s: exp.data.step_s, camera_hz });
+    checkpoint::Scoring { mean_targets: ds.mean_targets(&sp.train_pool), split: sp.describe.clone(), held_out, timing }
 }
 

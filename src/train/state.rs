@@ -63,7 +63,9 @@ impl State {
     pub(super) fn load(dir: &Path) -> Result<State> {
         let path = dir.join(STATE);
         let text = std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?;
-        serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))
+        let mut s: State = serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))?;
+        s.experiment.data.normalize();
+        Ok(s)
     }
 }
 
