@@ -186,6 +186,23 @@ fn a_drafted_map_keeps_the_slow_driving_of_a_speed_with_a_floor() {
     println!("windows: drafted map {got}, hand-written {hand}, cut at the floor {old}");
 }
 
+#[test]
+fn a_map_drafted_from_a_folder_covers_every_recording_in_it() {
+    // Two tracks whose steering ranges differ: a map drafted from either alone clips the other.
+    let dir = tempfile::tempdir().unwrap();
+    let topics = root().join("configs/topics-f1tenth.toml");
+    let (ok, _, err) = drive(&["synth", "--out", s(dir.path()), "--runs", "4", "--seconds", "20", "--seed", "11", "--topics", s(&topics)]);
+    assert!(ok, "{err}");
+    let (ok, draft, err) = drive(&["inspect", s(dir.path()), "--draft-topics"]);
+    assert!(ok, "{err}");
+    assert!(draft.contains("(4 recordings; the ranges are all of theirs)"), "{draft}");
+    let map = TopicMap::parse(&draft, "the draft").unwrap();
+    for run in drive::runs::dataset::find_runs(dir.path()).unwrap() {
+        let index = RunIndex::build(&run, &map, &DataConfig::default()).unwrap();
+        assert_eq!(index.report.bad_control, 0, "{}: {:?}", run.display(), index.report);
+    }
+}
+
 /// A drafted map's text without its [motor] table.
 fn strip_motor(toml: &str) -> String {
     let mut out = String::new();

@@ -21,9 +21,10 @@ pub struct Args {
     /// Print a JSON array of per-file reports.
     #[arg(long)]
     json: bool,
-    /// Instead of the report, print a topic map proposed from what the recording holds
-    /// (commented TOML: `drive inspect bag --draft-topics > my.toml`, check it, then
-    /// `drive train --data bag --topics my.toml`).
+    /// Instead of the report, print a topic map proposed from what the recording holds (or
+    /// all recordings of a folder: the ranges then cover every one of them) as commented
+    /// TOML: `drive inspect bag --draft-topics > my.toml`, check it, then
+    /// `drive train --data bag --topics my.toml`.
     #[arg(long, conflicts_with = "json")]
     draft_topics: bool,
 }
@@ -31,10 +32,10 @@ pub struct Args {
 pub fn execute(a: Args) -> Result<()> {
     if a.draft_topics {
         let recs = find_runs(&a.path)?;
-        let [one] = recs.as_slice() else {
-            bail!("--draft-topics drafts from one recording; {} holds {}", a.path.display(), recs.len());
-        };
-        print!("{}", drive::runs::draft::draft_topics(one)?);
+        if recs.is_empty() {
+            bail!("{}: no recordings to draft a topic map from", a.path.display());
+        }
+        print!("{}", drive::runs::draft::draft_topics(&a.path, &recs)?);
         return Ok(());
     }
     let map = match &a.topics {

@@ -5,7 +5,7 @@ use anyhow::{Result, bail};
 use drive::checkpoint;
 use drive::device::DeviceKind;
 use drive::sim::closed_loop::{self, ExpertPolicy, STRAIGHT_MOTOR, StraightPolicy, Totals, Trial, TrialResult, drive_all};
-use drive::sim::pilot::drive_net;
+use drive::sim::pilot::{NetPilot, Pilots, drive_pilots};
 use drive::sim::Condition;
 use serde_json::json;
 
@@ -55,6 +55,12 @@ pub struct Args {
     /// trials, one file per trial named STEM-NN-DIR.mcap.
     #[arg(long, value_name = "OUT.mcap")]
     record: Option<PathBuf>,
+    /// The topic map the car records and obeys in: the one the checkpoint's training recordings
+    /// were synthesized with (`drive synth --topics`), so that a net trained on a drafted map
+    /// of other units (radians, m/s) drives in them [default: configs/topics.toml, the
+    /// simulator's 0..99 commands].
+    #[arg(long, value_name = "TOML")]
+    topics: Option<PathBuf>,
     /// Skip the expert and straight-ahead baselines.
     #[arg(long)]
     no_baselines: bool,
@@ -153,8 +159,13 @@ fn drive_checkpoint(
             if a.fps == 30 { String::new() } else { format!(", camera at {} Hz", a.fps) }
         );
     }
+    let car = match &a.topics {
+        Some(p) => drive::topics::TopicMap::load(p)?,
+        None => NetPilot::units(),
+    };
+    let commands = NetPilot::commands_for(&checkpoint::topics(ck, &meta)?, &car)?;
     let started = Instant::now();
-    let res = drive_net(&net, &name, trials, device, a.record.as_deref(), progress)?;
+    let res = drive_pilots(&Pilots::commanding(&net, device, commands)?, &name, trials, a.record.as_deref(), progress)?;
     if !a.json {
         eprintln!("drive: {:.0} simulated seconds in {:.1} s", res.iter().map(|r| r.time_s).sum::<f64>(), started.elapsed().as_secs_f64());
     }

@@ -7,7 +7,7 @@
 
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use anyhow::{Result, bail};
 
@@ -22,10 +22,14 @@ struct Seen {
     count: usize,
     /// Numeric fields (`data`, `drive.speed`, JSON paths) and their ranges.
     fields: BTreeMap<String, [f64; 2]>,
-    /// The values of the non-JSON numeric fields by log time: whether the
-    /// car stood still is read from a wheel speed and the motor together.
-    series: BTreeMap<String, Vec<(u64, f64)>>,
+    /// The values of the non-JSON numeric fields by recording and log
+    /// time: whether the car stood still is read from a wheel speed and the
+    /// motor together, within each recording.
+    series: BTreeMap<String, Vec<Point>>,
 }
+
+/// One value of a numeric field: (recording, log time, value).
+type Point = (usize, u64, f64);
 
 fn widen(r: &mut [f64; 2], v: f64) {
     r[0] = r[0].min(v);
@@ -50,9 +54,18 @@ fn json_leaves(v: &serde_json::Value, prefix: &str, out: &mut Vec<(String, f64)>
     }
 }
 
-fn scan(path: &Path) -> Result<BTreeMap<String, Seen>> {
-    let (files, _) = recording::files(path)?;
+/// What every recording of `paths` holds, merged by topic (a map drafted
+/// from all of a car's runs covers the ranges all of them show).
+fn scan(paths: &[PathBuf]) -> Result<BTreeMap<String, Seen>> {
     let mut seen: BTreeMap<String, Seen> = BTreeMap::new();
+    for (rec, path) in paths.iter().enumerate() {
+        scan_one(path, rec, &mut seen)?;
+    }
+    Ok(seen)
+}
+
+fn scan_one(path: &Path, rec: usize, seen: &mut BTreeMap<String, Seen>) -> Result<()> {
+    let (files, _) = recording::files(path)?;
     for f in &files {
         mcap_read::scan(f, |m| {
             let s = seen.entry(m.channel.topic.clone()).or_default();
@@ -66,7 +79,7 @@ fn scan(path: &Path) -> Result<BTreeMap<String, Seen>> {
                     for field in ["drive.steering_angle", "drive.speed"] {
                         if let Ok(v) = decode::scalar(Decoder::Ackermann, field, m.data) {
                             widen(s.fields.entry(field.into()).or_insert([v, v]), v);
-                            s.series.entry(field.into()).or_default().push((m.log_time, v));
+                            s.series.entry(field.into()).or_default().push((rec, m.log_time, v));
                         }
                     }
                 }
@@ -75,7 +88,7 @@ fn scan(path: &Path) -> Result<BTreeMap<String, Seen>> {
                         && v.is_finite()
                     {
                         widen(s.fields.entry("data".into()).or_insert([v, v]), v);
-                        s.series.entry("data".into()).or_default().push((m.log_time, v));
+                        s.series.entry("data".into()).or_default().push((rec, m.log_time, v));
                     }
                 }
                 // JSON: the first 500 messages are enough to see the fields and their ranges.
@@ -92,7 +105,7 @@ fn scan(path: &Path) -> Result<BTreeMap<String, Seen>> {
             }
         })?;
     }
-    Ok(seen)
+    Ok(())
 }
 
 /// `topic` with its left/right word swapped for the other side, if it has one.
@@ -206,24 +219,25 @@ struct WheelEvidence {
 }
 
 /// Reads the motor's value at every wheel-speed sample (the last motor
-/// message before it) and sorts them into standing and driving.
-fn wheel_evidence(topic: &str, wheel: &[(u64, f64)], motor: &[(u64, f64)]) -> Option<WheelEvidence> {
+/// message of the same recording before it) and sorts them into standing
+/// and driving.
+fn wheel_evidence(topic: &str, wheel: &[Point], motor: &[Point]) -> Option<WheelEvidence> {
     let (mut wheel, mut motor) = (wheel.to_vec(), motor.to_vec());
-    wheel.sort_by_key(|p| p.0);
-    motor.sort_by_key(|p| p.0);
-    let wmax = wheel.iter().map(|p| p.1.abs()).fold(0.0, f64::max);
+    wheel.sort_by_key(|p| (p.0, p.1));
+    motor.sort_by_key(|p| (p.0, p.1));
+    let wmax = wheel.iter().map(|p| p.2.abs()).fold(0.0, f64::max);
     if wmax <= 0.0 || motor.is_empty() {
         return None;
     }
     let (mut at, mut stood, mut driving_min) = (0usize, Vec::new(), f64::INFINITY);
-    for &(t, w) in &wheel {
-        while at + 1 < motor.len() && motor[at + 1].0 <= t {
+    for &(rec, t, w) in &wheel {
+        while at + 1 < motor.len() && (motor[at + 1].0, motor[at + 1].1) <= (rec, t) {
             at += 1;
         }
-        if motor[at].0 > t {
+        if (motor[at].0, motor[at].1) > (rec, t) || motor[at].0 != rec {
             continue;
         }
-        let m = motor[at].1;
+        let m = motor[at].2;
         if w.abs() <= NEAR_ZERO * wmax {
             stood.push(m);
         } else {
@@ -356,9 +370,10 @@ fn wheel_topic(seen: &BTreeMap<String, Seen>) -> Option<(&String, &Seen)> {
     seen.iter().find(|(topic, s)| matches!(s.decoder, Some(Decoder::Float32 | Decoder::Float64)) && matches_any(topic, &["wheel"]))
 }
 
-/// The proposed topic map for the recording at `path`, as TOML.
-pub fn draft_topics(path: &Path) -> Result<String> {
-    let seen = scan(path)?;
+/// The proposed topic map for the recordings at `paths` (one, or all of a
+/// folder's), as TOML; `path` names them in messages.
+pub fn draft_topics(path: &Path, paths: &[PathBuf]) -> Result<String> {
+    let seen = scan(paths)?;
     let pairs = camera_pairs(path, &seen)?;
     let (left, right, frames) = pairs[0].clone();
     let (steer, steer_others) = pick_control(&seen, STEERING, "drive.steering_angle");
@@ -372,7 +387,8 @@ pub fn draft_topics(path: &Path) -> Result<String> {
         );
     };
     let mut t = String::new();
-    let _ = writeln!(t, "# Topic map drafted by `drive inspect --draft-topics` from {}.", path.display());
+    let what = if paths.len() == 1 { String::new() } else { format!(" ({} recordings; the ranges are all of theirs)", paths.len()) };
+    let _ = writeln!(t, "# Topic map drafted by `drive inspect --draft-topics` from {}{what}.", path.display());
     let _ = writeln!(t, "# Check every choice below; the comments say why each was made and what else there was.\n");
     if *left == right {
         let _ = writeln!(t, "# Camera: no left/right pair of image topics, so the one with the most frames ({frames}) is both of the");
@@ -418,14 +434,14 @@ mod tests {
         let (min, above, _) = motor_threshold([0.0, 2.0], 0.0, 2.0, None);
         assert_eq!((min, above), (0.0, 0.1));
         // A wheel speed that stops while the motor holds a value it never drives at: that value is standing.
-        let wheel: Vec<(u64, f64)> = (0..100).map(|i| (i * 10, if i < 20 { 0.0 } else { 2.0 })).collect();
-        let motor: Vec<(u64, f64)> = (0..100).map(|i| (i * 10, if i < 20 { 49.0 } else { 55.0 + (i % 7) as f64 })).collect();
+        let wheel: Vec<Point> = (0..100).map(|i| (0, i * 10, if i < 20 { 0.0 } else { 2.0 })).collect();
+        let motor: Vec<Point> = (0..100).map(|i| (0, i * 10, if i < 20 { 49.0 } else { 55.0 + (i % 7) as f64 })).collect();
         let w = wheel_evidence("/wheel", &wheel, &motor).unwrap();
         assert_eq!((w.standing, w.stood, w.driving_min), (20, 49.0, 55.0));
         let (min, above, _) = motor_threshold([49.0, 61.0], 49.0, 61.0, Some(&w));
         assert_eq!((min, above), (49.0, 49.0));
         // One whose stops overlap the driving values cannot tell them apart, and says so.
-        let motor: Vec<(u64, f64)> = (0..100).map(|i| (i * 10, 56.0 + (i % 7) as f64)).collect();
+        let motor: Vec<Point> = (0..100).map(|i| (0, i * 10, 56.0 + (i % 7) as f64)).collect();
         let w = wheel_evidence("/wheel", &wheel, &motor).unwrap();
         let (min, above, why) = motor_threshold([56.0, 62.0], 56.0, 62.0, Some(&w));
         assert_eq!((min, above), (0.0, 28.0));

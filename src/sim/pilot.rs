@@ -36,6 +36,30 @@ impl NetPilot {
     pub fn units() -> TopicMap {
         TopicMap::default()
     }
+
+    /// A map that takes a net trained under `trained` (its [0, 1] scale of
+    /// that map's units) straight to the simulator's 0..99 commands, for a
+    /// car that records in `car`'s units (`drive synth --topics`): both
+    /// scalings are linear, so the composite is one. With `trained` ==
+    /// `car` == the built-in map it is the built-in map exactly. An error
+    /// if the two maps command through different topics or fields.
+    pub fn commands_for(trained: &TopicMap, car: &TopicMap) -> Result<TopicMap> {
+        let mut out = trained.clone();
+        for (name, t, c, o) in [("steering", &trained.steering, &car.steering, &mut out.steering), ("motor", &trained.motor, &car.motor, &mut out.motor)] {
+            anyhow::ensure!(
+                (t.topic.as_str(), t.field.as_str()) == (c.topic.as_str(), c.field.as_str()),
+                "the net was trained to command {name} as {} {} but the simulated car takes {} {}: give `drive sim --topics` the \
+                 map its training recordings were synthesized with",
+                t.topic,
+                t.field,
+                c.topic,
+                c.field
+            );
+            let to_cmd = |v: f64| crate::facts::COMMAND_MAX as f64 * (v - c.min) / (c.max - c.min);
+            (o.min, o.max) = (to_cmd(t.min), to_cmd(t.max));
+        }
+        Ok(out)
+    }
 }
 
 impl Policy for NetPilot {
@@ -69,29 +93,68 @@ pub struct Pilots<'a> {
     net: &'a Net,
     proto: Option<Plan>,
     dev: burn::tensor::Device,
+    /// Unscales the net's outputs into the simulator's commands.
+    commands: TopicMap,
 }
 
 impl<'a> Pilots<'a> {
+    /// Pilots for a net trained on the built-in units.
     pub fn new(net: &'a Net, device: DeviceKind) -> Result<Self> {
+        Self::commanding(net, device, NetPilot::units())
+    }
+
+    /// Pilots whose commands come out through `commands` ([`NetPilot::commands_for`]).
+    pub fn commanding(net: &'a Net, device: DeviceKind, commands: TopicMap) -> Result<Self> {
         let proto = match device {
             DeviceKind::Flex => Some(Plan::new(net, 1)?),
             _ => None,
         };
-        Ok(Self { net, proto, dev: device.device() })
+        Ok(Self { net, proto, dev: device.device(), commands })
     }
 
     /// A pilot in the simulator's units, named `name`.
     pub fn make(&self, name: &str) -> NetPilot {
         let pilot = match &self.proto {
-            Some(p) => Pilot::with_plan(p.fork(1), NetPilot::units()),
-            None => Pilot::burn(self.net, NetPilot::units(), &self.dev),
+            Some(p) => Pilot::with_plan(p.fork(1), self.commands.clone()),
+            None => Pilot::burn(self.net, self.commands.clone(), &self.dev),
         };
         NetPilot::new(name, pilot)
     }
 }
 
-/// Drives `trials` with `net`, trials in parallel, one thread each.
+/// Drives `trials` with `net` (trained on the built-in units), trials in parallel, one thread each.
 pub fn drive_net(net: &Net, name: &str, trials: &[Trial], device: DeviceKind, record: Option<&Path>, progress: bool) -> Result<Vec<TrialResult>> {
-    let pilots = Pilots::new(net, device)?;
+    drive_pilots(&Pilots::new(net, device)?, name, trials, record, progress)
+}
+
+/// Drives `trials` with one of `pilots` each, in parallel.
+pub fn drive_pilots(pilots: &Pilots, name: &str, trials: &[Trial], record: Option<&Path>, progress: bool) -> Result<Vec<TrialResult>> {
     closed_loop::drive_all(&|_: &Trial| pilots.make(name), name, trials, record, progress)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn commands_for_the_built_in_units_are_the_built_in_map_and_other_units_convert() {
+        let builtin = NetPilot::units();
+        assert_eq!(NetPilot::commands_for(&builtin, &builtin).unwrap(), builtin, "exactly the built-in map");
+        // A car recording in radians and m/s (configs/topics-f1tenth.toml), a net trained on a drafted map of a narrower range.
+        let car = TopicMap::parse(include_str!("../../configs/topics-f1tenth.toml"), "f1tenth").unwrap();
+        let mut trained = car.clone();
+        (trained.steering.min, trained.steering.max) = (-0.3, 0.3);
+        (trained.motor.min, trained.motor.max) = (1.98, 2.77);
+        let m = NetPilot::commands_for(&trained, &car).unwrap();
+        for s in [0.0, 0.25, 0.5, 1.0] {
+            // The net's s in the trained units, then into the car's 0..99 commands as synth wrote them.
+            let want = |t: &crate::topics::ControlTopic, c: &crate::topics::ControlTopic| 99.0 * (t.unscale(s) - c.min) / (c.max - c.min);
+            assert!((m.steering.unscale(s) - want(&trained.steering, &car.steering)).abs() < 1e-9);
+            assert!((m.motor.unscale(s) - want(&trained.motor, &car.motor)).abs() < 1e-9);
+        }
+        // Straight ahead in radians is the car's centre command.
+        assert!((m.steering.unscale(0.5) - 49.5).abs() < 1e-9);
+        let err = NetPilot::commands_for(&trained, &builtin).unwrap_err().to_string();
+        assert!(err.contains("drive sim --topics"), "{err}");
+    }
 }
