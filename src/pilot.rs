@@ -5,13 +5,14 @@
 //! [`FrfcnStream`]), the other nets on the window of their last six frames.
 //!
 //! A car's loop pushes every frame its camera gives with the frame's stamp
-//! (`push_jpeg_at` and its siblings): the pilot keeps the frames that lie
-//! on its own 0.1 s grid (the windows' step, [`Spacing`]), as training
-//! picked them, so any camera rate works, and answers with a command
-//! whenever one is due (10 a second); the frames in between cost nothing.
-//! The stamp-less `push_*` take every frame given as the next step, for a
-//! caller that spaces frames itself (`drive sim` at 30 Hz looks at every
-//! third tick).
+//! (`push_jpeg_at` and its siblings). The pilot keeps the last 0.6 s of
+//! frames (F-RFCN: their embeddings, one CNN pass per frame) and answers
+//! with a command whenever one is due on its own 0.1 s grid ([`Spacing`]:
+//! ten a second), from the frames nearest 0.1, 0.2, ... 0.5 s before it,
+//! exactly as training picked a window's frames, so any camera rate works
+//! and a command equals `drive predict`'s for that frame. The stamp-less
+//! `push_*` take every frame given as the next step, for a caller that
+//! spaces frames itself (`drive sim` at 30 Hz looks at every third tick).
 //!
 //! ```no_run
 //! # fn main() -> anyhow::Result<()> {
@@ -100,6 +101,15 @@ pub struct Pilot {
     lut: [f32; 256],
     map: TopicMap,
     spacing: Spacing,
+    /// Stamped frames of the last 0.6 s, oldest first (the `push_*_at` calls).
+    history: VecDeque<(u64, Work)>,
+}
+
+/// What the pilot keeps of a stamped frame: F-RFCN's embedding on the
+/// plan (its per-frame half, run once), else the frame's input planes.
+enum Work {
+    Embedding([f32; EMBED]),
+    Planes(Vec<f32>),
 }
 
 /// Which stamped frames a pilot keeps: the first at or after each point
@@ -136,7 +146,7 @@ impl Spacing {
     }
 
     /// Half the median interval of the frames offered so far.
-    fn tolerance(&self) -> u64 {
+    pub fn tolerance(&self) -> u64 {
         let mut v: Vec<u64> = self.intervals.iter().copied().collect();
         v.sort_unstable();
         v.get(v.len() / 2).map_or(0, |m| m / 2)
@@ -192,13 +202,13 @@ impl Pilot {
             Net::Frfcn(m) => Runner::Stream(FrfcnStream::new(m), device.clone()),
             other => Runner::Window { net: other.valid(), frames: VecDeque::with_capacity(FRAMES), device: device.clone() },
         };
-        Self { runner, lut: pixel_lut(), map, spacing: default_spacing() }
+        Self { runner, lut: pixel_lut(), map, spacing: default_spacing(), history: VecDeque::new() }
     }
 
     /// A pilot on a plan built before (e.g. `plan.fork(1)` per simulated trial).
     pub fn with_plan(plan: Plan, map: TopicMap) -> Self {
         let runner = Runner::Plan { plan, frames: VecDeque::with_capacity(FRAMES), embeddings: VecDeque::with_capacity(FRAMES), windowed: false };
-        Self { runner, lut: pixel_lut(), map, spacing: default_spacing() }
+        Self { runner, lut: pixel_lut(), map, spacing: default_spacing(), history: VecDeque::new() }
     }
 
     /// Any net, F-RFCN included, on the window of its last six frames: the
@@ -213,7 +223,7 @@ impl Pilot {
             },
             Engine::Burn(d) => Runner::Window { net: net.valid(), frames: VecDeque::with_capacity(FRAMES), device: d.clone() },
         };
-        Ok(Self { runner, lut: pixel_lut(), map, spacing: default_spacing() })
+        Ok(Self { runner, lut: pixel_lut(), map, spacing: default_spacing(), history: VecDeque::new() })
     }
 
     /// Loads a checkpoint; commands come out in the units of the topic map
@@ -254,6 +264,7 @@ impl Pilot {
     }
 
     fn forget(&mut self) {
+        self.history.clear();
         match &mut self.runner {
             Runner::Plan { frames, embeddings, .. } => {
                 frames.clear();
@@ -279,29 +290,82 @@ impl Pilot {
         }
     }
 
-    /// A camera frame stamped `t_ns` (the left image's header stamp):
-    /// decoded and run only if it is due ([`Spacing`]); a command when it was.
+    /// A camera frame stamped `t_ns` (the left image's header stamp): kept
+    /// for 0.6 s; a command when one is due ([`Spacing`]) and the frames
+    /// nearest each of its window's steps are there.
     pub fn push_jpeg_at(&mut self, t_ns: u64, left: &[u8], right: &[u8]) -> Result<Option<Command>> {
-        if !self.takes(t_ns) {
-            return Ok(None);
-        }
-        self.push_jpeg(left, right)
+        let l = decode::compressed(left, "").context("left camera image")?;
+        let r = decode::compressed(right, "").context("right camera image")?;
+        self.push_image_at(t_ns, l, r)
     }
 
     /// As [`Pilot::push_jpeg_at`], RGB8 pixels.
     pub fn push_rgb_at(&mut self, t_ns: u64, left: &[u8], right: &[u8], width: usize, height: usize) -> Result<Option<Command>> {
-        if !self.takes(t_ns) {
-            return Ok(None);
-        }
-        self.push_rgb(left, right, width, height)
+        let (l, r) = (rgb_image(left, width, height, "left")?, rgb_image(right, width, height, "right")?);
+        self.push_image_at(t_ns, l, r)
     }
 
     /// As [`Pilot::push_jpeg_at`], decoded images.
     pub fn push_image_at(&mut self, t_ns: u64, left: RgbImage, right: RgbImage) -> Result<Option<Command>> {
-        if !self.takes(t_ns) {
+        if self.history.back().is_some_and(|(t, _)| *t >= t_ns) {
+            return Ok(None); // not newer than the last frame: a duplicate or a stamp going back
+        }
+        let due = self.takes(t_ns);
+        let x = stereo_planes(&self.lut, left, right);
+        let work = match &mut self.runner {
+            Runner::Plan { plan, windowed: false, .. } if plan.kind() == ModelKind::Frfcn => Work::Embedding(plan.embed(&x)),
+            _ => Work::Planes(x),
+        };
+        self.history.push_back((t_ns, work));
+        let step = self.spacing.step_ns;
+        let keep_from = t_ns.saturating_sub((FRAMES as u64 - 1) * step + step);
+        while self.history.front().is_some_and(|(t, _)| *t < keep_from) {
+            self.history.pop_front();
+        }
+        if !due {
             return Ok(None);
         }
-        self.push_image(left, right)
+        let Some(picks) = self.window_at(t_ns) else { return Ok(None) };
+        let steps = self.run_window(&picks)?;
+        Ok(Some(self.command(steps)))
+    }
+
+    /// The history's frames nearest each of the six steps ending at `t_ns`
+    /// (of two equally near the earlier), each within half a frame period.
+    fn window_at(&self, t_ns: u64) -> Option<[usize; FRAMES]> {
+        let tol = self.spacing.tolerance() as i128;
+        let mut picks = [0usize; FRAMES];
+        for (k, slot) in picks.iter_mut().enumerate() {
+            let want = t_ns as i128 - (FRAMES - 1 - k) as i128 * self.spacing.step_ns as i128;
+            let (i, d) = self.history.iter().enumerate().map(|(i, (t, _))| (i, (*t as i128 - want).abs())).min_by_key(|&(i, d)| (d, i))?;
+            if d > tol {
+                return None;
+            }
+            *slot = i;
+        }
+        Some(picks)
+    }
+
+    /// The twelve steps from the history's frames `picks`.
+    fn run_window(&mut self, picks: &[usize; FRAMES]) -> Result<Vec<[f32; 2]>> {
+        let works: Vec<&Work> = picks.iter().map(|&i| &self.history[i].1).collect();
+        if let Work::Embedding(_) = works[0] {
+            let emb: Vec<[f32; EMBED]> = works.iter().map(|w| if let Work::Embedding(e) = w { *e } else { [0.0; EMBED] }).collect();
+            let Runner::Plan { plan, .. } = &self.runner else { bail!("embeddings come from the plan") };
+            return Ok(plan.predict(&emb).to_vec());
+        }
+        let planes: Vec<&[f32]> = works.iter().map(|w| if let Work::Planes(p) = w { p.as_slice() } else { &[] }).collect();
+        match &mut self.runner {
+            Runner::Plan { plan, .. } => Ok(plan.forward_frames(&planes).to_vec()),
+            Runner::Window { net, device, .. } => {
+                let flat: Vec<f32> = planes.iter().flat_map(|p| p.iter().copied()).collect();
+                read_steps(net.forward(Tensor::<4>::from_data(TensorData::new(flat, [1, CHANNELS, HEIGHT, WIDTH]), &*device)))
+            }
+            Runner::Stream(s, device) => {
+                let emb = planes.iter().map(|p| s.embed(Tensor::<4>::from_data(TensorData::new(p.to_vec(), [1, 6, HEIGHT, WIDTH]), &*device))).collect();
+                read_steps(s.predict(emb))
+            }
+        }
     }
 
     /// One stereo frame as compressed images (JPEG or PNG, any size), taken as the next step.
@@ -313,16 +377,11 @@ impl Pilot {
 
     /// One stereo frame as RGB8 pixels, row-major, `width * height * 3` bytes each.
     pub fn push_rgb(&mut self, left: &[u8], right: &[u8], width: usize, height: usize) -> Result<Option<Command>> {
-        let img = |px: &[u8], side: &str| {
-            if px.len() != width * height * 3 {
-                bail!("{side} camera: {} bytes is not {width}x{height} RGB8 ({} bytes)", px.len(), width * height * 3);
-            }
-            RgbImage::from_raw(width as u32, height as u32, px.to_vec()).context("RGB8 frame")
-        };
+        let (l, r) = (rgb_image(left, width, height, "left")?, rgb_image(right, width, height, "right")?);
         if width == WIDTH && height == HEIGHT {
-            return self.push_planes(left, right);
+            return self.push_planes(l.as_raw(), r.as_raw());
         }
-        self.push_image(img(left, "left")?, img(right, "right")?)
+        self.push_image(l, r)
     }
 
     /// One stereo frame as decoded images, any size.
@@ -376,6 +435,14 @@ impl Pilot {
         let [s, m] = steps[0];
         Command { steering: self.map.steering.unscale(s as f64), motor: self.map.motor.unscale(m as f64), scaled: [s, m], steps }
     }
+}
+
+/// RGB8 pixels as an image, or an error naming the camera if the bytes are not `width x height`.
+fn rgb_image(px: &[u8], width: usize, height: usize, side: &str) -> Result<RgbImage> {
+    if px.len() != width * height * 3 {
+        bail!("{side} camera: {} bytes is not {width}x{height} RGB8 ({} bytes)", px.len(), width * height * 3);
+    }
+    RgbImage::from_raw(width as u32, height as u32, px.to_vec()).context("RGB8 frame")
 }
 
 /// Both cameras at the nets' size as one stereo frame's input planes.

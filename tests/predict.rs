@@ -202,3 +202,52 @@ fn a_recording_without_a_window_is_a_clear_error_and_writes_nothing() {
     let left: Vec<_> = std::fs::read_dir(dir.path()).unwrap().map(|e| e.unwrap().file_name()).collect();
     assert_eq!(left, vec![std::ffi::OsString::from("short")], "temporary files left behind");
 }
+
+#[test]
+fn a_pilot_fed_every_frame_of_a_25_hz_camera_commands_ten_times_a_second_as_predict_does() {
+    let dir = tempfile::tempdir().unwrap();
+    let (ok, out, err) = drive(&["synth", "--out", s(dir.path()), "--runs", "1", "--seconds", "8", "--seed", "2", "--fps", "25"]);
+    assert!(ok, "{err}");
+    let rec = PathBuf::from(out.lines().next().unwrap().trim());
+    let ckpt = root().join("models/frfcn");
+    let (ok, stdout, err) = drive(&["predict", "--checkpoint", s(&ckpt), "--data", s(&rec), "--json"]);
+    assert!(ok, "{err}");
+    let r: serde_json::Value = serde_json::from_str(&stdout).unwrap();
+    let preds = r["predictions"].as_array().unwrap();
+    // Every frame 0.5 s into the recording has a window: 25 a second.
+    assert!(preds.len() >= 185, "{} predictions of 200 frames", preds.len());
+    let mut frames = Vec::new();
+    let mut left = None;
+    drive::runs::mcap_read::scan(&rec, |m| {
+        let img = || drive::ros::msgs::CompressedImage::decode(m.data).unwrap().data.to_vec();
+        match m.channel.topic.as_str() {
+            "/camera/left/image_raw/compressed" => left = Some((m.log_time, img())),
+            "/camera/right/image_raw/compressed" => {
+                let (t, l) = left.take().unwrap();
+                frames.push((t, l, img()));
+            }
+            _ => {}
+        }
+    })
+    .unwrap();
+    assert_eq!(frames.len(), 200);
+    let mut pilot = Pilot::load(&ckpt, &Engine::Plan { threads: 2 }).unwrap();
+    let mut kept = Vec::new();
+    for (i, (t, l, rt)) in frames.iter().enumerate() {
+        if let Some(c) = pilot.push_jpeg_at(*t, l, rt).unwrap() {
+            let p = preds.iter().find(|p| p["frame"] == i).unwrap_or_else(|| panic!("predict has no frame {i}"));
+            for k in 0..12 {
+                for j in 0..2 {
+                    let want = p["steps"][k][j].as_f64().unwrap() as f32;
+                    assert!((c.steps[k][j] - want).abs() < 1e-5, "frame {i} step {k}: {} vs {want}", c.steps[k][j]);
+                }
+            }
+            kept.push(*t);
+        }
+    }
+    // From 0.5 s on, a command every 0.1 s on average (frames 80 and 120 ms apart).
+    assert!((70..=76).contains(&kept.len()), "{} commands in 8 s", kept.len());
+    for w in kept.windows(2) {
+        assert!([80_000_000, 120_000_000].contains(&(w[1] - w[0])), "commands {} ns apart", w[1] - w[0]);
+    }
+}

@@ -163,6 +163,16 @@ impl FrfcnStream {
         self.window.clear();
     }
 
+    /// One stereo frame `[N, 6, 94, 168]` -> its embedding `[N, 32]`, outside the stream's window.
+    pub fn embed(&self, frame: Tensor<4>) -> Tensor<2> {
+        self.model.cnn.forward(frame, &mut Trace::off())
+    }
+
+    /// Six embeddings `[N, 32]`, oldest first -> `[N, 12, 2]`, outside the stream's window.
+    pub fn predict(&self, embeddings: Vec<Tensor<2>>) -> Tensor<3> {
+        self.model.predict(Tensor::stack::<3>(embeddings, 1), &mut Trace::off())
+    }
+
     pub fn frames_seen(&self) -> usize {
         self.window.len()
     }

@@ -42,6 +42,9 @@ pub struct Frames {
     pub right: Vec<u8>,
     pub width: usize,
     pub height: usize,
+    /// With a camera off the tick rate (`drive sim --fps`): the frame's
+    /// stamp after the last (re)start; None on the 30 Hz ticks.
+    pub stamp_ns: Option<u64>,
 }
 
 /// Something that drives: the expert, a constant command, or a trained net.
@@ -310,7 +313,7 @@ pub fn drive(trial: &Trial, rig: Rig, policy: &mut dyn Policy, record: Option<&P
                 let a = (stamp - from) as f32 / (to - from) as f32;
                 let seen = car.towards(&next, a);
                 let [l, r] = renderer.render_jpeg(&scene, &seen, t + a * DT, tick * 2 + j, JPEG_QUALITY);
-                let frames = Frames { left: decode_jpeg(&l)?, right: decode_jpeg(&r)?, width: rig.width, height: rig.height };
+                let frames = Frames { left: decode_jpeg(&l)?, right: decode_jpeg(&r)?, width: rig.width, height: rig.height, stamp_ns: Some(stamp) };
                 if let Some(c) = policy.act(since_start, &car, track, Some(&frames))? {
                     cmd = Some((c.0.clamp(0.0, crate::facts::COMMAND_MAX), c.1.clamp(0.0, crate::facts::COMMAND_MAX)));
                 }
@@ -319,7 +322,7 @@ pub fn drive(trial: &Trial, rig: Rig, policy: &mut dyn Policy, record: Option<&P
         let looks = camera.is_none() && policy.looks(since_start);
         let jpegs = (looks || writer.is_some()).then(|| renderer.render_jpeg(&scene, &car, t, tick, JPEG_QUALITY));
         let frames = match (&jpegs, looks) {
-            (Some([l, r]), true) => Some(Frames { left: decode_jpeg(l)?, right: decode_jpeg(r)?, width: rig.width, height: rig.height }),
+            (Some([l, r]), true) => Some(Frames { left: decode_jpeg(l)?, right: decode_jpeg(r)?, width: rig.width, height: rig.height, stamp_ns: None }),
             _ => None,
         };
         if let Some(c) = policy.act(since_start, &car, track, frames.as_ref())? {

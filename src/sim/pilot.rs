@@ -1,7 +1,8 @@
 //! A trained net as a closed-loop [`Policy`]: every third 30 Hz tick (10 Hz)
-//! it takes the newest stereo frame (with `drive sim --fps`, the camera
-//! frames its pilot's 0.1 s spacing keeps), and once it holds six (0.5 s)
-//! it sends its step-0 prediction as the command. It is [`crate::pilot::Pilot`], the
+//! it takes the newest stereo frame, and once it holds six (0.5 s) it sends
+//! its step-0 prediction as the command. With `drive sim --fps` it gets
+//! every camera frame with its stamp and commands as a car's pilot does
+//! (ten a second, each from the frames nearest its window's steps). It is [`crate::pilot::Pilot`], the
 //! type a car's control loop uses, so the simulator drives the nets exactly
 //! as a car would (F-RFCN streaming).
 
@@ -71,14 +72,19 @@ impl Policy for NetPilot {
         k.is_multiple_of(STRIDE)
     }
 
-    fn looks_at(&mut self, t_ns: u64) -> bool {
-        self.pilot.takes(t_ns)
+    /// Every frame of a camera off the tick rate: the pilot keeps them and
+    /// picks each command's window by stamp, as on a car.
+    fn looks_at(&mut self, _: u64) -> bool {
+        true
     }
 
-    // The loop renders frames only on the ticks it looks (or the frames it takes).
+    // The loop renders frames only on the ticks it looks (or at a camera's own rate).
     fn act(&mut self, _: u64, _: &Car, _: &Track, frames: Option<&Frames>) -> Result<Option<(f32, f32)>> {
         let Some(f) = frames else { return Ok(None) };
-        let cmd = self.pilot.push_rgb(&f.left, &f.right, f.width, f.height)?;
+        let cmd = match f.stamp_ns {
+            Some(t) => self.pilot.push_rgb_at(t, &f.left, &f.right, f.width, f.height)?,
+            None => self.pilot.push_rgb(&f.left, &f.right, f.width, f.height)?,
+        };
         Ok(cmd.map(|c| (c.steering as f32, c.motor as f32)))
     }
 
