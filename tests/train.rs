@@ -170,3 +170,44 @@ fn a_run_writes_its_files_and_refuses_to_overwrite() {
     let e = format!("{:#}", again.err().unwrap());
     assert!(e.contains("already holds a training run") && e.contains("--resume"), "{e}");
 }
+
+/// What a job scheduler does to a training: SIGTERM (scancel, a time
+/// limit, a pod eviction) mid-epoch. The run saves where it is and exits
+/// 130, "interrupted, resumable"; `--resume` then ends where an
+/// uninterrupted run ends, epoch for epoch.
+#[test]
+fn sigterm_mid_epoch_saves_and_a_resume_equals_an_uninterrupted_run() {
+    use std::io::{BufRead, BufReader};
+    use std::process::{Command, Stdio};
+    let dir = tempfile::tempdir().unwrap();
+    let bin = env!("CARGO_BIN_EXE_drive");
+    let fx = fixtures();
+    let args = |out: &Path| {
+        vec!["--threads".to_string(), "1".into(), "train".into(), "--model".into(), "nvidia".into(), "--data".into(), fx.display().to_string(), "--epochs".into(), "4".into(), "--samples-per-epoch".into(), "256".into(), "--out".into(), out.display().to_string()]
+    };
+    let whole = dir.path().join("whole");
+    assert!(Command::new(bin).args(args(&whole)).output().unwrap().status.success());
+    let cut = dir.path().join("cut");
+    let mut child = Command::new(bin).args(args(&cut)).stderr(Stdio::piped()).stdout(Stdio::null()).spawn().unwrap();
+    let mut lines = BufReader::new(child.stderr.take().unwrap()).lines();
+    for line in lines.by_ref() {
+        if line.unwrap().trim_start().starts_with("epoch    1") {
+            break;
+        }
+    }
+    // Into epoch 2, then the scheduler's signal.
+    std::thread::sleep(std::time::Duration::from_millis(500));
+    // SAFETY: signalling our own child.
+    unsafe { libc::kill(child.id() as i32, libc::SIGTERM) };
+    let rest: Vec<String> = lines.map(|l| l.unwrap()).collect();
+    let status = child.wait().unwrap();
+    assert_eq!(status.code(), Some(130), "{rest:?}");
+    assert!(rest.iter().any(|l| l.contains("interrupted and saved")), "{rest:?}");
+    let saved = history(&cut);
+    assert!(saved.len() < 4, "the run finished before the signal: {} epochs", saved.len());
+    let mut resume = args(&cut);
+    resume.push("--resume".into());
+    let out = Command::new(bin).args(&resume).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert_eq!(losses(&history(&cut)), losses(&history(&whole)), "the resumed run differs from the uninterrupted one");
+}

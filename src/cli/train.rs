@@ -12,8 +12,9 @@ use drive::train::trainer::{self, Options};
 #[derive(clap::Args, Debug)]
 #[command(after_help = "Writes OUT/metrics.csv and .jsonl (one row per epoch), OUT/loss.png and .svg, \
 OUT/summary.json (convergence rates r, r_div, sigma_r, sigma_r_div, min loss and its epoch), and \
-checkpoints OUT/best (lowest validation loss) and OUT/last. Ctrl-C finishes the current batch, \
-saves OUT/last and exits; --resume continues exactly where it stopped.")]
+checkpoints OUT/best (lowest validation loss) and OUT/last. Ctrl-C or SIGTERM (scancel, a time limit, \
+kill) finishes the current batch, saves OUT/last and exits with status 130 (interrupted, resumable); \
+--resume continues exactly where it stopped. Exit status 0: done; 1: an error.")]
 pub struct Args {
     /// Net to train.
     #[arg(long, value_enum)]
@@ -37,7 +38,10 @@ pub struct Args {
     force: bool,
 }
 
-/// Set by Ctrl-C: the training in progress finishes its batch, saves and stops.
+/// Set by Ctrl-C (SIGINT) and by SIGTERM, which `scancel`, a job's time
+/// limit, a pod eviction and `kill` send: the training in progress
+/// finishes its batch, saves (mid-epoch, resumable), releases its lock and
+/// the command exits with status 130, "interrupted, resumable".
 pub(crate) fn interrupt_flag() -> Arc<AtomicBool> {
     let interrupt = Arc::new(AtomicBool::new(false));
     let flag = interrupt.clone();
@@ -46,7 +50,7 @@ pub(crate) fn interrupt_flag() -> Arc<AtomicBool> {
             eprintln!("\ndrive: second interrupt, exiting without saving");
             std::process::exit(130);
         }
-        eprintln!("\ndrive: interrupted: finishing the current batch, then saving (Ctrl-C again to quit now)");
+        eprintln!("\ndrive: interrupted (SIGINT or SIGTERM): finishing the current batch, then saving (interrupt again to quit now)");
     });
     interrupt
 }
@@ -222,5 +226,8 @@ pub fn execute(a: Args, device: DeviceKind) -> Result<()> {
     let summary = trainer::train(&opts)?;
     trainer::print_summary(&mut std::io::stdout().lock(), &summary)?;
     println!("  wrote {}/{{metrics.csv, metrics.jsonl, loss.png, loss.svg, summary.json, best/, last/}}", out.display());
+    if summary.interrupted {
+        return Err(super::Interrupted("drive train: interrupted and saved; the same command with --resume continues it").into());
+    }
     Ok(())
 }
