@@ -117,10 +117,11 @@ pub fn default_dataset(cache: &Path, name: &str, opts: &SynthOptions, show_progr
     }
     if show_progress {
         eprintln!(
-            "drive: synthesizing the built-in data set {name} into {} ({} runs x {} s, once, on every core)",
+            "drive: synthesizing the built-in data set {name} into {} ({} runs x {} s, once, on {} thread(s))",
             dir.display(),
             opts.runs,
-            opts.seconds
+            opts.seconds,
+            rayon::current_num_threads()
         );
     }
     // Holding the lock, any other temporary folder of this set was left by
@@ -132,13 +133,10 @@ pub fn default_dataset(cache: &Path, name: &str, opts: &SynthOptions, show_progr
         }
     }
     let tmp = cache.join(format!("{prefix}{}", std::process::id()));
-    // Every core, whatever `--threads` gave the tensor kernels: the frames
-    // are the same on any number of threads, and a process that runs one
-    // kernel thread beside another (table shards) has the machine to
-    // itself until the data set it waits for exists.
-    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
-    let pool = rayon::ThreadPoolBuilder::new().num_threads(cores).build().context("starting the synthesis threads")?;
-    let files = pool.install(|| synth(opts, &tmp, show_progress))?;
+    // On the threads `--threads` gave the process (rayon's global pool;
+    // by default the CPUs its affinity and cgroup allow): a job given one
+    // CPU keeps to it. The frames are the same on any number of threads.
+    let files = synth(opts, &tmp, show_progress)?;
     let done = tmp.join("COMPLETE");
     std::fs::write(&done, format!("{} runs\n", files.len())).with_context(|| format!("writing {}", done.display()))?;
     if dir.exists() {
