@@ -126,10 +126,16 @@ impl Dataset {
     /// a frame that ends none (a bug) gets the newest frame's command at
     /// every step rather than a panic mid-training.
     pub fn targets_into(&self, s: Sample, out: &mut [f32]) {
-        let index = &self.runs[s.run as usize].index;
-        let targets = index.window(s.end).map_or([s.end; crate::facts::STEPS], |w| w.targets);
+        let targets = self.runs[s.run as usize].index.window(s.end).map_or([s.end; crate::facts::STEPS], |w| w.targets);
+        self.commands_into(s, &targets, out);
+    }
+
+    /// The commands of frames `targets` of the sample's run, flip applied:
+    /// the targets of a window already picked (the loader's).
+    pub fn commands_into(&self, s: Sample, targets: &[u32; crate::facts::STEPS], out: &mut [f32]) {
+        let frames = &self.runs[s.run as usize].index.frames;
         for (j, &f) in targets.iter().enumerate().take(out.len() / 2) {
-            out[2 * j..2 * j + 2].copy_from_slice(&command(&index.frames[f as usize], s.flip));
+            out[2 * j..2 * j + 2].copy_from_slice(&command(&frames[f as usize], s.flip));
         }
     }
 }
