@@ -342,7 +342,25 @@ fn shards_train_disjoint_slices_at_once_and_the_final_run_reports() {
             }
         }
     }
-    let (ok, stdout, err) = drive(&args(None).iter().map(String::as_str).collect::<Vec<_>>());
+    // `--report` over more seeds than were trained: nothing trained or
+    // driven, no report, a failing status and the missing seed's trainings
+    // and drives named.
+    let mut more = args(None);
+    more.push("--report".into());
+    let seeds = more.iter().position(|a| a == "--seeds").unwrap() + 1;
+    more[seeds] = "3".into();
+    let (ok, _, err) = drive(&more.iter().map(String::as_str).collect::<Vec<_>>());
+    assert!(!ok && !out.join("report.md").exists(), "{err}");
+    assert!(err.contains("4 training(s) or drive(s) not done") && err.contains("full/fcn/seed3: not started") && err.contains("sparse/nvidia/seed3: not started"), "{err}");
+    assert!(!err.contains(": training ") && !err.contains(" drives "), "--report trained or drove: {err}");
+    // The final run, with the output folder spelled relative to another
+    // working directory: the shards' trainings and drives are reused, not
+    // redone (drives are keyed by the checkpoint's content, not its path).
+    let mut relative = args(None);
+    let o = relative.iter().position(|a| a == "--out").unwrap() + 1;
+    relative[o] = "tables".into();
+    let final_run = Command::new(env!("CARGO_BIN_EXE_drive")).args(&relative).current_dir(dir.path()).output().unwrap();
+    let (ok, stdout, err) = (final_run.status.success(), String::from_utf8_lossy(&final_run.stdout).to_string(), String::from_utf8_lossy(&final_run.stderr).to_string());
     assert!(ok, "{err}");
     assert!(!err.contains(": training ") && !err.contains(" drives "), "the final run trained or drove again: {err}");
     assert_eq!(err.matches("reusing the finished run").count(), 8, "{err}");

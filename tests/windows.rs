@@ -54,6 +54,12 @@ fn every_built_in_sets_windows_are_those_counted_in_frames() {
                     })
                     .collect();
                 assert_eq!(got, want, "{name} {} under {cname}", run.display());
+                // The targets read at the steps' times are the target frames' commands.
+                for &e in &index.windows {
+                    let w = index.window(e).unwrap();
+                    let frames: Vec<[f32; 2]> = w.targets.iter().map(|&f| [index.frames[f as usize].steering, index.frames[f as usize].motor]).collect();
+                    assert_eq!(index.targets_of(&w).to_vec(), frames, "{name} {} under {cname}, window {e}", run.display());
+                }
             }
         }
     }
@@ -89,6 +95,13 @@ fn a_drive_recorded_at_15_25_and_60_hz_windows_the_same_times_as_at_30() {
             let w = i.window(e).unwrap();
             let span = t(&i, w.targets[11]) - t(&i, w.inputs[0]);
             assert!((span - 1_600_000_000).abs() <= period, "{fps} Hz, window {e}: {span} ns");
+            // Each target is the command in force k * 0.1 s after the newest
+            // frame: that of the last 30 Hz frame (a tick) at or before then.
+            for (k, got) in i.targets_of(&w).iter().enumerate() {
+                let at = t(&i, e) as u64 + k as u64 * 100_000_000;
+                let tick = &i30.frames[i30.frames.partition_point(|f| f.t_ns <= at) - 1];
+                assert_eq!(*got, [tick.steering, tick.motor], "{fps} Hz, window {e}, step {k}");
+            }
         }
         // One window per camera frame of the driving stretch: about fps / 30 as many.
         let ratio = i.windows.len() as f64 / i30.windows.len() as f64;

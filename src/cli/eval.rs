@@ -67,6 +67,11 @@ pub struct Args {
     /// live process holds is skipped, so two processes on one slice share it.
     #[arg(long, value_name = "K/N", conflicts_with = "checkpoint")]
     shard: Option<compare::Shard>,
+    /// Train and drive nothing: write the report if every training and drive of the comparison is
+    /// done, else list what is not (not started, part-way, being trained and by whom) and exit 1. The
+    /// last job of a scheduler's array (after the shards, `afterok`).
+    #[arg(long, conflicts_with_all = ["checkpoint", "shard"])]
+    report: bool,
 }
 
 pub fn execute(a: Args, device: DeviceKind) -> Result<()> {
@@ -102,6 +107,7 @@ pub fn execute(a: Args, device: DeviceKind) -> Result<()> {
         closed_loop,
         shard: a.shard,
         first_index: 0,
+        report_only: a.report,
     };
     if a.tables {
         let out = a.out.clone().unwrap_or_else(|| PathBuf::from("out/tables"));
@@ -127,6 +133,10 @@ pub fn execute(a: Args, device: DeviceKind) -> Result<()> {
         }
         let (rf, rs) = match (full_outcome, compare::execute(&sparse)?) {
             (compare::Outcome::Report(f), compare::Outcome::Report(s)) => (f, s),
+            (f, s) if a.report => {
+                let lines = [f, s].into_iter().flat_map(|o| if let compare::Outcome::Missing(m) = o { m } else { Vec::new() });
+                return not_done(lines.collect());
+            }
             (compare::Outcome::Shard { trained: a1, of: b1, held: h1 }, compare::Outcome::Shard { trained: a2, of: b2, held: h2 }) => {
                 return shard_done(a1 + a2, b1 + b2, h1 + h2, &out);
             }
@@ -151,6 +161,7 @@ pub fn execute(a: Args, device: DeviceKind) -> Result<()> {
         compare::Outcome::Report(r) => r,
         compare::Outcome::Shard { trained, of, held } => return shard_done(trained, of, held, &out),
         compare::Outcome::Interrupted => return interrupted(),
+        compare::Outcome::Missing(m) => return not_done(m),
     };
     if a.json {
         println!("{}", serde_json::to_string_pretty(&report)?);
@@ -173,6 +184,11 @@ fn shard_done(trained: usize, of: usize, held: usize, out: &std::path::Path) -> 
         out.display()
     );
     Ok(())
+}
+
+/// `--report` with work left: what is left, and a failing exit status.
+fn not_done(missing: Vec<String>) -> Result<()> {
+    bail!("drive eval --report: {} training(s) or drive(s) not done, so no report was written:\n  {}", missing.len(), missing.join("\n  "))
 }
 
 fn interrupted() -> Result<()> {

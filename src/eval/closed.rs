@@ -10,7 +10,7 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::Ordering;
 
-use anyhow::Result;
+use anyhow::{Context, Result};
 use serde::{Deserialize, Serialize};
 
 use super::result::TrainingResult;
@@ -88,17 +88,74 @@ fn trials(p: &Protocol, pass: &Pass) -> Vec<Trial> {
 }
 
 /// Drives (or reads back) one policy's pass; `key` identifies what drove.
-fn cached(path: &Path, key: &str, drive: impl FnOnce() -> Result<Totals>) -> Result<Totals> {
+/// A drive saved under `legacy` (the key before drives were keyed by
+/// content) is read back too, and saved again under `key`.
+fn cached(path: &Path, key: &str, legacy: Option<&str>, drive: impl FnOnce() -> Result<Totals>) -> Result<Totals> {
+    let save = |totals: &Totals| -> Result<()> {
+        // write_atomic creates the pass folder.
+        write_atomic(path, (serde_json::to_string_pretty(&Saved { key: key.to_string(), totals: totals.clone() })? + "\n").as_bytes())
+    };
     if let Ok(text) = std::fs::read_to_string(path)
         && let Ok(s) = serde_json::from_str::<Saved>(&text)
-        && s.key == key
     {
-        return Ok(s.totals);
+        if s.key == key {
+            return Ok(s.totals);
+        }
+        if legacy.is_some_and(|l| s.key == l) {
+            save(&s.totals)?;
+            return Ok(s.totals);
+        }
     }
     let totals = drive()?;
-    // write_atomic creates the pass folder.
-    write_atomic(path, (serde_json::to_string_pretty(&Saved { key: key.to_string(), totals: totals.clone() })? + "\n").as_bytes())?;
+    save(&totals)?;
     Ok(totals)
+}
+
+/// What a checkpoint is, whatever path names it: its net and the SHA-256
+/// of its weights file.
+pub fn checkpoint_identity(model: &str, ck: &Path) -> Result<String> {
+    use sha2::Digest;
+    let file = ck.join("weights.bpk");
+    let bytes = std::fs::read(&file).with_context(|| format!("reading {}", file.display()))?;
+    let hash = sha2::Sha256::digest(&bytes);
+    Ok(format!("{model} weights sha256 {}", hash.iter().map(|b| format!("{b:02x}")).collect::<String>()))
+}
+
+/// Where one run's drive of a pass is saved, and its keys: by content (a
+/// resumed run's new best, or the same folder spelled another way, `--out t`
+/// and `--out /abs/t`, is what it is), and the path-spelled key of drives
+/// saved before.
+fn net_drive(root: &Path, pass: &Pass, proto: &str, r: &TrainingResult) -> Result<(PathBuf, String, String)> {
+    let ck = PathBuf::from(&r.dir).join("best");
+    let key = format!("{proto} {}", checkpoint_identity(&r.model, &ck)?);
+    let legacy = format!("{proto} {} best epoch {:?}", ck.display(), r.conv.min_epoch);
+    Ok((root.join(&pass.name).join(format!("{}-seed{}.json", r.model, r.seed)), key, legacy))
+}
+
+/// The drives of `table` not saved yet (for `--report`, which drives
+/// nothing), one line each.
+pub fn missing_drives(out: &Path, runs: &[TrainingResult], p: &Protocol) -> Result<Vec<String>> {
+    let root = out.join("closed-loop");
+    let saved = |path: &Path, keys: &[&str]| {
+        std::fs::read_to_string(path).ok().and_then(|t| serde_json::from_str::<Saved>(&t).ok()).is_some_and(|s| keys.contains(&s.key.as_str()))
+    };
+    let mut missing = Vec::new();
+    for pass in passes() {
+        let proto = serde_json::to_string(&(p, &pass)).expect("protocol serialises");
+        for r in runs {
+            let (path, key, legacy) = net_drive(&root, &pass, &proto, r)?;
+            if !saved(&path, &[&key, &legacy]) {
+                missing.push(format!("{}: not driven yet ({} pass, {} seed {})", path.display(), pass.name, r.model, r.seed));
+            }
+        }
+        for base in ["expert", "straight"] {
+            let path = root.join(&pass.name).join(format!("{base}.json"));
+            if !saved(&path, &[&proto]) {
+                missing.push(format!("{}: not driven yet ({} pass, the {base} baseline)", path.display(), pass.name));
+            }
+        }
+    }
+    Ok(missing)
 }
 
 /// Drives every run's best checkpoint and the two baselines through every
@@ -123,11 +180,9 @@ pub fn table(
             if interrupt.load(Ordering::SeqCst) {
                 return Ok(None);
             }
+            let (path, key, legacy) = net_drive(&root, &pass, &proto, r)?;
             let ck = PathBuf::from(&r.dir).join("best");
-            // The best checkpoint changes when a run is resumed: its epoch is part of the key.
-            let key = format!("{proto} {} best epoch {:?}", ck.display(), r.conv.min_epoch);
-            let path = root.join(&pass.name).join(format!("{}-seed{}.json", r.model, r.seed));
-            let totals = cached(&path, &key, || {
+            let totals = cached(&path, &key, Some(&legacy), || {
                 if progress {
                     eprintln!("drive eval: closed loop, {} pass: {} seed {} drives {} trials", pass.name, r.model, r.seed, ts.len());
                 }
@@ -152,10 +207,10 @@ pub fn table(
             );
         }
         let key = proto.clone();
-        let expert = cached(&root.join(&pass.name).join("expert.json"), &key, || {
+        let expert = cached(&root.join(&pass.name).join("expert.json"), &key, None, || {
             Ok(closed_loop::totals("expert", &drive_all(&|t: &Trial| ExpertPolicy::new(t.seed, t), "expert", &ts, None, progress)?))
         })?;
-        let straight = cached(&root.join(&pass.name).join("straight.json"), &key, || {
+        let straight = cached(&root.join(&pass.name).join("straight.json"), &key, None, || {
             Ok(closed_loop::totals("straight", &drive_all(&|_: &Trial| StraightPolicy { motor: STRAIGHT_MOTOR }, "straight", &ts, None, progress)?))
         })?;
         tables.push(PassTable { pass, nets, order: order.to_vec(), baselines: vec![expert, straight] });

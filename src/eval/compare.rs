@@ -43,6 +43,9 @@ pub struct Plan {
     /// The global index of this plan's first training (the sparse half of
     /// `--tables` follows the full half's).
     pub first_index: usize,
+    /// `--report`: train and drive nothing; the report if every training and
+    /// drive is done, else the list of what is not.
+    pub report_only: bool,
 }
 
 /// The K-th of N slices of a comparison's trainings (`--shard K/N`).
@@ -79,6 +82,8 @@ pub enum Outcome {
     /// A shard went through its slice: `trained` of them finished (or found
     /// finished), `held` skipped because another live process is training them.
     Shard { trained: usize, of: usize, held: usize },
+    /// `--report` found work not done: one line per training or drive.
+    Missing(Vec<String>),
 }
 
 /// One training of a comparison, as [`train_or_reuse`] left it.
@@ -123,19 +128,30 @@ fn training_dir(out: &Path, model: ModelKind, seed: u64) -> PathBuf {
 /// Whether a saved run can be reused or resumed: the same setup, except
 /// that the epoch cap and the patience may change.
 fn same_setup(a: &Experiment, b: &Experiment) -> bool {
-    let (mut a, mut b) = (a.clone(), b.clone());
+    let (mut a, b) = (comparable(a), comparable(b));
     a.train.epochs = b.train.epochs;
     a.train.patience = b.train.patience;
-    a.data.normalize();
-    b.data.normalize();
     a == b
+}
+
+/// A setup as compared for reuse: the legacy stride folded into the step,
+/// and its paths as the files they name (`data` and `/abs/data` are one).
+fn comparable(e: &Experiment) -> Experiment {
+    let mut e = e.clone();
+    e.data.normalize();
+    let real = |p: &mut PathBuf| {
+        if let Ok(c) = std::fs::canonicalize(&*p) {
+            *p = c;
+        }
+    };
+    e.data_path.iter_mut().chain(e.val_data_path.iter_mut()).chain(e.init_from.iter_mut()).chain(e.extra_train_data.iter_mut()).for_each(real);
+    e
 }
 
 /// The settings in which two setups differ (epochs aside), as `name: old -> new`.
 fn differences(old: &Experiment, new: &Experiment) -> Vec<String> {
     let flat = |e: &Experiment| -> Vec<(String, String)> {
-        let mut e = e.clone();
-        e.data.normalize();
+        let e = comparable(e);
         let v = serde_json::to_value(&e).unwrap_or_default();
         let mut out = Vec::new();
         for (table, inner) in v.as_object().into_iter().flatten() {
@@ -215,6 +231,34 @@ fn train_or_reuse(plan: &Plan, model: ModelKind, seed: u64, k: usize, total: usi
             return Ok(Step::Interrupted);
         }
     }
+    finished(plan, model, seed, &dir, reused).map(|r| Step::Done(Box::new(r)))
+}
+
+/// What `--report` finds of one training: its figures if it is finished
+/// under this plan's setup, else why not (not started, stopped part-way,
+/// being trained, by whom).
+fn report_state(plan: &Plan, model: ModelKind, seed: u64) -> Result<std::result::Result<TrainingResult, String>> {
+    let mut exp = plan.base.clone();
+    exp.model = model;
+    exp.train.seed = seed;
+    let dir = training_dir(&plan.out, model, seed);
+    let holder = crate::fsutil::lock_holder(&dir.join(".lock")).filter(|(_, stale)| !stale).map(|(h, _)| format!(", being trained now ({})", h));
+    let holder = holder.unwrap_or_default();
+    let Some(run) = trainer::saved_progress(&dir)? else { return Ok(Err(format!("not started{holder}"))) };
+    if !same_setup(&run.experiment, &exp) {
+        return Ok(Err(format!("holds a run set up differently ({})", differences(&run.experiment, &exp).join(", "))));
+    }
+    let epochs = exp.train.epochs;
+    let done = (run.history.len() >= epochs || trainer::out_of_patience(&run.history, exp.train.patience, run.mean_baseline_loss).is_some()) && !run.partial;
+    if !done || !dir.join("summary.json").exists() {
+        return Ok(Err(format!("{} of at most {epochs} epochs done{holder}", run.history.len())));
+    }
+    finished(plan, model, seed, &dir, true).map(Ok)
+}
+
+/// The figures of a finished training in `dir`, over the plan's first `epochs` epochs.
+fn finished(plan: &Plan, model: ModelKind, seed: u64, dir: &Path, reused: bool) -> Result<TrainingResult> {
+    let epochs = plan.base.train.epochs;
     let summary: Summary = serde_json::from_str(
         &std::fs::read_to_string(dir.join("summary.json")).with_context(|| format!("reading {}/summary.json", dir.display()))?,
     )
@@ -222,12 +266,12 @@ fn train_or_reuse(plan: &Plan, model: ModelKind, seed: u64, k: usize, total: usi
     let history = trainer::saved_progress(&dir)?.with_context(|| format!("{}: no training state", dir.display()))?.history;
     let rows: Vec<&EpochRow> = history.iter().take(epochs).collect();
     let losses: Vec<f64> = rows.iter().map(|r| r.val_loss).collect();
-    Ok(Step::Done(Box::new(TrainingResult {
+    Ok(TrainingResult {
         model: model.name().to_string(),
         seed,
         dir: dir.display().to_string(),
         reused,
-        conv: metrics::paper(&losses, exp.train.rate_start_k),
+        conv: metrics::paper(&losses, plan.base.train.rate_start_k),
         authors: metrics::authors(&losses),
         params: summary.params,
         mean_baseline_loss: summary.mean_baseline_loss,
@@ -240,7 +284,7 @@ fn train_or_reuse(plan: &Plan, model: ModelKind, seed: u64, k: usize, total: usi
         epochs_trained: losses.len(),
         stopped: summary.stopped.clone(),
         val_losses: losses,
-    })))
+    })
 }
 
 #[derive(Debug, Serialize)]
@@ -274,6 +318,9 @@ pub fn execute(plan: &Plan) -> Result<Outcome> {
         bail!("nothing to compare: give at least one model and one seed");
     }
     std::fs::create_dir_all(&plan.out).with_context(|| format!("creating {}", plan.out.display()))?;
+    if plan.report_only {
+        return report_only(plan);
+    }
     let total = plan.models.len() * plan.seeds.len();
     let mut runs = Vec::new();
     let mut held = 0;
@@ -309,6 +356,33 @@ pub fn execute(plan: &Plan) -> Result<Outcome> {
             Some(t) => report.closed_loop = Some(t),
             None => return Ok(Outcome::Interrupted),
         }
+    }
+    write(plan, &report)?;
+    Ok(Outcome::Report(report))
+}
+
+/// `--report`: reads every training and drive, and writes the report only
+/// if all are done.
+fn report_only(plan: &Plan) -> Result<Outcome> {
+    let mut runs = Vec::new();
+    let mut missing = Vec::new();
+    for &seed in &plan.seeds {
+        for &m in &plan.models {
+            match report_state(plan, m, seed)? {
+                Ok(r) => runs.push(r),
+                Err(why) => missing.push(format!("{}: {why}", training_dir(&plan.out, m, seed).display())),
+            }
+        }
+    }
+    let mut report = build(plan, runs);
+    if let Some(p) = &plan.closed_loop {
+        missing.extend(super::closed::missing_drives(&plan.out, &report.runs, p)?);
+        if missing.is_empty() {
+            report.closed_loop = super::closed::table(&plan.out, &report.runs, &report.models, p, plan.device, &plan.interrupt, plan.progress)?;
+        }
+    }
+    if !missing.is_empty() {
+        return Ok(Outcome::Missing(missing));
     }
     write(plan, &report)?;
     Ok(Outcome::Report(report))

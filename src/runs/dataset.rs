@@ -126,16 +126,21 @@ impl Dataset {
     /// a frame that ends none (a bug) gets the newest frame's command at
     /// every step rather than a panic mid-training.
     pub fn targets_into(&self, s: Sample, out: &mut [f32]) {
-        let targets = self.runs[s.run as usize].index.window(s.end).map_or([s.end; crate::facts::STEPS], |w| w.targets);
-        self.commands_into(s, &targets, out);
+        let index = &self.runs[s.run as usize].index;
+        match index.window(s.end) {
+            Some(w) => self.commands_into(s, &w, out),
+            None => {
+                let c = command(&index.frames[s.end as usize], s.flip);
+                out.chunks_exact_mut(2).for_each(|o| o.copy_from_slice(&c));
+            }
+        }
     }
 
-    /// The commands of frames `targets` of the sample's run, flip applied:
-    /// the targets of a window already picked (the loader's).
-    pub fn commands_into(&self, s: Sample, targets: &[u32; crate::facts::STEPS], out: &mut [f32]) {
-        let frames = &self.runs[s.run as usize].index.frames;
-        for (j, &f) in targets.iter().enumerate().take(out.len() / 2) {
-            out[2 * j..2 * j + 2].copy_from_slice(&command(&frames[f as usize], s.flip));
+    /// The targets of a window already picked (the loader's), flip applied.
+    pub fn commands_into(&self, s: Sample, w: &super::index::Window, out: &mut [f32]) {
+        let steps = self.runs[s.run as usize].index.targets_of(w);
+        for (o, [st, mo]) in out.chunks_exact_mut(2).zip(steps) {
+            o.copy_from_slice(&[if s.flip { 1.0 - st } else { st }, mo]);
         }
     }
 }

@@ -87,10 +87,40 @@ pub struct RunIndex {
     /// time its frame may lie: half the median frame period.
     pub step_ns: u64,
     pub tolerance_ns: u64,
+    /// The controls as recorded (scaled to [0, 1]), at their own times:
+    /// a window's targets are read from them at its steps' times.
+    pub controls: Controls,
     /// The topic map's intervention topic, if it names one.
     pub intervention_topic: Option<String>,
     /// Decode problems of control/state messages (first few, with counts).
     pub warnings: Vec<String>,
+}
+
+/// Steering and motor as recorded, scaled by the topic map, times ascending.
+#[derive(Clone, Debug, Default)]
+pub struct Controls {
+    pub steering: Vec<(u64, f32)>,
+    pub motor: Vec<(u64, f32)>,
+}
+
+impl Controls {
+    fn of(g: &Gathered, map: &TopicMap) -> Self {
+        let scaled = |role: &str, c: &crate::topics::ControlTopic| -> Vec<(u64, f32)> {
+            g.series.get(role).map_or_else(Vec::new, |s| s.points.iter().map(|&(t, v)| (t, c.scale(v) as f32)).collect())
+        };
+        Self { steering: scaled("steering", &map.steering), motor: scaled("motor", &map.motor) }
+    }
+
+    /// (steering, motor) in force at `t` (the last of each at or before
+    /// it), clamped to [0, 1] as frames' are; `None` where either has no
+    /// finite value yet.
+    pub fn at(&self, t: u64) -> Option<[f32; 2]> {
+        let last = |s: &[(u64, f32)]| {
+            let i = s.partition_point(|p| p.0 <= t);
+            i.checked_sub(1).map(|i| s[i].1).filter(|v| v.is_finite()).map(|v| v.clamp(0.0, 1.0))
+        };
+        Some([last(&self.steering)?, last(&self.motor)?])
+    }
 }
 
 struct Series {
@@ -456,6 +486,7 @@ impl RunIndex {
         let period_ns = order_cameras(&mut g, &mut report);
         let (frames, usable) = pair_frames(&g, map, cfg, period_ns, &mut report);
         let (segments, windows) = segments_and_windows(&frames, &usable, cfg, period_ns, &mut report);
+        let controls = Controls::of(&g, map);
         let mut warnings = std::mem::take(&mut g.warnings);
         warnings.extend(heavy_drops(&report, map, cfg));
         for scan in &g.scans {
@@ -478,6 +509,7 @@ impl RunIndex {
             step_ns: cfg.step_ns(),
             tolerance_ns: period_ns / 2,
             warnings,
+            controls,
             intervention_topic: map.intervention.as_ref().map(|i| i.topic.clone()),
         })
     }
@@ -489,6 +521,19 @@ impl RunIndex {
         let si = self.segments.partition_point(|s| s.end < e);
         let seg = self.segments.get(si).filter(|s| s.start <= e)?;
         Grid { step_ns: self.step_ns, tolerance_ns: self.tolerance_ns }.window(&self.frames, seg, e)
+    }
+
+    /// A window's targets, (steering, motor) per step: the commands in
+    /// force at each step's time (the newest frame's time plus k steps),
+    /// read from the control topics, so that a camera whose frames fall
+    /// between the steps still learns the commands 0.1 s apart. At 30 Hz
+    /// the steps fall on frames and these are the target frames' commands.
+    pub fn targets_of(&self, w: &Window) -> [[f32; 2]; STEPS] {
+        let t0 = self.frames[w.inputs[FRAMES - 1] as usize].t_ns;
+        std::array::from_fn(|k| {
+            let f = &self.frames[w.targets[k] as usize];
+            self.controls.at(t0 + k as u64 * self.step_ns).unwrap_or([f.steering, f.motor])
+        })
     }
 
     /// The input frames of a window ending at frame `end`, picked among

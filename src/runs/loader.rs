@@ -127,7 +127,7 @@ impl Loader {
                 write_planes(&self.lut, &img, s.flip, &mut x[ch * HEIGHT * WIDTH..(ch + 3) * HEIGHT * WIDTH]);
             }
         }
-        self.ds.commands_into(s, &w.targets, y);
+        self.ds.commands_into(s, &w, y);
         Ok(())
     }
 
