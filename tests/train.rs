@@ -210,4 +210,11 @@ fn sigterm_mid_epoch_saves_and_a_resume_equals_an_uninterrupted_run() {
     let out = Command::new(bin).args(&resume).output().unwrap();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     assert_eq!(losses(&history(&cut)), losses(&history(&whole)), "the resumed run differs from the uninterrupted one");
+    // Every weight, as the export reads it (the .bpk files' headers differ run to run).
+    let weights = |d: &Path| {
+        let (net, _) = drive::checkpoint::load(&d.join("last"), &drive::device::DeviceKind::Flex.device()).unwrap();
+        drive::export::state_dict(&net).unwrap()
+    };
+    let (a, b) = (weights(&cut), weights(&whole));
+    assert!(!a.is_empty() && a == b, "the resumed run's weights differ from the uninterrupted run's");
 }

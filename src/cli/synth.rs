@@ -11,7 +11,7 @@ use drive::sim::{self, Condition, SynthOptions};
 See configs/topics.toml. Same options, same bytes.")]
 pub struct Args {
     /// Folder to write the runs into (created if missing).
-    #[arg(long, value_name = "DIR", required_unless_present = "preview")]
+    #[arg(long, value_name = "DIR", required_unless_present_any = ["preview", "builtin"])]
     out: Option<PathBuf>,
     /// Number of runs (tracks); directions alternate, conditions cycle.
     #[arg(long, default_value_t = 4)]
@@ -55,9 +55,18 @@ pub struct Args {
     /// Instead of recording, write a PNG contact sheet of left/right frames, one row per condition.
     #[arg(long, value_name = "PNG")]
     preview: Option<PathBuf>,
+    /// Instead, build a built-in data set in the cache, as `drive train` and `drive eval` would
+    /// on first use (once; a finished set is kept), and print its path: the first step before a
+    /// job array, so that its tasks do not wait on one another's synthesis.
+    #[arg(long, value_enum, value_name = "SET", conflicts_with_all = ["out", "preview"])]
+    builtin: Option<drive::runs::config::Builtin>,
 }
 
 pub fn execute(a: Args) -> Result<()> {
+    if let Some(set) = a.builtin {
+        println!("{}", drive::sim::cache::builtin_dataset(set, true)?.display());
+        return Ok(());
+    }
     if !(1..=100).contains(&a.quality) {
         bail!("--quality must be in 1..100, got {}", a.quality);
     }
