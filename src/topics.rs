@@ -31,6 +31,11 @@ pub struct ControlTopic {
     /// a moving car). Unset: the data config's `min_motor` (scaled units).
     #[serde(default)]
     pub moving_above: Option<f64>,
+    /// The value that centres the wheels (steering) or stops the car
+    /// (motor), which `drive pilot` publishes when it stops the car.
+    /// Unset: mid-range for steering, `min` for motor.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub neutral: Option<f64>,
 }
 
 fn default_field() -> String {

@@ -6,7 +6,9 @@ mod eval;
 mod export;
 mod inspect;
 mod models;
+mod pilot;
 mod predict;
+mod replay;
 mod sim;
 mod synth;
 mod train;
@@ -75,12 +77,16 @@ pub enum Command {
     Export(export::Args),
     /// Run a checkpoint over a recording as the car would; write the predictions as MCAP (Foxglove) or JSON.
     Predict(predict::Args),
+    /// Drive a ROS 2 car: a node over DDS (no ROS install) from its cameras to its command topics.
+    Pilot(pilot::Args),
+    /// Publish a recording's ROS 2 topics into DDS at their recorded timing (as `ros2 bag play`).
+    Replay(replay::Args),
 }
 
 pub fn execute(cli: Cli) -> Result<()> {
     let threads = init_threads(cli.threads);
     let device = cli.device;
-    if !matches!(cli.command, Command::Synth(_) | Command::Inspect(_)) {
+    if !matches!(cli.command, Command::Synth(_) | Command::Inspect(_) | Command::Replay(_)) {
         device.check()?;
     }
     match cli.command {
@@ -94,5 +100,7 @@ pub fn execute(cli: Cli) -> Result<()> {
         Command::Dagger(a) => dagger::execute(a, device),
         Command::Export(a) => export::execute(a, device),
         Command::Predict(a) => predict::execute(a, device, threads),
+        Command::Pilot(a) => pilot::execute(a, device, threads),
+        Command::Replay(a) => replay::execute(a),
     }
 }

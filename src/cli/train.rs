@@ -55,6 +55,19 @@ pub(crate) fn interrupt_flag() -> Arc<AtomicBool> {
     interrupt
 }
 
+/// A flag set by SIGINT or SIGTERM, for commands that stop cleanly on their
+/// own (a node publishes its stop; a replay ends); a second signal exits.
+pub(crate) fn interrupt_flag_quiet() -> Arc<AtomicBool> {
+    let interrupt = Arc::new(AtomicBool::new(false));
+    let flag = interrupt.clone();
+    let _ = ctrlc::set_handler(move || {
+        if flag.swap(true, Ordering::SeqCst) {
+            std::process::exit(130);
+        }
+    });
+    interrupt
+}
+
 /// The data and protocol flags `drive train` and `drive eval` share.
 #[derive(clap::Args, Debug)]
 pub(crate) struct ProtocolFlags {

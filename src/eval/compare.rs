@@ -505,6 +505,7 @@ mod tests {
             closed_loop: None,
             shard: None,
             first_index: 0,
+            report_only: false,
         }
     }
 

@@ -1,0 +1,134 @@
+//! `drive pilot` against an independent DDS: Eclipse Cyclone DDS (a ROS 2
+//! RMW, from PyPI) plays the car (tests/dds_car.py): it publishes a
+//! recording's stereo frames and a driving mode, and records the
+//! AckermannDriveStamped commands. The node's commands must be the ones
+//! `drive predict` computes for those frames, in the map's units, capped by
+//! --max-speed; it must stay silent while a person drives, and stop the car
+//! after corrupt frames, when the frames stop, and on SIGTERM. All traffic
+//! stays on loopback (../shared/dds/cyclonedds-lo.xml, --interface 127.0.0.1).
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+/// The Python with Cyclone DDS and the MCAP readers, or None (the test skips).
+fn python() -> Option<String> {
+    let py = std::env::var("DRIVE_PYTHON").ok()?;
+    let ok = Command::new(&py).args(["-c", "import cyclonedds.domain, mcap_ros2.decoder"]).output().ok()?.status.success();
+    ok.then_some(py)
+}
+
+const MAP: &str = r#"
+[left]
+topic = "/cam/left/compressed"
+[right]
+topic = "/cam/right/compressed"
+[steering]
+topic = "/cmd"
+field = "drive.steering_angle"
+min = -0.5
+max = 0.5
+[motor]
+topic = "/cmd"
+field = "drive.speed"
+min = 0.0
+max = 4.0
+[state]
+topic = "/car/mode"
+driving = [1]
+"#;
+
+#[test]
+fn pilot_drives_a_cyclone_dds_car_as_predict_would_and_stops_safely() {
+    let Some(py) = python() else {
+        eprintln!("SKIPPED: DRIVE_PYTHON with cyclonedds and mcap-ros2-support is not available");
+        return;
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let map = dir.path().join("car.toml");
+    std::fs::write(&map, MAP).unwrap();
+    let run = root().join("data-fixtures/run-000-day-ccw.mcap");
+    let ck = root().join("models/fcn");
+    let domain = (40 + std::process::id() % 150).to_string();
+    let mut node = Command::new(env!("CARGO_BIN_EXE_drive"))
+        .args(["--threads", "1", "pilot", "--checkpoint"])
+        .arg(&ck)
+        .arg("--topics")
+        .arg(&map)
+        .args(["--domain", &domain, "--interface", "127.0.0.1", "--stale-ms", "300", "--max-speed", "2.0", "--json"])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let result = dir.path().join("car.json");
+    let mut car = Command::new(&py)
+        .arg(root().join("tests/dds_car.py"))
+        .arg(&run)
+        .arg(&result)
+        .arg(&domain)
+        .env("CYCLONEDDS_URI", format!("file://{}", root().join("../shared/dds/cyclonedds-lo.xml").display()))
+        .spawn()
+        .unwrap();
+    let ready = PathBuf::from(format!("{}.ready", result.display()));
+    let deadline = Instant::now() + Duration::from_secs(120);
+    while !ready.exists() && Instant::now() < deadline && car.try_wait().unwrap().is_none() {
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    // SAFETY: signalling our own child.
+    unsafe { libc::kill(node.id() as i32, libc::SIGTERM) };
+    let node_out = wait_output(&mut node);
+    std::fs::write(format!("{}.stop", result.display()), "").unwrap();
+    assert!(car.wait().unwrap().success(), "the car script failed; node: {}", node_out.1);
+    assert!(node_out.0, "the node did not exit cleanly on SIGTERM: {}", node_out.1);
+    let got: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&result).unwrap()).unwrap();
+    check(&got, &run, &ck, &node_out.1);
+}
+
+fn wait_output(child: &mut std::process::Child) -> (bool, String) {
+    use std::io::Read;
+    let status = child.wait().unwrap();
+    let mut err = String::new();
+    child.stderr.take().unwrap().read_to_string(&mut err).unwrap();
+    (status.success(), err)
+}
+
+fn check(got: &serde_json::Value, run: &Path, ck: &Path, node_log: &str) {
+    let cmds = got["commands"].as_array().unwrap();
+    let frames: Vec<u64> = got["frames"].as_array().unwrap().iter().map(|v| v.as_u64().unwrap()).collect();
+    let half = got["half"].as_u64().unwrap() as usize;
+    let of = |phase: &'static str| cmds.iter().filter(move |c| c["phase"] == phase);
+    let is_stop = |c: &serde_json::Value| c["steering"].as_f64().unwrap().abs() < 1e-6 && c["speed"].as_f64().unwrap() == 0.0;
+    // What drive predict says for every frame of the recording, by stamp.
+    let out = Command::new(env!("CARGO_BIN_EXE_drive")).args(["--threads", "1", "predict", "--checkpoint"]).arg(ck).arg("--data").arg(run).arg("--json").output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let pred: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let by_stamp: std::collections::HashMap<u64, &serde_json::Value> =
+        pred["predictions"].as_array().unwrap().iter().map(|p| (p["log_time_ns"].as_u64().unwrap(), p)).collect();
+    let mut compared = 0;
+    for c in cmds.iter().filter(|c| !is_stop(c)) {
+        let t = c["stamp_ns"].as_u64().unwrap();
+        let p = by_stamp.get(&t).unwrap_or_else(|| panic!("a command for a frame predict does not answer: {t}; {node_log}"));
+        let step0 = p["steps"][0].as_array().unwrap();
+        let (s, m) = (step0[0].as_f64().unwrap(), step0[1].as_f64().unwrap());
+        // The car's map: steering -0.5..0.5, speed 0..4 m/s, capped at 2.
+        assert!((c["steering"].as_f64().unwrap() - (s - 0.5)).abs() < 1e-4, "steering at {t}: {c} vs predict {s}");
+        assert!((c["speed"].as_f64().unwrap() - (4.0 * m).min(2.0)).abs() < 1e-4, "speed at {t}: {c} vs predict {m}");
+        compared += 1;
+    }
+    assert!(of("autonomy").filter(|c| !is_stop(c)).count() >= 10, "too few commands while autonomous: {cmds:?}\n{node_log}");
+    assert!(compared >= 20, "only {compared} commands; {node_log}");
+    // A person drove frames half..half+30: no command for any of them.
+    let person: std::collections::HashSet<u64> = frames[half..half + 30].iter().copied().collect();
+    assert!(!cmds.iter().any(|c| person.contains(&c["stamp_ns"].as_u64().unwrap()) && !is_stop(c)), "a command while a person drove");
+    assert!(node_log.contains("a person drives: publishing nothing"), "{node_log}");
+    // Three corrupt frame pairs: a stop before the good frames drive again.
+    assert!(of("corrupt").chain(of("rest")).any(is_stop), "no stop after corrupt frames: {cmds:?}");
+    assert!(node_log.contains("3 frame pairs in a row could not be used"), "{node_log}");
+    // The frames stopped: a stop within the silence; SIGTERM: another.
+    assert!(of("silence").any(is_stop), "no stop when the frames stopped: {cmds:?}\n{node_log}");
+    assert!(of("sigterm").any(is_stop), "no stop on SIGTERM: {cmds:?}\n{node_log}");
+}
