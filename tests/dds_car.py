@@ -4,6 +4,7 @@ sensor_msgs/CompressedImage and a driving mode as std_msgs/UInt8, and
 records the ackermann_msgs/AckermannDriveStamped commands drive_pilot sends.
 
     python dds_car.py RUN.mcap RESULT.json DOMAIN
+    python dds_car.py --listen RUN.mcap RESULT.json DOMAIN SECONDS   (for drive replay)
 
 Phases (frame counts of the recording's frames, published at 30 Hz):
   autonomy   mode 2, the first half of the frames
@@ -84,12 +85,33 @@ def frames(path):
     return [(t, left[t], right[t]) for t in sorted(left) if t in right]
 
 
+def listen(run, out, domain, seconds):
+    """`drive replay`'s far end: the left camera's messages as Cyclone receives them."""
+    dp = DomainParticipant(domain)
+    reader = DataReader(dp, Topic(dp, "rt/camera/left/image_raw/compressed", CompressedImage), qos=Qos(Policy.Reliability.BestEffort))
+    got = []
+    with open(out + ".ready", "w") as f:
+        f.write("ready")
+    end = time.time() + seconds
+    while time.time() < end:
+        for s in reader.take(N=100):
+            if hasattr(s, "header"):
+                got.append({"at": time.time(), "stamp_ns": s.header.stamp.sec * 1_000_000_000 + s.header.stamp.nanosec, "data": bytes(s.data).hex()})
+        time.sleep(0.005)
+    want = {t: l.hex() for t, l, _ in frames(run)}
+    with open(out, "w") as f:
+        json.dump({"received": got, "recorded": want}, f)
+
+
 def main():
+    if sys.argv[1] == "--listen":
+        return listen(sys.argv[2], sys.argv[3], int(sys.argv[4]), float(sys.argv[5]))
     run, out, domain = sys.argv[1], sys.argv[2], int(sys.argv[3])
     dp = DomainParticipant(domain)
     sensor = Qos(Policy.Reliability.BestEffort, Policy.History.KeepLast(5))
     reliable = Qos(Policy.Reliability.Reliable(duration(seconds=1)), Policy.History.KeepLast(10))
-    cams = [DataWriter(dp, Topic(dp, f"rt/cam/{s}/compressed", CompressedImage), qos=sensor) for s in ("left", "right")]
+    # The left camera best effort (as ROS 2 camera drivers publish), the right reliable: the node takes both.
+    cams = [DataWriter(dp, Topic(dp, f"rt/cam/{s}/compressed", CompressedImage), qos=q) for s, q in (("left", sensor), ("right", reliable))]
     mode = DataWriter(dp, Topic(dp, "rt/car/mode", UInt8), qos=reliable)
     got = []
     reader = DataReader(dp, Topic(dp, "rt/cmd", AckermannDriveStamped), qos=reliable)

@@ -43,7 +43,22 @@ driving = [1]
 "#;
 
 #[test]
-fn pilot_drives_a_cyclone_dds_car_as_predict_would_and_stops_safely() {
+fn fcn_drives_a_cyclone_dds_car_as_predict_would_and_stops_safely() {
+    drive_the_car("fcn", 0);
+}
+
+/// F-RFCN streams on the car: one CNN pass per frame, the LSTMs per command.
+#[test]
+fn frfcn_drives_a_cyclone_dds_car_as_predict_would_and_stops_safely() {
+    drive_the_car("frfcn", 31);
+}
+
+/// A DDS domain of this test's own (tests run at once in one process).
+fn domain(offset: u32) -> String {
+    (40 + (std::process::id() + offset) % 150).to_string()
+}
+
+fn drive_the_car(net: &str, offset: u32) {
     let Some(py) = python() else {
         eprintln!("SKIPPED: DRIVE_PYTHON with cyclonedds and mcap-ros2-support is not available");
         return;
@@ -52,14 +67,14 @@ fn pilot_drives_a_cyclone_dds_car_as_predict_would_and_stops_safely() {
     let map = dir.path().join("car.toml");
     std::fs::write(&map, MAP).unwrap();
     let run = root().join("data-fixtures/run-000-day-ccw.mcap");
-    let ck = root().join("models/fcn");
-    let domain = (40 + std::process::id() % 150).to_string();
+    let ck = root().join("models").join(net);
+    let domain = domain(offset);
     let mut node = Command::new(env!("CARGO_BIN_EXE_drive"))
         .args(["--threads", "1", "pilot", "--checkpoint"])
         .arg(&ck)
         .arg("--topics")
         .arg(&map)
-        .args(["--domain", &domain, "--interface", "127.0.0.1", "--stale-ms", "300", "--max-speed", "2.0", "--json"])
+        .args(["--domain", &domain, "--dds-interface", "lo", "--stale-ms", "300", "--max-speed", "2.0", "--json"])
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()
@@ -115,11 +130,16 @@ fn check(got: &serde_json::Value, run: &Path, ck: &Path, node_log: &str) {
         let step0 = p["steps"][0].as_array().unwrap();
         let (s, m) = (step0[0].as_f64().unwrap(), step0[1].as_f64().unwrap());
         // The car's map: steering -0.5..0.5, speed 0..4 m/s, capped at 2.
-        assert!((c["steering"].as_f64().unwrap() - (s - 0.5)).abs() < 1e-4, "steering at {t}: {c} vs predict {s}");
-        assert!((c["speed"].as_f64().unwrap() - (4.0 * m).min(2.0)).abs() < 1e-4, "speed at {t}: {c} vs predict {m}");
+        assert!((c["steering"].as_f64().unwrap() - (s - 0.5)).abs() < 1e-5, "steering at {t}: {c} vs predict {s}");
+        assert!((c["speed"].as_f64().unwrap() - (4.0 * m).min(2.0)).abs() < 1e-5, "speed at {t}: {c} vs predict {m}");
         compared += 1;
     }
     assert!(of("autonomy").filter(|c| !is_stop(c)).count() >= 10, "too few commands while autonomous: {cmds:?}\n{node_log}");
+    // Every 0.1 s step answered while autonomous: commands three 30 Hz frames apart, none missing.
+    let stamps: Vec<u64> = of("autonomy").filter(|c| !is_stop(c)).map(|c| c["stamp_ns"].as_u64().unwrap()).collect();
+    for w in stamps.windows(2) {
+        assert!((w[1] - w[0]).abs_diff(100_000_000) < 2_000_000, "commands {} ms apart: {stamps:?}", (w[1] - w[0]) / 1_000_000);
+    }
     assert!(compared >= 20, "only {compared} commands; {node_log}");
     // A person drove frames half..half+30: no command for any of them.
     let person: std::collections::HashSet<u64> = frames[half..half + 30].iter().copied().collect();
@@ -131,4 +151,50 @@ fn check(got: &serde_json::Value, run: &Path, ck: &Path, node_log: &str) {
     // The frames stopped: a stop within the silence; SIGTERM: another.
     assert!(of("silence").any(is_stop), "no stop when the frames stopped: {cmds:?}\n{node_log}");
     assert!(of("sigterm").any(is_stop), "no stop on SIGTERM: {cmds:?}\n{node_log}");
+}
+
+/// `drive replay` into Cyclone DDS: the left camera's messages arrive byte
+/// for byte as recorded, with the recorded stamps, at the recorded pace.
+#[test]
+fn replay_publishes_a_recording_as_recorded_into_cyclone_dds() {
+    let Some(py) = python() else {
+        eprintln!("SKIPPED: DRIVE_PYTHON with cyclonedds and mcap-ros2-support is not available");
+        return;
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let run = root().join("data-fixtures/run-000-day-ccw.mcap");
+    let result = dir.path().join("listen.json");
+    let domain = domain(77);
+    let mut listener = Command::new(&py)
+        .arg(root().join("tests/dds_car.py"))
+        .args(["--listen"])
+        .arg(&run)
+        .arg(&result)
+        .args([&domain, "12"])
+        .env("CYCLONEDDS_URI", format!("file://{}", root().join("../shared/dds/cyclonedds-lo.xml").display()))
+        .spawn()
+        .unwrap();
+    let ready = PathBuf::from(format!("{}.ready", result.display()));
+    while !ready.exists() && listener.try_wait().unwrap().is_none() {
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let out = Command::new(env!("CARGO_BIN_EXE_drive"))
+        .arg("replay")
+        .arg(&run)
+        .args(["--domain", &domain, "--dds-interface", "lo", "--topics", "/camera/left/image_raw/compressed", "--delay", "2"])
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(listener.wait().unwrap().success());
+    let got: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&result).unwrap()).unwrap();
+    let (received, recorded) = (got["received"].as_array().unwrap(), got["recorded"].as_object().unwrap());
+    assert!(received.len() >= recorded.len() - 2, "{} of {} frames arrived", received.len(), recorded.len());
+    for m in received {
+        let want = recorded.get(&m["stamp_ns"].as_u64().unwrap().to_string()).expect("a stamp the recording has");
+        assert_eq!(&m["data"], want, "frame {} changed on the way", m["stamp_ns"]);
+    }
+    // At the recorded pace: 180 frames at 30 Hz take about 6 s.
+    let at = |m: &serde_json::Value| m["at"].as_f64().unwrap();
+    let (span, stamps) = (at(received.last().unwrap()) - at(&received[0]), (received.last().unwrap()["stamp_ns"].as_u64().unwrap() - received[0]["stamp_ns"].as_u64().unwrap()) as f64 / 1e9);
+    assert!((span - stamps).abs() < 0.5, "played {span:.2} s of a {stamps:.2} s recording");
 }

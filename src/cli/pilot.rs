@@ -13,16 +13,54 @@ pub struct GraphFlags {
     /// ROS domain [default: $ROS_DOMAIN_ID, else 0].
     #[arg(long, value_name = "N")]
     domain: Option<u16>,
-    /// Only this local address carries DDS traffic (repeat for several); 127.0.0.1 keeps it on
-    /// this machine [default: every interface, as ROS 2 does].
-    #[arg(long = "interface", value_name = "ADDR")]
-    interfaces: Vec<IpAddr>,
+    /// Only this network interface (a name such as `lo` or `eth0`, or one of its addresses)
+    /// carries DDS traffic; repeat for several. `lo` keeps everything on this machine
+    /// [default: every interface, as ROS 2 does].
+    #[arg(long = "dds-interface", alias = "interface", value_name = "NAME|ADDR")]
+    interfaces: Vec<String>,
 }
 
 impl GraphFlags {
     pub fn graph(&self) -> Result<Graph> {
-        Ok(Graph { domain: match self.domain { Some(d) => d, None => dds::domain_from_env()? }, interfaces: self.interfaces.clone() })
+        let mut addrs = Vec::new();
+        for i in &self.interfaces {
+            match i.parse::<IpAddr>() {
+                Ok(a) => addrs.push(a),
+                Err(_) => {
+                    let found = interface_addrs(i);
+                    if found.is_empty() {
+                        bail!("--dds-interface {i}: no such network interface with an IPv4 address (see `ip addr`)");
+                    }
+                    addrs.extend(found);
+                }
+            }
+        }
+        Ok(Graph { domain: match self.domain { Some(d) => d, None => dds::domain_from_env()? }, interfaces: addrs })
     }
+}
+
+/// The IPv4 addresses of the interface called `name` (getifaddrs).
+fn interface_addrs(name: &str) -> Vec<IpAddr> {
+    let mut out = Vec::new();
+    let mut list: *mut libc::ifaddrs = std::ptr::null_mut();
+    // SAFETY: getifaddrs fills `list` with a linked list we only read, then free once.
+    unsafe {
+        if libc::getifaddrs(&mut list) != 0 {
+            return out;
+        }
+        let mut p = list;
+        while !p.is_null() {
+            let ifa = &*p;
+            let is = !ifa.ifa_name.is_null() && std::ffi::CStr::from_ptr(ifa.ifa_name).to_str() == Ok(name);
+            if is && !ifa.ifa_addr.is_null() && (*ifa.ifa_addr).sa_family as i32 == libc::AF_INET {
+                let sin = &*(ifa.ifa_addr as *const libc::sockaddr_in);
+                out.push(IpAddr::V4(std::net::Ipv4Addr::from(u32::from_be(sin.sin_addr.s_addr))));
+            }
+            p = ifa.ifa_next;
+        }
+        libc::freeifaddrs(list);
+    }
+    out
 }
 
 #[derive(clap::Args, Debug)]
@@ -70,10 +108,25 @@ pub fn execute(a: Args, device: DeviceKind, threads: usize) -> Result<()> {
     }
     let engine = drive::pilot::Engine::for_device(device, threads);
     let (net, meta) = drive::checkpoint::load(&a.checkpoint, &engine.device())?;
-    let map = match &a.topics {
+    let mut map = match &a.topics {
         Some(p) => drive::topics::TopicMap::load(p)?,
         None => drive::checkpoint::topics(&a.checkpoint, &meta)?,
     };
+    // Checkpoints saved before maps had `neutral` carry the built-in map
+    // without it: its car stops at 49, not at its motor's min (full reverse).
+    let builtin = drive::topics::TopicMap::default();
+    for (c, b) in [(&mut map.steering, &builtin.steering), (&mut map.motor, &builtin.motor)] {
+        if c.neutral.is_none() && (c.topic.as_str(), c.field.as_str(), c.min, c.max) == (b.topic.as_str(), b.field.as_str(), b.min, b.max) {
+            c.neutral = b.neutral;
+        }
+    }
+    let (s, m) = (&map.steering, &map.motor);
+    eprintln!(
+        "drive pilot: a stop is steering {} and motor {}{}",
+        s.neutral.unwrap_or_else(|| s.unscale(0.5)),
+        m.neutral.unwrap_or(m.min),
+        if m.neutral.is_none() { " (the motor's min: set `neutral` under [motor] in the topic map if the car stops elsewhere)" } else { " (the map's neutral)" }
+    );
     let mut pilot = drive::pilot::Pilot::new(&net, map.clone(), &engine)?;
     let data = drive::checkpoint::experiment(&a.checkpoint)?.map(|e| e.data).unwrap_or_default();
     pilot.set_step(data.step_s, data.max_gap_s);

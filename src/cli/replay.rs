@@ -20,12 +20,16 @@ pub struct Args {
     /// Only these topics (comma-separated) [default: all].
     #[arg(long, value_delimiter = ',', value_name = "TOPICS")]
     topics: Vec<String>,
+    /// Seconds to wait after joining before the first message, so that subscribers have
+    /// discovered the topics (DDS takes a few hundred milliseconds).
+    #[arg(long, default_value_t = 1.0, value_name = "S")]
+    delay: f64,
     #[command(flatten)]
     graph: super::pilot::GraphFlags,
 }
 
 pub fn execute(a: Args) -> Result<()> {
-    let o = dds::replay::Options { graph: a.graph.graph()?, rate: a.rate, repeat: a.repeat, only: a.topics, progress: true };
+    let o = dds::replay::Options { graph: a.graph.graph()?, rate: a.rate, repeat: a.repeat, only: a.topics, delay: a.delay, progress: true };
     let stop = super::train::interrupt_flag_quiet();
     let r = dds::replay::run(&a.recording, &o, &stop)?;
     for s in &r.skipped {

@@ -27,6 +27,11 @@ pub struct Graph {
 impl Graph {
     /// A ROS 2 node named `name` on this graph.
     pub fn node(&self, name: &str) -> Result<Node> {
+        Ok(self.join(name)?.1)
+    }
+
+    /// A ROS 2 node named `name` on this graph, with its context (for what discovery found).
+    pub fn join(&self, name: &str) -> Result<(Context, Node)> {
         let mut b = DomainParticipantBuilder::new(self.domain);
         if !self.interfaces.is_empty() {
             b = b.with_only_networks(self.interfaces.iter().copied());
@@ -34,8 +39,10 @@ impl Graph {
         let participant = b.build().with_context(|| format!("joining DDS domain {}", self.domain))?;
         let ctx = Context::from_domain_participant(participant).context("starting the ROS 2 context")?;
         let opts = NodeOptions::new().enable_rosout(false).start_parameter_services(false);
-        ctx.new_node(NodeName::new("/", name).map_err(|e| anyhow::anyhow!("node name {name}: {e:?}"))?, opts)
-            .map_err(|e| anyhow::anyhow!("creating node {name}: {e:?}"))
+        let node = ctx
+            .new_node(NodeName::new("/", name).map_err(|e| anyhow::anyhow!("node name {name}: {e:?}"))?, opts)
+            .map_err(|e| anyhow::anyhow!("creating node {name}: {e:?}"))?;
+        Ok((ctx, node))
     }
 }
 
@@ -45,6 +52,16 @@ pub fn domain_from_env() -> Result<u16> {
         Ok(v) if !v.trim().is_empty() => v.trim().parse().with_context(|| format!("ROS_DOMAIN_ID={v} is not a domain number")),
         _ => Ok(0),
     }
+}
+
+/// What discovery knows of a ROS 2 topic on the graph: the DDS type names
+/// its publishers and subscribers declared (empty: nobody has it).
+pub fn types_on_graph(ctx: &Context, ros_topic: &str) -> Vec<String> {
+    let dds = format!("rt{ros_topic}");
+    let mut v: Vec<String> = ctx.discovered_topics().into_iter().filter(|t| t.name == dds || t.name == ros_topic).map(|t| t.type_name).collect();
+    v.sort();
+    v.dedup();
+    v
 }
 
 /// A ROS 2 type name `pkg/msg/Type` (or `pkg/Type`) as DDS names it.

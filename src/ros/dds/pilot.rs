@@ -311,7 +311,7 @@ impl Commander {
 
 /// Runs the node until `stop` is set (SIGINT, SIGTERM); publishes a stop then.
 pub fn run(mut pilot: Pilot, o: Options, stop: Arc<AtomicBool>) -> Result<Report> {
-    let mut node = o.graph.node("drive_pilot")?;
+    let (ctx, mut node) = o.graph.join("drive_pilot")?;
     let map = o.map.clone();
     let mono = map.left.topic == map.right.topic;
     let ty = |t: &str| o.image_type.unwrap_or_else(|| ImageType::of_topic(t));
@@ -331,7 +331,7 @@ pub fn run(mut pilot: Pilot, o: Options, stop: Arc<AtomicBool>) -> Result<Report
     let mut events = Events::with_capacity(16);
     let mut pairing = Pairing::new(mono, o.max_stereo_offset);
     let (mut last_pair, mut last_stamp, mut bad_in_row) = (Instant::now(), 0u64, 0usize);
-    let mut last_status = Instant::now();
+    let (mut last_status, mut seen_at) = (Instant::now(), (0usize, 0usize));
     if o.progress {
         let cams = if mono { map.left.topic.clone() } else { format!("{} + {}", map.left.topic, map.right.topic) };
         eprintln!("drive pilot: node drive_pilot on domain {}: cameras {cams}; commands on {}; steps on {STEPS_TOPIC}, latency on {LATENCY_TOPIC}", o.graph.domain, commands_topics(&map));
@@ -365,6 +365,11 @@ pub fn run(mut pilot: Pilot, o: Options, stop: Arc<AtomicBool>) -> Result<Report
             c.report.pairs += 1;
             last_pair = Instant::now();
             let arrived_at = l.at.max(r.at);
+            // Stamps a second or more back: the camera (or a looping replay) started over.
+            if l.stamp_ns + 1_000_000_000 < last_stamp {
+                eprintln!("drive pilot: frame stamps went back {:.1} s: starting over", (last_stamp - l.stamp_ns) as f64 / 1e9);
+                pilot.reset();
+            }
             last_stamp = l.stamp_ns;
             match push(&mut pilot, l.stamp_ns, &l.picture, &r.picture) {
                 Ok(cmd) => {
@@ -390,9 +395,18 @@ pub fn run(mut pilot: Pilot, o: Options, stop: Arc<AtomicBool>) -> Result<Report
         if c.moving && !person_drives && last_pair.elapsed() > o.stale {
             c.stop(last_stamp, &format!("no new frame pair for {} ms", o.stale.as_millis()));
         }
-        if o.progress && last_status.elapsed() > Duration::from_secs(10) {
+        if last_status.elapsed() > Duration::from_secs(5) {
             last_status = Instant::now();
-            eprintln!("drive pilot: {} pairs, {} commands, {} stops, {} bad frames", c.report.pairs, c.report.commands, c.report.stops, c.report.bad_frames);
+            let seen = [(&map.left.topic, c.report.left_images - seen_at.0, ty(&map.left.topic)), (&map.right.topic, c.report.right_images - seen_at.1, ty(&map.right.topic))];
+            for (name, n, want) in seen.iter().take(if mono { 1 } else { 2 }) {
+                if *n == 0 {
+                    silent(&ctx, name, *want, o.graph.domain)?;
+                }
+            }
+            seen_at = (c.report.left_images, c.report.right_images);
+            if o.progress && c.report.pairs > 0 {
+                eprintln!("drive pilot: {} pairs, {} commands, {} stops, {} bad frames", c.report.pairs, c.report.commands, c.report.stops, c.report.bad_frames);
+            }
         }
     }
     c.stop(last_stamp, "the node is stopping (SIGINT or SIGTERM)");
@@ -401,6 +415,18 @@ pub fn run(mut pilot: Pilot, o: Options, stop: Arc<AtomicBool>) -> Result<Report
     c.report.unpaired = pairing.unpaired;
     c.report.median_latency_ms = (!c.latencies.is_empty()).then(|| crate::eval::stats::median(&c.latencies));
     Ok(c.report)
+}
+
+/// A camera topic that sent nothing for 5 s: a line saying so, or an error
+/// when the graph has it under another type (which DDS never matches).
+fn silent(ctx: &ros2_client::Context, name: &str, want: ImageType, domain: u16) -> Result<()> {
+    let ours = if want == ImageType::Compressed { "sensor_msgs::msg::dds_::CompressedImage_" } else { "sensor_msgs::msg::dds_::Image_" };
+    let types = super::types_on_graph(ctx, name);
+    if let Some(other) = types.iter().find(|t| t.as_str() != ours) {
+        bail!("{name} is published as {other}, but the node subscribes to it as {ours}: pass --image-type, or fix the topic map");
+    }
+    eprintln!("drive pilot: no images on {name} in the last 5 s: is its camera publishing on domain {domain}, on an interface this node uses?");
+    Ok(())
 }
 
 fn commands_topics(map: &TopicMap) -> String {

@@ -22,6 +22,9 @@ pub struct Options {
     pub repeat: bool,
     /// Only these topics (empty: all that are ROS 2 CDR).
     pub only: Vec<String>,
+    /// Seconds to wait after the first publisher appears, for discovery
+    /// (DDS matches peers in a few hundred ms; messages before that are lost).
+    pub delay: f64,
     pub progress: bool,
 }
 
@@ -39,6 +42,9 @@ pub fn run(path: &Path, o: &Options, stop: &AtomicBool) -> Result<Report> {
     if !(o.rate.is_finite() && o.rate > 0.0) {
         bail!("--rate must be a positive number, got {}", o.rate);
     }
+    if !(o.delay.is_finite() && o.delay >= 0.0) {
+        bail!("--delay must be a number of seconds, got {}", o.delay);
+    }
     let (files, warnings) = recording::files(path)?;
     for w in &warnings {
         eprintln!("drive replay: warning: {w}");
@@ -49,8 +55,9 @@ pub fn run(path: &Path, o: &Options, stop: &AtomicBool) -> Result<Report> {
     if o.progress {
         eprintln!("drive replay: {} on domain {} at {}x{}", path.display(), o.graph.domain, o.rate, if o.repeat { ", looping" } else { "" });
     }
+    let mut waited = false;
     loop {
-        let (mut first, start) = (None::<u64>, Instant::now());
+        let (mut first, mut start) = (None::<u64>, Instant::now());
         for file in &files {
             let mut failed: Option<anyhow::Error> = None;
             mcap_read::scan(file, |m| {
@@ -69,6 +76,11 @@ pub fn run(path: &Path, o: &Options, stop: &AtomicBool) -> Result<Report> {
                     }
                 });
                 let Some(p) = p else { return };
+                if !waited {
+                    waited = true;
+                    std::thread::sleep(Duration::from_secs_f64(o.delay));
+                    start = Instant::now();
+                }
                 let t0 = *first.get_or_insert(m.log_time);
                 let due = start + Duration::from_secs_f64(m.log_time.saturating_sub(t0) as f64 / 1e9 / o.rate);
                 if let Some(wait) = due.checked_duration_since(Instant::now()) {
