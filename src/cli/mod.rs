@@ -84,7 +84,9 @@ pub enum Command {
 }
 
 pub fn execute(cli: Cli) -> Result<()> {
-    let threads = init_threads(cli.threads);
+    // The node shares its cores with the camera driver and DDS's own threads:
+    // one kernel thread answered in 2.4 ms p50 where two took 10 ms (docs/deploy.md).
+    let threads = init_threads(cli.threads.or(matches!(cli.command, Command::Pilot(_)).then_some(1)));
     let device = cli.device;
     if !matches!(cli.command, Command::Synth(_) | Command::Inspect(_) | Command::Replay(_)) {
         device.check()?;

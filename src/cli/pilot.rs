@@ -75,7 +75,8 @@ Safety: no new frame pair for --stale-ms publishes a stop (the map's neutral ste
 mid-range steering and the motor's min) and says so; --max-speed caps the motor; while the map's intervention \
 topic (else its state topic: modes in `driving` are a person's) says a person drives, nothing is published; \
 3 frame pairs in a row that do not decode publish a stop; SIGINT and SIGTERM publish a stop, then exit. \
-Try it without a car: drive replay RUN.mcap in another shell.")]
+The node runs the net on one thread unless --threads says otherwise (it shares the cores with the camera \
+driver and DDS). Try it without a car: drive replay RUN.mcap --topics LEFT,RIGHT in another shell.")]
 pub struct Args {
     /// The trained checkpoint.
     #[arg(long, value_name = "DIR")]
@@ -146,16 +147,18 @@ pub fn execute(a: Args, device: DeviceKind, threads: usize) -> Result<()> {
         println!("{}", serde_json::to_string_pretty(&r)?);
     }
     eprintln!(
-        "drive pilot: {} left and {} right images, {} pairs ({} unpaired), {} commands, {} stops, {} bad frames, {} commands held while a person drove; median latency {}",
+        "drive pilot: {} left and {} right images ({} left lost), {} pairs ({} unpaired), {} commands, {} stops, {} bad frames, {} commands held while a person drove; latency p50 {}, p99 {}",
         r.left_images,
         r.right_images,
+        r.frames_lost,
         r.pairs,
         r.unpaired,
         r.commands,
         r.stops,
         r.bad_frames,
         r.held_for_person,
-        r.median_latency_ms.map_or("-".into(), |m| format!("{m:.1} ms"))
+        r.median_latency_ms.map_or("-".into(), |m| format!("{m:.1} ms")),
+        r.p99_latency_ms.map_or("-".into(), |m| format!("{m:.1} ms"))
     );
     Ok(())
 }

@@ -41,6 +41,8 @@ pub struct Pairing {
     last_left: Option<u64>,
     /// Left images no right image came near enough to.
     pub unpaired: usize,
+    /// Left frames missing between two that came (a stamp gap of k periods is k - 1 lost).
+    pub lost: usize,
 }
 
 /// Images held per side while their partner may still come.
@@ -48,7 +50,7 @@ const HOLD: usize = 8;
 
 impl Pairing {
     pub fn new(mono: bool, max_offset: f64) -> Self {
-        Self { left: VecDeque::new(), right: VecDeque::new(), mono, max_offset, intervals: VecDeque::new(), last_left: None, unpaired: 0 }
+        Self { left: VecDeque::new(), right: VecDeque::new(), mono, max_offset, intervals: VecDeque::new(), last_left: None, unpaired: 0, lost: 0 }
     }
 
     /// The median left frame period seen so far (30 Hz until there are three).
@@ -69,7 +71,11 @@ impl Pairing {
     pub fn push(&mut self, side: Side, r: Received) -> Option<(Received, Received)> {
         if side == Side::Left || self.mono {
             if let Some(prev) = self.last_left.filter(|&p| r.stamp_ns > p) {
-                self.intervals.push_back(r.stamp_ns - prev);
+                let gap = r.stamp_ns - prev;
+                if self.intervals.len() >= 3 && gap > self.period_ns() * 3 / 2 {
+                    self.lost += (gap as f64 / self.period_ns() as f64).round() as usize - 1;
+                }
+                self.intervals.push_back(gap);
                 if self.intervals.len() > 30 {
                     self.intervals.pop_front();
                 }

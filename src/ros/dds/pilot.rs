@@ -76,7 +76,12 @@ pub struct Report {
     pub stops: usize,
     pub bad_frames: usize,
     pub held_for_person: usize,
+    /// Left frames that never arrived, from the gaps in their stamps (a
+    /// camera's drops, or frames the node fell behind on: its readers keep
+    /// the last 5 and drop older ones rather than queue).
+    pub frames_lost: usize,
     pub median_latency_ms: Option<f64>,
+    pub p99_latency_ms: Option<f64>,
 }
 
 /// How commands leave the node: one AckermannDriveStamped carrying both
@@ -413,7 +418,11 @@ pub fn run(mut pilot: Pilot, o: Options, stop: Arc<AtomicBool>) -> Result<Report
     // Reliable writers resend until acknowledged: give the stop a moment.
     std::thread::sleep(Duration::from_millis(300));
     c.report.unpaired = pairing.unpaired;
-    c.report.median_latency_ms = (!c.latencies.is_empty()).then(|| crate::eval::stats::median(&c.latencies));
+    c.report.frames_lost = pairing.lost;
+    let mut l = c.latencies.clone();
+    l.sort_by(f64::total_cmp);
+    let at = |q: f64| (!l.is_empty()).then(|| l[((l.len() - 1) as f64 * q).round() as usize]);
+    (c.report.median_latency_ms, c.report.p99_latency_ms) = (at(0.5), at(0.99));
     Ok(c.report)
 }
 
