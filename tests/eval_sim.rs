@@ -203,7 +203,7 @@ fn expert_frames(n: usize) -> Vec<(Car, Frames)> {
         .take(n)
         .map(|(k, t)| {
             let [l, rr] = r.render(&scene, &t.car, t.t, k as u64);
-            (t.car, Frames { left: l, right: rr, width: spec.rig.width, height: spec.rig.height, stamp_ns: None })
+            (t.car, Frames { left: l, right: rr, width: spec.rig.width, height: spec.rig.height, stamp_ns: None, jpeg: [Vec::new(), Vec::new()] })
         })
         .collect()
 }

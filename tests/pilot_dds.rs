@@ -11,6 +11,13 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
+/// These tests run in real time against each other's CPU: one at a time.
+static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn serial() -> std::sync::MutexGuard<'static, ()> {
+    SERIAL.lock().unwrap_or_else(|e| e.into_inner())
+}
+
 fn root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
 }
@@ -59,6 +66,7 @@ fn domain(offset: u32) -> String {
 }
 
 fn drive_the_car(net: &str, offset: u32) {
+    let _one = serial();
     let Some(py) = python() else {
         eprintln!("SKIPPED: DRIVE_PYTHON with cyclonedds and mcap-ros2-support is not available");
         return;
@@ -157,6 +165,7 @@ fn check(got: &serde_json::Value, run: &Path, ck: &Path, node_log: &str) {
 /// for byte as recorded, with the recorded stamps, at the recorded pace.
 #[test]
 fn replay_publishes_a_recording_as_recorded_into_cyclone_dds() {
+    let _one = serial();
     let Some(py) = python() else {
         eprintln!("SKIPPED: DRIVE_PYTHON with cyclonedds and mcap-ros2-support is not available");
         return;
@@ -197,4 +206,41 @@ fn replay_publishes_a_recording_as_recorded_into_cyclone_dds() {
     let at = |m: &serde_json::Value| m["at"].as_f64().unwrap();
     let (span, stamps) = (at(received.last().unwrap()) - at(&received[0]), (received.last().unwrap()["stamp_ns"].as_u64().unwrap() - received[0]["stamp_ns"].as_u64().unwrap()) as f64 / 1e9);
     assert!((span - stamps).abs() < 0.5, "played {span:.2} s of a {stamps:.2} s recording");
+}
+
+/// `drive sim --ros` is a car on the graph: with `drive pilot` in another
+/// process the net drives the built-in track across DDS in real time, as
+/// far as in-process `drive sim` takes it on the same trial.
+#[test]
+fn sim_ros_and_pilot_close_the_loop_across_dds() {
+    let _one = serial();
+    let domain = domain(113);
+    let mut node = Command::new(env!("CARGO_BIN_EXE_drive"))
+        .args(["pilot", "--checkpoint"])
+        .arg(root().join("models/fcn"))
+        .args(["--domain", &domain, "--dds-interface", "lo"])
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let sim = |extra: &[&str]| {
+        let out = Command::new(env!("CARGO_BIN_EXE_drive"))
+            .args(["--threads", "1", "sim", "--trials", "1", "--direction", "ccw", "--seconds", "12", "--no-baselines", "--json"])
+            .args(extra)
+            .output()
+            .unwrap();
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        serde_json::from_slice::<serde_json::Value>(&out.stdout).unwrap()
+    };
+    let over_dds = sim(&["--ros", "--domain", &domain, "--dds-interface", "lo"]);
+    // SAFETY: signalling our own child.
+    unsafe { libc::kill(node.id() as i32, libc::SIGINT) };
+    let (ok, log) = wait_output(&mut node);
+    assert!(ok, "{log}");
+    let in_process = sim(&["--checkpoint", root().join("models/fcn").to_str().unwrap()]);
+    let d = |v: &serde_json::Value| v["distance_m"].as_f64().unwrap();
+    // 12 s at 10 commands a second, less the first half second and discovery.
+    assert!(over_dds["commands_received"].as_u64().unwrap() >= 60, "{over_dds}\n{log}");
+    // A loaded machine (CI runs tests beside each other) may cost a failure; not the drive.
+    assert!(d(&over_dds) > 0.6 * d(&in_process), "over DDS {} m, in process {} m\n{over_dds}\n{log}", d(&over_dds), d(&in_process));
 }

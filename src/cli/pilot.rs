@@ -9,7 +9,7 @@ use drive::ros::dds::{self, Graph};
 
 /// Where on the ROS 2 graph: the flags `drive pilot` and `drive replay` share.
 #[derive(clap::Args, Debug)]
-pub struct GraphFlags {
+pub(crate) struct GraphFlags {
     /// ROS domain [default: $ROS_DOMAIN_ID, else 0].
     #[arg(long, value_name = "N")]
     domain: Option<u16>,
@@ -21,7 +21,7 @@ pub struct GraphFlags {
 }
 
 impl GraphFlags {
-    pub fn graph(&self) -> Result<Graph> {
+    pub(crate) fn graph(&self) -> Result<Graph> {
         let mut addrs = Vec::new();
         for i in &self.interfaces {
             match i.parse::<IpAddr>() {

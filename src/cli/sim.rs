@@ -61,6 +61,14 @@ pub struct Args {
     /// simulator's 0..99 commands].
     #[arg(long, value_name = "TOML")]
     topics: Option<PathBuf>,
+    /// Be a ROS 2 car instead of running a net: publish the cameras (CompressedImage, 30 Hz in
+    /// real time) on the topic map's camera topics and steer with what arrives on its command
+    /// topics, so that `drive pilot` in another process drives across DDS. The totals are the
+    /// pilot's over DDS, latency included.
+    #[arg(long, conflicts_with_all = ["checkpoint", "record"])]
+    ros: bool,
+    #[command(flatten)]
+    graph: super::pilot::GraphFlags,
     /// Skip the expert and straight-ahead baselines.
     #[arg(long)]
     no_baselines: bool,
@@ -114,6 +122,29 @@ pub fn execute(a: Args, device: DeviceKind) -> Result<()> {
         let (desc, totals, res) = drive_checkpoint(&a, ck, &dirs, &trials, device, progress)?;
         net_desc = Some(desc);
         rows.push((totals, res));
+    }
+    if a.ros {
+        if a.fps != 30 {
+            bail!("--ros publishes the 30 Hz ticks' frames; drop --fps {}", a.fps);
+        }
+        let map = match &a.topics {
+            Some(p) => drive::topics::TopicMap::load(p)?,
+            None => NetPilot::units(),
+        };
+        let mut car = drive::sim::ros_car::RosCar::new(&a.graph.graph()?, map.clone(), drive::runs::config::DataConfig::default().max_gap_s)?;
+        eprintln!(
+            "drive sim --ros: the car publishes {} and {} and obeys {} / {}; start `drive pilot` beside it. {} trials of {} s in real time",
+            map.left.topic, map.right.topic, map.steering.topic, map.motor.topic, trials.len(), a.seconds
+        );
+        let rig = drive::sim::render::Rig::new(drive::facts::WIDTH, drive::facts::HEIGHT);
+        let mut res = Vec::new();
+        for (i, t) in trials.iter().enumerate() {
+            let r = closed_loop::drive(t, rig, &mut car, None)?;
+            eprintln!("drive sim --ros: trial {}/{}: {} failure(s), {:.0} m, {} frames sent, {} commands received so far", i + 1, trials.len(), r.failures, r.distance_m, car.frames_sent, car.commands_received);
+            res.push(r);
+        }
+        net_desc = Some(json!({ "ros": true, "frames_sent": car.frames_sent, "commands_received": car.commands_received }));
+        rows.push((closed_loop::totals("drive pilot over DDS", &res), res));
     }
     if !a.no_baselines {
         let res = drive_all(&|t: &Trial| ExpertPolicy::new(t.seed, t), "expert", &trials, None, progress)?;

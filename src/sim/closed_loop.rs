@@ -45,6 +45,9 @@ pub struct Frames {
     /// With a camera off the tick rate (`drive sim --fps`): the frame's
     /// stamp after the last (re)start; None on the 30 Hz ticks.
     pub stamp_ns: Option<u64>,
+    /// The JPEGs the frames were decoded from (left, right): what a car's
+    /// cameras would publish (`drive sim --ros`).
+    pub jpeg: [Vec<u8>; 2],
 }
 
 /// Something that drives: the expert, a constant command, or a trained net.
@@ -313,7 +316,7 @@ pub fn drive(trial: &Trial, rig: Rig, policy: &mut dyn Policy, record: Option<&P
                 let a = (stamp - from) as f32 / (to - from) as f32;
                 let seen = car.towards(&next, a);
                 let [l, r] = renderer.render_jpeg(&scene, &seen, t + a * DT, tick * 2 + j, JPEG_QUALITY);
-                let frames = Frames { left: decode_jpeg(&l)?, right: decode_jpeg(&r)?, width: rig.width, height: rig.height, stamp_ns: Some(stamp) };
+                let frames = Frames { left: decode_jpeg(&l)?, right: decode_jpeg(&r)?, width: rig.width, height: rig.height, stamp_ns: Some(stamp), jpeg: [l, r] };
                 if let Some(c) = policy.act(since_start, &car, track, Some(&frames))? {
                     cmd = Some((c.0.clamp(0.0, crate::facts::COMMAND_MAX), c.1.clamp(0.0, crate::facts::COMMAND_MAX)));
                 }
@@ -322,7 +325,7 @@ pub fn drive(trial: &Trial, rig: Rig, policy: &mut dyn Policy, record: Option<&P
         let looks = camera.is_none() && policy.looks(since_start);
         let jpegs = (looks || writer.is_some()).then(|| renderer.render_jpeg(&scene, &car, t, tick, JPEG_QUALITY));
         let frames = match (&jpegs, looks) {
-            (Some([l, r]), true) => Some(Frames { left: decode_jpeg(l)?, right: decode_jpeg(r)?, width: rig.width, height: rig.height, stamp_ns: None }),
+            (Some([l, r]), true) => Some(Frames { left: decode_jpeg(l)?, right: decode_jpeg(r)?, width: rig.width, height: rig.height, stamp_ns: None, jpeg: [l.clone(), r.clone()] }),
             _ => None,
         };
         if let Some(c) = policy.act(since_start, &car, track, frames.as_ref())? {

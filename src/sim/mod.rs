@@ -11,6 +11,7 @@ pub mod pilot;
 pub mod preview;
 pub mod record;
 pub mod render;
+pub mod ros_car;
 pub mod stereo;
 pub mod synth;
 pub mod texture;
