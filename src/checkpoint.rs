@@ -201,10 +201,10 @@ pub fn load(dir: &Path, device: &Device) -> Result<(Net, Meta)> {
 
 /// The setup a checkpoint was trained under, if it carries its training
 /// state (`best/` and `last/` do; a bare weights + model.json folder does not).
-pub fn experiment(dir: &Path) -> Result<Option<crate::train::config::Experiment>> {
+pub fn experiment(dir: &Path) -> Result<Option<crate::experiment::Experiment>> {
     #[derive(Deserialize)]
     struct Saved {
-        experiment: crate::train::config::Experiment,
+        experiment: crate::experiment::Experiment,
     }
     let path = dir.join(TRAINING_STATE);
     if !path.exists() {

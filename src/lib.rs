@@ -17,6 +17,7 @@ pub mod runs;
 pub mod kernels;
 pub mod fast;
 pub mod models;
+pub mod experiment;
 pub mod checkpoint;
 // Training, then evaluation and the simulated track it drives.
 pub mod train;

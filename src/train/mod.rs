@@ -5,6 +5,7 @@
 pub mod config;
 mod data;
 pub mod metrics;
+mod options;
 mod state;
 pub mod trainer;
 mod validate;

@@ -11,7 +11,7 @@ use burn::optim::ModuleOptimizer;
 use serde::{Deserialize, Serialize};
 
 use super::config::Experiment;
-use super::trainer::Options;
+use super::options::Options;
 use crate::checkpoint::{self, Meta};
 use crate::models::{ModelConfig, Net};
 use crate::topics::TopicMap;

@@ -6,7 +6,7 @@
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::Ordering;
 use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
@@ -20,7 +20,6 @@ use super::config::Experiment;
 use super::metrics::{self, Convergence};
 use crate::plot::{Curve, loss_plot};
 use crate::checkpoint;
-use crate::device::DeviceKind;
 use crate::fsutil::write_atomic;
 use crate::models::{ModelConfig, Net};
 use crate::runs::dataset::Dataset;
@@ -35,24 +34,7 @@ pub use super::state::EpochRow;
 use super::state::{MidEpoch, OPTIM, State, experiment_to_run, save};
 pub use super::state::{SavedRun, saved_progress};
 use super::validate::{mean_baseline, validate};
-
-pub struct Options {
-    pub exp: Experiment,
-    pub out: PathBuf,
-    pub device: DeviceKind,
-    pub resume: bool,
-    /// With `resume`: a new epoch budget (otherwise the saved run's).
-    pub resume_epochs: Option<usize>,
-    /// With `resume`: a new patience (otherwise the saved run's).
-    pub resume_patience: Option<usize>,
-    /// Start over even if OUT already holds a training trainer.
-    pub force: bool,
-    pub progress: bool,
-    /// Set by Ctrl-C: finish the batch, save, stop.
-    pub interrupt: Arc<AtomicBool>,
-    /// Tests: behave as if interrupted after this many batches in total.
-    pub stop_after_batches: Option<usize>,
-}
+pub use super::options::Options;
 
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct Summary {

@@ -287,9 +287,75 @@ struct Commander {
     moving: bool,
     report: Report,
     latencies: Vec<f64>,
+    /// When the last pair came, its stamp, and undecodable pairs in a row.
+    last_pair: Instant,
+    last_stamp: u64,
+    bad_in_row: usize,
 }
 
 impl Commander {
+    fn new(node: &mut Node, map: &TopicMap, max_speed: Option<f64>) -> Result<Self> {
+        let t = topic(node, STEPS_TOPIC, "std_msgs/msg/Float32MultiArray", &command_qos())?;
+        let steps = node.create_publisher(&t, None).map_err(|e| anyhow::anyhow!("publisher on {STEPS_TOPIC}: {e:?}"))?;
+        let t = topic(node, LATENCY_TOPIC, crate::ros::msgs::FLOAT32, &command_qos())?;
+        let latency = node.create_publisher(&t, None).map_err(|e| anyhow::anyhow!("publisher on {LATENCY_TOPIC}: {e:?}"))?;
+        Ok(Self {
+            out: Output::new(node, map)?,
+            steps,
+            latency,
+            map: map.clone(),
+            max_speed,
+            moving: false,
+            report: Report::default(),
+            latencies: Vec::new(),
+            last_pair: Instant::now(),
+            last_stamp: 0,
+            bad_in_row: 0,
+        })
+    }
+
+    /// One stereo pair: to the pilot, and its command out unless a person drives.
+    fn pair(&mut self, pilot: &mut Pilot, l: &Received, r: &Received, person_drives: bool) {
+        self.report.pairs += 1;
+        self.last_pair = Instant::now();
+        // Stamps a second or more back: the camera (or a looping replay) started over.
+        if l.stamp_ns + 1_000_000_000 < self.last_stamp {
+            eprintln!("drive pilot: frame stamps went back {:.1} s: starting over", (self.last_stamp - l.stamp_ns) as f64 / 1e9);
+            pilot.reset();
+        }
+        self.last_stamp = l.stamp_ns;
+        match push(pilot, l.stamp_ns, &l.picture, &r.picture) {
+            Ok(cmd) => {
+                self.bad_in_row = 0;
+                match cmd {
+                    Some(_) if person_drives => self.report.held_for_person += 1,
+                    Some(cmd) => self.command(l.stamp_ns, &cmd, l.at.max(r.at)),
+                    None => {}
+                }
+            }
+            Err(e) => {
+                self.report.bad_frames += 1;
+                self.bad_in_row += 1;
+                if self.report.bad_frames <= 3 {
+                    eprintln!("drive pilot: skipped a frame pair stamped {:.3} s: {e:#}", l.stamp_ns as f64 / 1e9);
+                }
+                if self.bad_in_row == 3 && !person_drives {
+                    self.stop(l.stamp_ns, "3 frame pairs in a row could not be used");
+                }
+            }
+        }
+    }
+
+    fn finish(mut self, pairing: &Pairing) -> Report {
+        self.report.unpaired = pairing.unpaired;
+        self.report.frames_lost = pairing.lost;
+        let mut l = self.latencies.clone();
+        l.sort_by(f64::total_cmp);
+        let at = |q: f64| (!l.is_empty()).then(|| l[((l.len() - 1) as f64 * q).round() as usize]);
+        (self.report.median_latency_ms, self.report.p99_latency_ms) = (at(0.5), at(0.99));
+        self.report
+    }
+
     fn stop(&mut self, stamp_ns: u64, why: &str) {
         let (s, m) = (&self.map.steering, &self.map.motor);
         self.out.send(stamp_ns, s.neutral.unwrap_or_else(|| s.unscale(0.5)), m.neutral.unwrap_or(m.min));
@@ -323,11 +389,7 @@ pub fn run(mut pilot: Pilot, o: Options, stop: Arc<AtomicBool>) -> Result<Report
     let mut left = Camera::new(&mut node, &map.left.topic, ty(&map.left.topic))?;
     let mut right = if mono { None } else { Some(Camera::new(&mut node, &map.right.topic, ty(&map.right.topic))?) };
     let mut person = Person::new(&mut node, &map, o.person_type)?;
-    let t = topic(&node, STEPS_TOPIC, "std_msgs/msg/Float32MultiArray", &command_qos())?;
-    let steps = node.create_publisher(&t, None).map_err(|e| anyhow::anyhow!("publisher on {STEPS_TOPIC}: {e:?}"))?;
-    let t = topic(&node, LATENCY_TOPIC, crate::ros::msgs::FLOAT32, &command_qos())?;
-    let latency = node.create_publisher(&t, None).map_err(|e| anyhow::anyhow!("publisher on {LATENCY_TOPIC}: {e:?}"))?;
-    let mut c = Commander { out: Output::new(&mut node, &map)?, steps, latency, map: map.clone(), max_speed: o.max_speed, moving: false, report: Report::default(), latencies: Vec::new() };
+    let mut c = Commander::new(&mut node, &map, o.max_speed)?;
     let mut poll = Poll::new()?;
     left.register(&poll, Token(0))?;
     if let Some(r) = right.as_mut() {
@@ -335,7 +397,6 @@ pub fn run(mut pilot: Pilot, o: Options, stop: Arc<AtomicBool>) -> Result<Report
     }
     let mut events = Events::with_capacity(16);
     let mut pairing = Pairing::new(mono, o.max_stereo_offset);
-    let (mut last_pair, mut last_stamp, mut bad_in_row) = (Instant::now(), 0u64, 0usize);
     let (mut last_status, mut seen_at) = (Instant::now(), (0usize, 0usize));
     if o.progress {
         let cams = if mono { map.left.topic.clone() } else { format!("{} + {}", map.left.topic, map.right.topic) };
@@ -366,64 +427,30 @@ pub fn run(mut pilot: Pilot, o: Options, stop: Arc<AtomicBool>) -> Result<Report
                 Side::Left => c.report.left_images += 1,
                 Side::Right => c.report.right_images += 1,
             }
-            let Some((l, r)) = pairing.push(side, r) else { continue };
-            c.report.pairs += 1;
-            last_pair = Instant::now();
-            let arrived_at = l.at.max(r.at);
-            // Stamps a second or more back: the camera (or a looping replay) started over.
-            if l.stamp_ns + 1_000_000_000 < last_stamp {
-                eprintln!("drive pilot: frame stamps went back {:.1} s: starting over", (last_stamp - l.stamp_ns) as f64 / 1e9);
-                pilot.reset();
-            }
-            last_stamp = l.stamp_ns;
-            match push(&mut pilot, l.stamp_ns, &l.picture, &r.picture) {
-                Ok(cmd) => {
-                    bad_in_row = 0;
-                    match cmd {
-                        Some(_) if person_drives => c.report.held_for_person += 1,
-                        Some(cmd) => c.command(l.stamp_ns, &cmd, arrived_at),
-                        None => {}
-                    }
-                }
-                Err(e) => {
-                    c.report.bad_frames += 1;
-                    bad_in_row += 1;
-                    if c.report.bad_frames <= 3 {
-                        eprintln!("drive pilot: skipped a frame pair stamped {:.3} s: {e:#}", l.stamp_ns as f64 / 1e9);
-                    }
-                    if bad_in_row == 3 && !person_drives {
-                        c.stop(l.stamp_ns, "3 frame pairs in a row could not be used");
-                    }
-                }
+            if let Some((l, r)) = pairing.push(side, r) {
+                c.pair(&mut pilot, &l, &r, person_drives);
             }
         }
-        if c.moving && !person_drives && last_pair.elapsed() > o.stale {
-            c.stop(last_stamp, &format!("no new frame pair for {} ms", o.stale.as_millis()));
+        if c.moving && !person_drives && c.last_pair.elapsed() > o.stale {
+            c.stop(c.last_stamp, &format!("no new frame pair for {} ms", o.stale.as_millis()));
         }
         if last_status.elapsed() > Duration::from_secs(5) {
             last_status = Instant::now();
-            let seen = [(&map.left.topic, c.report.left_images - seen_at.0, ty(&map.left.topic)), (&map.right.topic, c.report.right_images - seen_at.1, ty(&map.right.topic))];
-            for (name, n, want) in seen.iter().take(if mono { 1 } else { 2 }) {
-                if *n == 0 {
-                    silent(&ctx, name, *want, o.graph.domain)?;
-                }
+            let heard = (c.report.left_images, c.report.right_images);
+            let quiet = [(&map.left.topic, heard.0 == seen_at.0), (&map.right.topic, !mono && heard.1 == seen_at.1)];
+            for (name, _) in quiet.iter().filter(|q| q.1) {
+                silent(&ctx, name, ty(name), o.graph.domain)?;
             }
-            seen_at = (c.report.left_images, c.report.right_images);
+            seen_at = heard;
             if o.progress && c.report.pairs > 0 {
                 eprintln!("drive pilot: {} pairs, {} commands, {} stops, {} bad frames", c.report.pairs, c.report.commands, c.report.stops, c.report.bad_frames);
             }
         }
     }
-    c.stop(last_stamp, "the node is stopping (SIGINT or SIGTERM)");
+    c.stop(c.last_stamp, "the node is stopping (SIGINT or SIGTERM)");
     // Reliable writers resend until acknowledged: give the stop a moment.
     std::thread::sleep(Duration::from_millis(300));
-    c.report.unpaired = pairing.unpaired;
-    c.report.frames_lost = pairing.lost;
-    let mut l = c.latencies.clone();
-    l.sort_by(f64::total_cmp);
-    let at = |q: f64| (!l.is_empty()).then(|| l[((l.len() - 1) as f64 * q).round() as usize]);
-    (c.report.median_latency_ms, c.report.p99_latency_ms) = (at(0.5), at(0.99));
-    Ok(c.report)
+    Ok(c.finish(&pairing))
 }
 
 /// A camera topic that sent nothing for 5 s: a line saying so, or an error
