@@ -100,6 +100,51 @@ fn a_second_synthesis_waits_for_the_first_and_stale_temporaries_go() {
     assert_eq!(names, vec![std::ffi::OsString::from("tiny")], "lock or temporary folders left behind");
 }
 
+/// Run as a child by the test below: builds a small set into the cache named by SYNTH_CACHE.
+#[test]
+fn synth_child() {
+    let Ok(cache) = std::env::var("SYNTH_CACHE") else { return };
+    sim::default_dataset(Path::new(&cache), "resume", &resumable(), false).unwrap();
+}
+
+fn resumable() -> SynthOptions {
+    SynthOptions { runs: 6, seconds: 4.0, seed: 3, conditions: vec![Condition::Day, Condition::Night], ..SynthOptions::default() }
+}
+
+/// A build killed with SIGKILL part-way resumes from the runs it wrote,
+/// and the set equals one built in one go, byte for byte.
+#[test]
+fn a_killed_build_resumes_and_equals_one_built_in_one_go() {
+    let cache = tempfile::tempdir().unwrap();
+    let partial = cache.path().join(".resume.partial");
+    let mut child = Command::new(std::env::current_exe().unwrap())
+        .args(["--exact", "synth_child", "--nocapture", "--test-threads", "1"])
+        .env("SYNTH_CACHE", cache.path())
+        .stdout(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let whole = |d: &Path| std::fs::read_dir(d).map_or(0, |r| r.flatten().filter(|e| e.file_name().to_string_lossy().ends_with(".mcap") && !e.file_name().to_string_lossy().starts_with('.')).count());
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(120);
+    while whole(&partial) < 2 && std::time::Instant::now() < deadline && child.try_wait().unwrap().is_none() {
+        std::thread::sleep(std::time::Duration::from_millis(5));
+    }
+    child.kill().unwrap();
+    child.wait().unwrap();
+    let kept = whole(&partial);
+    assert!((2..6).contains(&kept) && !cache.path().join("resume").exists(), "killed with {kept} of 6 runs written");
+    let kept_bytes = std::fs::read(partial.join("run-000-day-ccw.mcap")).unwrap();
+    let dir = sim::default_dataset(cache.path(), "resume", &resumable(), false).unwrap();
+    assert_eq!(std::fs::read(dir.join("run-000-day-ccw.mcap")).unwrap(), kept_bytes, "a kept run was synthesized again");
+    let fresh = tempfile::tempdir().unwrap();
+    let one_go = sim::synth(&resumable(), fresh.path(), false).unwrap();
+    for f in &one_go {
+        let name = f.file_name().unwrap();
+        assert!(std::fs::read(f).unwrap() == std::fs::read(dir.join(name)).unwrap(), "{name:?} differs from one built in one go");
+    }
+    let names: Vec<_> = std::fs::read_dir(cache.path()).unwrap().map(|e| e.unwrap().file_name()).collect();
+    assert_eq!(names, vec![std::ffi::OsString::from("resume")], "temporary folders left behind");
+}
+
 #[test]
 fn fixtures_regenerate_byte_for_byte() {
     // data-fixtures/README.md's command: if this fails, the recorder's output

@@ -35,9 +35,67 @@ impl RecordingReader {
     }
 }
 
-/// Whether `dir` is a rosbag2 bag folder.
+/// Whether `dir` is a rosbag2 bag folder: with its `metadata.yaml`, or
+/// without one as a killed recorder leaves it ([`crashed_bag`]).
 pub fn is_bag(dir: &Path) -> bool {
-    dir.is_dir() && dir.join(BAG_METADATA).is_file()
+    dir.is_dir() && (dir.join(BAG_METADATA).is_file() || crashed_bag(dir).is_some_and(|c| c.chained))
+}
+
+/// A folder without `metadata.yaml` whose `.mcap` files are all
+/// `STEM_0.mcap`, `STEM_1.mcap`, ... of one stem, numbered from 0 without a
+/// gap: the split files of a bag whose recorder was killed before it wrote
+/// the metadata (it writes it on close). `chained`: each file's first
+/// message comes at or after the previous file's last, so they are one
+/// timeline; else `why` says where they overlap.
+pub struct CrashedBag {
+    pub files: Vec<PathBuf>,
+    pub chained: bool,
+    pub why: String,
+}
+
+pub fn crashed_bag(dir: &Path) -> Option<CrashedBag> {
+    if !dir.is_dir() || dir.join(BAG_METADATA).exists() {
+        return None;
+    }
+    let mut named: Vec<(u64, String, PathBuf)> = Vec::new();
+    for e in std::fs::read_dir(dir).ok()? {
+        let p = e.ok()?.path();
+        let name = p.file_name()?.to_string_lossy().to_string();
+        if name.starts_with('.') || p.extension().is_none_or(|x| x != "mcap") || !p.is_file() {
+            continue;
+        }
+        let stem = p.file_stem()?.to_string_lossy().to_string();
+        let (base, n) = stem.rsplit_once('_')?;
+        named.push((n.parse().ok()?, base.to_string(), p));
+    }
+    named.sort();
+    let contiguous = named.iter().enumerate().all(|(i, (n, base, _))| *n == i as u64 && *base == named[0].1);
+    if named.len() < 2 || !contiguous {
+        return None;
+    }
+    let files: Vec<PathBuf> = named.into_iter().map(|(_, _, p)| p).collect();
+    let ranges: Vec<Option<(u64, u64)>> = files.iter().map(|f| time_range(f)).collect();
+    let mut why = String::new();
+    for (k, w) in ranges.windows(2).enumerate() {
+        if let [Some((_, end)), Some((start, _))] = w
+            && start < end
+        {
+            let name = |i: usize| files[i].file_name().map(|n| n.to_string_lossy().to_string()).unwrap_or_default();
+            why = format!("{} starts at {:.3} s, before {} ends at {:.3} s", name(k + 1), *start as f64 / 1e9, name(k), *end as f64 / 1e9);
+            break;
+        }
+    }
+    Some(CrashedBag { chained: why.is_empty(), files, why })
+}
+
+/// The first and last log time of a file's messages (None: no message could be read).
+fn time_range(file: &Path) -> Option<(u64, u64)> {
+    let mut r: Option<(u64, u64)> = None;
+    super::mcap_read::scan(file, |m| {
+        r = Some(r.map_or((m.log_time, m.log_time), |(a, b)| (a.min(m.log_time), b.max(m.log_time))));
+    })
+    .ok()?;
+    r
 }
 
 /// The recordings at `path`: the file itself, a bag folder, or every
@@ -46,6 +104,15 @@ pub fn is_bag(dir: &Path) -> bool {
 pub fn find(path: &Path) -> Result<Vec<PathBuf>> {
     if path.is_file() || is_bag(path) {
         return Ok(vec![path.to_path_buf()]);
+    }
+    if let Some(c) = crashed_bag(path) {
+        eprintln!(
+            "drive: note: {} looks like a bag folder without {BAG_METADATA}, but its files overlap in time ({}): read as {} separate recordings",
+            path.display(),
+            c.why,
+            c.files.len()
+        );
+        return Ok(c.files);
     }
     if !path.is_dir() {
         bail!("{}: no such file or folder", path.display());
@@ -60,6 +127,15 @@ pub fn find(path: &Path) -> Result<Vec<PathBuf>> {
             }
             if is_bag(&p) {
                 out.push(p);
+            } else if let Some(c) = crashed_bag(&p) {
+                // Split files that overlap in time are not one recording.
+                eprintln!(
+                    "drive: note: {} looks like a bag folder without {BAG_METADATA}, but its files overlap in time ({}): read as {} separate recordings",
+                    p.display(),
+                    c.why,
+                    c.files.len()
+                );
+                out.extend(c.files);
             } else if p.is_dir() {
                 stack.push(p);
             } else if p.extension().is_some_and(|x| x == "mcap") {
@@ -80,6 +156,17 @@ pub fn files(path: &Path) -> Result<(Vec<PathBuf>, Vec<String>)> {
         return Ok((vec![path.to_path_buf()], Vec::new()));
     }
     let meta = path.join(BAG_METADATA);
+    if !meta.exists()
+        && let Some(c) = crashed_bag(path)
+    {
+        let names: Vec<String> = c.files.iter().filter_map(|f| f.file_name()).map(|n| n.to_string_lossy().to_string()).collect();
+        let w = format!(
+            "{}: no {BAG_METADATA} (a recorder that was killed leaves its bag so): its files read as one timeline in the order of their numeric suffix, {}",
+            path.display(),
+            names.join(", ")
+        );
+        return Ok((c.files, vec![w]));
+    }
     let mut warnings = Vec::new();
     let named = match std::fs::read_to_string(&meta) {
         Ok(text) => relative_file_paths(&text),
@@ -186,6 +273,46 @@ mod tests {
         assert_eq!(relative_file_paths(&ours), vec!["r_0.mcap", "r_1.mcap"]);
         assert_eq!(numeric_suffix(Path::new("x/run_10.mcap")), 10);
         assert!(numeric_suffix(Path::new("x/run_7.mcap")) < numeric_suffix(Path::new("x/run_10.mcap")));
+    }
+
+    /// The real split bag's files copied into folders without metadata.yaml,
+    /// as a killed recorder leaves them: in order they read as one
+    /// recording; with one file's messages moved into another's time range
+    /// (here: the files renumbered out of time order) they are separate.
+    #[test]
+    fn a_split_bag_without_metadata_reads_as_one_timeline_unless_its_files_overlap() {
+        let bag = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared/data/real/rosbag2_wbag_split");
+        if !bag.is_dir() {
+            eprintln!("SKIPPED: {} not found", bag.display());
+            return;
+        }
+        let root = tempfile::tempdir().unwrap();
+        let crashed = root.path().join("crashed");
+        std::fs::create_dir(&crashed).unwrap();
+        for k in 0..5 {
+            std::fs::copy(bag.join(format!("wbag_{k}.mcap")), crashed.join(format!("wbag_{k}.mcap"))).unwrap();
+        }
+        assert!(is_bag(&crashed));
+        assert_eq!(find(root.path()).unwrap(), vec![crashed.clone()]);
+        let (files, warnings) = files(&crashed).unwrap();
+        let names: Vec<_> = files.iter().map(|f| f.file_name().unwrap().to_string_lossy().to_string()).collect();
+        assert_eq!(names, ["wbag_0.mcap", "wbag_1.mcap", "wbag_2.mcap", "wbag_3.mcap", "wbag_4.mcap"]);
+        assert!(warnings.len() == 1 && warnings[0].contains("no metadata.yaml") && warnings[0].contains("wbag_0.mcap, wbag_1.mcap"), "{warnings:?}");
+        // Numbered against time: 0 is the recording's second part, 1 its first.
+        let mixed = root.path().join("mixed");
+        std::fs::create_dir(&mixed).unwrap();
+        std::fs::copy(bag.join("wbag_1.mcap"), mixed.join("run_0.mcap")).unwrap();
+        std::fs::copy(bag.join("wbag_0.mcap"), mixed.join("run_1.mcap")).unwrap();
+        let c = crashed_bag(&mixed).unwrap();
+        assert!(!c.chained && c.why.contains("run_1.mcap starts at"), "{}", c.why);
+        assert!(!is_bag(&mixed));
+        assert_eq!(find(&mixed).unwrap().len(), 2);
+        // Two unrelated files are not a bag at all.
+        let loose = root.path().join("loose");
+        std::fs::create_dir(&loose).unwrap();
+        std::fs::copy(bag.join("wbag_0.mcap"), loose.join("a.mcap")).unwrap();
+        std::fs::copy(bag.join("wbag_1.mcap"), loose.join("b.mcap")).unwrap();
+        assert!(crashed_bag(&loose).is_none());
     }
 
     #[test]

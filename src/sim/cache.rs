@@ -8,7 +8,7 @@ use anyhow::{Context, Result};
 use crate::fsutil::ProcessLock;
 
 use super::render::Condition;
-use super::synth::{SynthOptions, synth};
+use super::synth::{SynthOptions, synth_named};
 
 /// The data set `drive train` uses when given no `--data`.
 fn default_options() -> SynthOptions {
@@ -124,19 +124,35 @@ pub fn default_dataset(cache: &Path, name: &str, opts: &SynthOptions, show_progr
             rayon::current_num_threads()
         );
     }
-    // Holding the lock, any other temporary folder of this set was left by
-    // a process that died (each is up to the whole set, 1.4 GB for large).
+    // Holding the lock, a temporary folder of an older build's kind was
+    // left by a process that died (up to the whole set, 1.4 GB for large).
     let prefix = format!(".{name}.tmp-");
     for e in std::fs::read_dir(cache).with_context(|| format!("reading {}", cache.display()))?.flatten() {
         if e.file_name().to_string_lossy().starts_with(&prefix) {
             let _ = std::fs::remove_dir_all(e.path());
         }
     }
-    let tmp = cache.join(format!("{prefix}{}", std::process::id()));
+    // A build killed part-way (kill -9, a node that died) left its whole
+    // runs in the partial folder (each run is written under a temporary
+    // name and renamed): they are kept and only the rest synthesized. The
+    // half-written run of the killed process is removed.
+    let tmp = cache.join(format!(".{name}.partial"));
+    if let Ok(entries) = std::fs::read_dir(&tmp) {
+        for e in entries.flatten() {
+            if e.file_name().to_string_lossy().contains(".tmp-") {
+                let _ = std::fs::remove_file(e.path());
+            }
+        }
+    }
+    let names: Vec<String> = (0..opts.runs).map(|i| opts.run(i).file_name()).collect();
+    let kept = names.iter().filter(|n| tmp.join(n.as_str()).is_file()).count();
+    if show_progress && kept > 0 {
+        eprintln!("drive: resuming an interrupted build: {kept} of {} runs are already in {}", names.len(), tmp.display());
+    }
     // On the threads `--threads` gave the process (rayon's global pool;
     // by default the CPUs its affinity and cgroup allow): a job given one
     // CPU keeps to it. The frames are the same on any number of threads.
-    let files = synth(opts, &tmp, show_progress)?;
+    let files = synth_named(opts, &names, &tmp, show_progress)?;
     let done = tmp.join("COMPLETE");
     std::fs::write(&done, format!("{} runs\n", files.len())).with_context(|| format!("writing {}", done.display()))?;
     if dir.exists() {

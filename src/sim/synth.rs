@@ -471,7 +471,7 @@ pub fn synth_named(opts: &SynthOptions, names: &[String], dir: &Path, show_progr
             .progress_chars("=> "),
     );
     for (k, spec) in missing.iter().enumerate() {
-        pb.set_message(format!("held-out run {}/{} ({})", k + 1, missing.len(), spec.file_name()));
+        pb.set_message(format!("run {}/{} ({})", k + 1, missing.len(), spec.file_name()));
         synth_run(spec, dir, &opts.topics, None, opts.interventions, &pb)?;
     }
     pb.finish_and_clear();
