@@ -244,3 +244,37 @@ fn sim_ros_and_pilot_close_the_loop_across_dds() {
     // A loaded machine (CI runs tests beside each other) may cost a failure; not the drive.
     assert!(d(&over_dds) > 0.6 * d(&in_process), "over DDS {} m, in process {} m\n{over_dds}\n{log}", d(&over_dds), d(&in_process));
 }
+
+/// A camera topic published with another type than the node takes: after
+/// 5 s of silence the node stops with an error naming the topic and both
+/// types, rather than waiting without a word.
+#[test]
+fn a_mistyped_camera_topic_is_an_error_naming_both_types() {
+    let _one = serial();
+    let domain = domain(131);
+    let run = root().join("data-fixtures/run-000-day-ccw.mcap");
+    let mut replay = Command::new(env!("CARGO_BIN_EXE_drive"))
+        .arg("replay")
+        .arg(&run)
+        .args(["--domain", &domain, "--dds-interface", "lo", "--loop", "--delay", "0", "--topics", "/camera/left/image_raw/compressed,/camera/right/image_raw/compressed"])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_drive"))
+        .args(["pilot", "--checkpoint"])
+        .arg(root().join("models/fcn"))
+        .args(["--domain", &domain, "--dds-interface", "lo", "--image-type", "raw"])
+        .output()
+        .unwrap();
+    // SAFETY: signalling our own child.
+    unsafe { libc::kill(replay.id() as i32, libc::SIGINT) };
+    let _ = replay.wait();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "{err}");
+    assert!(
+        err.contains("/camera/left/image_raw/compressed is published as sensor_msgs::msg::dds_::CompressedImage_")
+            && err.contains("subscribes to it as sensor_msgs::msg::dds_::Image_"),
+        "{err}"
+    );
+}

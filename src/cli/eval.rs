@@ -125,35 +125,7 @@ pub fn execute(a: Args, device: DeviceKind) -> Result<()> {
             first_index: models.len() * a.seeds as usize,
             ..plan(out.join("sparse"), TrainConfig { epochs: sparse_epochs, ..train.clone() }, sparse_data, None)
         };
-        // An interrupted full half stops here: the sparse half would only
-        // start its first training to be interrupted at once.
-        let full_outcome = compare::execute(&full)?;
-        if matches!(full_outcome, compare::Outcome::Interrupted) {
-            return interrupted();
-        }
-        let (rf, rs) = match (full_outcome, compare::execute(&sparse)?) {
-            (compare::Outcome::Report(f), compare::Outcome::Report(s)) => (f, s),
-            (f, s) if a.report => {
-                let lines = [f, s].into_iter().flat_map(|o| if let compare::Outcome::Missing(m) = o { m } else { Vec::new() });
-                return not_done(lines.collect());
-            }
-            (compare::Outcome::Shard { trained: a1, of: b1, held: h1 }, compare::Outcome::Shard { trained: a2, of: b2, held: h2 }) => {
-                return shard_done(a1 + a2, b1 + b2, h1 + h2, &out);
-            }
-            _ => return interrupted(),
-        };
-        let cl = claims::check(Some(&rf), Some(&rs));
-        let md = compare::render_tables_markdown(&command, &rf, &rs, &cl);
-        drive::fsutil::write_atomic(&out.join("report.md"), md.as_bytes())?;
-        let js = serde_json::json!({ "command": command, "claims": cl, "full": rf, "sparse": rs });
-        drive::fsutil::write_atomic(&out.join("report.json"), (serde_json::to_string_pretty(&js)? + "\n").as_bytes())?;
-        if a.json {
-            println!("{}", serde_json::to_string_pretty(&js)?);
-        } else {
-            print!("{}{}{}", compare::render_text(&rf), compare::render_text(&rs), claims::render_text(&cl));
-            println!("  wrote {}/report.md and report.json (the runs in {0}/full and {0}/sparse)", out.display());
-        }
-        return Ok(());
+        return run_tables(&a, &full, &sparse, &out, &command);
     }
     let out = a.out.clone().unwrap_or_else(|| PathBuf::from(if data.sparse.is_some() { "out/eval-sparse" } else { "out/eval" }));
     let p = plan(out.clone(), train.clone(), data.clone(), closed_loop);
@@ -172,6 +144,39 @@ pub fn execute(a: Args, device: DeviceKind) -> Result<()> {
             print!("{}", claims::render_text(&cl));
         }
         println!("  wrote {}/{{report.md, report.json, loss.png}}", out.display());
+    }
+    Ok(())
+}
+
+/// `--tables`: the full half, then the sparse half, then the claims and the report.
+fn run_tables(a: &Args, full: &compare::Plan, sparse: &compare::Plan, out: &std::path::Path, command: &str) -> Result<()> {
+    // An interrupted full half stops here: the sparse half would only
+    // start its first training to be interrupted at once.
+    let full_outcome = compare::execute(full)?;
+    if matches!(full_outcome, compare::Outcome::Interrupted) {
+        return interrupted();
+    }
+    let (rf, rs) = match (full_outcome, compare::execute(sparse)?) {
+        (compare::Outcome::Report(f), compare::Outcome::Report(s)) => (f, s),
+        (f, s) if a.report => {
+            let lines = [f, s].into_iter().flat_map(|o| if let compare::Outcome::Missing(m) = o { m } else { Vec::new() });
+            return not_done(lines.collect());
+        }
+        (compare::Outcome::Shard { trained: a1, of: b1, held: h1 }, compare::Outcome::Shard { trained: a2, of: b2, held: h2 }) => {
+            return shard_done(a1 + a2, b1 + b2, h1 + h2, out);
+        }
+        _ => return interrupted(),
+    };
+    let cl = claims::check(Some(&rf), Some(&rs));
+    let md = compare::render_tables_markdown(command, &rf, &rs, &cl);
+    drive::fsutil::write_atomic(&out.join("report.md"), md.as_bytes())?;
+    let js = serde_json::json!({ "command": command, "claims": cl, "full": rf, "sparse": rs });
+    drive::fsutil::write_atomic(&out.join("report.json"), (serde_json::to_string_pretty(&js)? + "\n").as_bytes())?;
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&js)?);
+    } else {
+        print!("{}{}{}", compare::render_text(&rf), compare::render_text(&rs), claims::render_text(&cl));
+        println!("  wrote {}/report.md and report.json (the runs in {0}/full and {0}/sparse)", out.display());
     }
     Ok(())
 }
