@@ -305,20 +305,8 @@ fn windows_in(runs: &Path, base: &Experiment) -> Result<(usize, usize)> {
     Ok((files.len(), windows))
 }
 
-/// The rounds, resuming wherever an earlier run of the same loop stopped.
-pub fn run(o: &Options) -> Result<Summary> {
-    if o.rounds == 0 || o.tracks == 0 {
-        bail!("--rounds and --tracks must be at least 1");
-    }
-    let Some(base) = checkpoint::experiment(&o.checkpoint)? else {
-        bail!(
-            "{} carries no training state ({}): dagger fine-tunes on the checkpoint's own training data, so it needs \
-             a trainer's checkpoint (OUT/best, OUT/last, or a shipped models/NET)",
-            o.checkpoint.display(),
-            checkpoint::TRAINING_STATE
-        );
-    };
-    std::fs::create_dir_all(&o.out).with_context(|| format!("creating {}", o.out.display()))?;
+/// Refuses to continue a loop set up with other flags in the same folder; records the setup of a new one.
+fn check_setup(o: &Options) -> Result<()> {
     let setup = Setup {
         checkpoint: o.checkpoint.clone(),
         tracks: o.tracks,
@@ -344,6 +332,72 @@ pub fn run(o: &Options) -> Result<Summary> {
         }
         Err(_) => write_atomic(&setup_path, serde_json::to_string_pretty(&setup)?.as_bytes())?,
     }
+    Ok(())
+}
+
+/// One round: collect and fine-tune (round 0 only scores the checkpoint), then score; `None` when interrupted.
+fn run_round(o: &Options, r: usize, base: &Experiment, conditions: &[Condition]) -> Result<Option<Round>> {
+    let dir = round_dir(&o.out, r);
+    std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+    let (mut runs, mut windows, mut collect_autonomy, mut collect_s, mut train_s, mut samples, mut val_loss) = (0, 0, None, 0.0, 0.0, 0, None);
+    if r > 0 {
+        let (runs_dir, a, s) = collect(o, r, conditions)?;
+        (runs, windows) = windows_in(&runs_dir, base)?;
+        (collect_autonomy, collect_s) = (a, s);
+        let Some(t) = fine_tune(o, r, base)? else {
+            return Ok(None);
+        };
+        train_s = t.wall_s;
+        val_loss = t.min_loss;
+        samples = std::fs::read_to_string(round_dir(&o.out, r).join("train").join("metrics.jsonl"))
+            .map(|t| t.lines().filter_map(|l| serde_json::from_str::<trainer::EpochRow>(l).ok()).map(|e| e.samples).sum())
+            .unwrap_or(0);
+    }
+    let ck = checkpoint_of(o, r);
+    if o.progress {
+        eprintln!("drive: dagger round {r}: scoring {} on the closed-loop protocol, day and night", ck.display());
+    }
+    let scored = score(o, &ck)?;
+    let round = Round {
+        round: r,
+        checkpoint: ck.display().to_string(),
+        runs,
+        windows_added: windows,
+        collect_autonomy,
+        collect_s,
+        train_s,
+        samples_trained: samples,
+        val_loss,
+        scored,
+    };
+    if o.progress {
+        eprintln!(
+            "drive: dagger round {r}: autonomy day {:.1}% ({} failures), night {:.1}% ({} failures); {} windows added",
+            round.scored.day.autonomy * 100.0,
+            round.scored.day.failures,
+            round.scored.night.autonomy * 100.0,
+            round.scored.night.failures,
+            round.windows_added
+        );
+    }
+    Ok(Some(round))
+}
+
+/// The rounds, resuming wherever an earlier run of the same loop stopped.
+pub fn run(o: &Options) -> Result<Summary> {
+    if o.rounds == 0 || o.tracks == 0 {
+        bail!("--rounds and --tracks must be at least 1");
+    }
+    let Some(base) = checkpoint::experiment(&o.checkpoint)? else {
+        bail!(
+            "{} carries no training state ({}): dagger fine-tunes on the checkpoint's own training data, so it needs \
+             a trainer's checkpoint (OUT/best, OUT/last, or a shipped models/NET)",
+            o.checkpoint.display(),
+            checkpoint::TRAINING_STATE
+        );
+    };
+    std::fs::create_dir_all(&o.out).with_context(|| format!("creating {}", o.out.display()))?;
+    check_setup(o)?;
     let conditions = training_conditions(&base);
     let mut rounds = Vec::new();
     let mut interrupted = false;
@@ -358,49 +412,10 @@ pub fn run(o: &Options) -> Result<Summary> {
             rounds.push(serde_json::from_str::<Round>(&text).with_context(|| format!("parsing {}", done.display()))?);
             continue;
         }
-        std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
-        let (mut runs, mut windows, mut collect_autonomy, mut collect_s, mut train_s, mut samples, mut val_loss) = (0, 0, None, 0.0, 0.0, 0, None);
-        if r > 0 {
-            let (runs_dir, a, s) = collect(o, r, &conditions)?;
-            (runs, windows) = windows_in(&runs_dir, &base)?;
-            (collect_autonomy, collect_s) = (a, s);
-            let Some(t) = fine_tune(o, r, &base)? else {
-                interrupted = true;
-                break;
-            };
-            train_s = t.wall_s;
-            val_loss = t.min_loss;
-            samples = std::fs::read_to_string(round_dir(&o.out, r).join("train").join("metrics.jsonl"))
-                .map(|t| t.lines().filter_map(|l| serde_json::from_str::<trainer::EpochRow>(l).ok()).map(|e| e.samples).sum())
-                .unwrap_or(0);
-        }
-        let ck = checkpoint_of(o, r);
-        if o.progress {
-            eprintln!("drive: dagger round {r}: scoring {} on the closed-loop protocol, day and night", ck.display());
-        }
-        let scored = score(o, &ck)?;
-        let round = Round {
-            round: r,
-            checkpoint: ck.display().to_string(),
-            runs,
-            windows_added: windows,
-            collect_autonomy,
-            collect_s,
-            train_s,
-            samples_trained: samples,
-            val_loss,
-            scored,
+        let Some(round) = run_round(o, r, &base, &conditions)? else {
+            interrupted = true;
+            break;
         };
-        if o.progress {
-            eprintln!(
-                "drive: dagger round {r}: autonomy day {:.1}% ({} failures), night {:.1}% ({} failures); {} windows added",
-                round.scored.day.autonomy * 100.0,
-                round.scored.day.failures,
-                round.scored.night.autonomy * 100.0,
-                round.scored.night.failures,
-                round.windows_added
-            );
-        }
         write_atomic(&done, serde_json::to_string_pretty(&round)?.as_bytes())?;
         rounds.push(round);
     }

@@ -348,12 +348,24 @@ unsafe fn output_1d<V: Simd>(m: [V; T]) -> [V; M] {
 
 /// One work item: `P` tiles of one tile row, every output block.
 #[inline(always)]
-#[allow(clippy::needless_range_loop)]
 unsafe fn run_item<V: Simd, const NB: usize, const P: usize>(c: &WinoConv, io: &ConvIo, item: usize, v: *mut f32, m: *mut f32) {
     let tiles_x = c.tiles_x(io.ow);
     let per = c.k * P;
     let runs = tiles_x.div_ceil(per);
     let (ty, tx0) = (item / runs, (item % runs) * per);
+    transform_inputs::<V>(c, io, ty, tx0, per, v);
+    for ct in 0..c.out_blocks / NB {
+        products::<V, NB, P>(c, ct, (tiles_x - tx0).div_ceil(P).min(c.k), per, v, m);
+        store_outputs::<V, NB>(c, io, ct, ty, tx0, per.min(tiles_x - tx0), m);
+    }
+}
+
+/// B^T d B for the item's `per` tiles, every input group, into `v`
+/// (position-major, so each of the 36 products reads one run).
+#[inline(always)]
+#[allow(clippy::needless_range_loop)]
+unsafe fn transform_inputs<V: Simd>(c: &WinoConv, io: &ConvIo, ty: usize, tx0: usize, per: usize, v: *mut f32) {
+    let tiles_x = c.tiles_x(io.ow);
     let ng = c.groups.len();
     // The padded input: rows and columns 0..oh + 2, 0..ow + 2 from `io.x`.
     let (rows, cols) = (io.oh + 2, io.ow + 2);
@@ -376,7 +388,7 @@ unsafe fn run_item<V: Simd, const NB: usize, const P: usize>(c: &WinoConv, io: &
                     }
                 }
             }
-            // B^T d B: columns, then rows.
+            // Columns, then rows.
             let mut e = [[V::zero(); T]; T];
             for j in 0..T {
                 let col = input_1d([d[0][j], d[1][j], d[2][j], d[3][j], d[4][j], d[5][j]]);
@@ -392,70 +404,78 @@ unsafe fn run_item<V: Simd, const NB: usize, const P: usize>(c: &WinoConv, io: &
             }
         }
     }
+}
+
+/// The 36 products of output block `ct`: [P tiles] x [depth] times
+/// [depth] x [NB vectors], for each run of P tiles while the position's
+/// weights are in L1, into `m`.
+#[inline(always)]
+unsafe fn products<V: Simd, const NB: usize, const P: usize>(c: &WinoConv, ct: usize, runs_here: usize, per: usize, v: *const f32, m: *mut f32) {
+    let ng = c.groups.len();
     let lanes_ct = NB * V::L;
-    for ct in 0..c.out_blocks / NB {
-        let ch = ct * lanes_ct;
-        // The 36 products: [P tiles] x [depth] times [depth] x [NB vectors],
-        // for each run of P tiles while the position's weights are in L1.
-        let runs_here = (tiles_x - tx0).div_ceil(P).min(c.k);
-        for pos in 0..POS {
-            let w0 = c.weights.as_ptr().add((ct * POS + pos) * c.depth * lanes_ct);
-            for run in 0..runs_here {
-                let mut acc = [[V::zero(); NB]; P];
-                let mut wp = w0;
-                let vp = v.add((pos * per + run * P) * ng * V::L);
-                for (gi, g) in c.groups.iter().enumerate() {
-                    for l in 0..g.valid {
-                        let mut wv = [V::zero(); NB];
-                        for (b, w) in wv.iter_mut().enumerate() {
-                            *w = V::load(wp.add(b * V::L));
-                        }
-                        wp = wp.add(lanes_ct);
-                        for (p, a) in acc.iter_mut().enumerate() {
-                            let xv = V::splat(*vp.add((p * ng + gi) * V::L + l));
-                            for b in 0..NB {
-                                a[b] = V::fma(xv, wv[b], a[b]);
-                            }
-                        }
+    for pos in 0..POS {
+        let w0 = c.weights.as_ptr().add((ct * POS + pos) * c.depth * lanes_ct);
+        for run in 0..runs_here {
+            let mut acc = [[V::zero(); NB]; P];
+            let mut wp = w0;
+            let vp = v.add((pos * per + run * P) * ng * V::L);
+            for (gi, g) in c.groups.iter().enumerate() {
+                for l in 0..g.valid {
+                    let mut wv = [V::zero(); NB];
+                    for (b, w) in wv.iter_mut().enumerate() {
+                        *w = V::load(wp.add(b * V::L));
                     }
-                }
-                for (p, a) in acc.iter().enumerate() {
-                    for (b, x) in a.iter().enumerate() {
-                        x.store(m.add((((run * P + p) * POS + pos) * NB + b) * V::L));
+                    wp = wp.add(lanes_ct);
+                    for (p, a) in acc.iter_mut().enumerate() {
+                        let xv = V::splat(*vp.add((p * ng + gi) * V::L + l));
+                        for b in 0..NB {
+                            a[b] = V::fma(xv, wv[b], a[b]);
+                        }
                     }
                 }
             }
-        }
-        // A^T M A, then bias, activation and affine on the store.
-        for t in 0..per.min(tiles_x - tx0) {
-            let tx = tx0 + t;
-            for b in 0..NB {
-                let cb = ch + b * V::L;
-                let (bias, scale, shift) =
-                    (V::load(c.bias.as_ptr().add(cb)), V::load(c.scale.as_ptr().add(cb)), V::load(c.shift.as_ptr().add(cb)));
-                let mt = m.add((t * POS * NB + b) * V::L);
-                let mut f = [[V::zero(); T]; M];
-                for j in 0..T {
-                    let col = output_1d(std::array::from_fn(|i| V::load(mt.add((i * T + j) * NB * V::L))));
-                    for i in 0..M {
-                        f[i][j] = col[i];
-                    }
+            for (p, a) in acc.iter().enumerate() {
+                for (b, x) in a.iter().enumerate() {
+                    x.store(m.add((((run * P + p) * POS + pos) * NB + b) * V::L));
                 }
-                let yb = io.y.add((ct * NB + b) * io.y_block);
-                for (r, row) in f.iter().enumerate() {
-                    let oy = ty * M + r;
-                    if oy >= io.oh {
+            }
+        }
+    }
+}
+
+/// A^T M A for the item's `tiles` tiles of output block `ct`, then bias,
+/// activation and affine on the store.
+#[inline(always)]
+#[allow(clippy::needless_range_loop, clippy::too_many_arguments)]
+unsafe fn store_outputs<V: Simd, const NB: usize>(c: &WinoConv, io: &ConvIo, ct: usize, ty: usize, tx0: usize, tiles: usize, m: *const f32) {
+    let ch = ct * NB * V::L;
+    for t in 0..tiles {
+        let tx = tx0 + t;
+        for b in 0..NB {
+            let cb = ch + b * V::L;
+            let (bias, scale, shift) = (V::load(c.bias.as_ptr().add(cb)), V::load(c.scale.as_ptr().add(cb)), V::load(c.shift.as_ptr().add(cb)));
+            let mt = m.add((t * POS * NB + b) * V::L);
+            let mut f = [[V::zero(); T]; M];
+            for j in 0..T {
+                let col = output_1d(std::array::from_fn(|i| V::load(mt.add((i * T + j) * NB * V::L))));
+                for i in 0..M {
+                    f[i][j] = col[i];
+                }
+            }
+            let yb = io.y.add((ct * NB + b) * io.y_block);
+            for (r, row) in f.iter().enumerate() {
+                let oy = ty * M + r;
+                if oy >= io.oh {
+                    break;
+                }
+                let out = output_1d(*row);
+                for (k, o) in out.iter().enumerate() {
+                    let ox = tx * M + k;
+                    if ox >= io.ow {
                         break;
                     }
-                    let out = output_1d(*row);
-                    for (k, o) in out.iter().enumerate() {
-                        let ox = tx * M + k;
-                        if ox >= io.ow {
-                            break;
-                        }
-                        let y = V::fma(activate(c.act, V::add(*o, bias)), scale, shift);
-                        y.store(yb.add(oy * io.y_oy + ox * io.y_ox));
-                    }
+                    let y = V::fma(activate(c.act, V::add(*o, bias)), scale, shift);
+                    y.store(yb.add(oy * io.y_oy + ox * io.y_ox));
                 }
             }
         }

@@ -116,6 +116,34 @@ enum Candidate {
     Wino(WinoConv),
 }
 
+/// The tile shapes (and algorithms) that compete for one convolution.
+fn candidates(isa: Isa, algo: ConvAlgo, conv: &PackedConv, xl: &Layout, oh: usize, ow: usize) -> Vec<Candidate> {
+    // Which algorithms compete: one (by the rule or forced), or both (timed).
+    let (direct, wino_ok) = match algo {
+        ConvAlgo::Auto => {
+            let w = winograd::wins(&conv.shape, oh, ow);
+            (!w, w)
+        }
+        ConvAlgo::Timed => (true, true),
+        ConvAlgo::Direct => (true, false),
+        ConvAlgo::Winograd => (!winograd::eligible(&conv.shape), true),
+    };
+    let winos: Vec<Candidate> = if wino_ok {
+        // Each tile shape with short work items, and with long ones where they can pay (bit-identical too).
+        let short = winograd::tile_shapes(isa).iter().filter_map(|&t| WinoConv::from_direct(conv, xl, t));
+        short.flat_map(|w| [w.long_items(), Some(w)].into_iter().flatten()).map(Candidate::Wino).collect()
+    } else {
+        Vec::new()
+    };
+    let mut candidates: Vec<Candidate> = if direct || winos.is_empty() {
+        tile_shapes(isa).iter().filter(|t| conv.out_blocks % t.0 == 0).map(|&t| Candidate::Direct(PackedConv::repack(conv, xl, t))).collect()
+    } else {
+        Vec::new()
+    };
+    candidates.extend(winos);
+    candidates
+}
+
 /// Picks each convolution's fastest tile shape by timing them on this CPU,
 /// within the algorithm `algo` chooses (both under `Timed`). The tile
 /// shapes of one algorithm give bit-identical results: the sums run in the
@@ -128,29 +156,7 @@ fn tune(isa: Isa, algo: ConvAlgo, steps: &mut [Step], layouts: &[Layout], bufs: 
         let (x, y, block0) = (*x, *y, *block0);
         let xl = &layouts[x];
         let (oh, ow) = conv.shape.out(xl.h, xl.w);
-        // Which algorithms compete: one (by the rule or forced), or both (timed).
-        let (direct, wino_ok) = match algo {
-            ConvAlgo::Auto => {
-                let w = winograd::wins(&conv.shape, oh, ow);
-                (!w, w)
-            }
-            ConvAlgo::Timed => (true, true),
-            ConvAlgo::Direct => (true, false),
-            ConvAlgo::Winograd => (!winograd::eligible(&conv.shape), true),
-        };
-        let winos: Vec<Candidate> = if wino_ok {
-            // Each tile shape with short work items, and with long ones where they can pay (bit-identical too).
-            let short = winograd::tile_shapes(isa).iter().filter_map(|&t| WinoConv::from_direct(conv, xl, t));
-            short.flat_map(|w| [w.long_items(), Some(w)].into_iter().flatten()).map(Candidate::Wino).collect()
-        } else {
-            Vec::new()
-        };
-        let mut candidates: Vec<Candidate> = if direct || winos.is_empty() {
-            tile_shapes(isa).iter().filter(|t| conv.out_blocks % t.0 == 0).map(|&t| Candidate::Direct(PackedConv::repack(conv, xl, t))).collect()
-        } else {
-            Vec::new()
-        };
-        candidates.extend(winos);
+        let candidates = candidates(isa, algo, conv, xl, oh, ow);
         let mut fastest = vec![f64::MAX; candidates.len()];
         let mut ybuf = std::mem::take(&mut bufs[y]);
         let io = ConvIo::new(&conv.shape, &bufs[x], xl, &mut ybuf, &layouts[y], block0);

@@ -272,6 +272,49 @@ fn record_tick(w: &mut RunWriter, trial: &Trial, tick: u64, car: &Car, [l, r]: &
     w.write_tick(&TickMessages { stamp_ns, left_jpeg: l, right_jpeg: r, steering, motor, mode, imu, wheel_speed: car.v, intervened: false })
 }
 
+/// A command clamped to the range a car takes.
+fn clamped(c: (f32, f32)) -> (f32, f32) {
+    (c.0.clamp(0.0, crate::facts::COMMAND_MAX), c.1.clamp(0.0, crate::facts::COMMAND_MAX))
+}
+
+/// A camera at its own rate: the frames of this 1/30 s tick, each showing
+/// the car where it is then on the way to the next tick under the command
+/// in force. Returns the last command the policy gave on them, if any.
+fn camera_frames(
+    (scene, renderer, rig): (&Scene, &StereoRenderer, Rig),
+    car: &Car,
+    cmd: Option<(f32, f32)>,
+    (since_start, tick): (u64, u64),
+    fps: u64,
+    policy: &mut dyn Policy,
+) -> Result<Option<(f32, f32)>> {
+    let t = tick as f32 * DT;
+    let mut next = *car;
+    let (st, mo) = cmd.unwrap_or((STEER_CENTRE, MOTOR_STOP));
+    next.step(st, mo);
+    let tick_ns = |k: u64| k * 1_000_000_000 / HZ as u64;
+    let (from, to) = (tick_ns(since_start), tick_ns(since_start + 1));
+    let first = (from * fps).div_ceil(1_000_000_000);
+    let mut given = None;
+    for j in first.. {
+        let stamp = j * 1_000_000_000 / fps;
+        if stamp >= to {
+            break;
+        }
+        if !policy.looks_at(stamp) {
+            continue;
+        }
+        let a = (stamp - from) as f32 / (to - from) as f32;
+        let seen = car.towards(&next, a);
+        let [l, r] = renderer.render_jpeg(scene, &seen, t + a * DT, tick * 2 + j, JPEG_QUALITY);
+        let frames = Frames { left: decode_jpeg(&l)?, right: decode_jpeg(&r)?, width: rig.width, height: rig.height, stamp_ns: Some(stamp), jpeg: [l, r] };
+        if let Some(c) = policy.act(since_start, car, &scene.track, Some(&frames))? {
+            given = Some(clamped(c));
+        }
+    }
+    Ok(given)
+}
+
 /// Drives one trial. With `record`, every 30 Hz tick is rendered and
 /// written as a run in the synth layout (mode 2 while the policy drives,
 /// 0 while it waits for its first frames).
@@ -297,30 +340,7 @@ pub fn drive(trial: &Trial, rig: Rig, policy: &mut dyn Policy, record: Option<&P
     for tick in 0..n {
         let t = tick as f32 * DT;
         if let Some(fps) = camera {
-            // The frames of this tick's 1/30 s, each showing the car where it
-            // is then on the way to the next tick under the command in force.
-            let mut next = car;
-            let (st, mo) = cmd.unwrap_or((STEER_CENTRE, MOTOR_STOP));
-            next.step(st, mo);
-            let tick_ns = |k: u64| k * 1_000_000_000 / HZ as u64;
-            let (from, to) = (tick_ns(since_start), tick_ns(since_start + 1));
-            let first = (from * fps).div_ceil(1_000_000_000);
-            for j in first.. {
-                let stamp = j * 1_000_000_000 / fps;
-                if stamp >= to {
-                    break;
-                }
-                if !policy.looks_at(stamp) {
-                    continue;
-                }
-                let a = (stamp - from) as f32 / (to - from) as f32;
-                let seen = car.towards(&next, a);
-                let [l, r] = renderer.render_jpeg(&scene, &seen, t + a * DT, tick * 2 + j, JPEG_QUALITY);
-                let frames = Frames { left: decode_jpeg(&l)?, right: decode_jpeg(&r)?, width: rig.width, height: rig.height, stamp_ns: Some(stamp), jpeg: [l, r] };
-                if let Some(c) = policy.act(since_start, &car, track, Some(&frames))? {
-                    cmd = Some((c.0.clamp(0.0, crate::facts::COMMAND_MAX), c.1.clamp(0.0, crate::facts::COMMAND_MAX)));
-                }
-            }
+            cmd = camera_frames((&scene, &renderer, rig), &car, cmd, (since_start, tick), fps, policy)?.or(cmd);
         }
         let looks = camera.is_none() && policy.looks(since_start);
         let jpegs = (looks || writer.is_some()).then(|| renderer.render_jpeg(&scene, &car, t, tick, JPEG_QUALITY));
@@ -329,7 +349,7 @@ pub fn drive(trial: &Trial, rig: Rig, policy: &mut dyn Policy, record: Option<&P
             _ => None,
         };
         if let Some(c) = policy.act(since_start, &car, track, frames.as_ref())? {
-            cmd = Some((c.0.clamp(0.0, crate::facts::COMMAND_MAX), c.1.clamp(0.0, crate::facts::COMMAND_MAX)));
+            cmd = Some(clamped(c));
         }
         let (steering, motor) = cmd.unwrap_or((STEER_CENTRE, MOTOR_STOP));
         if let (Some(w), Some(jpegs)) = (writer.as_mut(), &jpegs) {

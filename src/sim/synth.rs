@@ -414,16 +414,21 @@ fn synth_run(spec: &RunSpec, dir: &Path, topics: &TopicMap, split_every_s: Optio
     finish(w, &mut parts)?;
     let Some(tmp) = folder else { return Ok(target) };
     let duration = ticks.len().saturating_sub(1) as u64 * 1_000_000_000 / HZ as u64;
+    seal_bag(&tmp, &dir.join(&stem), &parts, &counts, start, duration)
+}
+
+/// Writes a finished bag folder's metadata.yaml and renames the folder to
+/// `bag`, replacing an older one.
+fn seal_bag(tmp: &Path, bag: &Path, parts: &[String], counts: &BTreeMap<String, (String, usize)>, start: u64, duration: u64) -> Result<PathBuf> {
     let topic_counts: Vec<(String, String, usize)> = counts.iter().map(|(t, (ty, n))| (t.clone(), ty.clone(), *n)).collect();
     let total = topic_counts.iter().map(|c| c.2).sum();
-    let yaml = crate::runs::recording::metadata_yaml(&parts, start, duration, &topic_counts, total);
+    let yaml = crate::runs::recording::metadata_yaml(parts, start, duration, &topic_counts, total);
     crate::fsutil::write_atomic(&tmp.join(crate::runs::recording::BAG_METADATA), yaml.as_bytes())?;
-    let bag = dir.join(&stem);
     if bag.exists() {
-        std::fs::remove_dir_all(&bag).with_context(|| format!("replacing {}", bag.display()))?;
+        std::fs::remove_dir_all(bag).with_context(|| format!("replacing {}", bag.display()))?;
     }
-    std::fs::rename(&tmp, &bag).with_context(|| format!("renaming {} to {}", tmp.display(), bag.display()))?;
-    Ok(bag)
+    std::fs::rename(tmp, bag).with_context(|| format!("renaming {} to {}", tmp.display(), bag.display()))?;
+    Ok(bag.to_path_buf())
 }
 
 /// Records `opts.runs` runs into `dir` (created if missing), one MCAP file each.
