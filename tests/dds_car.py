@@ -6,6 +6,12 @@ records the ackermann_msgs/AckermannDriveStamped commands drive_pilot sends.
     python dds_car.py RUN.mcap RESULT.json DOMAIN
     python dds_car.py --listen RUN.mcap RESULT.json DOMAIN SECONDS   (for drive replay)
 
+With DDS_CAR_RAW=FRAMES.bin the cameras are raw sensor_msgs/Image instead,
+on rt/cam/{left,right}/image: FRAMES.bin holds the recording's frames as
+the test decoded them (u64 stamp, u32 width, u32 height, then left and
+right RGB), the left sent as rgb8, the right as bgr8 with padded rows,
+and the corrupt frames are Images whose data is shorter than step x height.
+
 Phases (frame counts of the recording's frames, published at 30 Hz):
   autonomy   mode 2, the first half of the frames
   person     mode 1 (a person drives), 30 frames: the node must stay silent
@@ -51,6 +57,43 @@ class CompressedImage(IdlStruct, typename="sensor_msgs::msg::dds_::CompressedIma
     header: Header
     format: str
     data: sequence[uint8]
+
+
+@dataclass
+class Image(IdlStruct, typename="sensor_msgs::msg::dds_::Image_"):
+    header: Header
+    height: uint32
+    width: uint32
+    encoding: str
+    is_bigendian: uint8
+    step: uint32
+    data: sequence[uint8]
+
+
+def raw_frames(path):
+    """(stamp_ns, (w, h, left_rgb), (w, h, right_rgb)) from the test's FRAMES.bin."""
+    out, b, i = [], open(path, "rb").read(), 0
+    while i < len(b):
+        t, w, h = int.from_bytes(b[i : i + 8], "little"), int.from_bytes(b[i + 8 : i + 12], "little"), int.from_bytes(b[i + 12 : i + 16], "little")
+        n, i = w * h * 3, i + 16
+        out.append((t, (w, h, b[i : i + n]), (w, h, b[i + n : i + 2 * n])))
+        i += 2 * n
+    return out
+
+
+def as_image(header, frame, bgr_padded):
+    """An Image message: rgb8 rows as given, or bgr8 rows with 2 bytes of padding each."""
+    if isinstance(frame, bytes):  # a corrupt frame: data too short for its size
+        return Image(header, 94, 168, "rgb8", 0, 168 * 3, list(frame))
+    w, h, rgb = frame
+    if not bgr_padded:
+        return Image(header, h, w, "rgb8", 0, w * 3, list(rgb))
+    rows = []
+    for y in range(h):
+        row = bytearray(rgb[y * w * 3 : (y + 1) * w * 3])
+        row[0::3], row[2::3] = row[2::3], row[0::3]
+        rows.append(bytes(row) + b"\x00\x00")
+    return Image(header, h, w, "bgr8", 0, w * 3 + 2, list(b"".join(rows)))
 
 
 @dataclass
@@ -110,8 +153,12 @@ def main():
     dp = DomainParticipant(domain)
     sensor = Qos(Policy.Reliability.BestEffort, Policy.History.KeepLast(5))
     reliable = Qos(Policy.Reliability.Reliable(duration(seconds=1)), Policy.History.KeepLast(10))
+    raw = os.environ.get("DDS_CAR_RAW")
     # The left camera best effort (as ROS 2 camera drivers publish), the right reliable: the node takes both.
-    cams = [DataWriter(dp, Topic(dp, f"rt/cam/{s}/compressed", CompressedImage), qos=q) for s, q in (("left", sensor), ("right", reliable))]
+    if raw:
+        cams = [DataWriter(dp, Topic(dp, f"rt/cam/{s}/image", Image), qos=q) for s, q in (("left", sensor), ("right", reliable))]
+    else:
+        cams = [DataWriter(dp, Topic(dp, f"rt/cam/{s}/compressed", CompressedImage), qos=q) for s, q in (("left", sensor), ("right", reliable))]
     mode = DataWriter(dp, Topic(dp, "rt/car/mode", UInt8), qos=reliable)
     got = []
     reader = DataReader(dp, Topic(dp, "rt/cmd", AckermannDriveStamped), qos=reliable)
@@ -130,7 +177,7 @@ def main():
                 }
             )
 
-    fs = frames(run)
+    fs = raw_frames(raw) if raw else frames(run)
     # Discovery: until the node's command reader and our writers have matched.
     deadline = time.time() + 20
     while time.time() < deadline and not (cams[0].get_matched_subscriptions() and reader.get_matched_publications()):
@@ -139,9 +186,9 @@ def main():
 
     def send(t, l, r, ph):
         phase[0] = ph
-        for w, data in ((cams[0], l), (cams[1], r)):
+        for k, (w, data) in enumerate(((cams[0], l), (cams[1], r))):
             h = Header(Time(t // 1_000_000_000, t % 1_000_000_000), "camera")
-            w.write(CompressedImage(h, "jpeg", list(data)))
+            w.write(as_image(h, data, k == 1) if raw else CompressedImage(h, "jpeg", list(data)))
         time.sleep(1 / 30)
         drain()
 

@@ -60,12 +60,52 @@ fn frfcn_drives_a_cyclone_dds_car_as_predict_would_and_stops_safely() {
     drive_the_car("frfcn", 31);
 }
 
+/// The same car with raw `sensor_msgs/Image` cameras (the left rgb8, the
+/// right bgr8 with padded rows): the same pixels, so the same commands.
+#[test]
+fn fcn_drives_a_cyclone_dds_car_with_raw_image_cameras() {
+    drive_the_car_with("fcn", 47, true);
+}
+
+/// The fixture's stereo frames as decoded pixels, for the raw-camera car:
+/// u64 stamp, u32 width, u32 height, left RGB, right RGB, in stamp order.
+fn raw_frames(run: &Path, out: &Path) {
+    use std::collections::BTreeMap;
+    let bytes = std::fs::read(run).unwrap();
+    let (mut left, mut right) = (BTreeMap::new(), BTreeMap::new());
+    for m in mcap::MessageStream::new(&bytes).unwrap() {
+        let m = m.unwrap();
+        let side = match m.channel.topic.as_str() {
+            "/camera/left/image_raw/compressed" => &mut left,
+            "/camera/right/image_raw/compressed" => &mut right,
+            _ => continue,
+        };
+        let img = drive::ros::msgs::CompressedImage::decode(&m.data).unwrap();
+        let rgb = image::load_from_memory_with_format(img.data, image::ImageFormat::Jpeg).unwrap().to_rgb8();
+        side.insert(img.header.stamp.nanos() as u64, rgb);
+    }
+    let mut f = Vec::new();
+    for (t, l) in &left {
+        let Some(r) = right.get(t) else { continue };
+        f.extend(t.to_le_bytes());
+        f.extend(l.width().to_le_bytes());
+        f.extend(l.height().to_le_bytes());
+        f.extend(l.as_raw());
+        f.extend(r.as_raw());
+    }
+    std::fs::write(out, f).unwrap();
+}
+
 /// A DDS domain of this test's own (tests run at once in one process).
 fn domain(offset: u32) -> String {
     (40 + (std::process::id() + offset) % 150).to_string()
 }
 
 fn drive_the_car(net: &str, offset: u32) {
+    drive_the_car_with(net, offset, false)
+}
+
+fn drive_the_car_with(net: &str, offset: u32, raw: bool) {
     let _one = serial();
     let Some(py) = python() else {
         eprintln!("SKIPPED: DRIVE_PYTHON with cyclonedds and mcap-ros2-support is not available");
@@ -73,8 +113,14 @@ fn drive_the_car(net: &str, offset: u32) {
     };
     let dir = tempfile::tempdir().unwrap();
     let map = dir.path().join("car.toml");
-    std::fs::write(&map, MAP).unwrap();
     let run = root().join("data-fixtures/run-000-day-ccw.mcap");
+    let frames = dir.path().join("frames.bin");
+    if raw {
+        std::fs::write(&map, MAP.replace("/compressed", "/image")).unwrap();
+        raw_frames(&run, &frames);
+    } else {
+        std::fs::write(&map, MAP).unwrap();
+    }
     let ck = root().join("models").join(net);
     let domain = domain(offset);
     let mut node = Command::new(env!("CARGO_BIN_EXE_drive"))
@@ -94,6 +140,7 @@ fn drive_the_car(net: &str, offset: u32) {
         .arg(&result)
         .arg(&domain)
         .env("CYCLONEDDS_URI", format!("file://{}", root().join("../shared/dds/cyclonedds-lo.xml").display()))
+        .envs(raw.then(|| ("DDS_CAR_RAW", frames.clone())))
         .spawn()
         .unwrap();
     let ready = PathBuf::from(format!("{}.ready", result.display()));
