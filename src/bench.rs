@@ -27,6 +27,10 @@ pub struct BenchResult {
     /// (one new stereo frame per step, five cached embeddings).
     pub streaming_fps: Option<f64>,
     pub streaming_median_ms: Option<f64>,
+    /// The plan only: VisualBackProp saliency after a pass (F-RFCN: after
+    /// the streamed frame's CNN pass), median ms, and as a share of that pass.
+    pub saliency_median_ms: Option<f64>,
+    pub saliency_share: Option<f64>,
 }
 
 pub struct BenchOptions {
@@ -105,6 +109,8 @@ fn result(kind: ModelKind, opts: &BenchOptions, engine: &str, isa: Option<String
         median_ms: ms(windowed),
         streaming_fps: streaming.map(|d| 1.0 / d.as_secs_f64()),
         streaming_median_ms: streaming.map(ms),
+        saliency_median_ms: None,
+        saliency_share: None,
     }
 }
 
@@ -134,7 +140,18 @@ fn run_plan(kind: ModelKind, opts: &BenchOptions) -> anyhow::Result<BenchResult>
             eprintln!("{kind} {:5.1}% {what}", 100.0 * t / total);
         }
     }
-    Ok(result(kind, opts, "plan", Some(plan.isa().name().to_string()), plan.threads(), windowed, streaming))
+    // After the pass it explains: the window's, or F-RFCN's newest frame's.
+    match kind {
+        ModelKind::Frfcn => plan.embed(&x[..crate::facts::STEREO_CHANNELS * HEIGHT * WIDTH]).len(),
+        _ => plan.forward(&x).len(),
+    };
+    let saliency = time(opts.iters, opts.warmup, || {
+        std::hint::black_box(plan.saliency());
+    });
+    let mut r = result(kind, opts, "plan", Some(plan.isa().name().to_string()), plan.threads(), windowed, streaming);
+    r.saliency_median_ms = Some(saliency.as_secs_f64() * 1e3);
+    r.saliency_share = Some(saliency.as_secs_f64() / streaming.unwrap_or(windowed).as_secs_f64());
+    Ok(r)
 }
 
 #[derive(Clone, Debug, Serialize)]

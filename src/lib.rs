@@ -30,3 +30,4 @@ pub mod predict;
 pub mod dagger;
 pub mod export;
 pub mod bench;
+pub mod viz;

@@ -59,7 +59,7 @@ pub fn execute(args: Args, device: DeviceKind, threads: usize) -> Result<()> {
     if !args.json {
         let engine = if opts.plan { "drive's inference plan" } else { "burn's ops" };
         writeln!(out, "batch-1 inference, {engine}, device {}, {threads} threads, median of {} iterations", device.name(), args.iters)?;
-        writeln!(out, "{:<11} {:>10} {:>10} {:>14} {:>14}", "model", "fps", "ms", "streaming fps", "streaming ms")?;
+        writeln!(out, "{:<11} {:>10} {:>10} {:>14} {:>14} {:>12} {:>11}", "model", "fps", "ms", "streaming fps", "streaming ms", "saliency ms", "of a pass")?;
     }
     let mut results = Vec::new();
     for kind in kinds {
@@ -68,15 +68,20 @@ pub fn execute(args: Args, device: DeviceKind, threads: usize) -> Result<()> {
             let opt = |v: Option<f64>, p: usize| v.map_or("-".to_string(), |x| format!("{x:.p$}"));
             writeln!(
                 out,
-                "{:<11} {:>10.1} {:>10.2} {:>14} {:>14}",
+                "{:<11} {:>10.1} {:>10.2} {:>14} {:>14} {:>12} {:>11}",
                 r.model,
                 r.fps,
                 r.median_ms,
                 opt(r.streaming_fps, 1),
-                opt(r.streaming_median_ms, 2)
+                opt(r.streaming_median_ms, 2),
+                opt(r.saliency_median_ms, 2),
+                r.saliency_share.map_or("-".to_string(), |s| format!("{:.0}%", s * 100.0))
             )?;
         }
         results.push(r);
+    }
+    if !args.json && opts.plan {
+        writeln!(out, "saliency: VisualBackProp on the plan's feature maps after a pass (F-RFCN: the streamed frame's); `of a pass`: its time over that pass's.")?;
     }
     emit(&args, &results, &mut out)
 }

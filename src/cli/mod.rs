@@ -9,6 +9,7 @@ mod models;
 mod pilot;
 mod predict;
 mod replay;
+mod saliency;
 mod sim;
 mod synth;
 mod train;
@@ -81,6 +82,8 @@ pub enum Command {
     Pilot(pilot::Args),
     /// Publish a recording's ROS 2 topics into DDS at their recorded timing (as `ros2 bag play`).
     Replay(replay::Args),
+    /// Where a net looks: VisualBackProp saliency checked against the path's edges on held-out tracks.
+    Saliency(saliency::Args),
 }
 
 pub fn execute(cli: Cli) -> Result<()> {
@@ -104,5 +107,6 @@ pub fn execute(cli: Cli) -> Result<()> {
         Command::Predict(a) => predict::execute(a, device, threads),
         Command::Pilot(a) => pilot::execute(a, device, threads),
         Command::Replay(a) => replay::execute(a),
+        Command::Saliency(a) => saliency::execute(a, device, threads),
     }
 }

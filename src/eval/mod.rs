@@ -11,4 +11,5 @@ pub mod compare;
 pub mod offline;
 pub mod report;
 pub mod result;
+pub mod saliency;
 pub mod stats;

@@ -9,6 +9,7 @@ use burn::nn::{BatchNorm, PaddingConfig2d};
 use burn::tensor::Tensor;
 
 use super::Step;
+use super::saliency::{Affine, Stage, camera_kernels};
 use crate::kernels::{Act, ConvShape, Isa, Layout, PackedConv, Pool, PoolKind};
 use crate::models::Act as ModelAct;
 use crate::models::blocks::{ConvAct, LinearAct, Pool as ModelPool};
@@ -54,6 +55,8 @@ pub struct Builder {
     /// The first layer's own shape where it does ([`space_to_depth`]): the
     /// input buffer then holds the window's four phases.
     pub input_s2d: Option<ConvShape>,
+    /// The spatial layers in the net's own geometry, for saliency.
+    pub stages: Vec<Stage>,
 }
 
 /// A 5x5, stride-2, unpadded convolution of an `H x W` input is a 3x3,
@@ -116,7 +119,7 @@ pub unsafe fn space_to_depth_rows(x: *const f32, xl: &Layout, y: *mut f32, yl: &
 
 impl Builder {
     pub fn new(isa: Isa, input: Layout, space_to_depth: bool) -> Self {
-        Self { isa, layouts: vec![input], steps: Vec::new(), space_to_depth, input_s2d: None }
+        Self { isa, layouts: vec![input], steps: Vec::new(), space_to_depth, input_s2d: None, stages: Vec::new() }
     }
 
     fn add(&mut self, l: Layout) -> usize {
@@ -200,7 +203,17 @@ impl Lower for Builder {
 
     fn conv_act(&mut self, x: &usize, m: &ConvAct, name: &str) -> Result<usize> {
         let c = self.burn_conv(*x, &m.conv, act(m.act), m.bn.as_ref(), name)?;
-        Ok(self.push_conv(c, None))
+        let shape = c.2.unwrap_or(c.1.shape);
+        let y = self.push_conv(c, None);
+        // The sigmoid output layer is a prediction, not a feature map.
+        let affine = match (m.act, &m.bn) {
+            (ModelAct::Sigmoid, _) => None,
+            (_, Some(bn)) => Some(affine(bn).map(|(scale, shift)| Affine { scale, shift })?),
+            (_, None) => Some(Affine::identity(shape.cout)),
+        };
+        let camera_kernels = self.stages.is_empty().then(|| values(m.conv.weight.val()).map(|w| camera_kernels(&shape, &w))).transpose()?;
+        self.stages.push(Stage { x: *x, y, k: shape.kh, stride: shape.stride, pad: shape.pad, affine, camera_kernels });
+        Ok(y)
     }
 
     fn pool(&mut self, x: &usize, p: &ModelPool, _name: &str) -> Result<usize> {
@@ -217,11 +230,13 @@ impl Lower for Builder {
         let yl = Layout { h: oh, w: ow, ..xl.clone() };
         let y = self.add(yl);
         self.steps.push(Step::Pool { pool, x: *x, y });
+        self.stages.push(Stage { x: *x, y, k: pool.k, stride: pool.stride, pad: 0, affine: None, camera_kernels: None });
         Ok(y)
     }
 
     fn fire(&mut self, x: &usize, m: &Fire, name: &str) -> Result<usize> {
         let sq = self.burn_conv(*x, &m.squeeze, Act::Elu, None, &format!("{name}.squeeze"))?;
+        let squeezed = sq.1.shape.cout;
         let s = self.push_conv(sq, None);
         // BatchNorm over the concatenation is per channel: each branch takes its share.
         let (scale, shift) = affine(&m.bn)?;
@@ -245,6 +260,9 @@ impl Lower for Builder {
         let y = self.add(Layout::concat(&al, &cl));
         self.push_conv(a, Some((y, 0)));
         self.push_conv(c, Some((y, a_blocks)));
+        // The squeeze, then both expands as one 3x3 layer (the larger window).
+        self.stages.push(Stage { x: *x, y: s, k: 1, stride: 1, pad: 0, affine: Some(Affine::identity(squeezed)), camera_kernels: None });
+        self.stages.push(Stage { x: s, y, k: 3, stride: 1, pad: 1, affine: Some(Affine { scale, shift }), camera_kernels: None });
         Ok(y)
     }
 

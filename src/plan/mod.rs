@@ -11,6 +11,7 @@
 pub mod batch;
 mod build;
 mod recurrent;
+pub mod saliency;
 pub mod threads;
 
 use std::cell::RefCell;
@@ -87,6 +88,8 @@ pub struct Plan {
     /// The first layer's own shape where it reads the window space-to-depth
     /// ([`build::space_to_depth`]).
     input_s2d: Option<ConvShape>,
+    /// The spatial layers' geometry, for [`Plan::saliency`].
+    stages: Arc<Vec<saliency::Stage>>,
     profiling: bool,
     spent: Vec<f64>,
 }
@@ -249,6 +252,7 @@ impl Plan {
             out,
             recurrent: recurrent.map(Arc::new),
             input_s2d: b.input_s2d,
+            stages: Arc::new(b.stages),
             profiling: std::env::var_os("DRIVE_PLAN_PROFILE").is_some(),
         })
     }
@@ -267,6 +271,7 @@ impl Plan {
             out: self.out,
             recurrent: self.recurrent.clone(),
             input_s2d: self.input_s2d,
+            stages: self.stages.clone(),
             profiling: self.profiling,
             spent: vec![0.0; self.steps.len()],
         }
@@ -472,6 +477,14 @@ impl Plan {
         self.run_steps();
         let v = self.output();
         std::array::from_fn(|i| v[i])
+    }
+
+    /// VisualBackProp on the feature maps of the last pass
+    /// ([`saliency`]): for the feed-forward nets the window's, for F-RFCN
+    /// the last frame's per-frame CNN (the newest frame after
+    /// [`Plan::forward`]).
+    pub fn saliency(&self) -> saliency::Saliency {
+        saliency::visual_backprop(&self.stages, &self.layouts, &self.bufs)
     }
 
     /// F-RFCN: the last six embeddings, oldest first -> twelve (steering, motor).

@@ -31,7 +31,7 @@ use crate::topics::TopicMap;
 pub const INTERVENTION_S: f64 = 6.0;
 /// The straight-ahead baseline's motor command: about 1.2 m/s, the middle of the expert's speeds.
 pub const STRAIGHT_MOTOR: f32 = 64.0;
-const JPEG_QUALITY: u8 = 85;
+pub(crate) const JPEG_QUALITY: u8 = 85;
 /// 2026-06-01T00:00:00Z: recorded drives start here (synth runs are in January).
 const EPOCH_NS: u64 = 1_780_272_000 * 1_000_000_000;
 
@@ -234,13 +234,13 @@ pub fn totals(policy: &str, results: &[TrialResult]) -> Totals {
 }
 
 /// The car at rest on the centre line at point `i`, facing the driving direction.
-fn placed(track: &Track, i: usize) -> Car {
+pub(crate) fn placed(track: &Track, i: usize) -> Car {
     let p = track.pts[i];
     let t = track.tangent[i];
     Car { x: p[0], y: p[1], yaw: t[1].atan2(t[0]), ..Car::default() }
 }
 
-fn decode_jpeg(bytes: &[u8]) -> Result<Vec<u8>> {
+pub(crate) fn decode_jpeg(bytes: &[u8]) -> Result<Vec<u8>> {
     let img = image::load_from_memory_with_format(bytes, image::ImageFormat::Jpeg).context("decoding a rendered frame")?;
     Ok(img.to_rgb8().into_raw())
 }

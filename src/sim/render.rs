@@ -213,6 +213,28 @@ impl Scene {
         }
     }
 
+    /// Which pixels of one camera's view show a path edge: the ground
+    /// within one and a half pixel footprints of the rendered edge (its
+    /// roughness included), widened by the edge tape's half-width, 2.5 cm,
+    /// whether the run has tape or not. What a saliency map should find.
+    pub fn edge_mask(&self, rays: &Rays, car: &Car) -> Vec<bool> {
+        let (s, c) = car.yaw.sin_cos();
+        let half = self.track.width / 2.0;
+        rays.rays
+            .iter()
+            .map(|ray| match *ray {
+                Ray::Ground { x, y, footprint, .. } => {
+                    let (wx, wy) = (car.x + c * x - s * y, car.y + s * x + c * y);
+                    let fp = footprint.max(0.004);
+                    let edge = (self.ground_tex.sample(wx * 0.37, wy * 0.37, fp) - 0.5) * 2.0 * self.look.edge_roughness;
+                    let d = self.track.distance(wx, wy) + edge;
+                    (d - half).abs() < 1.5 * fp + 0.025
+                }
+                Ray::Sky { .. } => false,
+            })
+            .collect()
+    }
+
     /// Renders one camera's view into `out` (RGB8, `width * height * 3`).
     /// `t` is the time in seconds (moves the flashlight), `frame` seeds sensor noise.
     // The colour channels index four arrays at once.

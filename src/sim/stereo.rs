@@ -40,6 +40,11 @@ impl StereoRenderer {
         [l, r]
     }
 
+    /// Both cameras' [`Scene::edge_mask`] (left, right).
+    pub fn edge_masks(&self, scene: &Scene, car: &Car) -> [Vec<bool>; 2] {
+        [scene.edge_mask(&self.left, car), scene.edge_mask(&self.right, car)]
+    }
+
     pub fn render_jpeg(&self, scene: &Scene, car: &Car, t: f32, frame: u64, quality: u8) -> [Vec<u8>; 2] {
         let (w, h) = (self.rig.width, self.rig.height);
         let n = w * h * 3;

@@ -1,0 +1,64 @@
+//! What a net sees, drawn: saliency blended into a camera frame (for
+//! Foxglove and videos).
+
+/// `map` (`mh x mw`, values in `[0, 1]`) scaled bilinearly to `w x h`.
+pub fn upsample(map: &[f32], (mh, mw): (usize, usize), (h, w): (usize, usize)) -> Vec<f32> {
+    let mut out = vec![0f32; h * w];
+    for y in 0..h {
+        let fy = ((y as f32 + 0.5) * mh as f32 / h as f32 - 0.5).clamp(0.0, (mh - 1) as f32);
+        let (y0, ty) = (fy.floor() as usize, fy.fract());
+        let y1 = (y0 + 1).min(mh - 1);
+        for x in 0..w {
+            let fx = ((x as f32 + 0.5) * mw as f32 / w as f32 - 0.5).clamp(0.0, (mw - 1) as f32);
+            let (x0, tx) = (fx.floor() as usize, fx.fract());
+            let x1 = (x0 + 1).min(mw - 1);
+            let a = map[y0 * mw + x0] * (1.0 - tx) + map[y0 * mw + x1] * tx;
+            let b = map[y1 * mw + x0] * (1.0 - tx) + map[y1 * mw + x1] * tx;
+            out[y * w + x] = a * (1.0 - ty) + b * ty;
+        }
+    }
+    out
+}
+
+/// A heat colour for `v` in `[0, 1]`: black-red-yellow-white ("hot").
+fn heat(v: f32) -> [f32; 3] {
+    let v = v.clamp(0.0, 1.0) * 3.0;
+    [v.min(1.0), (v - 1.0).clamp(0.0, 1.0), (v - 2.0).clamp(0.0, 1.0)]
+}
+
+/// The RGB8 frame `rgb` (`w x h`) with the saliency `map` (the nets'
+/// `[94][168]`, scaled to the frame) blended in: the frame darkened to
+/// half, the heat colour added in proportion to the saliency.
+pub fn overlay(rgb: &[u8], (w, h): (usize, usize), map: &[f32], map_hw: (usize, usize)) -> Vec<u8> {
+    let m = upsample(map, map_hw, (h, w));
+    let mut out = vec![0u8; w * h * 3];
+    for (i, (px, o)) in rgb.chunks_exact(3).zip(out.chunks_exact_mut(3)).enumerate() {
+        let s = m[i];
+        let c = heat(s);
+        for k in 0..3 {
+            let base = px[k] as f32 / 255.0 * (1.0 - 0.5 * s.sqrt());
+            o[k] = ((base + 0.8 * s.sqrt() * c[k]).clamp(0.0, 1.0) * 255.0 + 0.5) as u8;
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn upsampling_keeps_a_constant_map_and_the_corners() {
+        assert!(upsample(&[0.25; 6], (2, 3), (5, 7)).iter().all(|v| (v - 0.25).abs() < 1e-6));
+        let m = upsample(&[0.0, 1.0, 0.0, 1.0], (2, 2), (4, 4));
+        assert_eq!((m[0], m[3]), (0.0, 1.0));
+    }
+
+    #[test]
+    fn no_saliency_darkens_nothing_and_full_saliency_shows_heat() {
+        let rgb = vec![100u8; 2 * 2 * 3];
+        assert_eq!(overlay(&rgb, (2, 2), &[0.0; 4], (2, 2)), rgb);
+        let hot = overlay(&rgb, (2, 2), &[1.0; 4], (2, 2));
+        assert!(hot.chunks(3).all(|p| p[0] > 240 && p[1] > 240), "{hot:?}");
+    }
+}
