@@ -37,9 +37,12 @@ use crate::runs::loader::pixel_lut;
 use crate::runs::mcap_read;
 use crate::runs::recording::RecordingReader;
 use crate::topics::TopicMap;
+use crate::viz::annotations;
 
 const STEERING_TOPIC: &str = "/drive/predicted/steering";
 const MOTOR_TOPIC: &str = "/drive/predicted/motor";
+pub const OVERLAY_TOPIC: &str = "/drive/overlay/left";
+pub const ANNOTATIONS_TOPIC: &str = "/drive/annotations";
 
 pub struct Options {
     pub checkpoint: PathBuf,
@@ -48,6 +51,9 @@ pub struct Options {
     pub topics: Option<PathBuf>,
     pub progress: bool,
     pub engine: Engine,
+    /// Also draw each predicted frame for Foxglove: the left camera with
+    /// the net's saliency, and the recorded and predicted paths over it.
+    pub overlay: bool,
 }
 
 #[derive(Clone, Debug, Serialize, PartialEq)]
@@ -83,6 +89,9 @@ pub struct Report {
     pub predictions: Vec<Prediction>,
     #[serde(skip)]
     index: Option<RunIndex>,
+    /// With `overlay`: one per prediction, in order.
+    #[serde(skip)]
+    overlays: Vec<crate::viz::Overlay>,
 }
 
 /// Runs the checkpoint over every frame of one recording.
@@ -98,7 +107,11 @@ pub fn predict(o: &Options) -> Result<Report> {
     }
     let index = RunIndex::build(&o.data, &map, &cfg)?;
     let mut reader = RecordingReader::open(&index.scans, 4)?;
+    if o.overlay && !matches!(o.engine, Engine::Plan { .. }) {
+        bail!("--overlay draws the saliency of drive's inference plan: use --device flex");
+    }
     let mut runner = WindowRunner::new(&net, &o.engine)?;
+    let mut overlays = Vec::new();
     let max_gap = (cfg.max_gap_s * 1e9) as u64;
     let pb = progress_bar(o.progress, index.frames.len());
     let (mut predictions, mut skipped) = (Vec::new(), Vec::new());
@@ -112,6 +125,20 @@ pub fn predict(o: &Options) -> Result<Report> {
         match runner.run(&index, &mut reader, &inputs, &mut skipped) {
             Some(steps) => {
                 let [s, m] = steps[0];
+                if o.overlay {
+                    let sal = runner.saliency(&index, &mut reader, inputs[FRAMES - 1]).context("the saliency of a predicted frame")?;
+                    let (left, _) = frame_images(&index, &mut reader, i)?;
+                    let (w, h) = (left.width() as usize, left.height() as usize);
+                    let steer = (crate::viz::steer_norm(&map.steering, f.steering as f64), crate::viz::steer_norm(&map.steering, s as f64));
+                    let text = format!(
+                        "recorded steering {:.2} motor {:.2} | predicted steering {:.2} motor {:.2}",
+                        map.steering.unscale(f.steering as f64),
+                        map.motor.unscale(f.motor as f64),
+                        map.steering.unscale(s as f64),
+                        map.motor.unscale(m as f64)
+                    );
+                    overlays.push(crate::viz::frame_overlay(f.t_ns, left.as_raw(), (w, h), &sal.cameras[0], steer, &text));
+                }
                 predictions.push(Prediction {
                     frame: i as u32,
                     frames: inputs.to_vec(),
@@ -149,6 +176,7 @@ pub fn predict(o: &Options) -> Result<Report> {
         topics: map,
         predictions,
         index: Some(index),
+        overlays,
     })
 }
 
@@ -165,19 +193,22 @@ fn progress_bar(on: bool, len: usize) -> ProgressBar {
 /// work (F-RFCN's embedding, or the planes the other nets take) done once
 /// and kept while later windows may use it.
 enum WindowRunner {
-    Embed { plan: Plan, done: HashMap<u32, [f32; EMBED]> },
+    /// `last`: the frame whose CNN pass the plan's buffers hold.
+    Embed { plan: Plan, done: HashMap<u32, [f32; EMBED]>, last: Option<u32> },
     Planes { run: Box<dyn FnMut(&[&[f32]]) -> Result<[[f32; 2]; STEPS]>>, done: HashMap<u32, Vec<f32>> },
+    /// The plan on whole windows (kept apart from `Planes` for its saliency).
+    Window { plan: Plan, done: HashMap<u32, Vec<f32>> },
 }
 
 impl WindowRunner {
     fn new(net: &Net, engine: &Engine) -> Result<Self> {
         Ok(match engine {
             Engine::Plan { threads } => {
-                let mut plan = Plan::new(net, *threads)?;
+                let plan = Plan::new(net, *threads)?;
                 if plan.kind() == ModelKind::Frfcn {
-                    WindowRunner::Embed { plan, done: HashMap::new() }
+                    WindowRunner::Embed { plan, done: HashMap::new(), last: None }
                 } else {
-                    WindowRunner::Planes { run: Box::new(move |f: &[&[f32]]| Ok(plan.forward_frames(f))), done: HashMap::new() }
+                    WindowRunner::Window { plan, done: HashMap::new() }
                 }
             }
             Engine::Burn(device) => {
@@ -210,15 +241,25 @@ impl WindowRunner {
             }
         };
         match self {
-            WindowRunner::Embed { plan, done } => {
+            WindowRunner::Embed { plan, done, last } => {
                 for &i in inputs {
                     if !done.contains_key(&i) {
                         let x = planes(i, skipped)?;
                         done.insert(i, plan.embed(&x));
+                        *last = Some(i);
                     }
                 }
                 let emb: Vec<[f32; EMBED]> = inputs.iter().map(|i| done[i]).collect();
                 Some(plan.predict(&emb))
+            }
+            WindowRunner::Window { plan, done } => {
+                for &i in inputs {
+                    if !done.contains_key(&i) {
+                        done.insert(i, planes(i, skipped)?);
+                    }
+                }
+                let frames: Vec<&[f32]> = inputs.iter().map(|i| done[i].as_slice()).collect();
+                Some(plan.forward_frames(&frames))
             }
             WindowRunner::Planes { run, done } => {
                 for &i in inputs {
@@ -243,7 +284,24 @@ impl WindowRunner {
     fn forget_before(&mut self, first: u32) {
         match self {
             WindowRunner::Embed { done, .. } => done.retain(|&i, _| i >= first),
-            WindowRunner::Planes { done, .. } => done.retain(|&i, _| i >= first),
+            WindowRunner::Planes { done, .. } | WindowRunner::Window { done, .. } => done.retain(|&i, _| i >= first),
+        }
+    }
+
+    /// The saliency of the window just run (F-RFCN: of its newest frame,
+    /// `newest`, whose CNN pass is run again if another frame's came after it).
+    fn saliency(&mut self, index: &RunIndex, reader: &mut RecordingReader, newest: u32) -> Result<crate::plan::saliency::Saliency> {
+        match self {
+            WindowRunner::Window { plan, .. } => Ok(plan.saliency()),
+            WindowRunner::Embed { plan, last, .. } => {
+                if *last != Some(newest) {
+                    let (l, r) = frame_images(index, reader, newest as usize)?;
+                    plan.embed(&stereo_planes(&pixel_lut(), l, r));
+                    *last = Some(newest);
+                }
+                Ok(plan.saliency())
+            }
+            WindowRunner::Planes { .. } => bail!("saliency needs drive's inference plan (--device flex)"),
         }
     }
 }
@@ -287,6 +345,9 @@ fn kept_topics(map: &TopicMap) -> Vec<&str> {
 struct PredictionWriter<'a> {
     w: Writer<BufWriter<File>>,
     preds: &'a [Prediction],
+    overlays: &'a [crate::viz::Overlay],
+    /// The overlay image's and the annotations' channels, with `overlays`.
+    overlay_ch: Option<(u16, u16)>,
     next: usize,
     seq: u32,
     steer_ch: u16,
@@ -320,7 +381,14 @@ impl<'a> PredictionWriter<'a> {
                 ("motor".into(), serde_json::to_string(&map.motor)?),
             ]),
         })?;
-        Ok(Self { w, preds: &report.predictions, next: 0, seq: 0, steer_ch, motor_ch, channels: HashMap::new() })
+        let overlay_ch = if report.overlays.is_empty() {
+            None
+        } else {
+            let img = w.add_schema(msgs::COMPRESSED_IMAGE, "ros2msg", msgs::COMPRESSED_IMAGE_SCHEMA.as_bytes())?;
+            let ann = w.add_schema(annotations::IMAGE_ANNOTATIONS, "ros2msg", annotations::IMAGE_ANNOTATIONS_SCHEMA.as_bytes())?;
+            Some((w.add_channel(img, OVERLAY_TOPIC, "cdr", &BTreeMap::new())?, w.add_channel(ann, ANNOTATIONS_TOPIC, "cdr", &BTreeMap::new())?))
+        };
+        Ok(Self { w, preds: &report.predictions, overlays: &report.overlays, overlay_ch, next: 0, seq: 0, steer_ch, motor_ch, channels: HashMap::new() })
     }
 
     /// Every prediction logged at or before `until`.
@@ -331,6 +399,15 @@ impl<'a> PredictionWriter<'a> {
                 self.seq += 1;
                 let h = MessageHeader { channel_id: ch, sequence: self.seq, log_time: p.log_time_ns, publish_time: p.log_time_ns };
                 self.w.write_to_known_channel(&h, &msgs::encode_f32(v as f32))?;
+            }
+            if let (Some((img, ann)), Some(o)) = (self.overlay_ch, self.overlays.get(self.next)) {
+                let header = msgs::Header { stamp: msgs::Time::from_nanos(o.stamp_ns), frame_id: "drive_overlay".into() };
+                let jpeg = msgs::CompressedImage { header, format: "jpeg".into(), data: &o.jpeg }.encode();
+                for (ch, data) in [(img, jpeg.as_slice()), (ann, o.annotations.as_slice())] {
+                    self.seq += 1;
+                    let h = MessageHeader { channel_id: ch, sequence: self.seq, log_time: p.log_time_ns, publish_time: p.log_time_ns };
+                    self.w.write_to_known_channel(&h, data)?;
+                }
             }
             self.next += 1;
         }

@@ -251,3 +251,52 @@ fn a_pilot_fed_every_frame_of_a_25_hz_camera_commands_ten_times_a_second_as_pred
         assert!([80_000_000, 120_000_000].contains(&(w[1] - w[0])), "commands {} ns apart", w[1] - w[0]);
     }
 }
+
+/// `--overlay`: per predicted frame, the left camera with its saliency as a
+/// JPEG at the recording's size on /drive/overlay/left and
+/// foxglove_msgs/ImageAnnotations on /drive/annotations, decoded by
+/// mcap-ros2-support from the schema in the file: two line strips inside
+/// the image (recorded green, predicted orange) and the commands as text.
+#[test]
+fn overlay_adds_the_saliency_image_and_foxglove_annotations_per_prediction() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("pred.mcap");
+    let (ok, _, err) = drive(&["--threads", "1", "predict", "--checkpoint", s(&root().join("models/fcn")), "--data", s(&day()), "--out", s(&out), "--overlay"]);
+    assert!(ok, "{err}");
+    let pred = predict("fcn", &dir.path().join("plain.mcap"));
+    let times: Vec<u64> = pred["predictions"].as_array().unwrap().iter().map(|p| p["log_time_ns"].as_u64().unwrap()).collect();
+    let bytes = std::fs::read(&out).unwrap();
+    let mut overlays = Vec::new();
+    for m in mcap::MessageStream::new(&bytes).unwrap() {
+        let m = m.unwrap();
+        if m.channel.topic == "/drive/overlay/left" {
+            let img = drive::ros::msgs::CompressedImage::decode(&m.data).unwrap();
+            let rgb = image::load_from_memory_with_format(img.data, image::ImageFormat::Jpeg).unwrap().to_rgb8();
+            assert_eq!(rgb.dimensions(), (168, 94), "the recording's size");
+            overlays.push(m.log_time);
+        }
+    }
+    assert_eq!(overlays, times, "one overlay per prediction, at its log time");
+    let Some(text) = common::run_checker("annotations_check.py", &[out.as_os_str()], "mcap mcap-ros2-support") else { return };
+    let rows: Vec<serde_json::Value> = text.lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+    let ann: Vec<&serde_json::Value> = rows.iter().filter(|r| r["topic"] == "/drive/annotations").collect();
+    assert_eq!(ann.len(), times.len());
+    for (a, p) in ann.iter().zip(pred["predictions"].as_array().unwrap()) {
+        assert_eq!(a["log_time"].as_u64(), p["log_time_ns"].as_u64());
+        let strips = a["strips"].as_array().unwrap();
+        assert_eq!(strips.len(), 2, "{a}");
+        for st in strips {
+            assert_eq!(st["type"], 3, "LINE_STRIP");
+            assert!(st["n"].as_u64().unwrap() >= 5, "{st}");
+            assert!(st["xs"].as_array().unwrap().iter().all(|x| (0.0..=168.0).contains(&x.as_f64().unwrap())));
+            assert!(st["ys"].as_array().unwrap().iter().all(|y| (0.0..=94.0).contains(&y.as_f64().unwrap())));
+        }
+        let want = format!("predicted steering {:.2} motor {:.2}", p["steering"].as_f64().unwrap(), p["motor"].as_f64().unwrap());
+        assert!(a["texts"][0].as_str().unwrap().contains(&want), "{a} vs {want}");
+    }
+    let img: Vec<&serde_json::Value> = rows.iter().filter(|r| r["topic"] == "/drive/overlay/left").collect();
+    assert!(img.iter().all(|r| r["format"] == "jpeg" && r["stamp"] == r["log_time"]), "{img:?}");
+    // The burn engine has no plan to explain.
+    let (ok, _, err) = drive(&["--device", "ndarray", "predict", "--checkpoint", s(&root().join("models/fcn")), "--data", s(&day()), "--out", s(&out), "--overlay"]);
+    assert!(!ok && err.contains("--overlay"), "{err}");
+}

@@ -27,6 +27,12 @@ pub struct Args {
     /// Print the predictions as JSON on stdout.
     #[arg(long)]
     json: bool,
+    /// With --out: also draw every predicted frame for Foxglove's Image panel: the left camera with
+    /// the net's saliency (VisualBackProp) blended in on /drive/overlay/left (CompressedImage), and
+    /// foxglove_msgs/ImageAnnotations on /drive/annotations: the paths the recorded and the
+    /// predicted steering would drive (green, orange) and both commands as text.
+    #[arg(long, requires = "out")]
+    overlay: bool,
 }
 
 pub fn execute(a: Args, device: DeviceKind, threads: usize) -> Result<()> {
@@ -40,7 +46,7 @@ pub fn execute(a: Args, device: DeviceKind, threads: usize) -> Result<()> {
         }
     }
     let engine = drive::pilot::Engine::for_device(device, threads);
-    let o = predict::Options { checkpoint: a.checkpoint, data: a.data, topics: a.topics, progress: !a.json, engine };
+    let o = predict::Options { checkpoint: a.checkpoint, data: a.data, topics: a.topics, progress: !a.json, engine, overlay: a.overlay };
     let report = predict::predict(&o)?;
     for s in &report.skipped {
         eprintln!("drive: warning: skipped {s}");

@@ -7,7 +7,7 @@ use image::codecs::jpeg::JpegEncoder;
 use super::car::Car;
 use super::render::{Rays, Rig, Scene};
 
-fn encode_jpeg(rgb: &[u8], width: usize, height: usize, quality: u8) -> Vec<u8> {
+pub fn encode_jpeg(rgb: &[u8], width: usize, height: usize, quality: u8) -> Vec<u8> {
     let mut out = Vec::with_capacity(width * height / 2);
     JpegEncoder::new_with_quality(&mut out, quality)
         .encode(rgb, width as u32, height as u32, ExtendedColorType::Rgb8)

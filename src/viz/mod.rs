@@ -1,6 +1,8 @@
 //! What a net sees, drawn: saliency blended into a camera frame (for
 //! Foxglove and videos).
 
+pub mod annotations;
+
 /// `map` (`mh x mw`, values in `[0, 1]`) scaled bilinearly to `w x h`.
 pub fn upsample(map: &[f32], (mh, mw): (usize, usize), (h, w): (usize, usize)) -> Vec<f32> {
     let mut out = vec![0f32; h * w];
@@ -41,6 +43,31 @@ pub fn overlay(rgb: &[u8], (w, h): (usize, usize), map: &[f32], map_hw: (usize, 
         }
     }
     out
+}
+
+/// One predicted frame drawn for Foxglove: the left camera with its
+/// saliency (JPEG) and the annotations over it, at the frame's size.
+pub struct Overlay {
+    pub stamp_ns: u64,
+    pub jpeg: Vec<u8>,
+    pub annotations: Vec<u8>,
+}
+
+/// Steering in the nets' [0, 1] scale as -1 (full right) .. 1 (full left)
+/// around the map's neutral (mid-range where it names none).
+pub fn steer_norm(steering: &crate::topics::ControlTopic, scaled: f64) -> f64 {
+    let n = steering.neutral.map_or(0.5, |v| steering.scale(v));
+    ((scaled - n) / n.max(1.0 - n).max(1e-6)).clamp(-1.0, 1.0)
+}
+
+/// The overlay of one frame: `left` RGB8 at `w x h`, the left camera's
+/// saliency `[94][168]`, the recorded and predicted steering (-1..1, see
+/// [`steer_norm`]) and a line of text.
+pub fn frame_overlay(stamp_ns: u64, left: &[u8], (w, h): (usize, usize), saliency: &[f32], steer: (f64, f64), text: &str) -> Overlay {
+    let shown = overlay(left, (w, h), saliency, (crate::facts::HEIGHT, crate::facts::WIDTH));
+    let arcs = [annotations::arc(steer.0, (w, h), annotations::RECORDED), annotations::arc(steer.1, (w, h), annotations::PREDICTED)];
+    let stamp = crate::ros::msgs::Time::from_nanos(stamp_ns);
+    Overlay { stamp_ns, jpeg: crate::sim::stereo::encode_jpeg(&shown, w, h, 85), annotations: annotations::encode(stamp, &arcs, text, (w, h)) }
 }
 
 #[cfg(test)]
