@@ -168,9 +168,11 @@ fn run_tables(a: &Args, full: &compare::Plan, sparse: &compare::Plan, out: &std:
         _ => return interrupted(),
     };
     let cl = claims::check(Some(&rf), Some(&rs));
-    let md = compare::render_tables_markdown(command, &rf, &rs, &cl);
+    // Past three seeds, the verdicts at the first three stay beside them (what more seeds changed).
+    let three = (rf.seeds.len() > 3).then(|| claims::check_seeds(Some(&rf), Some(&rs), &|s| s <= 3));
+    let md = compare::render_tables_markdown(command, &rf, &rs, &cl, three.as_deref().map(|c| ("seeds 1-3", c)));
     drive::fsutil::write_atomic(&out.join("report.md"), md.as_bytes())?;
-    let js = serde_json::json!({ "command": command, "claims": cl, "full": rf, "sparse": rs });
+    let js = serde_json::json!({ "command": command, "claims": cl, "claims_seeds_1_3": three, "full": rf, "sparse": rs });
     drive::fsutil::write_atomic(&out.join("report.json"), (serde_json::to_string_pretty(&js)? + "\n").as_bytes())?;
     if a.json {
         println!("{}", serde_json::to_string_pretty(&js)?);

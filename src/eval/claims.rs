@@ -50,6 +50,71 @@ pub struct Claim {
     pub verdict: Verdict,
     /// Why, when the verdict needs more than the t statistic (an order of magnitude).
     pub note: String,
+    /// The size of the difference beside the test; none with a single seed.
+    pub effect: Option<Effect>,
+    /// How the figure prints.
+    #[serde(skip)]
+    digits: usize,
+    #[serde(skip)]
+    unit: String,
+}
+
+/// A claim's difference, in the claimed direction (positive: as claimed),
+/// in the figure's own unit.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Effect {
+    /// Mean difference (paired: of the per-seed differences).
+    pub diff: f64,
+    /// Its 95% confidence interval, from the same t distribution as the test.
+    pub ci95: [f64; 2],
+    /// Cohen's d: paired, the mean difference over the differences' sd
+    /// (d_z); Welch, over the pooled sd.
+    pub cohen_d: f64,
+    /// Paired only: the exact two-sided sign test.
+    pub sign: Option<SignTest>,
+}
+
+/// Seeds whose difference goes the claimed way, of those that differ at
+/// all, and the exact two-sided binomial p of as lopsided a split.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct SignTest {
+    pub as_claimed: usize,
+    pub of: usize,
+    pub p: f64,
+}
+
+/// The exact two-sided sign test of `k` of `n` (p = 1 for n = 0).
+pub fn sign_test(k: usize, n: usize) -> SignTest {
+    let low = k.min(n - k.min(n));
+    let choose = |n: usize, r: usize| (0..r).fold(1f64, |c, i| c * (n - i) as f64 / (i + 1) as f64);
+    let tail: f64 = (0..=low).map(|i| choose(n, i)).sum::<f64>() / 2f64.powi(n as i32);
+    SignTest { as_claimed: k, of: n, p: (2.0 * tail).min(1.0) }
+}
+
+/// The effect of "a is lower than b" (`lower`) or higher, paired when both
+/// ran the same seeds, as [`compare`] tests it.
+pub fn effect(a: &[(u64, f64)], b: &[(u64, f64)], lower: bool) -> Option<Effect> {
+    let (_, _, test) = compare(a, b, lower);
+    let test = test?;
+    let sign = if lower { 1.0 } else { -1.0 };
+    let crit = T_CRIT.get(test.df - 1).copied().unwrap_or(2.0);
+    Some(match test.kind {
+        TestKind::Paired => {
+            let d: Vec<f64> = a.iter().map(|(s, va)| sign * (b.iter().find(|x| x.0 == *s).expect("same seeds").1 - va)).collect();
+            let (md, sd) = mean_sd(&d);
+            let half = crit * sd / (d.len() as f64).sqrt();
+            let differ = d.iter().filter(|x| **x != 0.0).count();
+            Effect { diff: md, ci95: [md - half, md + half], cohen_d: md / sd, sign: Some(sign_test(d.iter().filter(|x| **x > 0.0).count(), differ)) }
+        }
+        TestKind::Welch => {
+            let (va, vb): (Vec<f64>, Vec<f64>) = (a.iter().map(|x| x.1).collect(), b.iter().map(|x| x.1).collect());
+            let ((ma, sa), (mb, sb)) = (mean_sd(&va), mean_sd(&vb));
+            let md = sign * (mb - ma);
+            let half = crit * (sa * sa / va.len() as f64 + sb * sb / vb.len() as f64).sqrt();
+            let pooled = (((va.len() - 1) as f64 * sa * sa + (vb.len() - 1) as f64 * sb * sb) / (va.len() + vb.len() - 2) as f64).sqrt();
+            Effect { diff: md, ci95: [md - half, md + half], cohen_d: md / pooled, sign: None }
+        }
+    })
 }
 
 /// Two-sided 5% critical values of Student's t for 1..=10 degrees of freedom.
@@ -138,9 +203,12 @@ fn fmt(v: &[(u64, f64)], digits: usize, unit: &str) -> String {
 }
 
 /// A net's per-seed figure from a report, where every seed has it.
-fn per_seed(r: &Report, net: &str, f: fn(&super::result::TrainingResult) -> Option<f64>) -> Vec<(u64, f64)> {
-    r.runs.iter().filter(|x| x.model == net).filter_map(|x| f(x).map(|v| (x.seed, v))).collect()
+fn per_seed(r: &Report, net: &str, f: fn(&super::result::TrainingResult) -> Option<f64>, keep: Keep) -> Vec<(u64, f64)> {
+    r.runs.iter().filter(|x| x.model == net && keep(x.seed)).filter_map(|x| f(x).map(|v| (x.seed, v))).collect()
 }
+
+/// Which seeds a check takes (all, or the first three for the verdicts as they stood then).
+pub type Keep<'a> = &'a dyn Fn(u64) -> bool;
 
 struct Spec<'a> {
     table: &'a str,
@@ -158,6 +226,7 @@ fn claim(s: Spec) -> Option<Claim> {
         return None;
     }
     let (verdict, t, test) = compare(&s.a.1, &s.b.1, s.lower);
+    let effect = effect(&s.a.1, &s.b.1, s.lower);
     Some(Claim {
         table: s.table.into(),
         claim: s.claim,
@@ -167,6 +236,9 @@ fn claim(s: Spec) -> Option<Claim> {
         test,
         verdict,
         note: String::new(),
+        effect,
+        digits: s.digits,
+        unit: s.unit.to_string(),
     })
 }
 
@@ -178,14 +250,14 @@ fn pretty(n: &str) -> &str {
 
 /// `net`'s minimum validation loss against Nvidia*'s, seed by seed; `lower`:
 /// the paper says `net`'s is the lower one.
-fn loss_vs_nvidia(table: &'static str, r: &Report, net: &str, claim_text: String, paper: &'static str, lower: bool) -> Option<Claim> {
+fn loss_vs_nvidia(table: &'static str, r: &Report, net: &str, claim_text: String, paper: &'static str, lower: bool, keep: Keep) -> Option<Claim> {
     let min_loss = |r: &super::result::TrainingResult| r.conv.min_loss;
     claim(Spec {
         table,
         claim: claim_text,
         paper,
-        a: (pretty(net), per_seed(r, net, min_loss)),
-        b: ("Nvidia*", per_seed(r, "nvidia", min_loss)),
+        a: (pretty(net), per_seed(r, net, min_loss, keep)),
+        b: ("Nvidia*", per_seed(r, "nvidia", min_loss, keep)),
         lower,
         digits: 5,
         unit: "",
@@ -198,9 +270,9 @@ fn loss_vs_nvidia(table: &'static str, r: &Report, net: &str, claim_text: String
 /// named in the note (with none left, there is nothing to compare).
 /// `min_ratio`: the claim is of a factor (Table 2's order of magnitude):
 /// fewer epochs by less than it is not the claim reproduced.
-fn epochs_claim(table: &'static str, r: &Report, claim_text: &str, paper: &'static str, min_ratio: Option<f64>) -> Option<Claim> {
+fn epochs_claim(table: &'static str, r: &Report, claim_text: &str, paper: &'static str, min_ratio: Option<f64>, keep: Keep) -> Option<Claim> {
     let min_epoch = |net: &str| -> (Vec<(u64, f64)>, Vec<u64>) {
-        let runs: Vec<_> = r.runs.iter().filter(|x| x.model == net).collect();
+        let runs: Vec<_> = r.runs.iter().filter(|x| x.model == net && keep(x.seed)).collect();
         let kept = runs.iter().filter(|x| x.learned()).filter_map(|x| x.conv.min_epoch.map(|e| (x.seed, e as f64))).collect();
         (kept, runs.iter().filter(|x| !x.learned()).map(|x| x.seed).collect())
     };
@@ -226,6 +298,9 @@ fn epochs_claim(table: &'static str, r: &Report, claim_text: &str, paper: &'stat
             test: None,
             verdict: Verdict::NotDistinguishable,
             note: String::new(),
+            effect: None,
+            digits: 1,
+            unit: String::new(),
         }
     } else {
         claim(Spec { table, claim: claim_text.into(), paper, a: ("F-RFCN", a.clone()), b: ("Nvidia*", b.clone()), lower: true, digits: 1, unit: "" })?
@@ -245,29 +320,34 @@ fn epochs_claim(table: &'static str, r: &Report, claim_text: &str, paper: &'stat
 
 /// The paper's claims that the reports can test.
 pub fn check(full: Option<&Report>, sparse: Option<&Report>) -> Vec<Claim> {
+    check_seeds(full, sparse, &|_| true)
+}
+
+/// The same on the seeds `keep` takes.
+pub fn check_seeds(full: Option<&Report>, sparse: Option<&Report>, keep: Keep) -> Vec<Claim> {
     let mut out = Vec::new();
     if let Some(f) = full {
         let paper = [("fcn", "0.0061 vs 0.0076"), ("squeezefcn", "0.0062 vs 0.0076"), ("frfcn", "0.0064 vs 0.0076")];
         for (n, p) in paper {
-            out.extend(loss_vs_nvidia("1", f, n, format!("{} reaches a lower validation loss than Nvidia*", pretty(n)), p, true));
+            out.extend(loss_vs_nvidia("1", f, n, format!("{} reaches a lower validation loss than Nvidia*", pretty(n)), p, true, keep));
         }
-        out.extend(epochs_claim("1", f, "F-RFCN reaches its minimum in fewer epochs than Nvidia*", "89 vs 96 epochs", None));
+        out.extend(epochs_claim("1", f, "F-RFCN reaches its minimum in fewer epochs than Nvidia*", "89 vs 96 epochs", None, keep));
     }
     if let Some(sp) = sparse {
         for (n, p) in [("squeezefcn", "0.009 vs 0.009"), ("frfcn", "0.0077 vs 0.009")] {
             let text = format!("under sparse sampling {} reaches a lower validation loss than Nvidia*", pretty(n));
-            out.extend(loss_vs_nvidia("2", sp, n, text, p, true));
+            out.extend(loss_vs_nvidia("2", sp, n, text, p, true, keep));
         }
         let text = "under sparse sampling F-RFCN converges about an order of magnitude faster than Nvidia* (epochs to the minimum)";
         // An order of magnitude, taken as 5x or more.
-        out.extend(epochs_claim("2", sp, text, "24 vs 233 epochs", Some(5.0)));
+        out.extend(epochs_claim("2", sp, text, "24 vs 233 epochs", Some(5.0), keep));
         let text = "under sparse sampling FCN does worse than Nvidia* (higher validation loss)".to_string();
-        out.extend(loss_vs_nvidia("2", sp, "fcn", text, "0.013 vs 0.009", false));
+        out.extend(loss_vs_nvidia("2", sp, "fcn", text, "0.013 vs 0.009", false, keep));
     }
     if let Some(t3) = full.and_then(|f| f.closed_loop.as_ref()) {
         for pt in &t3.passes {
             let get = |n: &str, f: fn(&crate::sim::closed_loop::Totals) -> Option<f64>| -> Vec<(u64, f64)> {
-                pt.nets.get(n).map_or(Vec::new(), |r| r.per_seed.iter().filter_map(|(s, t)| f(t).map(|v| (*s, v))).collect())
+                pt.nets.get(n).map_or(Vec::new(), |r| r.per_seed.iter().filter(|(s, _)| keep(*s)).filter_map(|(s, t)| f(t).map(|v| (*s, v))).collect())
             };
             out.extend(claim(Spec {
                 table: "3",
@@ -296,23 +376,60 @@ pub fn check(full: Option<&Report>, sparse: Option<&Report>) -> Vec<Claim> {
     out
 }
 
+/// The verdict rule, once for every claim.
+pub const RULE: &str = "Every claim is judged by one rule: the t statistic of the difference in the claimed direction \
+    against the two-sided 5% critical value of Student's t (4.303 at 2 degrees of freedom, 2.776 at 4). The seed draws the \
+    run split, so both nets of a seed share their validation runs; where both ran the same seeds the test is paired (the \
+    per-seed differences, seeds - 1 degrees of freedom), so a split's difficulty cancels; otherwise Welch's t at the seeds \
+    of both nets - 2. Beyond the critical value in the claimed direction: reproduced; beyond it the other way: not \
+    reproduced; in between, or a single seed: not distinguishable. Beside it, not deciding: the mean difference in the \
+    claimed direction (positive = as claimed) with its 95% confidence interval, Cohen's d (paired: d_z, the mean \
+    difference over the differences' sd), and the exact two-sided sign test (seeds going the claimed way of those that \
+    differ, and its p; at 5 seeds the smallest p it can give is 0.0625).";
+
+/// A difference in the claim's unit: as many decimals as the figure.
+fn num(c: &Claim, v: f64) -> String {
+    format!("{v:.*}{}", c.digits, c.unit)
+}
+
+fn effect_cells(c: &Claim) -> [String; 3] {
+    match &c.effect {
+        Some(e) => [
+            format!("{} [{}, {}]", num(c, e.diff), num(c, e.ci95[0]), num(c, e.ci95[1])),
+            if e.cohen_d.is_finite() { format!("{:.2}", e.cohen_d) } else { format!("{}", e.cohen_d) },
+            e.sign.as_ref().map_or("-".into(), |s| format!("{}/{}, p {:.3}", s.as_claimed, s.of, s.p)),
+        ],
+        None => ["-".into(), "-".into(), "-".into()],
+    }
+}
+
 pub fn render_markdown(claims: &[Claim]) -> String {
     let mut s = String::new();
-    let _ = writeln!(s, "| table | the paper's claim | paper | here | t | verdict |");
-    let _ = writeln!(s, "|---|---|---|---|---:|---|");
+    let _ = writeln!(s, "{RULE}\n");
+    let _ = writeln!(s, "| table | the paper's claim | paper | here | difference [95% CI] | d | t | sign test | verdict |");
+    let _ = writeln!(s, "|---|---|---|---|---|---:|---:|---|---|");
     for c in claims {
         let t = t_text(c);
+        let [diff, d, sign] = effect_cells(c);
         let v = if c.note.is_empty() { c.verdict.text().to_string() } else { format!("{} ({})", c.verdict.text(), c.note) };
-        let _ = writeln!(s, "| {} | {} | {} | {} | {} | **{}** |", c.table, c.claim, c.paper, c.here, t, v);
+        let _ = writeln!(s, "| {} | {} | {} | {} | {diff} | {d} | {} | {sign} | **{}** |", c.table, c.claim, c.paper, c.here, t, v);
     }
-    let _ = writeln!(
-        s,
-        "\nVerdicts: the t of the difference in the claimed direction against the two-sided 5% critical value of Student's t. \
-         The seed draws the run split, so both nets of a seed share their validation runs; where both ran the same seeds the \
-         test is paired (the per-seed differences, seeds - 1 degrees of freedom: 4.303 for 3 seeds), so a split's difficulty \
-         cancels; otherwise Welch's t at the seeds of both nets - 2. Beyond the critical value in the claimed direction: \
-         reproduced; beyond it the other way: not reproduced; in between, or a single seed: not distinguishable."
-    );
+    s
+}
+
+/// The claims whose verdict differs between `before` (fewer seeds) and `now`.
+pub fn render_changes(before: &[Claim], now: &[Claim], before_label: &str) -> String {
+    let mut s = String::new();
+    for c in now {
+        if let Some(b) = before.iter().find(|b| b.table == c.table && b.claim == c.claim) {
+            if b.verdict != c.verdict {
+                let _ = writeln!(s, "- Table {}: {}: {} at {before_label}, **{}** now", c.table, c.claim, b.verdict.text(), c.verdict.text());
+            }
+        }
+    }
+    if s.is_empty() {
+        s = format!("- no verdict changed from {before_label}\n");
+    }
     s
 }
 
@@ -395,6 +512,45 @@ mod tests {
     }
 
     #[test]
+    fn what_changed_names_the_claims_whose_verdict_moved() {
+        let spec = |claim: &str, b: &[f64]| {
+            claim_of(Spec { table: "1", claim: claim.into(), paper: "", a: ("a", seeds(&[1.0, 2.0, 3.0])), b: ("b", seeds(b)), lower: true, digits: 1, unit: "" })
+        };
+        let before = [spec("x", &[1.5, 2.6, 3.4]), spec("y", &[1.5, 1.6, 3.6])];
+        let now = [spec("x", &[1.5, 2.6, 3.4]), spec("y", &[1.5, 2.6, 3.4])];
+        let text = render_changes(&before, &now, "seeds 1-3");
+        assert_eq!(text, "- Table 1: y: not distinguishable at seeds 1-3, **reproduced** now\n");
+        assert_eq!(render_changes(&now, &now, "seeds 1-3"), "- no verdict changed from seeds 1-3\n");
+    }
+
+    fn claim_of(s: Spec) -> Claim {
+        claim(s).expect("both sides have figures")
+    }
+
+    #[test]
+    fn the_sign_test_is_the_exact_binomial() {
+        // 5 of 5: 2 / 32; 4 of 5: 2 * 6 / 32; 3 of 5 and 0 of 0: 1.
+        assert!((sign_test(5, 5).p - 0.0625).abs() < 1e-12);
+        assert!((sign_test(4, 5).p - 0.375).abs() < 1e-12);
+        assert!((sign_test(1, 5).p - 0.375).abs() < 1e-12);
+        assert_eq!(sign_test(3, 5).p, 1.0);
+        assert_eq!(sign_test(0, 0).p, 1.0);
+        // 9 of 10: 2 * 11 / 1024.
+        assert!((sign_test(9, 10).p - 22.0 / 1024.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn welch_effects_use_the_pooled_sd() {
+        // a = 1, 2, 3; b = 5, 6, 7 on other seeds: diff 4, pooled sd 1, d = 4; no sign test.
+        let a = seeds(&[1.0, 2.0, 3.0]);
+        let b: Vec<(u64, f64)> = [5.0, 6.0, 7.0].iter().enumerate().map(|(i, &x)| (i as u64 + 11, x)).collect();
+        let e = effect(&a, &b, true).unwrap();
+        assert_eq!((e.diff, e.cohen_d, e.sign.clone()), (4.0, 4.0, None));
+        // 4 +- 2.776 * 0.8165.
+        assert!((e.ci95[0] - (4.0 - 2.776 * (2.0f64 / 3.0).sqrt())).abs() < 1e-9, "{e:?}");
+    }
+
+    #[test]
     fn a_claim_names_its_test_on_screen_and_in_json() {
         let spec = |a: &[f64], b: &[f64]| Spec {
             table: "1",
@@ -409,11 +565,15 @@ mod tests {
         // Per-seed differences 1.0, 1.1, 0.9: mean 1, sd 0.1, t = 1 / (0.1 / sqrt 3) = 17.32.
         let c = claim(spec(&[1.0, 2.0, 3.0], &[2.0, 3.1, 3.9])).expect("both nets have figures");
         let md = render_markdown(std::slice::from_ref(&c));
-        assert!(md.contains("| 17.32 (paired, 2 df) | **reproduced** |"), "{md}");
+        assert!(md.contains("| 17.32 (paired, 2 df) | 3/3, p 0.250 | **reproduced** |"), "{md}");
+        // Mean 1.0, sd 0.1, 2 df: 1 +- 4.303 * 0.1 / sqrt 3 = [0.75, 1.25]; d_z = 10.
+        assert!(md.contains("| 1.0 [0.8, 1.2] | 10.00 |"), "{md}");
+        let e = c.effect.as_ref().unwrap();
+        assert!((e.ci95[0] - 0.75156).abs() < 1e-4 && (e.ci95[1] - 1.24844).abs() < 1e-4, "{e:?}");
         assert_eq!(serde_json::to_value(&c).unwrap()["test"], serde_json::json!({"kind": "paired", "df": 2}));
         // One seed: no t, no test.
         let one = claim(spec(&[1.0], &[2.0])).unwrap();
         assert!(serde_json::to_value(&one).unwrap()["test"].is_null());
-        assert!(render_markdown(&[one]).contains("| - | **not distinguishable** |"));
+        assert!(render_markdown(&[one]).contains("| - | - | - | - | **not distinguishable** |"));
     }
 }

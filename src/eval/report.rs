@@ -189,7 +189,9 @@ pub fn render_markdown(r: &Report) -> String {
 /// The report of `drive eval --tables`: the claims' verdicts first, then
 /// the full-sampling report (Tables 1 and 3) and the sparse one (Table 2),
 /// their headings one level down and their plots linked in their folders.
-pub fn render_tables_markdown(command: &str, full: &Report, sparse: &Report, claims: &[super::claims::Claim]) -> String {
+/// `earlier`: the verdicts at fewer seeds (their label and claims), kept
+/// beside the current ones with what changed.
+pub fn render_tables_markdown(command: &str, full: &Report, sparse: &Report, claims: &[super::claims::Claim], earlier: Option<(&str, &[super::claims::Claim])>) -> String {
     let demote = |md: String, dir: &str| -> String {
         md.lines()
             .filter(|l| !l.starts_with("Command: "))
@@ -200,6 +202,11 @@ pub fn render_tables_markdown(command: &str, full: &Report, sparse: &Report, cla
     let mut s = String::new();
     let _ = writeln!(s, "# drive eval: the paper's Tables 1, 2 and 3\n\nCommand: `{command}`\n\n## The paper's claims\n");
     s.push_str(&super::claims::render_markdown(claims));
+    if let Some((label, before)) = earlier {
+        let _ = writeln!(s, "\nWhat changed from {label}:\n\n{}", super::claims::render_changes(before, claims, label));
+        let _ = writeln!(s, "### The verdicts at {label}\n\nThe same rule on those seeds' runs only.\n");
+        s.push_str(&super::claims::render_markdown(before));
+    }
     let _ = writeln!(s, "\n{}\n\n{}", demote(render_markdown(full), "full"), demote(render_markdown(sparse), "sparse"));
     s
 }
