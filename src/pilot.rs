@@ -244,6 +244,16 @@ impl Pilot {
         self.spacing = Spacing::new(step_s, max_gap_s);
     }
 
+    /// VisualBackProp saliency of the pass behind the last command (the
+    /// window's; F-RFCN: its newest frame's), on drive's inference plan
+    /// only (None on burn's ops). Meaningful once a command came back.
+    pub fn saliency(&self) -> Option<crate::plan::saliency::Saliency> {
+        match &self.runner {
+            Runner::Plan { plan, .. } => Some(plan.saliency()),
+            _ => None,
+        }
+    }
+
     pub fn topics(&self) -> &TopicMap {
         &self.map
     }

@@ -300,3 +300,35 @@ fn overlay_adds_the_saliency_image_and_foxglove_annotations_per_prediction() {
     let (ok, _, err) = drive(&["--device", "ndarray", "predict", "--checkpoint", s(&root().join("models/fcn")), "--data", s(&day()), "--out", s(&out), "--overlay"]);
     assert!(!ok && err.contains("--overlay"), "{err}");
 }
+
+/// `drive sim --record --overlay`: every tick the net acts on gets the
+/// overlay and annotations at that tick's camera stamp, the expert's intent
+/// beside the net's command; decoded by mcap-ros2-support.
+#[test]
+fn sim_record_overlay_draws_each_frame_the_net_acts_on() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("drive.mcap");
+    let (ok, _, err) = drive(&[
+        "--threads", "1", "sim", "--checkpoint", s(&root().join("models/fcn")), "--trials", "1", "--direction", "ccw", "--seconds", "6", "--no-baselines",
+        "--record", s(&out), "--overlay",
+    ]);
+    assert!(ok, "{err}");
+    let bytes = std::fs::read(&out).unwrap();
+    let (mut cams, mut overlays) = (Vec::new(), Vec::new());
+    for m in mcap::MessageStream::new(&bytes).unwrap() {
+        let m = m.unwrap();
+        match m.channel.topic.as_str() {
+            "/camera/left/image_raw/compressed" => cams.push(m.log_time),
+            "/drive/overlay/left" => overlays.push(m.log_time),
+            _ => {}
+        }
+    }
+    // The net looks every third tick from its sixth frame on: 30 Hz x 6 s = 180 ticks, a command from tick 15 on.
+    assert!(overlays.len() >= 50 && overlays.len() <= 60, "{} overlays", overlays.len());
+    assert!(overlays.iter().all(|t| cams.contains(t)), "overlays at camera stamps");
+    assert!(overlays.windows(2).all(|w| w[1] - w[0] == 100_000_000), "0.1 s apart");
+    let Some(text) = common::run_checker("annotations_check.py", &[out.as_os_str()], "mcap mcap-ros2-support") else { return };
+    let ann: Vec<serde_json::Value> = text.lines().map(|l| serde_json::from_str::<serde_json::Value>(l).unwrap()).filter(|r| r["topic"] == "/drive/annotations").collect();
+    assert_eq!(ann.len(), overlays.len());
+    assert!(ann.iter().all(|a| a["strips"].as_array().unwrap().len() == 2 && a["texts"][0].as_str().unwrap().starts_with("expert steering")), "{:?}", ann[0]);
+}

@@ -55,6 +55,12 @@ pub struct Args {
     /// trials, one file per trial named STEM-NN-DIR.mcap.
     #[arg(long, value_name = "OUT.mcap")]
     record: Option<PathBuf>,
+    /// With --record: also the net's saliency over the left camera on every frame it acts on
+    /// (/drive/overlay/left) and foxglove_msgs/ImageAnnotations (/drive/annotations: the paths
+    /// of the expert's intent and of the net's command, both commands as text), as
+    /// `drive predict --overlay` writes them.
+    #[arg(long, requires = "record")]
+    overlay: bool,
     /// The topic map the car records and obeys in: the one the checkpoint's training recordings
     /// were synthesized with (`drive synth --topics`), so that a net trained on a drafted map
     /// of other units (radians, m/s) drives in them [default: configs/topics.toml, the
@@ -196,7 +202,11 @@ fn drive_checkpoint(
     };
     let commands = NetPilot::commands_for(&checkpoint::topics(ck, &meta)?, &car)?;
     let started = Instant::now();
-    let res = drive_pilots(&Pilots::commanding(&net, device, commands)?, &name, trials, a.record.as_deref(), progress)?;
+    if a.overlay && device != DeviceKind::Flex {
+        bail!("--overlay draws the saliency of drive's inference plan: use --device flex");
+    }
+    let pilots = Pilots::commanding(&net, device, commands)?.with_overlay(a.overlay);
+    let res = drive_pilots(&pilots, &name, trials, a.record.as_deref(), progress)?;
     if !a.json {
         eprintln!("drive: {:.0} simulated seconds in {:.1} s", res.iter().map(|r| r.time_s).sum::<f64>(), started.elapsed().as_secs_f64());
     }

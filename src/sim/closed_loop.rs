@@ -78,6 +78,11 @@ pub trait Policy {
     fn labels(&self) -> bool {
         false
     }
+    /// For a recorded drive with overlays (`drive sim --record --overlay`):
+    /// the saliency behind the command just given. None: no overlay.
+    fn saliency(&self) -> Option<crate::plan::saliency::Saliency> {
+        None
+    }
 }
 
 /// The driver who recorded the training data (pure pursuit, with its noise and drift episodes).
@@ -260,7 +265,7 @@ fn trial_writer(p: &Path, trial: &Trial, policy: &dyn Policy, track: &Track) -> 
 
 /// One recorded tick: both frames, the command sent, the mode and the IMU.
 fn record_tick(w: &mut RunWriter, trial: &Trial, tick: u64, car: &Car, [l, r]: &[Vec<u8>; 2], (steering, motor): (f32, f32), mode: u8) -> Result<()> {
-    let stamp_ns = EPOCH_NS + trial.index as u64 * 3_600_000_000_000 + tick * 1_000_000_000 / HZ as u64;
+    let stamp_ns = tick_stamp(trial, tick);
     let (s, c) = (car.yaw / 2.0).sin_cos();
     let imu = Imu {
         header: Header { stamp: Time::from_nanos(stamp_ns), frame_id: "imu_link".into() },
@@ -270,6 +275,18 @@ fn record_tick(w: &mut RunWriter, trial: &Trial, tick: u64, car: &Car, [l, r]: &
         ..Imu::default()
     };
     w.write_tick(&TickMessages { stamp_ns, left_jpeg: l, right_jpeg: r, steering, motor, mode, imu, wheel_speed: car.v, intervened: false })
+}
+
+fn tick_stamp(trial: &Trial, tick: u64) -> u64 {
+    EPOCH_NS + trial.index as u64 * 3_600_000_000_000 + tick * 1_000_000_000 / HZ as u64
+}
+
+/// A tick's overlay: the left camera with the net's saliency, the paths
+/// of the expert's intent and of the net's command, both on the 0..99 scale.
+fn overlay_of(trial: &Trial, tick: u64, f: &Frames, sal: &crate::plan::saliency::Saliency, expert: (f32, f32), net: (f32, f32)) -> crate::viz::Overlay {
+    let norm = |s: f32| ((s - STEER_CENTRE) / 50.0) as f64;
+    let text = format!("expert steering {:.1} motor {:.1} | net steering {:.1} motor {:.1}", expert.0, expert.1, net.0, net.1);
+    crate::viz::frame_overlay(tick_stamp(trial, tick), &f.left, (f.width, f.height), &sal.cameras[0], (norm(expert.0), norm(net.0)), &text)
 }
 
 /// A command clamped to the range a car takes.
@@ -335,6 +352,8 @@ pub fn drive(trial: &Trial, rig: Rig, policy: &mut dyn Policy, record: Option<&P
     let mut since_start = 0u64;
     let mut hint = Some(0);
     let (mut failures, mut distance, mut offset_sum) = (0usize, 0f64, 0f64);
+    // The expert's intent beside the net's command on the overlays.
+    let mut labeller: Option<Expert> = None;
     policy.reset();
     let camera = (trial.fps != HZ as u32).then_some(trial.fps as u64);
     for tick in 0..n {
@@ -350,6 +369,10 @@ pub fn drive(trial: &Trial, rig: Rig, policy: &mut dyn Policy, record: Option<&P
         };
         if let Some(c) = policy.act(since_start, &car, track, frames.as_ref())? {
             cmd = Some(clamped(c));
+            if let (Some(w), Some(f), Some(sal)) = (writer.as_mut(), &frames, policy.saliency()) {
+                let teacher = labeller.get_or_insert_with(|| Expert::new(trial.seed, &scene.look)).command(&car, track);
+                w.write_overlay(&overlay_of(trial, tick, f, &sal, (teacher.intent_steering, teacher.intent_motor), clamped(c)))?;
+            }
         }
         let (steering, motor) = cmd.unwrap_or((STEER_CENTRE, MOTOR_STOP));
         if let (Some(w), Some(jpegs)) = (writer.as_mut(), &jpegs) {

@@ -25,12 +25,14 @@ const STRIDE: u64 = 3;
 pub struct NetPilot {
     name: String,
     pilot: Pilot,
+    /// Whether a recorded drive gets the saliency overlays.
+    overlay: bool,
 }
 
 impl NetPilot {
     /// `pilot` must give commands on the simulator's 0..99 scale: the built-in topic map's.
     pub fn new(name: &str, pilot: Pilot) -> Self {
-        Self { name: name.to_string(), pilot }
+        Self { name: name.to_string(), pilot, overlay: false }
     }
 
     /// The built-in topic map, whose units are the simulator's.
@@ -91,6 +93,10 @@ impl Policy for NetPilot {
     fn reset(&mut self) {
         self.pilot.reset();
     }
+
+    fn saliency(&self) -> Option<crate::plan::saliency::Saliency> {
+        self.overlay.then(|| self.pilot.saliency()).flatten()
+    }
 }
 
 /// One single-threaded pilot per trial for a net: on flex a fork of one
@@ -101,6 +107,7 @@ pub struct Pilots<'a> {
     dev: burn::tensor::Device,
     /// Unscales the net's outputs into the simulator's commands.
     commands: TopicMap,
+    overlay: bool,
 }
 
 impl<'a> Pilots<'a> {
@@ -115,7 +122,13 @@ impl<'a> Pilots<'a> {
             DeviceKind::Flex => Some(Plan::new(net, 1)?),
             _ => None,
         };
-        Ok(Self { net, proto, dev: device.device(), commands })
+        Ok(Self { net, proto, dev: device.device(), commands, overlay: false })
+    }
+
+    /// Pilots whose recorded drives carry saliency overlays (on flex).
+    pub fn with_overlay(mut self, on: bool) -> Self {
+        self.overlay = on;
+        self
     }
 
     /// A pilot in the simulator's units, named `name`.
@@ -124,7 +137,9 @@ impl<'a> Pilots<'a> {
             Some(p) => Pilot::with_plan(p.fork(1), self.commands.clone()),
             None => Pilot::burn(self.net, self.commands.clone(), &self.dev),
         };
-        NetPilot::new(name, pilot)
+        let mut p = NetPilot::new(name, pilot);
+        p.overlay = self.overlay;
+        p
     }
 }
 

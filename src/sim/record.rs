@@ -62,6 +62,8 @@ pub struct RunWriter {
     seq: u32,
     tmp: PathBuf,
     path: PathBuf,
+    /// The overlay image's and the annotations' channels, once the first is written.
+    overlay: Option<(u16, u16)>,
 }
 
 impl RunWriter {
@@ -120,7 +122,7 @@ impl RunWriter {
             },
         };
         w.write_metadata(&Metadata { name: "drive.synth".into(), metadata })?;
-        Ok(Self { writer: w, ch, topics: topics.clone(), counts, seq: 0, tmp, path: path.to_path_buf() })
+        Ok(Self { writer: w, ch, topics: topics.clone(), counts, seq: 0, tmp, path: path.to_path_buf(), overlay: None })
     }
 
     fn put(&mut self, channel_id: u16, t: u64, data: &[u8]) -> Result<()> {
@@ -133,6 +135,29 @@ impl RunWriter {
         let h = MessageHeader { channel_id, sequence: self.seq, log_time: t, publish_time: t };
         self.writer.write_to_known_channel(&h, data)?;
         Ok(())
+    }
+
+    /// A frame's saliency overlay and its annotations
+    /// (`crate::predict::OVERLAY_TOPIC`, `ANNOTATIONS_TOPIC`).
+    pub fn write_overlay(&mut self, o: &crate::viz::Overlay) -> Result<()> {
+        use crate::viz::annotations::{IMAGE_ANNOTATIONS, IMAGE_ANNOTATIONS_SCHEMA};
+        let (img, ann) = match self.overlay {
+            Some(ch) => ch,
+            None => {
+                let w = &mut self.writer;
+                let image = w.add_schema(msgs::COMPRESSED_IMAGE, "ros2msg", msgs::COMPRESSED_IMAGE_SCHEMA.as_bytes())?;
+                let schema = w.add_schema(IMAGE_ANNOTATIONS, "ros2msg", IMAGE_ANNOTATIONS_SCHEMA.as_bytes())?;
+                let ch = (w.add_channel(image, crate::predict::OVERLAY_TOPIC, "cdr", &BTreeMap::new())?, w.add_channel(schema, crate::predict::ANNOTATIONS_TOPIC, "cdr", &BTreeMap::new())?);
+                self.counts.insert(crate::predict::OVERLAY_TOPIC.into(), (msgs::COMPRESSED_IMAGE.into(), 0));
+                self.counts.insert(crate::predict::ANNOTATIONS_TOPIC.into(), (IMAGE_ANNOTATIONS.into(), 0));
+                self.overlay = Some(ch);
+                ch
+            }
+        };
+        let header = Header { stamp: Time::from_nanos(o.stamp_ns), frame_id: "drive_overlay".into() };
+        let jpeg = CompressedImage { header, format: "jpeg".into(), data: &o.jpeg }.encode();
+        self.put(img, o.stamp_ns, &jpeg)?;
+        self.put(ann, o.stamp_ns, &o.annotations)
     }
 
     /// One camera image; `cam` 0 is left, 1 right.
