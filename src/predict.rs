@@ -54,6 +54,8 @@ pub struct Options {
     /// Also draw each predicted frame for Foxglove: the left camera with
     /// the net's saliency, and the recorded and predicted paths over it.
     pub overlay: bool,
+    /// Also write a video of the predicted frames (camera, saliency, steering gauge).
+    pub video: Option<PathBuf>,
 }
 
 #[derive(Clone, Debug, Serialize, PartialEq)]
@@ -107,9 +109,11 @@ pub fn predict(o: &Options) -> Result<Report> {
     }
     let index = RunIndex::build(&o.data, &map, &cfg)?;
     let mut reader = RecordingReader::open(&index.scans, 4)?;
-    if o.overlay && !matches!(o.engine, Engine::Plan { .. }) {
-        bail!("--overlay draws the saliency of drive's inference plan: use --device flex");
+    let drawn = o.overlay || o.video.is_some();
+    if drawn && !matches!(o.engine, Engine::Plan { .. }) {
+        bail!("--overlay and --video draw the saliency of drive's inference plan: use --device flex");
     }
+    let mut video: Option<crate::viz::video::Video> = None;
     let mut runner = WindowRunner::new(&net, &o.engine)?;
     let mut overlays = Vec::new();
     let max_gap = (cfg.max_gap_s * 1e9) as u64;
@@ -125,19 +129,27 @@ pub fn predict(o: &Options) -> Result<Report> {
         match runner.run(&index, &mut reader, &inputs, &mut skipped) {
             Some(steps) => {
                 let [s, m] = steps[0];
-                if o.overlay {
+                if drawn {
                     let sal = runner.saliency(&index, &mut reader, inputs[FRAMES - 1]).context("the saliency of a predicted frame")?;
                     let (left, _) = frame_images(&index, &mut reader, i)?;
-                    let (w, h) = (left.width() as usize, left.height() as usize);
+                    let size = (left.width() as usize, left.height() as usize);
+                    let shown = crate::viz::shown(left.as_raw(), size, &sal);
                     let steer = (crate::viz::steer_norm(&map.steering, f.steering as f64), crate::viz::steer_norm(&map.steering, s as f64));
-                    let text = format!(
-                        "recorded steering {:.2} motor {:.2} | predicted steering {:.2} motor {:.2}",
-                        map.steering.unscale(f.steering as f64),
-                        map.motor.unscale(f.motor as f64),
-                        map.steering.unscale(s as f64),
-                        map.motor.unscale(m as f64)
-                    );
-                    overlays.push(crate::viz::frame_overlay(f.t_ns, left.as_raw(), (w, h), &sal.cameras[0], steer, &text));
+                    let (rs, rm, ps, pm) = (map.steering.unscale(f.steering as f64), map.motor.unscale(f.motor as f64), map.steering.unscale(s as f64), map.motor.unscale(m as f64));
+                    if o.overlay {
+                        let text = format!("recorded steering {rs:.2} motor {rm:.2} | predicted steering {ps:.2} motor {pm:.2}");
+                        overlays.push(crate::viz::frame_overlay(f.t_ns, &shown, size, steer, &text));
+                    }
+                    if let Some(path) = &o.video {
+                        let (pw, ph, _) = crate::viz::video::panel_size(size);
+                        if video.is_none() {
+                            video = Some(crate::viz::video::Video::create(path, (pw, ph))?);
+                        }
+                        let text = format!("steering rec {rs:.2} pred {ps:.2}   motor rec {rm:.2} pred {pm:.2}");
+                        let t = (f.t_ns - index.frames[0].t_ns) as f64 / 1e9;
+                        let panel = crate::viz::video::Panel { camera: left.as_raw(), overlay: &shown, size, steer: (Some(steer.0), steer.1), time_s: t, text };
+                        video.as_mut().expect("created").push(f.t_ns, &crate::viz::video::draw(&panel)?)?;
+                    }
                 }
                 predictions.push(Prediction {
                     frame: i as u32,
@@ -155,6 +167,9 @@ pub fn predict(o: &Options) -> Result<Report> {
         runner.forget_before(inputs[0]);
     }
     pb.finish_and_clear();
+    if let Some(v) = video {
+        v.finish((cfg.step_s * 1e9) as u64)?;
+    }
     if predictions.is_empty() {
         bail!(
             "{}: no frame has the {} earlier frames a window needs ({} stereo frames{}); see `drive inspect {}`",

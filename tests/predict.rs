@@ -332,3 +332,53 @@ fn sim_record_overlay_draws_each_frame_the_net_acts_on() {
     assert_eq!(ann.len(), overlays.len());
     assert!(ann.iter().all(|a| a["strips"].as_array().unwrap().len() == 2 && a["texts"][0].as_str().unwrap().starts_with("expert steering")), "{:?}", ann[0]);
 }
+
+/// ffprobe's view of a video (codec, size, frames, pts), or None (SKIPPED) without ffprobe.
+fn probe(video: &Path) -> Option<(String, u64, u64, Vec<f64>)> {
+    let out = match Command::new("ffprobe").args(["-v", "error", "-select_streams", "v", "-show_entries", "stream=codec_name,width,height:frame=pts_time", "-of", "json"]).arg(video).output() {
+        Ok(o) => o,
+        Err(e) => {
+            eprintln!("SKIPPED: no ffprobe ({e}); apt-get install ffmpeg");
+            return None;
+        }
+    };
+    assert!(out.status.success(), "ffprobe: {}", String::from_utf8_lossy(&out.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let st = &v["streams"][0];
+    let pts = v["frames"].as_array().unwrap().iter().map(|f| f["pts_time"].as_str().unwrap().parse().unwrap()).collect();
+    // And every frame decodes.
+    let dec = Command::new("ffmpeg").args(["-v", "error", "-i"]).arg(video).args(["-f", "null", "-"]).output().unwrap();
+    assert!(dec.status.success() && dec.stderr.is_empty(), "ffmpeg decode: {}", String::from_utf8_lossy(&dec.stderr));
+    Some((st["codec_name"].as_str().unwrap().to_string(), st["width"].as_u64().unwrap(), st["height"].as_u64().unwrap(), pts))
+}
+
+/// `--video` on predict and sim: an H.264 MP4 that ffprobe reads and
+/// ffmpeg decodes, one frame per prediction (or per command in sim) at the
+/// frames' own times.
+#[test]
+fn video_writes_an_h264_mp4_of_every_predicted_frame() {
+    let dir = tempfile::tempdir().unwrap();
+    let mp4 = dir.path().join("pred.mp4");
+    let (ok, _, err) = drive(&["--threads", "1", "predict", "--checkpoint", s(&root().join("models/frfcn")), "--data", s(&day()), "--video", s(&mp4)]);
+    assert!(ok, "{err}");
+    let bytes = std::fs::read(&mp4).unwrap();
+    assert_eq!(&bytes[4..8], b"ftyp");
+    let pred = predict("frfcn", &dir.path().join("plain.mcap"));
+    let times: Vec<u64> = pred["predictions"].as_array().unwrap().iter().map(|p| p["log_time_ns"].as_u64().unwrap()).collect();
+    let sim = dir.path().join("sim.mp4");
+    let (ok, _, err) = drive(&["--threads", "1", "sim", "--checkpoint", s(&root().join("models/fcn")), "--trials", "1", "--direction", "ccw", "--seconds", "6", "--no-baselines", "--video", s(&sim)]);
+    assert!(ok, "{err}");
+    let (bad, _, err) = drive(&["predict", "--checkpoint", s(&root().join("models/fcn")), "--data", s(&day()), "--video", s(&dir.path().join("x.avi"))]);
+    assert!(!bad && err.contains(".mp4"), "{err}");
+    let Some((codec, w, h, pts)) = probe(&mp4) else { return };
+    assert_eq!((codec.as_str(), w, h), ("h264", 672, 244), "camera and overlay side by side at 2x, the gauge below");
+    assert_eq!(pts.len(), times.len());
+    for (p, t) in pts.iter().zip(&times) {
+        assert!((p - (t - times[0]) as f64 / 1e9).abs() < 2e-3, "pts {p} vs stamp {t}");
+    }
+    let (codec, _, _, pts) = probe(&sim).unwrap();
+    assert_eq!(codec, "h264");
+    // 6 s at 30 Hz, a command every 0.1 s from the sixth frame (0.5 s) on.
+    assert_eq!(pts.len(), 55, "{pts:?}");
+    assert!(pts.windows(2).all(|w| (w[1] - w[0] - 0.1).abs() < 2e-3), "{pts:?}");
+}

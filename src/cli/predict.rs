@@ -33,11 +33,15 @@ pub struct Args {
     /// predicted steering would drive (green, orange) and both commands as text.
     #[arg(long, requires = "out")]
     overlay: bool,
+    /// Also write an H.264 MP4 of the predicted frames: the left camera, its saliency overlay, a
+    /// steering gauge (recorded green above, predicted orange below), the time and both commands.
+    #[arg(long, value_name = "OUT.mp4")]
+    video: Option<PathBuf>,
 }
 
 pub fn execute(a: Args, device: DeviceKind, threads: usize) -> Result<()> {
-    if a.out.is_none() && !a.json {
-        bail!("nothing to write: give --out PRED.mcap and/or --json");
+    if a.out.is_none() && !a.json && a.video.is_none() {
+        bail!("nothing to write: give --out PRED.mcap, --video OUT.mp4 and/or --json");
     }
     if let Some(out) = &a.out {
         let parent = out.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(std::path::Path::new("."));
@@ -46,7 +50,7 @@ pub fn execute(a: Args, device: DeviceKind, threads: usize) -> Result<()> {
         }
     }
     let engine = drive::pilot::Engine::for_device(device, threads);
-    let o = predict::Options { checkpoint: a.checkpoint, data: a.data, topics: a.topics, progress: !a.json, engine, overlay: a.overlay };
+    let o = predict::Options { checkpoint: a.checkpoint, data: a.data, topics: a.topics, progress: !a.json, engine, overlay: a.overlay, video: a.video.clone() };
     let report = predict::predict(&o)?;
     for s in &report.skipped {
         eprintln!("drive: warning: skipped {s}");
@@ -66,7 +70,7 @@ pub fn execute(a: Args, device: DeviceKind, threads: usize) -> Result<()> {
         if report.streaming { "streaming" } else { "windowed" },
         report.topics.steering.topic,
         report.topics.motor.topic,
-        a.out.as_ref().map_or(String::new(), |p| format!("; wrote {}", p.display())),
+        [a.out.as_ref(), a.video.as_ref()].into_iter().flatten().map(|p| format!("; wrote {}", p.display())).collect::<String>(),
     );
     if a.json {
         let mut out = std::io::stdout().lock();

@@ -5,7 +5,7 @@ use anyhow::{Result, bail};
 use drive::checkpoint;
 use drive::device::DeviceKind;
 use drive::sim::closed_loop::{self, ExpertPolicy, STRAIGHT_MOTOR, StraightPolicy, Totals, Trial, TrialResult, drive_all};
-use drive::sim::pilot::{NetPilot, Pilots, drive_pilots};
+use drive::sim::pilot::{NetPilot, Pilots, drive_pilots_to};
 use drive::sim::Condition;
 use serde_json::json;
 
@@ -61,6 +61,11 @@ pub struct Args {
     /// `drive predict --overlay` writes them.
     #[arg(long, requires = "record")]
     overlay: bool,
+    /// Write an H.264 MP4 of the net's drive: every frame it acts on, with its saliency, a
+    /// steering gauge (the expert's intent green above, the net's command orange below), the
+    /// speed and the failures so far; with several trials, one file per trial (STEM-NN-DIR.mp4).
+    #[arg(long, value_name = "OUT.mp4")]
+    video: Option<PathBuf>,
     /// The topic map the car records and obeys in: the one the checkpoint's training recordings
     /// were synthesized with (`drive synth --topics`), so that a net trained on a drafted map
     /// of other units (radians, m/s) drives in them [default: configs/topics.toml, the
@@ -114,8 +119,11 @@ pub fn execute(a: Args, device: DeviceKind) -> Result<()> {
     if !(drive::sim::synth::MIN_FPS..=drive::sim::synth::MAX_FPS).contains(&a.fps) {
         bail!("--fps {}: cameras from {} to {} frames per second are supported", a.fps, drive::sim::synth::MIN_FPS, drive::sim::synth::MAX_FPS);
     }
-    if a.fps != 30 && a.record.is_some() {
-        bail!("--record writes the 30 Hz ticks' frames; drop --fps {} to record a drive", a.fps);
+    if a.fps != 30 && (a.record.is_some() || a.video.is_some()) {
+        bail!("--record and --video show the 30 Hz ticks' frames; drop --fps {} to record a drive", a.fps);
+    }
+    if a.video.is_some() && a.checkpoint.is_none() {
+        bail!("--video shows the net's drive: give --checkpoint");
     }
     let mut trials = closed_loop::trials(a.trials, &dirs, &a.conditions, a.seconds, a.seed);
     for t in &mut trials {
@@ -202,11 +210,13 @@ fn drive_checkpoint(
     };
     let commands = NetPilot::commands_for(&checkpoint::topics(ck, &meta)?, &car)?;
     let started = Instant::now();
-    if a.overlay && device != DeviceKind::Flex {
-        bail!("--overlay draws the saliency of drive's inference plan: use --device flex");
+    let drawn = a.overlay || a.video.is_some();
+    if drawn && device != DeviceKind::Flex {
+        bail!("--overlay and --video draw the saliency of drive's inference plan: use --device flex");
     }
-    let pilots = Pilots::commanding(&net, device, commands)?.with_overlay(a.overlay);
-    let res = drive_pilots(&pilots, &name, trials, a.record.as_deref(), progress)?;
+    let pilots = Pilots::commanding(&net, device, commands)?.with_overlay(drawn);
+    let outputs = closed_loop::Outputs { record: a.record.as_deref(), overlay: a.overlay, video: a.video.as_deref() };
+    let res = drive_pilots_to(&pilots, &name, trials, &outputs, progress)?;
     if !a.json {
         eprintln!("drive: {:.0} simulated seconds in {:.1} s", res.iter().map(|r| r.time_s).sum::<f64>(), started.elapsed().as_secs_f64());
     }

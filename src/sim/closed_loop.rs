@@ -281,12 +281,41 @@ fn tick_stamp(trial: &Trial, tick: u64) -> u64 {
     EPOCH_NS + trial.index as u64 * 3_600_000_000_000 + tick * 1_000_000_000 / HZ as u64
 }
 
+/// A frame the policy acted on, to draw.
+struct Drawn<'a> {
+    tick: u64,
+    frames: &'a Frames,
+    saliency: &'a crate::plan::saliency::Saliency,
+    /// The expert's intent and the net's command, on the 0..99 scale.
+    expert: (f32, f32),
+    net: (f32, f32),
+}
+
+fn steer_of(s: f32) -> f64 {
+    ((s - STEER_CENTRE) / 50.0) as f64
+}
+
 /// A tick's overlay: the left camera with the net's saliency, the paths
-/// of the expert's intent and of the net's command, both on the 0..99 scale.
-fn overlay_of(trial: &Trial, tick: u64, f: &Frames, sal: &crate::plan::saliency::Saliency, expert: (f32, f32), net: (f32, f32)) -> crate::viz::Overlay {
-    let norm = |s: f32| ((s - STEER_CENTRE) / 50.0) as f64;
-    let text = format!("expert steering {:.1} motor {:.1} | net steering {:.1} motor {:.1}", expert.0, expert.1, net.0, net.1);
-    crate::viz::frame_overlay(tick_stamp(trial, tick), &f.left, (f.width, f.height), &sal.cameras[0], (norm(expert.0), norm(net.0)), &text)
+/// of the expert's intent and of the net's command.
+fn overlay_of(trial: &Trial, d: &Drawn) -> crate::viz::Overlay {
+    let text = format!("expert steering {:.1} motor {:.1} | net steering {:.1} motor {:.1}", d.expert.0, d.expert.1, d.net.0, d.net.1);
+    let size = (d.frames.width, d.frames.height);
+    let shown = crate::viz::shown(&d.frames.left, size, d.saliency);
+    crate::viz::frame_overlay(tick_stamp(trial, d.tick), &shown, size, (steer_of(d.expert.0), steer_of(d.net.0)), &text)
+}
+
+/// One panel of a drive's video (the file opened on the first).
+fn video_frame(video: &mut Option<crate::viz::video::Video>, path: &Path, trial: &Trial, d: &Drawn, speed: f32, failures: usize) -> Result<()> {
+    use crate::viz::video::{Panel, Video, draw, panel_size};
+    let size = (d.frames.width, d.frames.height);
+    if video.is_none() {
+        let (w, h, _) = panel_size(size);
+        *video = Some(Video::create(path, (w, h))?);
+    }
+    let shown = crate::viz::shown(&d.frames.left, size, d.saliency);
+    let text = format!("{speed:.2} m/s   failures {failures}   steering expert {:.1} net {:.1}", d.expert.0, d.net.0);
+    let panel = Panel { camera: &d.frames.left, overlay: &shown, size, steer: (Some(steer_of(d.expert.0)), steer_of(d.net.0)), time_s: d.tick as f64 / HZ as f64, text };
+    video.as_mut().expect("opened").push(tick_stamp(trial, d.tick), &draw(&panel)?)
 }
 
 /// A command clamped to the range a car takes.
@@ -336,8 +365,27 @@ fn camera_frames(
 /// written as a run in the synth layout (mode 2 while the policy drives,
 /// 0 while it waits for its first frames).
 pub fn drive(trial: &Trial, rig: Rig, policy: &mut dyn Policy, record: Option<&Path>) -> Result<TrialResult> {
+    drive_to(trial, rig, policy, &Outputs { record, overlay: true, video: None })
+}
+
+/// What a drive writes besides its result.
+#[derive(Clone, Copy, Default)]
+pub struct Outputs<'a> {
+    /// The drive as a run ([`drive`]'s `record`).
+    pub record: Option<&'a Path>,
+    /// With `record`: the saliency overlays of a policy that gives them ([`Policy::saliency`]).
+    pub overlay: bool,
+    /// An MP4 of the frames the policy acted on, with its saliency, a
+    /// steering gauge (the expert's intent and the net's command), the
+    /// speed and the failures so far.
+    pub video: Option<&'a Path>,
+}
+
+/// [`drive`] with its outputs.
+pub fn drive_to(trial: &Trial, rig: Rig, policy: &mut dyn Policy, out: &Outputs) -> Result<TrialResult> {
+    let record = out.record;
     anyhow::ensure!(
-        trial.fps == HZ as u32 || record.is_none(),
+        trial.fps == HZ as u32 || (record.is_none() && out.video.is_none()),
         "recording a drive writes the 30 Hz ticks' frames; it takes no --fps (here {})",
         trial.fps
     );
@@ -354,6 +402,7 @@ pub fn drive(trial: &Trial, rig: Rig, policy: &mut dyn Policy, record: Option<&P
     let (mut failures, mut distance, mut offset_sum) = (0usize, 0f64, 0f64);
     // The expert's intent beside the net's command on the overlays.
     let mut labeller: Option<Expert> = None;
+    let mut video: Option<crate::viz::video::Video> = None;
     policy.reset();
     let camera = (trial.fps != HZ as u32).then_some(trial.fps as u64);
     for tick in 0..n {
@@ -369,9 +418,16 @@ pub fn drive(trial: &Trial, rig: Rig, policy: &mut dyn Policy, record: Option<&P
         };
         if let Some(c) = policy.act(since_start, &car, track, frames.as_ref())? {
             cmd = Some(clamped(c));
-            if let (Some(w), Some(f), Some(sal)) = (writer.as_mut(), &frames, policy.saliency()) {
+            let wants = (writer.is_some() && out.overlay) || out.video.is_some();
+            if let (true, Some(f), Some(sal)) = (wants, &frames, policy.saliency()) {
                 let teacher = labeller.get_or_insert_with(|| Expert::new(trial.seed, &scene.look)).command(&car, track);
-                w.write_overlay(&overlay_of(trial, tick, f, &sal, (teacher.intent_steering, teacher.intent_motor), clamped(c)))?;
+                let drawn = Drawn { tick, frames: f, saliency: &sal, expert: (teacher.intent_steering, teacher.intent_motor), net: clamped(c) };
+                if let (Some(w), true) = (writer.as_mut(), out.overlay) {
+                    w.write_overlay(&overlay_of(trial, &drawn))?;
+                }
+                if let Some(path) = out.video {
+                    video_frame(&mut video, path, trial, &drawn, car.v, failures)?;
+                }
             }
         }
         let (steering, motor) = cmd.unwrap_or((STEER_CENTRE, MOTOR_STOP));
@@ -403,6 +459,9 @@ pub fn drive(trial: &Trial, rig: Rig, policy: &mut dyn Policy, record: Option<&P
     if let Some(w) = writer {
         w.finish()?;
     }
+    if let Some(v) = video {
+        v.finish(100_000_000)?;
+    }
     let time_s = n as f64 / HZ as f64;
     Ok(TrialResult {
         trial: trial.index,
@@ -431,6 +490,11 @@ fn record_path(base: &Path, trial: &Trial, total: usize) -> PathBuf {
 /// Drives every trial with a fresh policy from `make`, trials in parallel
 /// (each is independent and deterministic, so the order does not matter).
 pub fn drive_all<P: Policy>(make: &(dyn Fn(&Trial) -> P + Sync), name: &str, trials: &[Trial], record: Option<&Path>, progress: bool) -> Result<Vec<TrialResult>> {
+    drive_all_to(make, name, trials, &Outputs { record, overlay: true, video: None }, progress)
+}
+
+/// [`drive_all`] with its outputs (one file of each per trial, named as [`record_path`] names them).
+pub fn drive_all_to<P: Policy>(make: &(dyn Fn(&Trial) -> P + Sync), name: &str, trials: &[Trial], out: &Outputs, progress: bool) -> Result<Vec<TrialResult>> {
     let rig = Rig::new(crate::facts::WIDTH, crate::facts::HEIGHT);
     let pb = if progress { ProgressBar::new(trials.len() as u64) } else { ProgressBar::hidden() };
     pb.set_style(
@@ -440,9 +504,10 @@ pub fn drive_all<P: Policy>(make: &(dyn Fn(&Trial) -> P + Sync), name: &str, tri
     let out = trials
         .par_iter()
         .map(|t| {
-            let rec = record.map(|p| record_path(p, t, trials.len()));
+            let rec = out.record.map(|p| record_path(p, t, trials.len()));
+            let vid = out.video.map(|p| record_path(p, t, trials.len()).with_extension("mp4"));
             let mut policy = make(t);
-            let r = drive(t, rig, &mut policy, rec.as_deref());
+            let r = drive_to(t, rig, &mut policy, &Outputs { record: rec.as_deref(), overlay: out.overlay, video: vid.as_deref() });
             pb.inc(1);
             r
         })

@@ -153,6 +153,11 @@ pub fn drive_pilots(pilots: &Pilots, name: &str, trials: &[Trial], record: Optio
     closed_loop::drive_all(&|_: &Trial| pilots.make(name), name, trials, record, progress)
 }
 
+/// [`drive_pilots`] with a drive's other outputs (overlays, videos).
+pub fn drive_pilots_to(pilots: &Pilots, name: &str, trials: &[Trial], out: &closed_loop::Outputs, progress: bool) -> Result<Vec<TrialResult>> {
+    closed_loop::drive_all_to(&|_: &Trial| pilots.make(name), name, trials, out, progress)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -2,6 +2,7 @@
 //! Foxglove and videos).
 
 pub mod annotations;
+pub mod video;
 
 /// `map` (`mh x mw`, values in `[0, 1]`) scaled bilinearly to `w x h`.
 pub fn upsample(map: &[f32], (mh, mw): (usize, usize), (h, w): (usize, usize)) -> Vec<f32> {
@@ -60,14 +61,18 @@ pub fn steer_norm(steering: &crate::topics::ControlTopic, scaled: f64) -> f64 {
     ((scaled - n) / n.max(1.0 - n).max(1e-6)).clamp(-1.0, 1.0)
 }
 
-/// The overlay of one frame: `left` RGB8 at `w x h`, the left camera's
-/// saliency `[94][168]`, the recorded and predicted steering (-1..1, see
-/// [`steer_norm`]) and a line of text.
-pub fn frame_overlay(stamp_ns: u64, left: &[u8], (w, h): (usize, usize), saliency: &[f32], steer: (f64, f64), text: &str) -> Overlay {
-    let shown = overlay(left, (w, h), saliency, (crate::facts::HEIGHT, crate::facts::WIDTH));
+/// The Foxglove messages of one frame: `shown` (the [`overlay`] of the
+/// left camera, RGB8 at `w x h`), the reference and predicted steering
+/// (-1..1, see [`steer_norm`]) as paths, and a line of text.
+pub fn frame_overlay(stamp_ns: u64, shown: &[u8], (w, h): (usize, usize), steer: (f64, f64), text: &str) -> Overlay {
     let arcs = [annotations::arc(steer.0, (w, h), annotations::RECORDED), annotations::arc(steer.1, (w, h), annotations::PREDICTED)];
     let stamp = crate::ros::msgs::Time::from_nanos(stamp_ns);
-    Overlay { stamp_ns, jpeg: crate::sim::stereo::encode_jpeg(&shown, w, h, 85), annotations: annotations::encode(stamp, &arcs, text, (w, h)) }
+    Overlay { stamp_ns, jpeg: crate::sim::stereo::encode_jpeg(shown, w, h, 85), annotations: annotations::encode(stamp, &arcs, text, (w, h)) }
+}
+
+/// The left camera with the saliency of the nets' `[94][168]` map blended in.
+pub fn shown(left: &[u8], size: (usize, usize), saliency: &crate::plan::saliency::Saliency) -> Vec<u8> {
+    overlay(left, size, &saliency.cameras[0], (crate::facts::HEIGHT, crate::facts::WIDTH))
 }
 
 #[cfg(test)]
