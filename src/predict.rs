@@ -96,6 +96,41 @@ pub struct Report {
     overlays: Vec<crate::viz::Overlay>,
 }
 
+/// A predicted frame to draw: its left camera, saliency and the net's step 0.
+struct Drawn<'a> {
+    index: &'a RunIndex,
+    frame: usize,
+    left: &'a image::RgbImage,
+    saliency: &'a crate::plan::saliency::Saliency,
+    predicted: [f32; 2],
+}
+
+/// The overlay (`--overlay`) and the video panel (`--video`, opened on the first) of one predicted frame.
+fn draw(o: &Options, map: &TopicMap, d: &Drawn, overlays: &mut Vec<crate::viz::Overlay>, video: &mut Option<crate::viz::video::Video>) -> Result<()> {
+    use crate::viz::video::{Panel, Video, panel_size};
+    let f = &d.index.frames[d.frame];
+    let [s, m] = d.predicted;
+    let size = (d.left.width() as usize, d.left.height() as usize);
+    let shown = crate::viz::shown(d.left.as_raw(), size, d.saliency);
+    let steer = (crate::viz::steer_norm(&map.steering, f.steering as f64), crate::viz::steer_norm(&map.steering, s as f64));
+    let (rs, rm, ps, pm) = (map.steering.unscale(f.steering as f64), map.motor.unscale(f.motor as f64), map.steering.unscale(s as f64), map.motor.unscale(m as f64));
+    if o.overlay {
+        let text = format!("recorded steering {rs:.2} motor {rm:.2} | predicted steering {ps:.2} motor {pm:.2}");
+        overlays.push(crate::viz::frame_overlay(f.t_ns, &shown, size, steer, &text));
+    }
+    if let Some(path) = &o.video {
+        if video.is_none() {
+            let (pw, ph, _) = panel_size(size);
+            *video = Some(Video::create(path, (pw, ph))?);
+        }
+        let text = format!("steering rec {rs:.2} pred {ps:.2}   motor rec {rm:.2} pred {pm:.2}");
+        let t = (f.t_ns - d.index.frames[0].t_ns) as f64 / 1e9;
+        let panel = Panel { camera: d.left.as_raw(), overlay: &shown, size, steer: (Some(steer.0), steer.1), time_s: t, text };
+        video.as_mut().expect("created").push(f.t_ns, &crate::viz::video::draw(&panel)?)?;
+    }
+    Ok(())
+}
+
 /// Runs the checkpoint over every frame of one recording.
 pub fn predict(o: &Options) -> Result<Report> {
     let (net, meta) = checkpoint::load(&o.checkpoint, &o.engine.device())?;
@@ -126,44 +161,24 @@ pub fn predict(o: &Options) -> Result<Report> {
             chain_start = i; // a gap: no window spans it
         }
         let Some(inputs) = index.inputs_among(chain_start, i) else { continue };
-        match runner.run(&index, &mut reader, &inputs, &mut skipped) {
-            Some(steps) => {
-                let [s, m] = steps[0];
-                if drawn {
-                    let sal = runner.saliency(&index, &mut reader, inputs[FRAMES - 1]).context("the saliency of a predicted frame")?;
-                    let (left, _) = frame_images(&index, &mut reader, i)?;
-                    let size = (left.width() as usize, left.height() as usize);
-                    let shown = crate::viz::shown(left.as_raw(), size, &sal);
-                    let steer = (crate::viz::steer_norm(&map.steering, f.steering as f64), crate::viz::steer_norm(&map.steering, s as f64));
-                    let (rs, rm, ps, pm) = (map.steering.unscale(f.steering as f64), map.motor.unscale(f.motor as f64), map.steering.unscale(s as f64), map.motor.unscale(m as f64));
-                    if o.overlay {
-                        let text = format!("recorded steering {rs:.2} motor {rm:.2} | predicted steering {ps:.2} motor {pm:.2}");
-                        overlays.push(crate::viz::frame_overlay(f.t_ns, &shown, size, steer, &text));
-                    }
-                    if let Some(path) = &o.video {
-                        let (pw, ph, _) = crate::viz::video::panel_size(size);
-                        if video.is_none() {
-                            video = Some(crate::viz::video::Video::create(path, (pw, ph))?);
-                        }
-                        let text = format!("steering rec {rs:.2} pred {ps:.2}   motor rec {rm:.2} pred {pm:.2}");
-                        let t = (f.t_ns - index.frames[0].t_ns) as f64 / 1e9;
-                        let panel = crate::viz::video::Panel { camera: left.as_raw(), overlay: &shown, size, steer: (Some(steer.0), steer.1), time_s: t, text };
-                        video.as_mut().expect("created").push(f.t_ns, &crate::viz::video::draw(&panel)?)?;
-                    }
-                }
-                predictions.push(Prediction {
-                    frame: i as u32,
-                    frames: inputs.to_vec(),
-                    log_time_ns: f.t_ns,
-                    steering: map.steering.unscale(s as f64),
-                    motor: map.motor.unscale(m as f64),
-                    recorded_steering: map.steering.unscale(f.steering as f64),
-                    recorded_motor: map.motor.unscale(f.motor as f64),
-                    steps: steps.to_vec(),
-                })
-            }
-            None => continue,
+        let Some(steps) = runner.run(&index, &mut reader, &inputs, &mut skipped) else { continue };
+        let [s, m] = steps[0];
+        if drawn {
+            let sal = runner.saliency(&index, &mut reader, inputs[FRAMES - 1]).context("the saliency of a predicted frame")?;
+            let (left, _) = frame_images(&index, &mut reader, i)?;
+            let at = Drawn { index: &index, frame: i, left: &left, saliency: &sal, predicted: [s, m] };
+            draw(o, &map, &at, &mut overlays, &mut video)?;
         }
+        predictions.push(Prediction {
+            frame: i as u32,
+            frames: inputs.to_vec(),
+            log_time_ns: f.t_ns,
+            steering: map.steering.unscale(s as f64),
+            motor: map.motor.unscale(m as f64),
+            recorded_steering: map.steering.unscale(f.steering as f64),
+            recorded_motor: map.motor.unscale(f.motor as f64),
+            steps: steps.to_vec(),
+        });
         runner.forget_before(inputs[0]);
     }
     pb.finish_and_clear();

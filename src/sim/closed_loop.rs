@@ -304,6 +304,17 @@ fn overlay_of(trial: &Trial, d: &Drawn) -> crate::viz::Overlay {
     crate::viz::frame_overlay(tick_stamp(trial, d.tick), &shown, size, (steer_of(d.expert.0), steer_of(d.net.0)), &text)
 }
 
+/// A drawn frame into the drive's overlays and video, where asked for.
+fn draw_outputs(out: &Outputs, trial: &Trial, d: &Drawn, (writer, video): (Option<&mut RunWriter>, &mut Option<crate::viz::video::Video>), speed: f32, failures: usize) -> Result<()> {
+    if let (Some(w), true) = (writer, out.overlay) {
+        w.write_overlay(&overlay_of(trial, d))?;
+    }
+    match out.video {
+        Some(path) => video_frame(video, path, trial, d, speed, failures),
+        None => Ok(()),
+    }
+}
+
 /// One panel of a drive's video (the file opened on the first).
 fn video_frame(video: &mut Option<crate::viz::video::Video>, path: &Path, trial: &Trial, d: &Drawn, speed: f32, failures: usize) -> Result<()> {
     use crate::viz::video::{Panel, Video, draw, panel_size};
@@ -422,12 +433,7 @@ pub fn drive_to(trial: &Trial, rig: Rig, policy: &mut dyn Policy, out: &Outputs)
             if let (true, Some(f), Some(sal)) = (wants, &frames, policy.saliency()) {
                 let teacher = labeller.get_or_insert_with(|| Expert::new(trial.seed, &scene.look)).command(&car, track);
                 let drawn = Drawn { tick, frames: f, saliency: &sal, expert: (teacher.intent_steering, teacher.intent_motor), net: clamped(c) };
-                if let (Some(w), true) = (writer.as_mut(), out.overlay) {
-                    w.write_overlay(&overlay_of(trial, &drawn))?;
-                }
-                if let Some(path) = out.video {
-                    video_frame(&mut video, path, trial, &drawn, car.v, failures)?;
-                }
+                draw_outputs(out, trial, &drawn, (writer.as_mut(), &mut video), car.v, failures)?;
             }
         }
         let (steering, motor) = cmd.unwrap_or((STEER_CENTRE, MOTOR_STOP));
@@ -462,8 +468,13 @@ pub fn drive_to(trial: &Trial, rig: Rig, policy: &mut dyn Policy, out: &Outputs)
     if let Some(v) = video {
         v.finish(100_000_000)?;
     }
+    Ok(result_of(trial, track, n, distance, failures, offset_sum))
+}
+
+/// A trial's figures from its `n` ticks.
+fn result_of(trial: &Trial, track: &Track, n: u64, distance: f64, failures: usize, offset_sum: f64) -> TrialResult {
     let time_s = n as f64 / HZ as f64;
-    Ok(TrialResult {
+    TrialResult {
         trial: trial.index,
         direction: trial.direction(),
         condition: trial.condition,
@@ -475,7 +486,7 @@ pub fn drive_to(trial: &Trial, rig: Rig, policy: &mut dyn Policy, out: &Outputs)
         distance_to_failure_m: per_failure(distance, failures),
         autonomy: autonomy(time_s, failures),
         mean_offset_m: offset_sum / n.max(1) as f64,
-    })
+    }
 }
 
 /// The file a trial's drive is recorded to: `base` itself for one trial, else STEM-NN-DIR.mcap.
