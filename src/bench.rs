@@ -141,10 +141,11 @@ fn run_plan(kind: ModelKind, opts: &BenchOptions) -> anyhow::Result<BenchResult>
         }
     }
     // After the pass it explains: the window's, or F-RFCN's newest frame's.
-    match kind {
-        ModelKind::Frfcn => plan.embed(&x[..crate::facts::STEREO_CHANNELS * HEIGHT * WIDTH]).len(),
-        _ => plan.forward(&x).len(),
-    };
+    if kind == ModelKind::Frfcn {
+        plan.embed(&x[..crate::facts::STEREO_CHANNELS * HEIGHT * WIDTH]);
+    } else {
+        plan.forward(&x);
+    }
     let saliency = time(opts.iters, opts.warmup, || {
         std::hint::black_box(plan.saliency());
     });

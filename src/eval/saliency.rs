@@ -161,11 +161,15 @@ struct Edges {
 }
 
 /// Edge share and saliency mass over the samples, both cameras.
-fn edge_figures(plan: &mut Plan, samples: &[Sample], mut each: impl FnMut(&mut Plan, &Sample, &Saliency)) -> Edges {
+/// `each` gets the window's step-0 steering and the pass's and the saliency's milliseconds.
+fn edge_figures(plan: &mut Plan, samples: &[Sample], mut each: impl FnMut(&mut Plan, &Sample, &Saliency, f64, (f64, f64))) -> Edges {
     let (mut share, mut mass, mut n) = (0f64, 0f64, 0usize);
     for s in samples {
-        plan.forward(&s.x);
+        let t0 = Instant::now();
+        let steer = plan.forward(&s.x)[0][0] as f64;
+        let t1 = Instant::now();
         let sal = plan.saliency();
+        let ms = ((t1 - t0).as_secs_f64() * 1e3, t1.elapsed().as_secs_f64() * 1e3);
         for cam in 0..2 {
             let m = &s.edges[cam];
             if let Some(on) = mass_on(&sal.cameras[cam], m) {
@@ -174,7 +178,7 @@ fn edge_figures(plan: &mut Plan, samples: &[Sample], mut each: impl FnMut(&mut P
                 n += 1;
             }
         }
-        each(plan, s, &sal);
+        each(plan, s, &sal, steer, ms);
     }
     let n = n.max(1) as f64;
     Edges { share: share / n, mass: mass / n }
@@ -193,13 +197,9 @@ pub fn check(net: &Net, config: &ModelConfig, name: &str, o: &CheckOptions) -> R
     if let Some(dir) = &o.png {
         write_pngs(&mut plan, &samples, dir, name)?;
     }
-    let trained = edge_figures(&mut plan, &samples, |plan, s, sal| {
-        let t0 = Instant::now();
-        let base = plan.forward(&s.x)[0][0] as f64;
-        let t1 = Instant::now();
-        plan.saliency();
-        fwd_t.push((t1 - t0).as_secs_f64() * 1e3);
-        sal_t.push(t1.elapsed().as_secs_f64() * 1e3);
+    let trained = edge_figures(&mut plan, &samples, |plan, s, sal, base, (fwd_ms, sal_ms)| {
+        fwd_t.push(fwd_ms);
+        sal_t.push(sal_ms);
         let salient = [top(&sal.cameras[0], n_blank), top(&sal.cameras[1], n_blank)];
         let random: [Vec<usize>; 2] = std::array::from_fn(|_| {
             let mut all: Vec<usize> = (0..HEIGHT * WIDTH).collect();
@@ -213,7 +213,7 @@ pub fn check(net: &Net, config: &ModelConfig, name: &str, o: &CheckOptions) -> R
     let device = Device::flex();
     device.seed(o.seed ^ rng.random::<u64>());
     let fresh = config.init(&device);
-    let random = edge_figures(&mut Plan::new(&fresh, o.threads)?, &samples, |_, _, _| {});
+    let random = edge_figures(&mut Plan::new(&fresh, o.threads)?, &samples, |_, _, _, _, _| {});
     let n = samples.len() as f64;
     Ok(Figures {
         net: name.to_string(),
