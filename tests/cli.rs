@@ -241,6 +241,46 @@ fn bench_layers_reports_every_step_against_the_measured_peak() {
         }
         assert!(layers.iter().all(|l| l["gmacs"].is_null() == (l["mmacs"].as_f64().unwrap() == 0.0)), "{r}");
     }
-    let (ok, _, err) = drive(&["bench", "--layers", "--train"]);
-    assert!(!ok && err.contains("--train"), "{err}");
+    let (ok, _, err) = drive(&["bench", "--layers", "--stock"]);
+    assert!(!ok && err.contains("--stock"), "{err}");
+}
+
+#[test]
+fn bench_train_layers_takes_a_step_apart_at_one_thread_and_at_two() {
+    let (ok, out, err) = drive(&["--threads", "2", "bench", "--train", "--layers", "--model", "fcn,frfcn", "--batch", "4", "--iters", "2", "--warmup", "1", "--json"]);
+    assert!(ok, "{err}");
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    let reports = v.as_array().unwrap();
+    let threads: Vec<u64> = reports.iter().map(|r| r["threads"].as_u64().unwrap()).collect();
+    assert_eq!(threads, [1, 2, 1, 2], "each net at one thread, then at --threads");
+    let (_, models, _) = drive(&["models", "--json"]);
+    let models: serde_json::Value = serde_json::from_str(&models).unwrap();
+    for r in reports {
+        let name = r["model"].as_str().unwrap();
+        let macs = models.as_array().unwrap().iter().find(|m| m["name"] == name).unwrap()["macs"].as_f64().unwrap() / 1e6;
+        let layers = r["layers"].as_array().unwrap();
+        let first = &layers[0];
+        assert!(first["layer"].as_str().unwrap().starts_with("conv 36->") || name == "frfcn", "{first}");
+        // The first convolution runs its forward and weight gradient kernels, no input gradient.
+        assert_eq!(first["input_grad_ms"].as_f64().unwrap(), 0.0, "{first}");
+        let first_fwd = first["mmacs"].as_f64().unwrap() / 2.0 / 4.0;
+        let counted = r["mmacs_per_sample"].as_f64().unwrap();
+        assert!((counted - (3.0 * macs - first_fwd)).abs() < 1e-6 * counted, "{name}: {counted} vs 3 x {macs} - {first_fwd}");
+        // drive's kernels do all but burn's small fully connected layers.
+        let kernels = r["kernel_mmacs_per_sample"].as_f64().unwrap();
+        assert!(kernels <= counted * 1.0001 && kernels > 0.97 * counted, "{name}: kernels {kernels} of {counted}");
+        if name == "frfcn" {
+            assert!(layers.iter().any(|l| l["layer"].as_str().unwrap().starts_with("lstm")), "{r}");
+        }
+        // The parts share the mean step between them (burn's are what is left of each pass).
+        let parts = r["parts"].as_array().unwrap();
+        let sum: f64 = parts.iter().map(|p| p["ms"].as_f64().unwrap()).sum();
+        let step = r["mean_step_ms"].as_f64().unwrap();
+        assert!((sum - step).abs() < 0.02 * step, "{name}: parts {sum} ms of a {step} ms step");
+        for want in ["forward kernels", "input gradient", "weight gradient", "layout conversions", "BatchNorm", "Adam", "loader hand-off", "burn's ops"] {
+            assert!(parts.iter().any(|p| p["part"].as_str().unwrap().contains(want)), "{name}: no {want} in {parts:?}");
+        }
+        let peak = r["peak_share"].as_f64().unwrap();
+        assert!(peak > 0.0 && peak < 2.0, "{name}: {peak}");
+    }
 }

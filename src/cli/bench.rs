@@ -30,7 +30,10 @@ pub struct Args {
     stock: bool,
     /// Per layer of drive's inference plan: time, multiply-adds, GMAC/s and the share of this
     /// CPU's FMA peak (measured first by a microbenchmark on this machine), then the whole pass.
-    #[arg(long, conflicts_with_all = ["train", "stock"])]
+    /// With --train: a training step taken apart, per layer (forward, input gradient, weight
+    /// gradient, the rest) and per kind of work (kernels, layout conversions, BatchNorm, pooling,
+    /// dropout, LSTMs, burn's ops, Adam, the loader's hand-off), at one thread and at --threads.
+    #[arg(long, conflicts_with = "stock")]
     layers: bool,
     /// Also write the results as a JSON array to FILE (the table still prints).
     #[arg(long, value_name = "FILE")]
@@ -49,7 +52,11 @@ pub fn execute(args: Args, device: DeviceKind, threads: usize) -> Result<()> {
     };
     let mut out = std::io::stdout().lock();
     if args.layers {
-        anyhow::ensure!(opts.plan, "--layers times drive's inference plan, which runs on --device flex");
+        anyhow::ensure!(opts.plan, "--layers times drive's own kernels, which run on --device flex");
+        if args.train {
+            drive::device::keep_freed_memory();
+            return run_train_layers(&args, kinds, &opts, threads, &mut out);
+        }
         return run_layers(&args, kinds, &opts, threads, &mut out);
     }
     if args.train {
@@ -104,15 +111,7 @@ fn run_train(args: &Args, kinds: Vec<ModelKind>, opts: &BenchOptions, threads: u
 }
 
 fn run_layers(args: &Args, kinds: Vec<ModelKind>, opts: &BenchOptions, threads: usize, out: &mut impl Write) -> Result<()> {
-    let isa = drive::kernels::Isa::detect();
-    let peak = drive::kernels::peak::measure(isa, threads);
-    if !args.json {
-        writeln!(
-            out,
-            "FMA peak on this CPU ({}, measured): {:.1} GMAC/s on one thread, {:.1} on {} at once",
-            peak.isa, peak.gmacs_one, peak.gmacs_all, peak.threads
-        )?;
-    }
+    let peak = measure_peak(args, threads, out)?;
     let mut results = Vec::new();
     for kind in kinds {
         let r = bench::layers(kind, opts, peak)?;
@@ -139,6 +138,98 @@ fn run_layers(args: &Args, kinds: Vec<ModelKind>, opts: &BenchOptions, threads: 
         results.push(r);
     }
     emit(args, &results, out)
+}
+
+/// Each net at one thread, then at `threads` if more. The one-thread
+/// figures come from a child `drive --threads 1`: a training step must run
+/// on the process's main thread with its own pool, as in `drive train`
+/// (run inside a second rayon pool, F-RFCN's 200 MB activations came from
+/// a worker thread's malloc arena and page-faulted anew every step, which
+/// cost it 1.7x).
+fn run_train_layers(args: &Args, kinds: Vec<ModelKind>, opts: &BenchOptions, threads: usize, out: &mut impl Write) -> Result<()> {
+    let peak = measure_peak(args, threads, out)?;
+    let mut results = Vec::new();
+    for kind in kinds {
+        if threads > 1 {
+            let r = one_thread_child(args, kind)?;
+            if !args.json {
+                print_train_layers(&r, out)?;
+            }
+            results.push(r);
+        }
+        let peak_gmacs = if threads == 1 { peak.gmacs_one } else { peak.gmacs_all };
+        let r = bench::train_layers::measure(kind, args.batch.max(1), opts, peak_gmacs, peak.isa);
+        if !args.json {
+            print_train_layers(&r, out)?;
+        }
+        results.push(r);
+    }
+    emit(args, &results, out)
+}
+
+fn one_thread_child(args: &Args, kind: ModelKind) -> Result<bench::train_layers::TrainLayersReport> {
+    let exe = std::env::current_exe()?;
+    let (batch, iters, warmup) = (args.batch.to_string(), args.iters.to_string(), args.warmup.to_string());
+    let argv = ["--threads", "1", "bench", "--train", "--layers", "--json", "--model", kind.name(), "--batch", &batch, "--iters", &iters, "--warmup", &warmup];
+    let child = std::process::Command::new(&exe).args(argv).stderr(std::process::Stdio::inherit()).output()?;
+    anyhow::ensure!(child.status.success(), "the one-thread measurement (`{} {}`) failed: {}", exe.display(), argv.join(" "), child.status);
+    Ok(serde_json::from_slice(&child.stdout)?)
+}
+
+fn print_train_layers(r: &bench::train_layers::TrainLayersReport, out: &mut impl Write) -> Result<()> {
+    let pct = |v: Option<f64>| v.map_or("-".to_string(), |p| format!("{:.0}%", p * 100.0));
+    let num = |v: Option<f64>| v.map_or("-".to_string(), |g| format!("{g:.1}"));
+    writeln!(
+        out,
+        "\n{} training step, batch {}, {} thread{} ({}): median {:.1} ms, {:.1} samples/s; {:.1} MMAC a sample, {:.1} GMAC/s, {:.0}% of the {:.1} GMAC/s peak",
+        r.model,
+        r.batch,
+        r.threads,
+        if r.threads == 1 { "" } else { "s" },
+        r.isa,
+        r.median_step_ms,
+        r.samples_per_s,
+        r.mmacs_per_sample,
+        r.gmacs,
+        r.peak_share * 100.0,
+        r.peak_gmacs
+    )?;
+    writeln!(out, "  per layer, mean ms of {} steps ({:.1} ms):", r.iters, r.mean_step_ms)?;
+    writeln!(out, "  {:<38} {:>8} {:>8} {:>8} {:>8} {:>6} {:>8} {:>6}", "layer", "forward", "dinput", "dweight", "other", "step", "GMAC/s", "peak")?;
+    for l in &r.layers {
+        writeln!(
+            out,
+            "  {:<38} {:>8.2} {:>8.2} {:>8.2} {:>8.2} {:>5.1}% {:>8} {:>6}",
+            l.layer,
+            l.forward_ms,
+            l.input_grad_ms,
+            l.weight_grad_ms,
+            l.other_ms,
+            l.share * 100.0,
+            num(l.gmacs),
+            pct(l.peak_share)
+        )?;
+    }
+    writeln!(out, "  by kind of work:")?;
+    for p in &r.parts {
+        writeln!(out, "  {:<68} {:>8.2} {:>5.1}% {:>8} {:>6}", p.part, p.ms, p.share * 100.0, num(p.gmacs), pct(p.peak_share))?;
+    }
+    writeln!(out, "  (BatchNorm, pooling, dropout and LSTM rows: their whole backward op under dinput; other: layout conversions and the activation's derivative;")?;
+    writeln!(out, "   a layer's GMAC/s: its kernels' multiply-adds over their time; the step's: 3 x the net's forward pass less its first convolution, over the median step)")?;
+    Ok(())
+}
+
+/// This CPU's FMA peak (a microbenchmark), printed unless --json.
+fn measure_peak(args: &Args, threads: usize, out: &mut impl Write) -> Result<drive::kernels::peak::Peak> {
+    let peak = drive::kernels::peak::measure(drive::kernels::Isa::detect(), threads);
+    if !args.json {
+        writeln!(
+            out,
+            "FMA peak on this CPU ({}, measured): {:.1} GMAC/s on one thread, {:.1} on {} at once",
+            peak.isa, peak.gmacs_one, peak.gmacs_all, peak.threads
+        )?;
+    }
+    Ok(peak)
 }
 
 /// `--json-out` keeps the array; `--json` prints one object for one net, an array for several.

@@ -8,6 +8,7 @@ use burn::backend::TensorMetadata;
 use burn::tensor::{Shape, TensorData};
 use rayon::prelude::*;
 
+use super::profile::{Op, Part};
 use super::{DriveOps, kernel_act};
 use crate::kernels::conv_grad::{InputGrad, WeightGrad};
 use crate::kernels::pool::{pool_planes, pool_planes_backward};
@@ -77,25 +78,31 @@ impl DriveOps for Flex {
             WinoConv::new(shape, &ws, Some(&bs), kernel_act(act), None, &xl, lanes, winograd::default_tile(lanes, conv.out_blocks), conv.out_blocks)
         });
         let img_y = cout * oh * ow;
+        let prof = Op::begin(false);
+        let p = prof.as_ref();
         // Written whole by `to_nchw_uninit`: not zeroed first.
         let mut out: Vec<f32> = Vec::with_capacity(n * img_y);
         out.spare_capacity_mut()[..n * img_y].par_chunks_mut(img_y).enumerate().for_each_init(
             || (vec![0f32; xl.len()], vec![0f32; yl.len()]),
             |(xb, yb), (i, o)| {
-                xl.from_nchw(&xs[i * cin * h * w..(i + 1) * cin * h * w], xb);
+                Op::time(p, Part::Layout, || xl.from_nchw(&xs[i * cin * h * w..(i + 1) * cin * h * w], xb));
                 let io = ConvIo::new(&shape, xb, &xl, yb, &yl, 0);
                 // SAFETY: buffers of the layouts the conv was packed for; ISA detected.
-                unsafe {
+                Op::time(p, Part::Forward, || unsafe {
                     match &wino {
                         Some(w) => w.run(isa(), &io, 0..w.items(oh, ow)),
                         None => conv.run(isa(), &io, 0..conv.items(oh)),
                     }
-                }
-                yl.to_nchw_uninit(yb, o);
+                });
+                Op::time(p, Part::Layout, || yl.to_nchw_uninit(yb, o));
             },
         );
         // SAFETY: `to_nchw_uninit` wrote every image's chunk whole.
         unsafe { out.set_len(n * img_y) };
+        if let Some(op) = prof {
+            let macs = (n * img_y * cin * kh * kw) as u64;
+            op.end(conv_label(&shape, h, w), Part::Forward, |part| if part == Part::Forward { macs } else { 0 });
+        }
         tensor(out, [n, cout, oh, ow])
     }
 
@@ -125,17 +132,19 @@ impl DriveOps for Flex {
         // Written whole by `to_nchw_uninit`: not zeroed first.
         let mut dx: Vec<f32> = Vec::with_capacity(if need_dx { n * img_x } else { 0 });
         let nw = cout * cin * kh * kw;
+        let prof = Op::begin(true);
+        let p = prof.as_ref();
         let per_image = |i: usize, (zb, xb, dxb, dzn, totals): &mut (Vec<f32>, Vec<f32>, Vec<f32>, Vec<f32>, Vec<f32>), acc: &mut (Vec<f32>, Vec<f32>), dx_out: Option<&mut [std::mem::MaybeUninit<f32>]>| {
             // dz = dy * act'(y), then the weight gradient from it and, blocked, the input gradient.
             let (yi, gi) = (&ys[i * img_y..(i + 1) * img_y], &gs[i * img_y..(i + 1) * img_y]);
-            grad_through_act(act, yi, gi, dzn);
-            xl.from_nchw(&xs[i * img_x..(i + 1) * img_x], xb);
+            Op::time(p, Part::ActGrad, || grad_through_act(act, yi, gi, dzn));
+            Op::time(p, Part::Layout, || xl.from_nchw(&xs[i * img_x..(i + 1) * img_x], xb));
             // SAFETY: buffers of the layouts the kernels were built for; ISA detected.
-            unsafe { wg.add_image(xb, dzn, &mut acc.1, totals) };
+            Op::time(p, Part::WeightGrad, || unsafe { wg.add_image(xb, dzn, &mut acc.1, totals) });
             if let (Some(ig), Some(o)) = (&ig, dx_out) {
-                zl.from_nchw(dzn, zb);
-                unsafe { ig.run(isa, zb, &zl, dxb, &dxl) };
-                dxl.to_nchw_uninit(dxb, o);
+                Op::time(p, Part::Layout, || zl.from_nchw(dzn, zb));
+                Op::time(p, Part::InputGrad, || unsafe { ig.run(isa, zb, &zl, dxb, &dxl) });
+                Op::time(p, Part::Layout, || dxl.to_nchw_uninit(dxb, o));
             }
         };
         let scratch = || {
@@ -148,11 +157,15 @@ impl DriveOps for Flex {
                 let o = out.as_deref_mut().map(|o| &mut o[(i - images.start) * img_x..(i - images.start + 1) * img_x]);
                 per_image(i, &mut bufs, &mut acc, o);
             }
-            wg.finish(&mut bufs.4, &mut acc.0);
+            Op::time(p, Part::WeightGrad, || wg.finish(&mut bufs.4, &mut acc.0));
             acc
         };
         let out = need_dx.then(|| &mut dx.spare_capacity_mut()[..n * img_x]);
         let (dw, db) = image_tree(0..n, tree_depth(rayon::current_num_threads()), img_x, out, &leaf);
+        if let Some(op) = prof {
+            let macs = (n * img_y * cin * kh * kw) as u64;
+            op.end(conv_label(&shape, h, w), Part::WeightGrad, |part| if matches!(part, Part::WeightGrad | Part::InputGrad) { macs } else { 0 });
+        }
         let dx = if need_dx {
             // SAFETY: `to_nchw_uninit` wrote every image's chunk whole.
             unsafe { dx.set_len(n * img_x) };
@@ -168,8 +181,10 @@ impl DriveOps for Flex {
         let (n, c) = (shape[0], shape[1]);
         let hw = shape.num_elements() / (n * c).max(1);
         let (xs, g, b) = (values(&x), values(&gamma), values(&beta));
+        let prof = Op::begin(false);
         let (mean, var) = norm::batch_stats(&xs, n, c, hw);
         let y = norm::normalize(&xs, n, c, hw, &mean, &var, &g, &b, epsilon);
+        end_whole(prof, || format!("batchnorm {c} at {}", planes(&shape)), Part::Norm);
         (tensor(y, shape), tensor(mean, [c]), tensor(var, [c]))
     }
 
@@ -177,29 +192,45 @@ impl DriveOps for Flex {
         let [n, c, h, w] = dims4(&x);
         let p = pool_of(kind, k, stride);
         let (oh, ow) = p.out(h, w);
-        tensor(pool_planes(&p, &values(&x), n * c, h, w), [n, c, oh, ow])
+        let prof = Op::begin(false);
+        let y = pool_planes(&p, &values(&x), n * c, h, w);
+        end_whole(prof, || pool_label(&p, c, h, w), Part::Pool);
+        tensor(y, [n, c, oh, ow])
     }
 
     fn drive_pool2d_backward(x: FlexTensor, y: FlexTensor, dy: FlexTensor, kind: u8, k: usize, stride: usize) -> FlexTensor {
         let [n, c, h, w] = dims4(&x);
         let p = pool_of(kind, k, stride);
-        tensor(pool_planes_backward(&p, &values(&x), &values(&y), &values(&dy), n * c, h, w), [n, c, h, w])
+        let prof = Op::begin(true);
+        let dx = pool_planes_backward(&p, &values(&x), &values(&y), &values(&dy), n * c, h, w);
+        end_whole(prof, || pool_label(&p, c, h, w), Part::PoolGrad);
+        tensor(dx, [n, c, h, w])
     }
 
     fn drive_dropout(x: FlexTensor, keep: f64, seed: u64, group: usize) -> FlexTensor {
         let shape = x.shape();
-        tensor(crate::kernels::dropout::apply(&values(&x), keep, seed, group), shape)
+        let prof = Op::begin(false);
+        let y = crate::kernels::dropout::apply(&values(&x), keep, seed, group);
+        end_whole(prof, || format!("dropout at {}", planes(&shape)), Part::Dropout);
+        tensor(y, shape)
     }
 
     fn drive_dropout_backward(y: FlexTensor, dy: FlexTensor, keep: f64, seed: u64, group: usize) -> FlexTensor {
         let shape = dy.shape();
-        tensor(crate::kernels::dropout::backward(&values(&y), &values(&dy), keep, seed, group), shape)
+        let prof = Op::begin(true);
+        let dx = crate::kernels::dropout::backward(&values(&y), &values(&dy), keep, seed, group);
+        end_whole(prof, || format!("dropout at {}", planes(&shape)), Part::DropoutGrad);
+        tensor(dx, shape)
     }
 
     fn drive_lstm(x: FlexTensor, h0: FlexTensor, c0: FlexTensor, w_ih: FlexTensor, w_hh: FlexTensor, b: FlexTensor) -> (FlexTensor, FlexTensor) {
         let (sx, sh) = (x.shape(), h0.shape());
         let (batch, t, din, hid) = (sx[0], sx[1], sx[2], sh[1]);
+        let prof = Op::begin(false);
         let f = lstm::forward(&values(&x), &values(&h0), &values(&c0), &values(&w_ih), &values(&w_hh), &values(&b), batch, t, din, hid);
+        if let Some(op) = prof {
+            op.end(format!("lstm {din}->{hid}, {t} steps"), Part::Lstm, |_| (batch * t * 4 * hid * (din + hid)) as u64);
+        }
         let mut out = Vec::with_capacity(batch * (t + 2) * hid);
         for bi in 0..batch {
             out.extend_from_slice(&f.y[bi * t * hid..(bi + 1) * t * hid]);
@@ -233,10 +264,15 @@ impl DriveOps for Flex {
             }
             (y, hh, cc)
         };
+        let prof = Op::begin(true);
         let ((y, hn, cn), (dy, dh, dc)) = (unpack(&o), unpack(&d));
         let f = lstm::Forward { y, h: hn, c: cn, cache: values(&cache).into_owned() };
         let (wi, wh) = (values(&w_ih), values(&w_hh));
         let g = lstm::backward(&values(&x), &values(&h0), &values(&c0), &wi, &wh, &f, &dy, &dh, &dc, batch, t, din, hid);
+        if let Some(op) = prof {
+            // The input and hidden gradients and the two weight gradients: twice the forward's.
+            op.end(format!("lstm {din}->{hid}, {t} steps"), Part::LstmGrad, |_| (2 * batch * t * 4 * hid * (din + hid)) as u64);
+        }
         (
             tensor(g.dx, [batch, t, din]),
             tensor(g.dh0, [batch, hid]),
@@ -259,8 +295,32 @@ impl DriveOps for Flex {
         let (n, c) = (shape[0], shape[1]);
         let hw = shape.num_elements() / (n * c).max(1);
         let (xs, g, m, v, d) = (values(&x), values(&gamma), values(&mean), values(&variance), values(&dy));
+        let prof = Op::begin(true);
         let (dx, dg, db) = norm::backward(&xs, &d, n, c, hw, &m, &v, &g, epsilon);
+        end_whole(prof, || format!("batchnorm {c} at {}", planes(&shape)), Part::NormGrad);
         (tensor(dx, shape), tensor(dg, [c]), tensor(db, [c]))
+    }
+}
+
+/// A layer named by its geometry, the same in its forward and backward rows.
+fn conv_label(s: &ConvShape, h: usize, w: usize) -> String {
+    format!("conv {}->{} {}x{}/{} at {h}x{w}", s.cin, s.cout, s.kh, s.kw, s.stride)
+}
+
+fn pool_label(p: &Pool, c: usize, h: usize, w: usize) -> String {
+    let kind = if p.kind == PoolKind::Max { "maxpool" } else { "avgpool" };
+    format!("{kind} {}x{}/{} {c} at {h}x{w}", p.k, p.k, p.stride)
+}
+
+/// `[N, C, H, W]` -> "HxW"; other ranks: the dimensions after the batch.
+fn planes(shape: &Shape) -> String {
+    let d: Vec<String> = (2..shape.num_dims()).map(|i| shape[i].to_string()).collect();
+    if d.is_empty() { (1..shape.num_dims()).map(|i| shape[i].to_string()).collect::<Vec<_>>().join("x") } else { d.join("x") }
+}
+
+fn end_whole(op: Option<Op>, label: impl FnOnce() -> String, part: Part) {
+    if let Some(op) = op {
+        op.end(label(), part, |_| 0);
     }
 }
 

@@ -16,6 +16,7 @@
 
 mod autodiff;
 mod flex;
+pub mod profile;
 
 use std::sync::atomic::{AtomicBool, Ordering};
 

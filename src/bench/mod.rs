@@ -10,6 +10,8 @@ use serde::Serialize;
 
 use crate::models::{CHANNELS, FRAMES, FrfcnStream, HEIGHT, ModelConfig, ModelKind, Net, WIDTH};
 
+pub mod train_layers;
+
 #[derive(Clone, Debug, Serialize)]
 pub struct BenchResult {
     pub model: String,
