@@ -1,6 +1,7 @@
 //! BatchNorm in training mode over `[N][C][H*W]` slices: batch statistics
 //! (mean and biased variance, as burn's `batch_norm_train` returns them)
-//! in two passes, the normalisation in one, and the backward pass in two.
+//! in one pass over memory, the normalisation in one, and the backward
+//! pass in two (its two sums apart: fused, they ran slower).
 //! Parallel over channels; each plane is a contiguous run, summed in
 //! 16 independent lanes (which vectorises) and combined in f64.
 
@@ -75,16 +76,29 @@ fn planes(x: &[f32], n: usize, c: usize, hw: usize, ch: usize) -> impl Iterator<
     (0..n).map(move |i| &x[(i * c + ch) * hw..(i * c + ch + 1) * hw])
 }
 
-/// Per-channel mean and biased variance of `x` (`[n][c][hw]`).
+/// Per-channel mean and biased variance of `x` (`[n][c][hw]`). Each plane
+/// (one image's channel, a few tens of KB) is summed and then its squared
+/// deviations from its own mean taken while it is still in cache; the
+/// planes combine exactly as Chan et al.'s parallel variance does, in f64.
+/// One read of `x` from memory, where a mean over all planes first and
+/// the deviations after took two (BatchNorm on F-RFCN's full-resolution
+/// layers is memory-bound).
 pub fn batch_stats(x: &[f32], n: usize, c: usize, hw: usize) -> (Vec<f32>, Vec<f32>) {
     assert_eq!(x.len(), n * c * hw);
     let m = (n * hw) as f64;
     let stats: Vec<(f32, f32)> = (0..c)
         .into_par_iter()
         .map(|ch| {
-            let mean = (planes(x, n, c, hw, ch).map(sum).sum::<f64>() / m) as f32;
-            let var = planes(x, n, c, hw, ch).map(|p| sum_sq_dev(p, mean)).sum::<f64>() / m;
-            (mean, var as f32)
+            let parts: Vec<(f64, f64)> = planes(x, n, c, hw, ch)
+                .map(|p| {
+                    let mean_p = sum(p) / hw.max(1) as f64;
+                    (mean_p, sum_sq_dev(p, mean_p as f32))
+                })
+                .collect();
+            let mean = parts.iter().map(|p| p.0).sum::<f64>() / n.max(1) as f64;
+            // Within the planes, plus between their means and the mean.
+            let m2: f64 = parts.iter().map(|&(mp, m2p)| m2p + hw as f64 * (mp - mean) * (mp - mean)).sum();
+            (mean as f32, (m2 / m) as f32)
         })
         .collect();
     stats.into_iter().unzip()
