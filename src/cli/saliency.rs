@@ -12,7 +12,9 @@ use drive::eval::saliency::{CheckOptions, Figures, check};
     the check reports the saliency mass on the edge pixels against their share of the image (1 is a map \
     blind to the edges), the same for the net with freshly initialised weights (a map that does not \
     change with the weights shows the image, not the net), and how far the step-0 steering moves when \
-    the most salient 5% of pixels are set to grey against 5% chosen at random.")]
+    the most salient 5% of pixels are set to grey against 5% chosen at random. The same figures follow \
+    for a cross-check, input gradient x input on the newest frame (autodiff through the net in \
+    inference mode).")]
 pub struct Args {
     /// Checkpoint folder(s): OUT/best, OUT/last, or a shipped models/NET; repeat for several.
     #[arg(long, required = true, value_name = "DIR")]
@@ -70,6 +72,11 @@ pub fn execute(args: Args, device: DeviceKind, threads: usize) -> Result<()> {
             f.forward_ms,
             f.saliency_ms
         )?;
+    }
+    writeln!(out, "\ncross-check, input gradient x input (newest frame):")?;
+    writeln!(out, "{:<22} {:>8} {:>11} {:>12}", "checkpoint", "ratio", "random init", "del salient")?;
+    for f in &all {
+        writeln!(out, "{:<22} {:>7.2}x {:>10.2}x {:>12.4}", f.net, f.gradient_edge_ratio, f.gradient_random_init_edge_ratio, f.gradient_deletion_salient)?;
     }
     writeln!(out, "\nratio: saliency mass on path-edge pixels / their share of the image (1 = blind to the edges); random init: the same net, fresh weights.")?;
     writeln!(out, "del: mean |change of step-0 steering| (0..1) with the most salient / random {:.0}% of each camera's pixels grey in all six frames.", o.blank * 100.0)?;

@@ -8,6 +8,7 @@
 pub mod claims;
 pub mod closed;
 pub mod compare;
+pub mod gradient;
 pub mod offline;
 pub mod report;
 pub mod result;

@@ -68,6 +68,12 @@ pub struct Figures {
     pub deletion_salient: f64,
     /// The same, blanking as many pixels chosen at random.
     pub deletion_random: f64,
+    /// The cross-check, input gradient x input on the newest frame
+    /// ([`crate::eval::gradient`]): its edge ratio, for the trained and the
+    /// fresh net, and its deletion check (the same random baseline applies).
+    pub gradient_edge_ratio: f64,
+    pub gradient_random_init_edge_ratio: f64,
+    pub gradient_deletion_salient: f64,
     /// Median milliseconds of the plan's forward pass and of the saliency after it.
     pub forward_ms: f64,
     pub saliency_ms: f64,
@@ -184,6 +190,26 @@ fn edge_figures(plan: &mut Plan, samples: &[Sample], mut each: impl FnMut(&mut P
     Edges { share: share / n, mass: mass / n }
 }
 
+/// [`edge_figures`] for the input gradient x input maps; `each` gets them.
+fn gradient_edges(net: &Net, samples: &[Sample], mut each: impl FnMut(&Sample, &[Vec<f32>; 2])) -> Result<Edges> {
+    let grad = crate::eval::gradient::InputGradient::new(net);
+    let (mut share, mut mass, mut n) = (0f64, 0f64, 0usize);
+    for s in samples {
+        let maps = grad.maps(&s.x)?;
+        for cam in 0..2 {
+            let m = &s.edges[cam];
+            if let Some(on) = mass_on(&maps[cam], m) {
+                share += m.iter().filter(|e| **e).count() as f64 / m.len() as f64;
+                mass += on;
+                n += 1;
+            }
+        }
+        each(s, &maps);
+    }
+    let n = n.max(1) as f64;
+    Ok(Edges { share: share / n, mass: mass / n })
+}
+
 /// The figures of `net` (named `name`), whose architecture `config` builds
 /// freshly initialised for the randomisation check.
 pub fn check(net: &Net, config: &ModelConfig, name: &str, o: &CheckOptions) -> Result<Figures> {
@@ -214,6 +240,13 @@ pub fn check(net: &Net, config: &ModelConfig, name: &str, o: &CheckOptions) -> R
     device.seed(o.seed ^ rng.random::<u64>());
     let fresh = config.init(&device);
     let random = edge_figures(&mut Plan::new(&fresh, o.threads)?, &samples, |_, _, _, _, _| {});
+    let mut grad_del = 0f64;
+    let grad = gradient_edges(net, &samples, |s, maps| {
+        let base = plan.forward(&s.x)[0][0] as f64;
+        let salient = [top(&maps[0], n_blank), top(&maps[1], n_blank)];
+        grad_del += (plan.forward(&blanked(&s.x, &salient))[0][0] as f64 - base).abs();
+    })?;
+    let grad_fresh = gradient_edges(&fresh, &samples, |_, _| {})?;
     let n = samples.len() as f64;
     Ok(Figures {
         net: name.to_string(),
@@ -224,6 +257,9 @@ pub fn check(net: &Net, config: &ModelConfig, name: &str, o: &CheckOptions) -> R
         random_init_edge_ratio: random.mass / random.share,
         deletion_salient: del_sal / n,
         deletion_random: del_rnd / n,
+        gradient_edge_ratio: grad.mass / grad.share,
+        gradient_random_init_edge_ratio: grad_fresh.mass / grad_fresh.share,
+        gradient_deletion_salient: grad_del / n,
         forward_ms: crate::eval::stats::median(&fwd_t),
         saliency_ms: crate::eval::stats::median(&sal_t),
     })
