@@ -100,6 +100,10 @@ pub struct ConvIo {
     pub y_block: usize,
     pub oh: usize,
     pub ow: usize,
+    /// Floats readable from `x` and writable from `y`: the kernels check
+    /// once per call that every tile they will run stays inside them.
+    pub x_len: usize,
+    pub y_len: usize,
 }
 
 // SAFETY: the plan hands each thread disjoint work items (output rows and
@@ -118,14 +122,17 @@ impl ConvIo {
         assert!(shape.pad <= xl.halo, "padding {} needs a halo of at least that", shape.pad);
         let (oh, ow) = shape.out(xl.h, xl.w);
         let o = xl.halo - shape.pad;
+        let (x_off, y_off) = (o * xl.row() + o * xl.lanes, yl.at(y_block0, 0, 0));
         Self {
-            x: x.add(o * xl.row() + o * xl.lanes),
+            x_len: xl.len() - x_off,
+            y_len: yl.len() - y_off,
+            x: x.add(x_off),
             x_oy: shape.stride * xl.row(),
             x_ox: shape.stride * xl.lanes,
             x_ky: xl.row(),
             x_kx: xl.lanes,
             x_block: xl.block_stride(),
-            y: y.add(yl.at(y_block0, 0, 0)),
+            y: y.add(y_off),
             y_oy: yl.row(),
             y_ox: yl.lanes,
             y_block: yl.block_stride(),
@@ -257,7 +264,41 @@ impl PackedConv {
     /// `io` must describe live buffers of the layouts this convolution was
     /// packed for; `isa` must be supported by the CPU (from [`Isa::detect`]).
     pub unsafe fn run(&self, isa: Isa, io: &ConvIo, items: Range<usize>) {
+        self.check_extent(io, &items);
         conv_tiles!(run_tile { isa, (self.nb, self.p), rows(c: &PackedConv = self, io: &ConvIo = io, items: Range<usize> = items), })
+    }
+}
+
+impl PackedConv {
+    /// Panics unless the tiles of `items` read and write inside `io`'s
+    /// buffers. A tile computes `p` pixels even where a row has fewer left,
+    /// so its reads run past the row's end by up to `p - 1` pixel strides:
+    /// into the next row, or on the last row into the layout's slack.
+    fn check_extent(&self, io: &ConvIo, items: &Range<usize>) {
+        if items.is_empty() || io.ow == 0 {
+            return;
+        }
+        let s = self.shape;
+        let oy = (items.end - 1) / (self.out_blocks / self.nb);
+        let last_tile = (io.ow - 1) / self.p * self.p;
+        let lanes = self.in_blocks.iter().map(|b| b.valid).max().unwrap_or(0);
+        let reads = oy * io.x_oy
+            + (last_tile + self.p - 1) * io.x_ox
+            + (self.in_blocks.len() - 1) * io.x_block
+            + (s.kh - 1) * io.x_ky
+            + (s.kw - 1) * io.x_kx
+            + lanes;
+        let writes = (self.out_blocks - 1) * io.y_block + oy * io.y_oy + (io.ow - 1) * io.y_ox + self.lanes;
+        assert!(
+            reads <= io.x_len && writes <= io.y_len,
+            "convolution {s:?} with tile ({}, {}) at {}x{} would read {reads} of {} floats and write {writes} of {}",
+            self.nb,
+            self.p,
+            io.oh,
+            io.ow,
+            io.x_len,
+            io.y_len
+        );
     }
 }
 
@@ -368,6 +409,10 @@ mod tests {
     }
 
     fn check(isa: Isa, s: ConvShape, h: usize, w: usize, act: Act, nhwc_input: bool) {
+        check_with_halo(isa, s, h, w, act, nhwc_input, 1);
+    }
+
+    fn check_with_halo(isa: Isa, s: ConvShape, h: usize, w: usize, act: Act, nhwc_input: bool, halo: usize) {
         let lanes = isa.lanes();
         let val = |i: usize, m: usize| ((i * 7919 + m) % 1013) as f32 / 1013.0 - 0.5;
         let x: Vec<f32> = (0..s.cin * h * w).map(|i| val(i, 1)).collect();
@@ -376,7 +421,7 @@ mod tests {
         let sc: Vec<f32> = (0..s.cout).map(|i| 1.0 + val(i, 4)).collect();
         let sh: Vec<f32> = (0..s.cout).map(|i| val(i, 5)).collect();
         let want = reference(s, &x, h, w, &wt, &bias, act, (&sc, &sh));
-        let xl = if nhwc_input { Layout::blocked(s.cin, s.cin, h, w, 1) } else { Layout::blocked(s.cin, lanes, h, w, 1) };
+        let xl = if nhwc_input { Layout::blocked(s.cin, s.cin, h, w, halo) } else { Layout::blocked(s.cin, lanes, h, w, halo) };
         let mut xb = vec![0f32; xl.len()];
         xl.from_nchw(&x, &mut xb);
         for &shape in tile_shapes(isa) {
@@ -420,6 +465,20 @@ mod tests {
             (sh(16, 4, 1, 1, 0), 6, 9, Act::Elu, false),
             (sh(64, 64, 3, 1, 0), 4, 8, Act::None, false),
         ]
+    }
+
+    /// A fully connected layer as a 1x1 convolution of one pixel of 768
+    /// lanes (Nvidia*'s first one in the plan): every tile computes its
+    /// 12 or 28 pixels from the one there is, so its reads run 11 to 27
+    /// pixels of 768 floats past it. The layout's slack must hold them
+    /// (the kernel checks before it runs); before, one tile read 1 KB past
+    /// the buffer, and CI crashed where that memory was not mapped.
+    #[test]
+    fn a_one_pixel_layout_of_many_lanes_holds_every_tiles_reads() {
+        let s = ConvShape { cin: 768, cout: 250, kh: 1, kw: 1, stride: 1, pad: 0 };
+        for isa in Isa::available() {
+            check_with_halo(isa, s, 1, 1, Act::Elu, true, 0);
+        }
     }
 
     #[test]

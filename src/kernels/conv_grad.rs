@@ -131,14 +131,17 @@ impl InputGrad {
         let stride = self.stride;
         for p in &self.phases {
             let off = (p.row0 + dzl.halo as isize) as usize * dzl.row() + (p.col0 + dzl.halo as isize) as usize * dzl.lanes;
+            let y_off = dxl.at(0, p.iy0, p.ix0);
             let io = ConvIo {
+                x_len: dz.len() - off,
+                y_len: dx.len() - y_off,
                 x: dz.as_ptr().add(off),
                 x_oy: dzl.row(),
                 x_ox: dzl.lanes,
                 x_ky: dzl.row(),
                 x_kx: dzl.lanes,
                 x_block: dzl.block_stride(),
-                y: dx.as_mut_ptr().add(dxl.at(0, p.iy0, p.ix0)),
+                y: dx.as_mut_ptr().add(y_off),
                 y_oy: stride * dxl.row(),
                 y_ox: stride * dxl.lanes,
                 y_block: dxl.block_stride(),

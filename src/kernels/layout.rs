@@ -15,6 +15,13 @@
 /// tiles and reads up to a tile past the end of a row.
 const SLACK: usize = 8192;
 
+/// Pixel strides a tile's reads may run past a row's last pixel: the
+/// widest tile (28 pixels) at stride 2, with a 5-wide kernel's taps. A
+/// layout with wide pixels (a fully connected layer's input as one pixel
+/// of 768 lanes) needs more than [`SLACK`]: Nvidia*'s, read by a 12-pixel
+/// tile, ran 256 floats past its buffer (`PackedConv::check_extent`).
+const OVERRUN_PIXELS: usize = 2 * 28 + 5;
+
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct Block {
     /// Logical channel of lane 0.
@@ -64,7 +71,7 @@ impl Layout {
 
     /// Floats a buffer for this layout needs.
     pub fn len(&self) -> usize {
-        self.blocks.len() * self.block_stride() + SLACK
+        self.blocks.len() * self.block_stride() + SLACK.max(OVERRUN_PIXELS * self.lanes)
     }
 
     pub fn is_empty(&self) -> bool {
