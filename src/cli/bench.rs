@@ -151,7 +151,7 @@ fn run_train_layers(args: &Args, kinds: Vec<ModelKind>, opts: &BenchOptions, thr
     let mut results = Vec::new();
     for kind in kinds {
         if threads > 1 {
-            let r = one_thread_child(args, kind)?;
+            let r = one_thread_child(args, kind, &peak)?;
             if !args.json {
                 print_train_layers(&r, out)?;
             }
@@ -167,11 +167,18 @@ fn run_train_layers(args: &Args, kinds: Vec<ModelKind>, opts: &BenchOptions, thr
     emit(args, &results, out)
 }
 
-fn one_thread_child(args: &Args, kind: ModelKind) -> Result<bench::train_layers::TrainLayersReport> {
+/// The child is handed the one-thread peak the parent measured
+/// ([`PEAK_ENV`]), so both report against the same figure and the child
+/// spends no time measuring it again.
+fn one_thread_child(args: &Args, kind: ModelKind, peak: &drive::kernels::peak::Peak) -> Result<bench::train_layers::TrainLayersReport> {
     let exe = std::env::current_exe()?;
     let (batch, iters, warmup) = (args.batch.to_string(), args.iters.to_string(), args.warmup.to_string());
     let argv = ["--threads", "1", "bench", "--train", "--layers", "--json", "--model", kind.name(), "--batch", &batch, "--iters", &iters, "--warmup", &warmup];
-    let child = std::process::Command::new(&exe).args(argv).stderr(std::process::Stdio::inherit()).output()?;
+    let child = std::process::Command::new(&exe)
+        .args(argv)
+        .env(PEAK_ENV, peak.gmacs_one.to_string())
+        .stderr(std::process::Stdio::inherit())
+        .output()?;
     anyhow::ensure!(child.status.success(), "the one-thread measurement (`{} {}`) failed: {}", exe.display(), argv.join(" "), child.status);
     Ok(serde_json::from_slice(&child.stdout)?)
 }
@@ -219,9 +226,19 @@ fn print_train_layers(r: &bench::train_layers::TrainLayersReport, out: &mut impl
     Ok(())
 }
 
-/// This CPU's FMA peak (a microbenchmark), printed unless --json.
+/// The one-thread FMA peak (GMAC/s) a parent `drive bench --train --layers`
+/// measured, for its one-thread child.
+const PEAK_ENV: &str = "DRIVE_BENCH_ONE_THREAD_PEAK";
+
+/// This CPU's FMA peak (a microbenchmark, or the parent's one-thread
+/// figure in a child at one thread), printed unless --json.
 fn measure_peak(args: &Args, threads: usize, out: &mut impl Write) -> Result<drive::kernels::peak::Peak> {
-    let peak = drive::kernels::peak::measure(drive::kernels::Isa::detect(), threads);
+    let isa = drive::kernels::Isa::detect();
+    let handed = std::env::var(PEAK_ENV).ok().and_then(|v| v.parse::<f64>().ok()).filter(|g| *g > 0.0 && threads == 1);
+    let peak = match handed {
+        Some(g) => drive::kernels::peak::Peak { isa: isa.name(), threads: 1, gmacs_one: g, gmacs_all: g },
+        None => drive::kernels::peak::measure(isa, threads),
+    };
     if !args.json {
         writeln!(
             out,

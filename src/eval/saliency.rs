@@ -169,45 +169,55 @@ struct Edges {
 /// Edge share and saliency mass over the samples, both cameras.
 /// `each` gets the window's step-0 steering and the pass's and the saliency's milliseconds.
 fn edge_figures(plan: &mut Plan, samples: &[Sample], mut each: impl FnMut(&mut Plan, &Sample, &Saliency, f64, (f64, f64))) -> Edges {
-    let (mut share, mut mass, mut n) = (0f64, 0f64, 0usize);
+    let mut acc = EdgeMass::default();
     for s in samples {
         let t0 = Instant::now();
         let steer = plan.forward(&s.x)[0][0] as f64;
         let t1 = Instant::now();
         let sal = plan.saliency();
         let ms = ((t1 - t0).as_secs_f64() * 1e3, t1.elapsed().as_secs_f64() * 1e3);
-        for cam in 0..2 {
-            let m = &s.edges[cam];
-            if let Some(on) = mass_on(&sal.cameras[cam], m) {
-                share += m.iter().filter(|e| **e).count() as f64 / m.len() as f64;
-                mass += on;
-                n += 1;
-            }
-        }
+        acc.add(s, &sal.cameras);
         each(plan, s, &sal, steer, ms);
     }
-    let n = n.max(1) as f64;
-    Edges { share: share / n, mass: mass / n }
+    acc.edges()
 }
 
 /// [`edge_figures`] for the input gradient x input maps; `each` gets them.
 fn gradient_edges(net: &Net, samples: &[Sample], mut each: impl FnMut(&Sample, &[Vec<f32>; 2])) -> Result<Edges> {
     let grad = crate::eval::gradient::InputGradient::new(net);
-    let (mut share, mut mass, mut n) = (0f64, 0f64, 0usize);
+    let mut acc = EdgeMass::default();
     for s in samples {
         let maps = grad.maps(&s.x)?;
-        for cam in 0..2 {
-            let m = &s.edges[cam];
-            if let Some(on) = mass_on(&maps[cam], m) {
-                share += m.iter().filter(|e| **e).count() as f64 / m.len() as f64;
-                mass += on;
-                n += 1;
-            }
-        }
+        acc.add(s, &maps);
         each(s, &maps);
     }
-    let n = n.max(1) as f64;
-    Ok(Edges { share: share / n, mass: mass / n })
+    Ok(acc.edges())
+}
+
+/// The edge pixels' share of the image and the maps' mass on them, summed
+/// per camera image whose map has any mass, for [`Edges`]' means.
+#[derive(Default)]
+struct EdgeMass {
+    share: f64,
+    mass: f64,
+    n: usize,
+}
+
+impl EdgeMass {
+    fn add(&mut self, s: &Sample, maps: &[Vec<f32>; 2]) {
+        for (map, m) in maps.iter().zip(&s.edges) {
+            if let Some(on) = mass_on(map, m) {
+                self.share += m.iter().filter(|e| **e).count() as f64 / m.len() as f64;
+                self.mass += on;
+                self.n += 1;
+            }
+        }
+    }
+
+    fn edges(&self) -> Edges {
+        let n = self.n.max(1) as f64;
+        Edges { share: self.share / n, mass: self.mass / n }
+    }
 }
 
 /// The figures of `net` (named `name`), whose architecture `config` builds
