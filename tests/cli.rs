@@ -282,5 +282,20 @@ fn bench_train_layers_takes_a_step_apart_at_one_thread_and_at_two() {
         }
         let peak = r["peak_share"].as_f64().unwrap();
         assert!(peak > 0.0 && peak < 2.0, "{name}: {peak}");
+        // The memory-bound parts count their bytes: BatchNorm's forward
+        // moves 3 x 4 bytes per element of its input, the layout
+        // conversions at least the window's.
+        assert!(r["bandwidth_gbs"].as_f64().unwrap() > 0.1, "{name}: {r}");
+        let part = |want: &str| parts.iter().find(|p| p["part"].as_str().unwrap().contains(want)).unwrap_or_else(|| panic!("{name}: no {want}"));
+        let window_mb = (4 * 36 * 94 * 168 * 4) as f64 / 1e6;
+        assert!(part("layout conversions, forward")["mb"].as_f64().unwrap() >= window_mb, "{name}: {parts:?}");
+        let bn = part("BatchNorm, forward");
+        assert!(bn["mb"].as_f64().unwrap() > 0.0 && bn["gbs"].as_f64().unwrap() > 0.0, "{name}: {bn}");
+        assert!(part("convolutions, forward kernels")["mb"].as_f64().unwrap() == 0.0, "{name}: kernels count multiply-adds, not bytes");
+        let (compute, memory) = (r["compute_floor_ms"].as_f64().unwrap(), r["memory_floor_ms"].as_f64().unwrap());
+        assert!(compute > 0.0 && memory > 0.0, "{name}: floors {compute} and {memory} ms");
+        // At the peak itself the counted multiply-adds take the floor's time.
+        let want = r["mmacs_per_sample"].as_f64().unwrap() * 4.0 / r["peak_gmacs"].as_f64().unwrap();
+        assert!((compute - want).abs() < 1e-6 * want, "{name}: {compute} vs {want}");
     }
 }

@@ -48,6 +48,14 @@ pub struct PartRow {
     pub share: f64,
     pub gmacs: Option<f64>,
     pub peak_share: Option<f64>,
+    /// Work that moves tensors rather than multiplying them: the bytes it
+    /// moves per step (MB), their rate (GB/s) and its share of the measured bandwidth.
+    #[serde(default)]
+    pub mb: f64,
+    #[serde(default)]
+    pub gbs: Option<f64>,
+    #[serde(default)]
+    pub bandwidth_share: Option<f64>,
 }
 
 #[derive(Clone, Debug, Serialize, Deserialize)]
@@ -59,6 +67,9 @@ pub struct TrainLayersReport {
     pub iters: usize,
     /// The FMA peak of this many threads on this CPU (GMAC/s, measured).
     pub peak_gmacs: f64,
+    /// The memory bandwidth of this many threads (GB/s, measured: `kernels::peak::bandwidth`).
+    #[serde(default)]
+    pub bandwidth_gbs: f64,
     pub median_step_ms: f64,
     pub samples_per_s: f64,
     /// Multiply-adds per sample by docs/speed.md's count (3 x the net's
@@ -71,6 +82,14 @@ pub struct TrainLayersReport {
     pub kernel_mmacs_per_sample: f64,
     /// Mean ms per step, which the rows share (the median is above).
     pub mean_step_ms: f64,
+    /// What the step could take at best by each yardstick (ms): its
+    /// counted multiply-adds at the FMA peak, and the bytes drive's
+    /// operations move at the measured bandwidth. A step nearer the sum
+    /// than the larger of the two has work that waits for memory.
+    #[serde(default)]
+    pub compute_floor_ms: f64,
+    #[serde(default)]
+    pub memory_floor_ms: f64,
     pub layers: Vec<LayerRow>,
     pub parts: Vec<PartRow>,
 }
@@ -92,7 +111,7 @@ fn mean_ms(v: &[Duration]) -> f64 {
 /// Trains `iters` steps after `warmup` on random data, on the calling
 /// thread (the main one: see the CLI) and rayon's pool, drive's operations
 /// timing themselves.
-pub fn measure(kind: ModelKind, batch: usize, opts: &BenchOptions, peak_gmacs: f64, isa: &str) -> TrainLayersReport {
+pub fn measure(kind: ModelKind, batch: usize, opts: &BenchOptions, peak_gmacs: f64, bandwidth_gbs: f64, isa: &str) -> TrainLayersReport {
     let device = opts.device.clone().autodiff();
     let mut net: Option<Net> = Some(ModelConfig::new(kind).init(&device));
     let mut optim = AdamConfig::new().with_epsilon(1e-8).init();
@@ -138,10 +157,10 @@ pub fn measure(kind: ModelKind, batch: usize, opts: &BenchOptions, peak_gmacs: f
             ph.adam.push(t5 - t4);
         }
     }
-    report(kind, batch, peak_gmacs, isa, &ph, &log)
+    report(kind, batch, peak_gmacs, bandwidth_gbs, isa, &ph, &log)
 }
 
-fn report(kind: ModelKind, batch: usize, peak_gmacs: f64, isa: &str, ph: &Phases, log: &[Entry]) -> TrainLayersReport {
+fn report(kind: ModelKind, batch: usize, peak_gmacs: f64, bandwidth_gbs: f64, isa: &str, ph: &Phases, log: &[Entry]) -> TrainLayersReport {
     let n = ph.forward.len().max(1) as f64;
     let mut totals: Vec<Duration> = (0..ph.forward.len()).map(|i| ph.handoff[i] + ph.forward[i] + ph.backward[i] + ph.collect[i] + ph.adam[i]).collect();
     let mean_step = mean_ms(&totals);
@@ -151,9 +170,9 @@ fn report(kind: ModelKind, batch: usize, peak_gmacs: f64, isa: &str, ph: &Phases
     let share_of = |ms: f64| ms / mean_step.max(1e-12);
     let peak = |g: Option<f64>| g.map(|g| g / peak_gmacs.max(1e-9));
     let layers = layer_rows(log, n, per_step, &rate, &share_of, &peak);
-    let mut parts = part_rows(log, per_step, &rate, &share_of, &peak);
+    let mut parts = part_rows(log, n, bandwidth_gbs, per_step, &rate, &share_of, &peak);
     let (fwd_ops, bwd_ops): (f64, f64) = log.iter().fold((0.0, 0.0), |(f, b), e| if e.backward { (f, b + e.secs) } else { (f + e.secs, b) });
-    let mut push = |name: &str, ms: f64| parts.push(PartRow { part: name.to_string(), ms, share: share_of(ms), gmacs: None, peak_share: None });
+    let mut push = |name: &str, ms: f64| parts.push(PartRow { part: name.to_string(), ms, share: share_of(ms), gmacs: None, peak_share: None, mb: 0.0, gbs: None, bandwidth_share: None });
     push("burn's ops, forward (fully connected, loss, reshapes, concatenation)", (mean_ms(&ph.forward) - per_step(fwd_ops)).max(0.0));
     push("burn's ops, backward (their gradients, the autodiff graph)", (mean_ms(&ph.backward) - per_step(bwd_ops)).max(0.0));
     push("gradients collected per parameter", mean_ms(&ph.collect));
@@ -164,6 +183,7 @@ fn report(kind: ModelKind, batch: usize, peak_gmacs: f64, isa: &str, ph: &Phases
     let first_conv = log.iter().find(|e| e.part == Part::Forward).map_or(0, |e| e.macs) as f64 / batch as f64;
     let mmacs_per_sample = (3.0 * crate::models::ModelInfo::of(kind, &Device::flex()).macs as f64 - first_conv) / 1e6;
     let gmacs = mmacs_per_sample * batch as f64 / median_step;
+    let bytes_per_step = log.iter().map(|e| e.bytes).sum::<u64>() as f64 / n;
     TrainLayersReport {
         model: kind.name().to_string(),
         isa: isa.to_string(),
@@ -171,6 +191,7 @@ fn report(kind: ModelKind, batch: usize, peak_gmacs: f64, isa: &str, ph: &Phases
         batch,
         iters: ph.forward.len(),
         peak_gmacs,
+        bandwidth_gbs,
         median_step_ms: median_step,
         samples_per_s: batch as f64 / (median_step * 1e-3),
         mmacs_per_sample,
@@ -178,6 +199,8 @@ fn report(kind: ModelKind, batch: usize, peak_gmacs: f64, isa: &str, ph: &Phases
         peak_share: gmacs / peak_gmacs.max(1e-9),
         kernel_mmacs_per_sample: log.iter().map(|e| e.macs).sum::<u64>() as f64 / n / batch as f64 / 1e6,
         mean_step_ms: mean_step,
+        compute_floor_ms: mmacs_per_sample * batch as f64 / peak_gmacs.max(1e-9),
+        memory_floor_ms: bytes_per_step / (bandwidth_gbs.max(1e-9) * 1e9) * 1e3,
         layers,
         parts,
     }
@@ -249,9 +272,10 @@ fn part_name(p: Part, backward: bool) -> &'static str {
     }
 }
 
-fn part_rows(log: &[Entry], per_step: impl Fn(f64) -> f64, rate: Rate, share_of: Frac, peak: Peak) -> Vec<PartRow> {
+#[allow(clippy::too_many_arguments)]
+fn part_rows(log: &[Entry], steps: f64, bandwidth_gbs: f64, per_step: impl Fn(f64) -> f64, rate: Rate, share_of: Frac, peak: Peak) -> Vec<PartRow> {
     let mut order: Vec<&'static str> = Vec::new();
-    let mut by: HashMap<&'static str, (f64, u64)> = HashMap::new();
+    let mut by: HashMap<&'static str, (f64, u64, u64)> = HashMap::new();
     let mut sorted: Vec<&Entry> = log.iter().collect();
     sorted.sort_by_key(|e| (e.part, e.backward));
     for e in sorted {
@@ -262,14 +286,18 @@ fn part_rows(log: &[Entry], per_step: impl Fn(f64) -> f64, rate: Rate, share_of:
         let s = by.entry(name).or_default();
         s.0 += e.secs;
         s.1 += e.macs;
+        s.2 += e.bytes;
     }
     order
         .into_iter()
         .map(|name| {
-            let (secs, macs) = by[name];
+            let (secs, macs, bytes) = by[name];
             let ms = per_step(secs);
             let g = rate(macs, ms);
-            PartRow { part: name.to_string(), ms, share: share_of(ms), gmacs: g, peak_share: peak(g) }
+            let mb = bytes as f64 / steps / 1e6;
+            let gbs = (bytes > 0 && ms > 0.0).then(|| mb / ms);
+            let bandwidth_share = gbs.filter(|_| bandwidth_gbs > 0.0).map(|b| b / bandwidth_gbs);
+            PartRow { part: name.to_string(), ms, share: share_of(ms), gmacs: g, peak_share: peak(g), mb, gbs, bandwidth_share }
         })
         .collect()
 }

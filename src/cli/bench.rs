@@ -157,8 +157,8 @@ fn run_train_layers(args: &Args, kinds: Vec<ModelKind>, opts: &BenchOptions, thr
             }
             results.push(r);
         }
-        let peak_gmacs = if threads == 1 { peak.gmacs_one } else { peak.gmacs_all };
-        let r = bench::train_layers::measure(kind, args.batch.max(1), opts, peak_gmacs, peak.isa);
+        let (peak_gmacs, gbs) = if threads == 1 { (peak.gmacs_one, peak.gbs_one) } else { (peak.gmacs_all, peak.gbs_all) };
+        let r = bench::train_layers::measure(kind, args.batch.max(1), opts, peak_gmacs, gbs, peak.isa);
         if !args.json {
             print_train_layers(&r, out)?;
         }
@@ -217,12 +217,35 @@ fn print_train_layers(r: &bench::train_layers::TrainLayersReport, out: &mut impl
             pct(l.peak_share)
         )?;
     }
-    writeln!(out, "  by kind of work:")?;
+    writeln!(out, "  by kind of work:{:>62} {:>6} {:>8} {:>6} {:>8} {:>6} {:>9}", "ms", "step", "GMAC/s", "peak", "GB/s", "bandw.", "MB moved")?;
     for p in &r.parts {
-        writeln!(out, "  {:<68} {:>8.2} {:>5.1}% {:>8} {:>6}", p.part, p.ms, p.share * 100.0, num(p.gmacs), pct(p.peak_share))?;
+        let mb = if p.mb > 0.0 { format!("{:.0}", p.mb) } else { "-".to_string() };
+        writeln!(
+            out,
+            "  {:<68} {:>8.2} {:>5.1}% {:>8} {:>6} {:>8} {:>6} {:>9}",
+            p.part,
+            p.ms,
+            p.share * 100.0,
+            num(p.gmacs),
+            pct(p.peak_share),
+            num(p.gbs),
+            pct(p.bandwidth_share),
+            mb
+        )?;
     }
+    writeln!(
+        out,
+        "  floors: {:.1} ms of multiply-adds at the {:.1} GMAC/s peak, {:.1} ms of drive's tensor passes at the {:.1} GB/s bandwidth (sum {:.1} ms; the median step {:.1} ms)",
+        r.compute_floor_ms,
+        r.peak_gmacs,
+        r.memory_floor_ms,
+        r.bandwidth_gbs,
+        r.compute_floor_ms + r.memory_floor_ms,
+        r.median_step_ms
+    )?;
     writeln!(out, "  (BatchNorm, pooling, dropout and LSTM rows: their whole backward op under dinput; other: layout conversions and the activation's derivative;")?;
-    writeln!(out, "   a layer's GMAC/s: its kernels' multiply-adds over their time; the step's: 3 x the net's forward pass less its first convolution, over the median step)")?;
+    writeln!(out, "   a layer's GMAC/s: its kernels' multiply-adds over their time; the step's: 3 x the net's forward pass less its first convolution, over the median step;")?;
+    writeln!(out, "   GB/s: the bytes a part's passes over whole tensors move to or from memory, over its time, and its share of the measured bandwidth)")?;
     Ok(())
 }
 
@@ -236,14 +259,17 @@ fn measure_peak(args: &Args, threads: usize, out: &mut impl Write) -> Result<dri
     let isa = drive::kernels::Isa::detect();
     let handed = std::env::var(PEAK_ENV).ok().and_then(|v| v.parse::<f64>().ok()).filter(|g| *g > 0.0 && threads == 1);
     let peak = match handed {
-        Some(g) => drive::kernels::peak::Peak { isa: isa.name(), threads: 1, gmacs_one: g, gmacs_all: g },
+        Some(g) => {
+            let gbs = drive::kernels::peak::bandwidth(1, 5);
+            drive::kernels::peak::Peak { isa: isa.name(), threads: 1, gmacs_one: g, gmacs_all: g, gbs_one: gbs, gbs_all: gbs }
+        }
         None => drive::kernels::peak::measure(isa, threads),
     };
     if !args.json {
         writeln!(
             out,
-            "FMA peak on this CPU ({}, measured): {:.1} GMAC/s on one thread, {:.1} on {} at once",
-            peak.isa, peak.gmacs_one, peak.gmacs_all, peak.threads
+            "FMA peak on this CPU ({}, measured): {:.1} GMAC/s on one thread, {:.1} on {} at once; memory bandwidth (y = a x + b over 64 MB a thread): {:.1} GB/s on one thread, {:.1} on {}",
+            peak.isa, peak.gmacs_one, peak.gmacs_all, peak.threads, peak.gbs_one, peak.gbs_all, peak.threads
         )?;
     }
     Ok(peak)

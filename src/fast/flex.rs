@@ -30,6 +30,8 @@ fn winograd_on() -> bool {
 }
 
 /// A tensor's values, contiguous (copied only if it is a strided view).
+const F32: usize = std::mem::size_of::<f32>();
+
 fn values(t: &FlexTensor) -> std::borrow::Cow<'_, [f32]> {
     match t.as_slice::<f32>() {
         Some(s) => std::borrow::Cow::Borrowed(s),
@@ -101,7 +103,13 @@ impl DriveOps for Flex {
         unsafe { out.set_len(n * img_y) };
         if let Some(op) = prof {
             let macs = (n * img_y * cin * kh * kw) as u64;
-            op.end(conv_label(&shape, h, w), Part::Forward, |part| if part == Part::Forward { macs } else { 0 });
+            // The conversions read the batch's input and write its output; the kernel works in per-image scratch.
+            let bytes = ((n * cin * h * w + n * img_y) * F32) as u64;
+            op.end(conv_label(&shape, h, w), Part::Forward, |part| match part {
+                Part::Forward => (macs, 0),
+                Part::Layout => (0, bytes),
+                _ => (0, 0),
+            });
         }
         tensor(out, [n, cout, oh, ow])
     }
@@ -164,7 +172,15 @@ impl DriveOps for Flex {
         let (dw, db) = image_tree(0..n, tree_depth(rayon::current_num_threads()), img_x, out, &leaf);
         if let Some(op) = prof {
             let macs = (n * img_y * cin * kh * kw) as u64;
-            op.end(conv_label(&shape, h, w), Part::WeightGrad, |part| if matches!(part, Part::WeightGrad | Part::InputGrad) { macs } else { 0 });
+            // From memory: y and dy into the derivative, x (and dx out) through the conversions.
+            let act_bytes = (2 * n * img_y * F32) as u64;
+            let layout_bytes = ((1 + need_dx as usize) * n * img_x * F32) as u64;
+            op.end(conv_label(&shape, h, w), Part::WeightGrad, |part| match part {
+                Part::WeightGrad | Part::InputGrad => (macs, 0),
+                Part::ActGrad => (0, act_bytes),
+                Part::Layout => (0, layout_bytes),
+                _ => (0, 0),
+            });
         }
         let dx = if need_dx {
             // SAFETY: `to_nchw_uninit` wrote every image's chunk whole.
@@ -184,7 +200,8 @@ impl DriveOps for Flex {
         let prof = Op::begin(false);
         let (mean, var) = norm::batch_stats(&xs, n, c, hw);
         let y = norm::normalize(&xs, n, c, hw, &mean, &var, &g, &b, epsilon);
-        end_whole(prof, || format!("batchnorm {c} at {}", planes(&shape)), Part::Norm);
+        // The statistics read x once, the normalisation reads it and writes y.
+        end_whole(prof, || format!("batchnorm {c} at {}", planes(&shape)), Part::Norm, 3 * xs.len() * F32);
         (tensor(y, shape), tensor(mean, [c]), tensor(var, [c]))
     }
 
@@ -194,7 +211,7 @@ impl DriveOps for Flex {
         let (oh, ow) = p.out(h, w);
         let prof = Op::begin(false);
         let y = pool_planes(&p, &values(&x), n * c, h, w);
-        end_whole(prof, || pool_label(&p, c, h, w), Part::Pool);
+        end_whole(prof, || pool_label(&p, c, h, w), Part::Pool, (n * c * (h * w + oh * ow)) * F32);
         tensor(y, [n, c, oh, ow])
     }
 
@@ -203,7 +220,10 @@ impl DriveOps for Flex {
         let p = pool_of(kind, k, stride);
         let prof = Op::begin(true);
         let dx = pool_planes_backward(&p, &values(&x), &values(&y), &values(&dy), n * c, h, w);
-        end_whole(prof, || pool_label(&p, c, h, w), Part::PoolGrad);
+        // dy read and dx written; max pooling reads x and y too, to find each window's maximum.
+        let (xn, yn) = (x.shape().num_elements(), dy.shape().num_elements());
+        let bytes = if p.kind == PoolKind::Max { 2 * (xn + yn) } else { xn + yn } * F32;
+        end_whole(prof, || pool_label(&p, c, h, w), Part::PoolGrad, bytes);
         tensor(dx, [n, c, h, w])
     }
 
@@ -211,7 +231,7 @@ impl DriveOps for Flex {
         let shape = x.shape();
         let prof = Op::begin(false);
         let y = crate::kernels::dropout::apply(&values(&x), keep, seed, group);
-        end_whole(prof, || format!("dropout at {}", planes(&shape)), Part::Dropout);
+        end_whole(prof, || format!("dropout at {}", planes(&shape)), Part::Dropout, 2 * shape.num_elements() * F32);
         tensor(y, shape)
     }
 
@@ -219,7 +239,8 @@ impl DriveOps for Flex {
         let shape = dy.shape();
         let prof = Op::begin(true);
         let dx = crate::kernels::dropout::backward(&values(&y), &values(&dy), keep, seed, group);
-        end_whole(prof, || format!("dropout at {}", planes(&shape)), Part::DropoutGrad);
+        // y (the mask) and dy read, dx written; whole-channel dropout reads dy only.
+        end_whole(prof, || format!("dropout at {}", planes(&shape)), Part::DropoutGrad, (if group > 1 { 2 } else { 3 }) * shape.num_elements() * F32);
         tensor(dx, shape)
     }
 
@@ -229,7 +250,7 @@ impl DriveOps for Flex {
         let prof = Op::begin(false);
         let f = lstm::forward(&values(&x), &values(&h0), &values(&c0), &values(&w_ih), &values(&w_hh), &values(&b), batch, t, din, hid);
         if let Some(op) = prof {
-            op.end(format!("lstm {din}->{hid}, {t} steps"), Part::Lstm, |_| (batch * t * 4 * hid * (din + hid)) as u64);
+            op.end(format!("lstm {din}->{hid}, {t} steps"), Part::Lstm, |_| ((batch * t * 4 * hid * (din + hid)) as u64, 0));
         }
         let mut out = Vec::with_capacity(batch * (t + 2) * hid);
         for bi in 0..batch {
@@ -271,7 +292,7 @@ impl DriveOps for Flex {
         let g = lstm::backward(&values(&x), &values(&h0), &values(&c0), &wi, &wh, &f, &dy, &dh, &dc, batch, t, din, hid);
         if let Some(op) = prof {
             // The input and hidden gradients and the two weight gradients: twice the forward's.
-            op.end(format!("lstm {din}->{hid}, {t} steps"), Part::LstmGrad, |_| (2 * batch * t * 4 * hid * (din + hid)) as u64);
+            op.end(format!("lstm {din}->{hid}, {t} steps"), Part::LstmGrad, |_| ((2 * batch * t * 4 * hid * (din + hid)) as u64, 0));
         }
         (
             tensor(g.dx, [batch, t, din]),
@@ -297,7 +318,8 @@ impl DriveOps for Flex {
         let (xs, g, m, v, d) = (values(&x), values(&gamma), values(&mean), values(&variance), values(&dy));
         let prof = Op::begin(true);
         let (dx, dg, db) = norm::backward(&xs, &d, n, c, hw, &m, &v, &g, epsilon);
-        end_whole(prof, || format!("batchnorm {c} at {}", planes(&shape)), Part::NormGrad);
+        // The sums read dy twice and x once (a channel's planes, a few MB, leave the cache between them), dx reads both and writes.
+        end_whole(prof, || format!("batchnorm {c} at {}", planes(&shape)), Part::NormGrad, 6 * xs.len() * F32);
         (tensor(dx, shape), tensor(dg, [c]), tensor(db, [c]))
     }
 }
@@ -318,9 +340,10 @@ fn planes(shape: &Shape) -> String {
     if d.is_empty() { (1..shape.num_dims()).map(|i| shape[i].to_string()).collect::<Vec<_>>().join("x") } else { d.join("x") }
 }
 
-fn end_whole(op: Option<Op>, label: impl FnOnce() -> String, part: Part) {
+/// Logs an operation timed as a whole, which moved `bytes` to or from memory.
+fn end_whole(op: Option<Op>, label: impl FnOnce() -> String, part: Part, bytes: usize) {
     if let Some(op) = op {
-        op.end(label(), part, |_| 0);
+        op.end(label(), part, |_| (0, bytes as u64));
     }
 }
 

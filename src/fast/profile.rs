@@ -69,6 +69,10 @@ pub struct Entry {
     pub secs: f64,
     /// Multiply-adds the part did (convolution kernels only; else 0).
     pub macs: u64,
+    /// Bytes the part moves to or from memory by its passes over whole
+    /// tensors (per-image scratch, which stays in cache, not counted;
+    /// 0 where not counted: the convolution and LSTM kernels).
+    pub bytes: u64,
     /// Whether it ran during the backward pass (a layout conversion can be either).
     pub backward: bool,
     /// The operation call it was part of (its parts share it).
@@ -115,22 +119,25 @@ impl Op {
     }
 
     /// Logs the call: its wall time shared among the parts by their thread
-    /// time, or all of it to `whole` when no part was timed inside.
-    pub fn end(self, layer: String, whole: Part, macs: impl Fn(Part) -> u64) {
+    /// time, or all of it to `whole` when no part was timed inside, with
+    /// each part's `(multiply-adds, bytes)` from `work`.
+    pub fn end(self, layer: String, whole: Part, work: impl Fn(Part) -> (u64, u64)) {
         let wall = self.t0.elapsed().as_secs_f64();
         let nanos: Vec<u64> = self.nanos.iter().map(|n| n.load(Ordering::Relaxed)).collect();
         let total: u64 = nanos.iter().sum();
         let call = CALLS.fetch_add(1, Ordering::Relaxed);
         let mut log = LOG.lock().unwrap_or_else(|e| e.into_inner());
         if total == 0 {
-            log.push(Entry { layer, part: whole, secs: wall, macs: macs(whole), backward: self.backward, call });
+            let (macs, bytes) = work(whole);
+            log.push(Entry { layer, part: whole, secs: wall, macs, bytes, backward: self.backward, call });
             return;
         }
         for part in Part::all() {
             let n = nanos[part.index()];
             if n > 0 {
                 let secs = wall * n as f64 / total as f64;
-                log.push(Entry { layer: layer.clone(), part, secs, macs: macs(part), backward: self.backward, call });
+                let (macs, bytes) = work(part);
+                log.push(Entry { layer: layer.clone(), part, secs, macs, bytes, backward: self.backward, call });
             }
         }
     }
@@ -174,24 +181,24 @@ mod tests {
         let op = Op::begin(true).expect("on");
         Op::time(Some(&op), Part::WeightGrad, || std::thread::sleep(std::time::Duration::from_millis(30)));
         Op::time(Some(&op), Part::Layout, || std::thread::sleep(std::time::Duration::from_millis(10)));
-        op.end("test conv".into(), Part::Forward, |p| if p == Part::WeightGrad { 7 } else { 0 });
+        op.end("test conv".into(), Part::Forward, |p| if p == Part::WeightGrad { (7, 0) } else { (0, 64) });
         let whole = Op::begin(false).expect("on");
-        whole.end("test pool".into(), Part::Pool, |_| 0);
+        whole.end("test pool".into(), Part::Pool, |_| (0, 128));
         // Other tests may run operations meanwhile: only this test's layers.
         let log: Vec<Entry> = stop().into_iter().filter(|e| e.layer.starts_with("test ")).collect();
                 assert_eq!(log.len(), 3);
         let (wg, lay) = (&log[0], &log[1]);
-        assert_eq!((wg.part, wg.macs, wg.backward), (Part::WeightGrad, 7, true));
-        assert_eq!(lay.part, Part::Layout);
+        assert_eq!((wg.part, wg.macs, wg.bytes, wg.backward), (Part::WeightGrad, 7, 0, true));
+        assert_eq!((lay.part, lay.bytes), (Part::Layout, 64));
         let ratio = wg.secs / lay.secs;
         assert!((2.0..4.5).contains(&ratio), "30 ms against 10 ms of thread time: {ratio}");
         assert!(wg.secs + lay.secs >= 0.039, "the shares add up to the wall time");
-        assert_eq!((log[2].part, log[2].layer.as_str()), (Part::Pool, "test pool"));
+        assert_eq!((log[2].part, log[2].layer.as_str(), log[2].bytes), (Part::Pool, "test pool", 128));
     }
 
     #[test]
     fn repeated_layers_are_numbered_and_backward_calls_take_their_forward_number() {
-        let e = |layer: &str, backward: bool, call: u64| Entry { layer: layer.into(), part: Part::Forward, secs: 0.0, macs: 0, backward, call };
+        let e = |layer: &str, backward: bool, call: u64| Entry { layer: layer.into(), part: Part::Forward, secs: 0.0, macs: 0, bytes: 0, backward, call };
         let mut step = vec![e("a", false, 1), e("a", false, 1), e("b", false, 2), e("a", false, 3), e("a", true, 4), e("b", true, 5), e("a", true, 6)];
         number_repeats(&mut step);
         let names: Vec<&str> = step.iter().map(|e| e.layer.as_str()).collect();

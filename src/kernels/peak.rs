@@ -19,6 +19,9 @@ pub struct Peak {
     /// Per thread alone, and all threads at once (GMAC/s).
     pub gmacs_one: f64,
     pub gmacs_all: f64,
+    /// Memory bandwidth, one thread alone and all at once (GB/s, [`bandwidth`]).
+    pub gbs_one: f64,
+    pub gbs_all: f64,
 }
 
 const CHAINS: usize = 12;
@@ -109,7 +112,8 @@ fn one(isa: Isa, secs: f64, rounds: usize) -> f64 {
         .fold(0.0, f64::max)
 }
 
-/// The peak on `isa`, one thread alone and `threads` at once (best of 5 rounds of ~0.1 s).
+/// The peak on `isa`, one thread alone and `threads` at once (best of 5
+/// rounds of ~0.1 s), and the memory bandwidth beside it.
 pub fn measure(isa: Isa, threads: usize) -> Peak {
     let gmacs_one = one(isa, 0.1, 5);
     let threads = threads.max(1);
@@ -117,7 +121,57 @@ pub fn measure(isa: Isa, threads: usize) -> Peak {
         let hs: Vec<_> = (0..threads).map(|_| s.spawn(move || one(isa, 0.1, 5))).collect();
         hs.into_iter().map(|h| h.join().expect("peak thread")).sum()
     });
-    Peak { isa: isa.name(), threads, gmacs_one, gmacs_all }
+    Peak { isa: isa.name(), threads, gmacs_one, gmacs_all, gbs_one: bandwidth(1, 5), gbs_all: bandwidth(threads, 5) }
+}
+
+/// Floats per thread in each of the bandwidth pass's two buffers: 64 MB,
+/// far past any cache these machines have (32 MB of L3 on the EPYCs), as
+/// F-RFCN's full-resolution activations (100-200 MB a layer) are.
+const STREAM_FLOATS: usize = 16 << 20;
+
+/// `y = a x + b`, the pass BatchNorm's normalisation, dropout and the
+/// activation derivatives make: one read and one write per float.
+fn affine_pass(y: &mut [f32], x: &[f32], a: f32, b: f32) {
+    for (o, v) in y.iter_mut().zip(x) {
+        *o = v * a + b;
+    }
+}
+
+/// Memory bandwidth of `threads` threads at once (GB/s, bytes read plus
+/// bytes written, the best of `rounds`): each thread runs
+/// [`affine_pass`] over its own two buffers. It is the yardstick for the
+/// operations that do next to no arithmetic per float (BatchNorm, pooling,
+/// dropout, layout conversions), whose time is set by the bytes they move,
+/// as [`measure`]'s is for the multiply-adds of the convolutions.
+pub fn bandwidth(threads: usize, rounds: usize) -> f64 {
+    let threads = threads.max(1);
+    let barrier = std::sync::Barrier::new(threads);
+    let bytes = (2 * STREAM_FLOATS * std::mem::size_of::<f32>()) as f64;
+    std::thread::scope(|s| {
+        let hs: Vec<_> = (0..threads)
+            .map(|_| {
+                s.spawn(|| {
+                    let x: Vec<f32> = (0..STREAM_FLOATS).map(|i| (i % 1024) as f32).collect();
+                    let mut y = vec![0f32; STREAM_FLOATS];
+                    affine_pass(&mut y, &x, 0.5, 1.0);
+                    (0..rounds.max(1))
+                        .map(|r| {
+                            barrier.wait();
+                            let t = Instant::now();
+                            affine_pass(&mut y, std::hint::black_box(&x), 0.5 + r as f32, 1.0);
+                            std::hint::black_box(&y);
+                            t.elapsed().as_secs_f64()
+                        })
+                        .collect::<Vec<f64>>()
+                })
+            })
+            .collect();
+        let times: Vec<Vec<f64>> = hs.into_iter().map(|h| h.join().expect("bandwidth thread")).collect();
+        // A round's rate: all threads' bytes over the slowest thread's time.
+        (0..rounds.max(1))
+            .map(|r| threads as f64 * bytes / times.iter().map(|t| t[r]).fold(0.0, f64::max) / 1e9)
+            .fold(0.0, f64::max)
+    })
 }
 
 #[cfg(test)]
@@ -134,5 +188,15 @@ mod tests {
         }
         let p = measure(Isa::detect(), 1);
         assert!(p.gmacs_one > 0.1 && p.gmacs_all > 0.1, "{p:?}");
+    }
+
+    #[test]
+    fn the_bandwidth_pass_computes_its_affine_map_and_is_positive() {
+        let x = [1.0f32, 2.0, -4.0];
+        let mut y = [0f32; 3];
+        affine_pass(&mut y, &x, 0.5, 1.0);
+        assert_eq!(y, [1.5, 2.0, -1.0]);
+        let gbs = bandwidth(2, 1);
+        assert!(gbs > 0.1 && gbs.is_finite(), "{gbs}");
     }
 }
