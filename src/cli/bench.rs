@@ -260,7 +260,7 @@ fn measure_peak(args: &Args, threads: usize, out: &mut impl Write) -> Result<dri
     let handed = std::env::var(PEAK_ENV).ok().and_then(|v| v.parse::<f64>().ok()).filter(|g| *g > 0.0 && threads == 1);
     let peak = match handed {
         Some(g) => {
-            let gbs = drive::kernels::peak::bandwidth(1, 5);
+            let gbs = drive::kernels::peak::bandwidth(1, 10);
             drive::kernels::peak::Peak { isa: isa.name(), threads: 1, gmacs_one: g, gmacs_all: g, gbs_one: gbs, gbs_all: gbs }
         }
         None => drive::kernels::peak::measure(isa, threads),

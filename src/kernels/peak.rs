@@ -121,7 +121,7 @@ pub fn measure(isa: Isa, threads: usize) -> Peak {
         let hs: Vec<_> = (0..threads).map(|_| s.spawn(move || one(isa, 0.1, 5))).collect();
         hs.into_iter().map(|h| h.join().expect("peak thread")).sum()
     });
-    Peak { isa: isa.name(), threads, gmacs_one, gmacs_all, gbs_one: bandwidth(1, 5), gbs_all: bandwidth(threads, 5) }
+    Peak { isa: isa.name(), threads, gmacs_one, gmacs_all, gbs_one: bandwidth(1, 10), gbs_all: bandwidth(threads, 10) }
 }
 
 /// Floats per thread in each of the bandwidth pass's two buffers: 64 MB,
