@@ -167,9 +167,9 @@ fn run_train_layers(args: &Args, kinds: Vec<ModelKind>, opts: &BenchOptions, thr
     emit(args, &results, out)
 }
 
-/// The child is handed the one-thread peak the parent measured
-/// ([`PEAK_ENV`]), so both report against the same figure and the child
-/// spends no time measuring it again.
+/// The child is handed the one-thread peak and bandwidth the parent
+/// measured ([`PEAK_ENV`], [`BANDWIDTH_ENV`]), so both report against the
+/// same figures and the child spends no time measuring them again.
 fn one_thread_child(args: &Args, kind: ModelKind, peak: &drive::kernels::peak::Peak) -> Result<bench::train_layers::TrainLayersReport> {
     let exe = std::env::current_exe()?;
     let (batch, iters, warmup) = (args.batch.to_string(), args.iters.to_string(), args.warmup.to_string());
@@ -177,6 +177,7 @@ fn one_thread_child(args: &Args, kind: ModelKind, peak: &drive::kernels::peak::P
     let child = std::process::Command::new(&exe)
         .args(argv)
         .env(PEAK_ENV, peak.gmacs_one.to_string())
+        .env(BANDWIDTH_ENV, peak.gbs_one.to_string())
         .stderr(std::process::Stdio::inherit())
         .output()?;
     anyhow::ensure!(child.status.success(), "the one-thread measurement (`{} {}`) failed: {}", exe.display(), argv.join(" "), child.status);
@@ -249,21 +250,19 @@ fn print_train_layers(r: &bench::train_layers::TrainLayersReport, out: &mut impl
     Ok(())
 }
 
-/// The one-thread FMA peak (GMAC/s) a parent `drive bench --train --layers`
-/// measured, for its one-thread child.
+/// The one-thread FMA peak (GMAC/s) and memory bandwidth (GB/s) a parent
+/// `drive bench --train --layers` measured, for its one-thread child.
 const PEAK_ENV: &str = "DRIVE_BENCH_ONE_THREAD_PEAK";
+const BANDWIDTH_ENV: &str = "DRIVE_BENCH_ONE_THREAD_BANDWIDTH";
 
-/// This CPU's FMA peak (a microbenchmark, or the parent's one-thread
-/// figure in a child at one thread), printed unless --json.
+/// This CPU's FMA peak and memory bandwidth (microbenchmarks, or the
+/// parent's one-thread figures in a child at one thread), printed unless --json.
 fn measure_peak(args: &Args, threads: usize, out: &mut impl Write) -> Result<drive::kernels::peak::Peak> {
     let isa = drive::kernels::Isa::detect();
-    let handed = std::env::var(PEAK_ENV).ok().and_then(|v| v.parse::<f64>().ok()).filter(|g| *g > 0.0 && threads == 1);
-    let peak = match handed {
-        Some(g) => {
-            let gbs = drive::kernels::peak::bandwidth(1, 10);
-            drive::kernels::peak::Peak { isa: isa.name(), threads: 1, gmacs_one: g, gmacs_all: g, gbs_one: gbs, gbs_all: gbs }
-        }
-        None => drive::kernels::peak::measure(isa, threads),
+    let handed = |var: &str| std::env::var(var).ok().and_then(|v| v.parse::<f64>().ok()).filter(|g| *g > 0.0 && threads == 1);
+    let peak = match (handed(PEAK_ENV), handed(BANDWIDTH_ENV)) {
+        (Some(g), Some(gbs)) => drive::kernels::peak::Peak { isa: isa.name(), threads: 1, gmacs_one: g, gmacs_all: g, gbs_one: gbs, gbs_all: gbs },
+        _ => drive::kernels::peak::measure(isa, threads),
     };
     if !args.json {
         writeln!(

@@ -29,9 +29,9 @@ fn winograd_on() -> bool {
     winograd::ConvAlgo::in_training()
 }
 
-/// A tensor's values, contiguous (copied only if it is a strided view).
 const F32: usize = std::mem::size_of::<f32>();
 
+/// A tensor's values, contiguous (copied only if it is a strided view).
 fn values(t: &FlexTensor) -> std::borrow::Cow<'_, [f32]> {
     match t.as_slice::<f32>() {
         Some(s) => std::borrow::Cow::Borrowed(s),
@@ -318,7 +318,8 @@ impl DriveOps for Flex {
         let (xs, g, m, v, d) = (values(&x), values(&gamma), values(&mean), values(&variance), values(&dy));
         let prof = Op::begin(true);
         let (dx, dg, db) = norm::backward(&xs, &d, n, c, hw, &m, &v, &g, epsilon);
-        // The sums read dy twice and x once (a channel's planes, a few MB, leave the cache between them), dx reads both and writes.
+        // The sums read dy twice and x once, dx reads both and writes: six passes as written (a channel's
+        // planes, a few MB, may still be in the last-level cache for the second read of dy).
         end_whole(prof, || format!("batchnorm {c} at {}", planes(&shape)), Part::NormGrad, 6 * xs.len() * F32);
         (tensor(dx, shape), tensor(dg, [c]), tensor(db, [c]))
     }

@@ -121,7 +121,9 @@ pub fn measure(isa: Isa, threads: usize) -> Peak {
         let hs: Vec<_> = (0..threads).map(|_| s.spawn(move || one(isa, 0.1, 5))).collect();
         hs.into_iter().map(|h| h.join().expect("peak thread")).sum()
     });
-    Peak { isa: isa.name(), threads, gmacs_one, gmacs_all, gbs_one: bandwidth(1, 10), gbs_all: bandwidth(threads, 10) }
+    let gbs_one = bandwidth(1, 10);
+    let gbs_all = if threads == 1 { gbs_one } else { bandwidth(threads, 10) };
+    Peak { isa: isa.name(), threads, gmacs_one, gmacs_all, gbs_one, gbs_all }
 }
 
 /// Floats per thread in each of the bandwidth pass's two buffers: 64 MB,
