@@ -23,7 +23,7 @@ use burn::tensor::{Device, Distribution, Tensor};
 use drive::fast;
 use drive::models::{Act, ModelConfig, ModelKind, Net};
 use drive::models::Trace;
-use drive::models::blocks::{Dropout2d, Pool, conv_act};
+use drive::models::blocks::{ConvAct, Dropout2d, Pool, conv_act};
 use drive::runs::config::DataConfig;
 use drive::runs::dataset::Dataset;
 use drive::runs::loader::Loader;
@@ -92,6 +92,57 @@ fn fused_convolution_matches_burn_in_values_and_gradients() {
         for (what, a, b) in [("output", &f.0, &st.0), ("dx", &f.1, &st.1), ("dweight", &f.2, &st.2), ("dbias", &f.3, &st.3)] {
             let e = rel(a, b);
             assert!(e < 1e-4, "case {i} ({n}x{cin}x{h}x{w} -> {cout}, k{k} s{s} p{p} {act:?}): {what} off by {e:e}");
+        }
+    }
+}
+
+/// The fused convolution + BatchNorm (`fast::conv_act_bn`) is the two
+/// operations in one: it takes BatchNorm's statistics and input gradient
+/// inside the convolution's image loop but does the same arithmetic, so
+/// every value, gradient and running statistic is the same bits.
+#[test]
+fn convolution_and_batch_norm_fused_give_the_two_operations_bits() {
+    let _serial = serial();
+    let dev = Device::flex().autodiff();
+    // (batch, cin, h, w, cout, k, stride, pad, act, whether x takes a gradient)
+    let cases = [
+        (3, 36, 13, 21, 16, 3, 2, 0, Act::Elu, false),
+        (32, 6, 9, 11, 12, 3, 1, 1, Act::Elu, true),
+        (2, 24, 15, 19, 36, 5, 2, 0, Act::Relu, true),
+        (4, 16, 6, 9, 4, 1, 1, 0, Act::Elu, true),
+    ];
+    for (i, (n, cin, h, w, cout, k, s, p, act, need_dx)) in cases.into_iter().enumerate() {
+        dev.seed(20 + i as u64);
+        let x0 = Tensor::<4>::random([n, cin, h, w], Distribution::Uniform(-1.0, 1.0), &dev);
+        let (oh, ow) = ((h + 2 * p - k) / s + 1, (w + 2 * p - k) / s + 1);
+        let r = Tensor::<4>::random([n, cout, oh, ow], Distribution::Uniform(-1.0, 1.0), &dev);
+        let run = |fused: bool| {
+            fast::set_fused(fused);
+            dev.seed(30 + i as u64);
+            let layer = ConvAct::new(cin, cout, k, s, p, act, &dev);
+            let x = if need_dx { x0.clone().detach().require_grad() } else { x0.clone().detach() };
+            let y = layer.forward(x.clone(), &mut Trace::off(), "c");
+            let g = (y.clone() * r.clone()).sum().backward();
+            let bn = layer.bn.as_ref().unwrap();
+            let mut out = vec![vals(y)];
+            if need_dx {
+                out.push(vals(x.grad(&g).unwrap()));
+            }
+            out.push(vals(layer.conv.weight.val().grad(&g).unwrap()));
+            out.push(vals(layer.conv.bias.as_ref().unwrap().val().grad(&g).unwrap()));
+            out.push(vals(bn.gamma.val().grad(&g).unwrap()));
+            out.push(vals(bn.beta.val().grad(&g).unwrap()));
+            let bn = bn.clone().valid();
+            out.push(vals(bn.running_mean.value()));
+            out.push(vals(bn.running_var.value()));
+            out
+        };
+        let (fused, apart) = (run(true), run(false));
+        fast::set_fused(true);
+        assert_eq!(fused.len(), apart.len());
+        for (k, (a, b)) in fused.iter().zip(&apart).enumerate() {
+            let differ = a.iter().zip(b).filter(|(x, y)| x.to_bits() != y.to_bits()).count();
+            assert!(a.len() == b.len() && differ == 0, "case {i}: tensor {k} (output, [dx,] dw, db, dgamma, dbeta, running mean, var): {differ} of {} values differ", a.len());
         }
     }
 }

@@ -220,6 +220,8 @@ fn layer_rows(log: &[Entry], steps: f64, per_step: impl Fn(f64) -> f64, rate: Ra
             order.push(e.layer.clone());
         }
         let slot = match e.part {
+            // BatchNorm's statistics and input gradient inside a convolution's image loop (the fused operation).
+            Part::Norm | Part::NormGrad if e.layer.starts_with("conv") => 3,
             Part::Forward | Part::Norm | Part::Pool | Part::Dropout | Part::Lstm => 0,
             Part::InputGrad | Part::NormGrad | Part::PoolGrad | Part::DropoutGrad | Part::LstmGrad => 1,
             Part::WeightGrad => 2,

@@ -38,6 +38,26 @@ impl<B: Backend + DriveOps> Backward<B, 3> for ConvBackward {
 }
 
 #[derive(Debug)]
+struct ConvBnBackward;
+
+impl<B: Backend + DriveOps> Backward<B, 5> for ConvBnBackward {
+    type State = ([NodeId; 3], [B::FloatTensorPrimitive; 3], (usize, usize, u8, f64));
+
+    fn backward(self, ops: Ops<Self::State, 5>, grads: &mut Gradients, checkpointer: &mut Checkpointer) {
+        let dy = grads.consume::<B>(&ops.node);
+        let (ids, [z, mean, var], (stride, pad, act, epsilon)) = ops.state;
+        let [x, w, gamma] = ids.map(|id| checkpointer.retrieve_node_output::<B::FloatTensorPrimitive>(id));
+        let need_dx = ops.parents[0].is_some();
+        let (dx, dw, db, dgamma, dbeta) = B::drive_conv_bn_backward(x, w, z, gamma, mean, var, dy, stride, pad, act, epsilon, need_dx);
+        for (node, g) in ops.parents.into_iter().zip([dx, dw, db, dgamma, dbeta]) {
+            if let Some(node) = node {
+                grads.register::<B>(node.id, g);
+            }
+        }
+    }
+}
+
+#[derive(Debug)]
 struct BatchNormBackward;
 
 impl<B: Backend + DriveOps> Backward<B, 3> for BatchNormBackward {
@@ -213,6 +233,55 @@ impl<B: Backend + DriveOps, C: CheckpointStrategy> DriveOps for Autodiff<B, C> {
         _need_dx: bool,
     ) -> (FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>) {
         unreachable!("drive's convolution has no second derivative; only its own backward pass calls this, below autodiff")
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn drive_conv_bn(
+        x: FloatTensor<Self>,
+        weight: FloatTensor<Self>,
+        bias: FloatTensor<Self>,
+        gamma: FloatTensor<Self>,
+        beta: FloatTensor<Self>,
+        stride: usize,
+        pad: usize,
+        act: u8,
+        epsilon: f64,
+    ) -> (FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>) {
+        let wrap = <Autodiff<B, C> as AutodiffBackend>::from_inner;
+        let nodes = [x.node(), weight.node(), bias.node(), gamma.node(), beta.node()];
+        let run = |x: FloatTensor<Self>, weight: FloatTensor<Self>, bias: FloatTensor<Self>, gamma: FloatTensor<Self>, beta: FloatTensor<Self>| {
+            B::drive_conv_bn(x.into_primitive(), weight.into_primitive(), bias.into_primitive(), gamma.into_primitive(), beta.into_primitive(), stride, pad, act, epsilon)
+        };
+        match ConvBnBackward.prepare::<C>(nodes).compute_bound().stateful() {
+            OpsKind::Tracked(mut prep) => {
+                let ids = [prep.checkpoint(&x), prep.checkpoint(&weight), prep.checkpoint(&gamma)];
+                let (y, z, mean, var) = run(x, weight, bias, gamma, beta);
+                let y = prep.finish((ids, [z.clone(), mean.clone(), var.clone()], (stride, pad, act, epsilon)), y);
+                (y, wrap(z), wrap(mean), wrap(var))
+            }
+            OpsKind::UnTracked(prep) => {
+                let (y, z, mean, var) = run(x, weight, bias, gamma, beta);
+                (prep.finish(y), wrap(z), wrap(mean), wrap(var))
+            }
+        }
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn drive_conv_bn_backward(
+        _x: FloatTensor<Self>,
+        _weight: FloatTensor<Self>,
+        _z: FloatTensor<Self>,
+        _gamma: FloatTensor<Self>,
+        _mean: FloatTensor<Self>,
+        _variance: FloatTensor<Self>,
+        _dy: FloatTensor<Self>,
+        _stride: usize,
+        _pad: usize,
+        _act: u8,
+        _epsilon: f64,
+        _need_dx: bool,
+    ) -> (FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>) {
+        unreachable!("drive's convolution + BatchNorm has no second derivative; only its own backward pass calls this, below autodiff")
     }
 
     fn drive_batch_norm(x: FloatTensor<Self>, gamma: FloatTensor<Self>, beta: FloatTensor<Self>, epsilon: f64) -> (FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>) {

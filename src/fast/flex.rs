@@ -67,51 +67,58 @@ fn input_layout(c: usize, h: usize, w: usize, halo: usize) -> Layout {
 
 impl DriveOps for Flex {
     fn drive_conv2d(x: FlexTensor, weight: FlexTensor, bias: FlexTensor, stride: usize, pad: usize, act: u8) -> FlexTensor {
-        let [n, cin, h, w] = dims4(&x);
-        let [cout, _, kh, kw] = dims4(&weight);
-        let shape = ConvShape { cin, cout, kh, kw, stride, pad };
-        let (oh, ow) = shape.out(h, w);
-        let (xs, ws, bs) = (values(&x), values(&weight), values(&bias));
-        let lanes = isa().lanes();
-        let xl = input_layout(cin, h, w, pad);
-        let conv = PackedConv::new(shape, &ws, Some(&bs), kernel_act(act), None, &xl, lanes, tile(cout, lanes));
-        let yl = conv.out_layout(h, w, 0);
-        let wino = (winograd_on() && winograd::wins(&shape, oh, ow)).then(|| {
-            WinoConv::new(shape, &ws, Some(&bs), kernel_act(act), None, &xl, lanes, winograd::default_tile(lanes, conv.out_blocks), conv.out_blocks)
-        });
-        let img_y = cout * oh * ow;
+        let (out, dims, _) = conv_forward(&x, &weight, &bias, stride, pad, act, false);
+        tensor(out, dims)
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn drive_conv_bn(
+        x: FlexTensor,
+        weight: FlexTensor,
+        bias: FlexTensor,
+        gamma: FlexTensor,
+        beta: FlexTensor,
+        stride: usize,
+        pad: usize,
+        act: u8,
+        epsilon: f64,
+    ) -> (FlexTensor, FlexTensor, FlexTensor, FlexTensor) {
+        let (z, dims, parts) = conv_forward(&x, &weight, &bias, stride, pad, act, true);
+        let [n, c, oh, ow] = dims;
+        let hw = oh * ow;
+        let (mean, var): (Vec<f32>, Vec<f32>) = (0..c)
+            .map(|ch| norm::combine_stats(&(0..n).map(|i| parts[i * c + ch]).collect::<Vec<_>>(), hw))
+            .unzip();
         let prof = Op::begin(false);
-        let p = prof.as_ref();
-        // Written whole by `to_nchw_uninit`: not zeroed first.
-        let mut out: Vec<f32> = Vec::with_capacity(n * img_y);
-        out.spare_capacity_mut()[..n * img_y].par_chunks_mut(img_y).enumerate().for_each_init(
-            || (vec![0f32; xl.len()], vec![0f32; yl.len()]),
-            |(xb, yb), (i, o)| {
-                Op::time(p, Part::Layout, || xl.from_nchw(&xs[i * cin * h * w..(i + 1) * cin * h * w], xb));
-                let io = ConvIo::new(&shape, xb, &xl, yb, &yl, 0);
-                // SAFETY: buffers of the layouts the conv was packed for; ISA detected.
-                Op::time(p, Part::Forward, || unsafe {
-                    match &wino {
-                        Some(w) => w.run(isa(), &io, 0..w.items(oh, ow)),
-                        None => conv.run(isa(), &io, 0..conv.items(oh)),
-                    }
-                });
-                Op::time(p, Part::Layout, || yl.to_nchw_uninit(yb, o));
-            },
-        );
-        // SAFETY: `to_nchw_uninit` wrote every image's chunk whole.
-        unsafe { out.set_len(n * img_y) };
-        if let Some(op) = prof {
-            let macs = (n * img_y * cin * kh * kw) as u64;
-            // The conversions read the batch's input and write its output; the kernel works in per-image scratch.
-            let bytes = ((n * cin * h * w + n * img_y) * F32) as u64;
-            op.end(conv_label(&shape, h, w), Part::Forward, |part| match part {
-                Part::Forward => (macs, 0),
-                Part::Layout => (0, bytes),
-                _ => (0, 0),
-            });
-        }
-        tensor(out, [n, cout, oh, ow])
+        let y = norm::normalize(&z, n, c, hw, &mean, &var, &values(&gamma), &values(&beta), epsilon);
+        // The statistics came from the convolution's output while in cache: the normalisation reads z and writes y.
+        end_whole(prof, || format!("batchnorm {c} at {oh}x{ow}"), Part::Norm, 2 * z.len() * F32);
+        (tensor(y, dims), tensor(z, dims), tensor(mean, [c]), tensor(var, [c]))
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn drive_conv_bn_backward(
+        x: FlexTensor,
+        weight: FlexTensor,
+        z: FlexTensor,
+        gamma: FlexTensor,
+        mean: FlexTensor,
+        variance: FlexTensor,
+        dy: FlexTensor,
+        stride: usize,
+        pad: usize,
+        act: u8,
+        epsilon: f64,
+        need_dx: bool,
+    ) -> (FlexTensor, FlexTensor, FlexTensor, FlexTensor, FlexTensor) {
+        let [n, c, oh, ow] = dims4(&z);
+        let (zs, ds) = (values(&z), values(&dy));
+        let prof = Op::begin(true);
+        let grad = norm::Grad::new(&zs, &ds, n, c, oh * ow, &values(&mean), &values(&variance), &values(&gamma), epsilon);
+        // The sums read dy twice (the second time maybe from cache) and z once.
+        end_whole(prof, || format!("batchnorm {c} at {oh}x{ow}"), Part::NormGrad, 3 * zs.len() * F32);
+        let (dx, dw, db) = conv_backward(&x, &weight, &zs, &ds, stride, pad, act, need_dx, Some(&grad));
+        (dx, dw, db, tensor(grad.dgamma(), [c]), tensor(grad.dbeta(), [c]))
     }
 
     fn drive_conv2d_backward(
@@ -124,72 +131,7 @@ impl DriveOps for Flex {
         act: u8,
         need_dx: bool,
     ) -> (FlexTensor, FlexTensor, FlexTensor) {
-        let [n, cin, h, w] = dims4(&x);
-        let [cout, _, kh, kw] = dims4(&weight);
-        let shape = ConvShape { cin, cout, kh, kw, stride, pad };
-        let (oh, ow) = shape.out(h, w);
-        let (xs, ws, ys, gs) = (values(&x), values(&weight), values(&y), values(&dy));
-        let isa = isa();
-        let lanes = isa.lanes();
-        let zl = Layout::blocked(cout, lanes, oh, ow, InputGrad::halo_needed(&shape, h, w));
-        let xl = input_layout(cin, h, w, pad);
-        let dxl = Layout::blocked(cin, lanes, h, w, 0);
-        let ig = need_dx.then(|| InputGrad::new(&shape, &ws, &zl, lanes, h, w, winograd_on()));
-        let wg = WeightGrad::new(isa, &shape, &xl);
-        let (img_x, img_y) = (cin * h * w, cout * oh * ow);
-        // Written whole by `to_nchw_uninit`: not zeroed first.
-        let mut dx: Vec<f32> = Vec::with_capacity(if need_dx { n * img_x } else { 0 });
-        let nw = cout * cin * kh * kw;
-        let prof = Op::begin(true);
-        let p = prof.as_ref();
-        let per_image = |i: usize, (zb, xb, dxb, dzn, totals): &mut (Vec<f32>, Vec<f32>, Vec<f32>, Vec<f32>, Vec<f32>), acc: &mut (Vec<f32>, Vec<f32>), dx_out: Option<&mut [std::mem::MaybeUninit<f32>]>| {
-            // dz = dy * act'(y), then the weight gradient from it and, blocked, the input gradient.
-            let (yi, gi) = (&ys[i * img_y..(i + 1) * img_y], &gs[i * img_y..(i + 1) * img_y]);
-            Op::time(p, Part::ActGrad, || grad_through_act(act, yi, gi, dzn));
-            Op::time(p, Part::Layout, || xl.from_nchw(&xs[i * img_x..(i + 1) * img_x], xb));
-            // SAFETY: buffers of the layouts the kernels were built for; ISA detected.
-            Op::time(p, Part::WeightGrad, || unsafe { wg.add_image(xb, dzn, &mut acc.1, totals) });
-            if let (Some(ig), Some(o)) = (&ig, dx_out) {
-                Op::time(p, Part::Layout, || zl.from_nchw(dzn, zb));
-                Op::time(p, Part::InputGrad, || unsafe { ig.run(isa, zb, &zl, dxb, &dxl) });
-                Op::time(p, Part::Layout, || dxl.to_nchw_uninit(dxb, o));
-            }
-        };
-        let scratch = || {
-            let bufs = (vec![0f32; if need_dx { zl.len() } else { 0 }], vec![0f32; xl.len()], vec![0f32; if need_dx { dxl.len() } else { 0 }], vec![0f32; img_y], vec![0f32; wg.scratch_len()]);
-            (bufs, (vec![0f32; nw], vec![0f32; cout]))
-        };
-        let leaf = |images: std::ops::Range<usize>, mut out: Option<&mut [std::mem::MaybeUninit<f32>]>| {
-            let (mut bufs, mut acc) = scratch();
-            for i in images.clone() {
-                let o = out.as_deref_mut().map(|o| &mut o[(i - images.start) * img_x..(i - images.start + 1) * img_x]);
-                per_image(i, &mut bufs, &mut acc, o);
-            }
-            Op::time(p, Part::WeightGrad, || wg.finish(&mut bufs.4, &mut acc.0));
-            acc
-        };
-        let out = need_dx.then(|| &mut dx.spare_capacity_mut()[..n * img_x]);
-        let (dw, db) = image_tree(0..n, tree_depth(rayon::current_num_threads()), img_x, out, &leaf);
-        if let Some(op) = prof {
-            let macs = (n * img_y * cin * kh * kw) as u64;
-            // From memory: y and dy into the derivative, x (and dx out) through the conversions.
-            let act_bytes = (2 * n * img_y * F32) as u64;
-            let layout_bytes = ((1 + need_dx as usize) * n * img_x * F32) as u64;
-            op.end(conv_label(&shape, h, w), Part::WeightGrad, |part| match part {
-                Part::WeightGrad | Part::InputGrad => (macs, 0),
-                Part::ActGrad => (0, act_bytes),
-                Part::Layout => (0, layout_bytes),
-                _ => (0, 0),
-            });
-        }
-        let dx = if need_dx {
-            // SAFETY: `to_nchw_uninit` wrote every image's chunk whole.
-            unsafe { dx.set_len(n * img_x) };
-            tensor(dx, [n, cin, h, w])
-        } else {
-            tensor(vec![0f32; 0], [0, cin, h, w])
-        };
-        (dx, tensor(dw, [cout, cin, kh, kw]), tensor(db, [cout]))
+        conv_backward(&x, &weight, &values(&y), &values(&dy), stride, pad, act, need_dx, None)
     }
 
     fn drive_batch_norm(x: FlexTensor, gamma: FlexTensor, beta: FlexTensor, epsilon: f64) -> (FlexTensor, FlexTensor, FlexTensor) {
@@ -325,6 +267,158 @@ impl DriveOps for Flex {
     }
 }
 
+/// `act(conv(x) + bias)` as NCHW values and their dimensions, with each
+/// output plane's [`norm::plane_stats`] (`[N][C]`) when `stats`: taken
+/// image by image right after the output is written, while it is still in
+/// cache, which saves the BatchNorm that follows one read of it.
+fn conv_forward(x: &FlexTensor, weight: &FlexTensor, bias: &FlexTensor, stride: usize, pad: usize, act: u8, stats: bool) -> (Vec<f32>, [usize; 4], Vec<(f64, f64)>) {
+    let [n, cin, h, w] = dims4(x);
+    let [cout, _, kh, kw] = dims4(weight);
+    let shape = ConvShape { cin, cout, kh, kw, stride, pad };
+    let (oh, ow) = shape.out(h, w);
+    let (xs, ws, bs) = (values(x), values(weight), values(bias));
+    let lanes = isa().lanes();
+    let xl = input_layout(cin, h, w, pad);
+    let conv = PackedConv::new(shape, &ws, Some(&bs), kernel_act(act), None, &xl, lanes, tile(cout, lanes));
+    let yl = conv.out_layout(h, w, 0);
+    let wino = (winograd_on() && winograd::wins(&shape, oh, ow)).then(|| {
+        WinoConv::new(shape, &ws, Some(&bs), kernel_act(act), None, &xl, lanes, winograd::default_tile(lanes, conv.out_blocks), conv.out_blocks)
+    });
+    let img_y = cout * oh * ow;
+    let prof = Op::begin(false);
+    let p = prof.as_ref();
+    // Written whole by `to_nchw_uninit`: not zeroed first.
+    let mut out: Vec<f32> = Vec::with_capacity(n * img_y);
+    let mut stats_out = vec![(0f64, 0f64); n * cout];
+    out.spare_capacity_mut()[..n * img_y].par_chunks_mut(img_y).zip(stats_out.par_chunks_mut(cout)).enumerate().for_each_init(
+        || (vec![0f32; xl.len()], vec![0f32; yl.len()]),
+        |(xb, yb), (i, (o, st))| {
+            Op::time(p, Part::Layout, || xl.from_nchw(&xs[i * cin * h * w..(i + 1) * cin * h * w], xb));
+            let io = ConvIo::new(&shape, xb, &xl, yb, &yl, 0);
+            // SAFETY: buffers of the layouts the conv was packed for; ISA detected.
+            Op::time(p, Part::Forward, || unsafe {
+                match &wino {
+                    Some(w) => w.run(isa(), &io, 0..w.items(oh, ow)),
+                    None => conv.run(isa(), &io, 0..conv.items(oh)),
+                }
+            });
+            Op::time(p, Part::Layout, || yl.to_nchw_uninit(yb, o));
+            if stats {
+                // SAFETY: `to_nchw_uninit` wrote the chunk whole.
+                let o = unsafe { &*(o as *const [std::mem::MaybeUninit<f32>] as *const [f32]) };
+                Op::time(p, Part::Norm, || {
+                    for (s, plane) in st.iter_mut().zip(o.chunks_exact(oh * ow)) {
+                        *s = norm::plane_stats(plane);
+                    }
+                });
+            }
+        },
+    );
+    // SAFETY: `to_nchw_uninit` wrote every image's chunk whole.
+    unsafe { out.set_len(n * img_y) };
+    if let Some(op) = prof {
+        let macs = (n * img_y * cin * kh * kw) as u64;
+        // The conversions read the batch's input and write its output; the kernel works in per-image scratch.
+        let bytes = ((n * cin * h * w + n * img_y) * F32) as u64;
+        op.end(conv_label(&shape, h, w), Part::Forward, |part| match part {
+            Part::Forward => (macs, 0),
+            Part::Layout => (0, bytes),
+            _ => (0, 0),
+        });
+    }
+    (out, [n, cout, oh, ow], stats_out)
+}
+
+/// Gradients `(dx, dweight, dbias)` of [`conv_forward`] from its output
+/// `y` and the gradient `dy` there, or, with `bn`, from the gradient
+/// after the BatchNorm that took `y`: each image's BatchNorm input
+/// gradient is then computed into the scratch the activation's derivative
+/// works in, instead of a whole tensor written and read back.
+#[allow(clippy::too_many_arguments)]
+fn conv_backward(x: &FlexTensor, weight: &FlexTensor, ys: &[f32], gs: &[f32], stride: usize, pad: usize, act: u8, need_dx: bool, bn: Option<&norm::Grad>) -> (FlexTensor, FlexTensor, FlexTensor) {
+    let [n, cin, h, w] = dims4(x);
+    let [cout, _, kh, kw] = dims4(weight);
+    let shape = ConvShape { cin, cout, kh, kw, stride, pad };
+    let (oh, ow) = shape.out(h, w);
+    let (xs, ws) = (values(x), values(weight));
+    let isa = isa();
+    let lanes = isa.lanes();
+    let zl = Layout::blocked(cout, lanes, oh, ow, InputGrad::halo_needed(&shape, h, w));
+    let xl = input_layout(cin, h, w, pad);
+    let dxl = Layout::blocked(cin, lanes, h, w, 0);
+    let ig = need_dx.then(|| InputGrad::new(&shape, &ws, &zl, lanes, h, w, winograd_on()));
+    let wg = WeightGrad::new(isa, &shape, &xl);
+    let (img_x, img_y) = (cin * h * w, cout * oh * ow);
+    // Written whole by `to_nchw_uninit`: not zeroed first.
+    let mut dx: Vec<f32> = Vec::with_capacity(if need_dx { n * img_x } else { 0 });
+    let nw = cout * cin * kh * kw;
+    let prof = Op::begin(true);
+    let p = prof.as_ref();
+    let per_image = |i: usize, (zb, xb, dxb, dzn, totals): &mut (Vec<f32>, Vec<f32>, Vec<f32>, Vec<f32>, Vec<f32>), acc: &mut (Vec<f32>, Vec<f32>), dx_out: Option<&mut [std::mem::MaybeUninit<f32>]>| {
+        // dz = dy * act'(y), then the weight gradient from it and, blocked, the input gradient.
+        let (yi, gi) = (&ys[i * img_y..(i + 1) * img_y], &gs[i * img_y..(i + 1) * img_y]);
+        match bn {
+            None => Op::time(p, Part::ActGrad, || grad_through_act(act, yi, gi, dzn)),
+            Some(g) => {
+                let ohw = oh * ow;
+                Op::time(p, Part::NormGrad, || {
+                    for (ch, d) in dzn.chunks_exact_mut(ohw).enumerate() {
+                        // SAFETY: f32 as MaybeUninit<f32>, only written with f32s.
+                        let d = unsafe { &mut *(d as *mut [f32] as *mut [std::mem::MaybeUninit<f32>]) };
+                        g.plane(ch, d, &gi[ch * ohw..(ch + 1) * ohw], &yi[ch * ohw..(ch + 1) * ohw]);
+                    }
+                });
+                Op::time(p, Part::ActGrad, || grad_through_act_in_place(act, yi, dzn));
+            }
+        }
+        Op::time(p, Part::Layout, || xl.from_nchw(&xs[i * img_x..(i + 1) * img_x], xb));
+        // SAFETY: buffers of the layouts the kernels were built for; ISA detected.
+        Op::time(p, Part::WeightGrad, || unsafe { wg.add_image(xb, dzn, &mut acc.1, totals) });
+        if let (Some(ig), Some(o)) = (&ig, dx_out) {
+            Op::time(p, Part::Layout, || zl.from_nchw(dzn, zb));
+            Op::time(p, Part::InputGrad, || unsafe { ig.run(isa, zb, &zl, dxb, &dxl) });
+            Op::time(p, Part::Layout, || dxl.to_nchw_uninit(dxb, o));
+        }
+    };
+    let scratch = || {
+        let bufs = (vec![0f32; if need_dx { zl.len() } else { 0 }], vec![0f32; xl.len()], vec![0f32; if need_dx { dxl.len() } else { 0 }], vec![0f32; img_y], vec![0f32; wg.scratch_len()]);
+        (bufs, (vec![0f32; nw], vec![0f32; cout]))
+    };
+    let leaf = |images: std::ops::Range<usize>, mut out: Option<&mut [std::mem::MaybeUninit<f32>]>| {
+        let (mut bufs, mut acc) = scratch();
+        for i in images.clone() {
+            let o = out.as_deref_mut().map(|o| &mut o[(i - images.start) * img_x..(i - images.start + 1) * img_x]);
+            per_image(i, &mut bufs, &mut acc, o);
+        }
+        Op::time(p, Part::WeightGrad, || wg.finish(&mut bufs.4, &mut acc.0));
+        acc
+    };
+    let out = need_dx.then(|| &mut dx.spare_capacity_mut()[..n * img_x]);
+    let (dw, db) = image_tree(0..n, tree_depth(rayon::current_num_threads()), img_x, out, &leaf);
+    if let Some(op) = prof {
+        let macs = (n * img_y * cin * kh * kw) as u64;
+        // From memory: y and dy into the derivative, x (and dx out) through the conversions.
+        // With a BatchNorm after it, its input gradient reads them and the derivative works in cache.
+        let act_bytes = (2 * n * img_y * F32) as u64;
+        let layout_bytes = ((1 + need_dx as usize) * n * img_x * F32) as u64;
+        op.end(conv_label(&shape, h, w), Part::WeightGrad, |part| match part {
+            Part::WeightGrad | Part::InputGrad => (macs, 0),
+            Part::ActGrad if bn.is_none() => (0, act_bytes),
+            Part::NormGrad => (0, act_bytes),
+            Part::Layout => (0, layout_bytes),
+            _ => (0, 0),
+        });
+    }
+    let dx = if need_dx {
+        // SAFETY: `to_nchw_uninit` wrote every image's chunk whole.
+        unsafe { dx.set_len(n * img_x) };
+        tensor(dx, [n, cin, h, w])
+    } else {
+        tensor(vec![0f32; 0], [0, cin, h, w])
+    };
+    (dx, tensor(dw, [cout, cin, kh, kw]), tensor(db, [cout]))
+}
+
 /// A layer named by its geometry, the same in its forward and backward rows.
 fn conv_label(s: &ConvShape, h: usize, w: usize) -> String {
     format!("conv {}->{} {}x{}/{} at {h}x{w}", s.cin, s.cout, s.kh, s.kw, s.stride)
@@ -361,6 +455,25 @@ fn grad_through_act(act: u8, y: &[f32], dy: &[f32], out: &mut [f32]) {
         2 => map2(y, dy, out, |y, d| d * if y > 0.0 { 1.0 } else { y + 1.0 }),
         3 => map2(y, dy, out, |y, d| d * y * (1.0 - y)),
         _ => out.copy_from_slice(dy),
+    }
+}
+
+/// [`grad_through_act`] with the gradient in `d` replaced by its value
+/// before the activation (the same arithmetic, so the same bits).
+fn grad_through_act_in_place(act: u8, y: &[f32], d: &mut [f32]) {
+    assert_eq!(y.len(), d.len());
+    match act {
+        1 => map_in_place(y, d, |y, d| if y > 0.0 { d } else { 0.0 }),
+        2 => map_in_place(y, d, |y, d| d * if y > 0.0 { 1.0 } else { y + 1.0 }),
+        3 => map_in_place(y, d, |y, d| d * y * (1.0 - y)),
+        _ => {}
+    }
+}
+
+#[inline(always)]
+fn map_in_place(y: &[f32], d: &mut [f32], f: impl Fn(f32, f32) -> f32) {
+    for (o, &y) in d.iter_mut().zip(y) {
+        *o = f(y, *o);
     }
 }
 

@@ -2,8 +2,10 @@
 //! and batched evaluation on the flex backend: convolution fused with its
 //! activation, and BatchNorm with batch statistics, each with a
 //! hand-written backward pass. Registered through burn's backend extension
-//! (`#[backend_extension(Flex, Autodiff)]`); the nets call [`conv2d_act`]
-//! and [`batch_norm`], which fall back to burn's stock ops on any other
+//! (`#[backend_extension(Flex, Autodiff)]`); the nets call [`conv2d_act`],
+//! [`batch_norm`] and, for a convolution followed by a BatchNorm in
+//! training, [`conv_act_bn`] (the two in one pass over each image), which
+//! fall back to burn's stock ops on any other
 //! device (`--device ndarray` is the cross-check) or when
 //! [`set_enabled(false)`](set_enabled) (the tests' stock path).
 //!
@@ -50,6 +52,44 @@ pub trait DriveOps: Backend {
         act: u8,
         need_dx: bool,
     ) -> (FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>);
+
+    /// [`DriveOps::drive_conv2d`] and then [`DriveOps::drive_batch_norm`] on
+    /// its output `z`, in one operation so that BatchNorm's statistics come
+    /// from each image's output while it is in cache and, in the backward
+    /// pass, its input gradient goes straight into the convolution's:
+    /// `(output, z, mean, biased variance)`, the same values as the two
+    /// operations give.
+    #[allow(clippy::too_many_arguments)]
+    fn drive_conv_bn(
+        x: FloatTensor<Self>,
+        weight: FloatTensor<Self>,
+        bias: FloatTensor<Self>,
+        gamma: FloatTensor<Self>,
+        beta: FloatTensor<Self>,
+        stride: usize,
+        pad: usize,
+        act: u8,
+        epsilon: f64,
+    ) -> (FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>);
+
+    /// Gradients `(dx, dweight, dbias, dgamma, dbeta)` of [`DriveOps::drive_conv_bn`]
+    /// given `z` and the batch statistics it returned and the gradient `dy`
+    /// of its output; `dx` is empty unless `need_dx`.
+    #[allow(clippy::too_many_arguments)]
+    fn drive_conv_bn_backward(
+        x: FloatTensor<Self>,
+        weight: FloatTensor<Self>,
+        z: FloatTensor<Self>,
+        gamma: FloatTensor<Self>,
+        mean: FloatTensor<Self>,
+        variance: FloatTensor<Self>,
+        dy: FloatTensor<Self>,
+        stride: usize,
+        pad: usize,
+        act: u8,
+        epsilon: f64,
+        need_dx: bool,
+    ) -> (FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>);
 
     /// BatchNorm with the batch's statistics: `(output, mean, biased variance)`.
     fn drive_batch_norm(x: FloatTensor<Self>, gamma: FloatTensor<Self>, beta: FloatTensor<Self>, epsilon: f64) -> (FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>);
@@ -109,6 +149,22 @@ pub trait DriveOps: Backend {
 
 static ENABLED: AtomicBool = AtomicBool::new(true);
 
+static FUSED: AtomicBool = AtomicBool::new(true);
+
+/// Turns the fused convolution + BatchNorm operation ([`conv_act_bn`]) on
+/// or off for the whole process, leaving the two operations apart (the
+/// tests compare the two bit for bit). `DRIVE_FUSE_BN=0` starts with it off,
+/// for measuring what the fusion buys.
+pub fn set_fused(on: bool) {
+    FUSED.store(on, Ordering::SeqCst);
+}
+
+fn fused() -> bool {
+    static ENV: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+    let env_off = *ENV.get_or_init(|| std::env::var_os("DRIVE_FUSE_BN").is_some_and(|v| v == "0"));
+    !env_off && FUSED.load(Ordering::SeqCst)
+}
+
 /// Turns drive's fast operations on or off for the whole process (tests
 /// compare the two paths on the same weights). `DRIVE_STOCK_OPS=1` starts
 /// with them off.
@@ -162,6 +218,25 @@ pub fn conv2d_act(x: Tensor<4>, conv: &Conv2d, act: Act) -> Result<Tensor<4>, Te
         return Err(x);
     }
     let y = Dispatch::drive_conv2d(x.into_dispatch(), conv.weight.val().into_dispatch(), bias.val().into_dispatch(), stride, pad, act_code(act));
+    Ok(Tensor::from_dispatch(y))
+}
+
+/// `bn(act(conv(x)))` in training, as one operation on drive's kernels
+/// ([`DriveOps::drive_conv_bn`]), updating the running statistics as
+/// [`batch_norm`] does; `Err(x)` back where it does not apply (not
+/// training, another device, the stock path, the fusion turned off, a
+/// convolution the kernels do not cover), for the two operations apart.
+pub fn conv_act_bn(x: Tensor<4>, conv: &Conv2d, act: Act, bn: &BatchNorm) -> Result<Tensor<4>, Tensor<4>> {
+    let (Some((stride, pad)), Some(bias)) = (conv_geometry(conv), conv.bias.as_ref()) else { return Err(x) };
+    let device = x.device();
+    if !(fused() && device.is_autodiff() && bn.training.is_enabled() && enabled(&device)) {
+        return Err(x);
+    }
+    // Parameters in the order the two operations first touch them (burn initialises them lazily).
+    let (w, b) = (conv.weight.val().into_dispatch(), bias.val().into_dispatch());
+    let (g, beta) = (bn.gamma.val().into_dispatch(), bn.beta.val().into_dispatch());
+    let (y, _z, mean, var) = Dispatch::drive_conv_bn(x.into_dispatch(), w, b, g, beta, stride, pad, act_code(act), bn.epsilon);
+    update_running(bn, Tensor::from_dispatch(mean), Tensor::from_dispatch(var));
     Ok(Tensor::from_dispatch(y))
 }
 

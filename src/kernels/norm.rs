@@ -85,23 +85,33 @@ fn planes(x: &[f32], n: usize, c: usize, hw: usize, ch: usize) -> impl Iterator<
 /// layers is memory-bound).
 pub fn batch_stats(x: &[f32], n: usize, c: usize, hw: usize) -> (Vec<f32>, Vec<f32>) {
     assert_eq!(x.len(), n * c * hw);
-    let m = (n * hw) as f64;
     let stats: Vec<(f32, f32)> = (0..c)
         .into_par_iter()
         .map(|ch| {
-            let parts: Vec<(f64, f64)> = planes(x, n, c, hw, ch)
-                .map(|p| {
-                    let mean_p = sum(p) / hw.max(1) as f64;
-                    (mean_p, sum_sq_dev(p, mean_p as f32))
-                })
-                .collect();
-            let mean = parts.iter().map(|p| p.0).sum::<f64>() / n.max(1) as f64;
-            // Within the planes, plus between their means and the mean.
-            let m2: f64 = parts.iter().map(|&(mp, m2p)| m2p + hw as f64 * (mp - mean) * (mp - mean)).sum();
-            (mean as f32, (m2 / m) as f32)
+            let parts: Vec<(f64, f64)> = planes(x, n, c, hw, ch).map(plane_stats).collect();
+            combine_stats(&parts, hw)
         })
         .collect();
     stats.into_iter().unzip()
+}
+
+/// One plane's mean and sum of squared deviations from it, the part of
+/// [`batch_stats`] a convolution can take while its output is in cache.
+pub fn plane_stats(p: &[f32]) -> (f64, f64) {
+    let mean_p = sum(p) / p.len().max(1) as f64;
+    (mean_p, sum_sq_dev(p, mean_p as f32))
+}
+
+/// A channel's mean and biased variance from its planes' [`plane_stats`]
+/// in image order (each of `hw` elements), combined as Chan et al.'s
+/// parallel variance does.
+pub fn combine_stats(parts: &[(f64, f64)], hw: usize) -> (f32, f32) {
+    let n = parts.len();
+    let m = (n * hw) as f64;
+    let mean = parts.iter().map(|p| p.0).sum::<f64>() / n.max(1) as f64;
+    // Within the planes, plus between their means and the mean.
+    let m2: f64 = parts.iter().map(|&(mp, m2p)| m2p + hw as f64 * (mp - mean) * (mp - mean)).sum();
+    (mean as f32, (m2 / m) as f32)
 }
 
 /// `(x - mean) / sqrt(var + eps) * gamma + beta`.
@@ -123,34 +133,62 @@ pub fn normalize(x: &[f32], n: usize, c: usize, hw: usize, mean: &[f32], var: &[
 /// Gradients `(dx, dgamma, dbeta)` of [`normalize`] with batch statistics.
 #[allow(clippy::too_many_arguments)]
 pub fn backward(x: &[f32], dy: &[f32], n: usize, c: usize, hw: usize, mean: &[f32], var: &[f32], gamma: &[f32], eps: f64) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
-    assert!(x.len() == n * c * hw && dy.len() == x.len());
-    let m = (n * hw) as f64;
-    // Per channel: sum(dy) and sum(dy * (x - mean)).
-    let sums: Vec<(f64, f64)> = (0..c)
-        .into_par_iter()
-        .map(|ch| {
-            let sd: f64 = planes(dy, n, c, hw, ch).map(sum).sum();
-            let sdx: f64 = planes(dy, n, c, hw, ch).zip(planes(x, n, c, hw, ch)).map(|(d, v)| dot_dev(d, v, mean[ch])).sum();
-            (sd, sdx)
-        })
-        .collect();
-    let inv: Vec<f64> = var.iter().map(|v| 1.0 / (*v as f64 + eps).sqrt()).collect();
-    let dbeta: Vec<f32> = sums.iter().map(|s| s.0 as f32).collect();
-    let dgamma: Vec<f32> = sums.iter().zip(&inv).map(|(s, i)| (s.1 * i) as f32).collect();
-    // dx = gamma * inv / m * (m dy - sum(dy) - xhat * sum(dy xhat))
+    let g = Grad::new(x, dy, n, c, hw, mean, var, gamma, eps);
     let fill = |dx: &mut [MaybeUninit<f32>]| {
-        dx.par_chunks_mut(hw).zip(dy.par_chunks(hw).zip(x.par_chunks(hw))).enumerate().for_each(|(i, (o, (d, v)))| {
-            let ch = i % c;
-            let k = (gamma[ch] as f64 * inv[ch]) as f32;
-            let mean_dy = (sums[ch].0 / m) as f32;
-            let proj = (sums[ch].1 * inv[ch] * inv[ch] / m) as f32; // mean(dy xhat) / std
-            let mu = mean[ch];
-            input_grad(o, d, v, k, mean_dy, mu, proj);
-        });
+        dx.par_chunks_mut(hw).zip(dy.par_chunks(hw).zip(x.par_chunks(hw))).enumerate().for_each(|(i, (o, (d, v)))| g.plane(i % c, o, d, v));
     };
     // SAFETY: the planes cover the output, and each writes all of its elements.
     let dx = unsafe { super::written_vec(x.len(), fill) };
-    (dx, dgamma, dbeta)
+    (dx, g.dgamma(), g.dbeta())
+}
+
+/// BatchNorm's backward pass split where a convolution can take its second
+/// half: the per-channel sums over the whole batch first ([`Grad::new`]),
+/// then each plane's input gradient ([`Grad::plane`]), which the producing
+/// convolution's backward pass computes image by image into its scratch,
+/// so the gradient never makes a round trip through memory.
+pub struct Grad {
+    /// Per channel: sum(dy) and sum(dy * (x - mean)).
+    sums: Vec<(f64, f64)>,
+    inv: Vec<f64>,
+    gamma: Vec<f32>,
+    mean: Vec<f32>,
+    m: f64,
+}
+
+impl Grad {
+    #[allow(clippy::too_many_arguments)]
+    pub fn new(x: &[f32], dy: &[f32], n: usize, c: usize, hw: usize, mean: &[f32], var: &[f32], gamma: &[f32], eps: f64) -> Grad {
+        assert!(x.len() == n * c * hw && dy.len() == x.len());
+        let sums: Vec<(f64, f64)> = (0..c)
+            .into_par_iter()
+            .map(|ch| {
+                let sd: f64 = planes(dy, n, c, hw, ch).map(sum).sum();
+                let sdx: f64 = planes(dy, n, c, hw, ch).zip(planes(x, n, c, hw, ch)).map(|(d, v)| dot_dev(d, v, mean[ch])).sum();
+                (sd, sdx)
+            })
+            .collect();
+        let inv = var.iter().map(|v| 1.0 / (*v as f64 + eps).sqrt()).collect();
+        Grad { sums, inv, gamma: gamma.to_vec(), mean: mean.to_vec(), m: (n * hw) as f64 }
+    }
+
+    pub fn dbeta(&self) -> Vec<f32> {
+        self.sums.iter().map(|s| s.0 as f32).collect()
+    }
+
+    pub fn dgamma(&self) -> Vec<f32> {
+        self.sums.iter().zip(&self.inv).map(|(s, i)| (s.1 * i) as f32).collect()
+    }
+
+    /// Channel `ch`'s input gradient over one plane, from its `dy` and `x`:
+    /// dx = gamma * inv / m * (m dy - sum(dy) - xhat * sum(dy xhat)).
+    pub fn plane(&self, ch: usize, dx: &mut [MaybeUninit<f32>], dy: &[f32], x: &[f32]) {
+        let inv = self.inv[ch];
+        let k = (self.gamma[ch] as f64 * inv) as f32;
+        let mean_dy = (self.sums[ch].0 / self.m) as f32;
+        let proj = (self.sums[ch].1 * inv * inv / self.m) as f32; // mean(dy xhat) / std
+        input_grad(dx, dy, x, k, mean_dy, self.mean[ch], proj);
+    }
 }
 
 #[cfg(test)]

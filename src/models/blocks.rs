@@ -95,16 +95,26 @@ impl ConvAct {
 
     pub fn forward(&self, x: Tensor<4>, trace: &mut Trace, name: &str) -> Tensor<4> {
         let [_, cin, _, _] = x.dims();
-        let y = conv_act(&self.conv, self.act, x);
+        let fused = match &self.bn {
+            Some(bn) => crate::fast::conv_act_bn(x, &self.conv, self.act.kernel(), bn),
+            None => Err(x),
+        };
+        let y = match fused {
+            Ok(y) => y,
+            Err(x) => {
+                let y = conv_act(&self.conv, self.act, x);
+                match &self.bn {
+                    Some(bn) => crate::fast::batch_norm(bn, y),
+                    None => y,
+                }
+            }
+        };
         if trace.enabled() {
             let [b, cout, h, w] = y.dims();
             let [k0, k1] = self.conv.kernel_size;
             trace.record(name, &[cout, h, w], (b * cout * h * w * cin * k0 * k1) as u64);
         }
-        match &self.bn {
-            Some(bn) => crate::fast::batch_norm(bn, y),
-            None => y,
-        }
+        y
     }
 }
 
