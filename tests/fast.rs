@@ -137,7 +137,17 @@ fn convolution_and_batch_norm_fused_give_the_two_operations_bits() {
             out.push(vals(bn.running_var.value()));
             out
         };
-        let (fused, apart) = (run(true), run(false));
+        // The profiler's log shows which operations ran: BatchNorm's input
+        // gradient inside a convolution's call only when fused.
+        let fused_ran = |on: bool| {
+            fast::profile::start();
+            let out = run(on);
+            let log = fast::profile::stop();
+            let inside = log.iter().any(|e| e.layer.starts_with("conv") && e.part == fast::profile::Part::NormGrad);
+            assert_eq!(inside, on, "case {i}: fused {on}, but the log says otherwise");
+            out
+        };
+        let (fused, apart) = (fused_ran(true), fused_ran(false));
         fast::set_fused(true);
         assert_eq!(fused.len(), apart.len());
         for (k, (a, b)) in fused.iter().zip(&apart).enumerate() {
