@@ -24,6 +24,7 @@ use drive::fast;
 use drive::models::{Act, ModelConfig, ModelKind, Net};
 use drive::models::Trace;
 use drive::models::blocks::{ConvAct, Dropout2d, Pool, conv_act};
+use drive::models::fire::Fire;
 use drive::runs::config::DataConfig;
 use drive::runs::dataset::Dataset;
 use drive::runs::loader::Loader;
@@ -154,6 +155,47 @@ fn convolution_and_batch_norm_fused_give_the_two_operations_bits() {
             let differ = a.iter().zip(b).filter(|(x, y)| x.to_bits() != y.to_bits()).count();
             assert!(a.len() == b.len() && differ == 0, "case {i}: tensor {k} (output, [dx,] dw, db, dgamma, dbeta, running mean, var): {differ} of {} values differ", a.len());
         }
+    }
+}
+
+/// Fire's BatchNorm over its two expand branches, fused branch by branch
+/// with the halves of its parameters: the same bits as the concatenation
+/// and one BatchNorm.
+#[test]
+fn fires_expand_branches_fused_give_one_batch_norms_bits() {
+    let _serial = serial();
+    let dev = Device::flex().autodiff();
+    dev.seed(50);
+    let x0 = Tensor::<4>::random([6, 16, 11, 20], Distribution::Uniform(-1.0, 1.0), &dev);
+    let r = Tensor::<4>::random([6, 24, 11, 20], Distribution::Uniform(-1.0, 1.0), &dev);
+    let run = |on: bool| {
+        fast::set_fused(on);
+        dev.seed(51);
+        let fire = Fire::new(16, 8, 12, 12, &dev);
+        let x = x0.clone().detach().require_grad();
+        fast::profile::start();
+        let y = fire.forward(x.clone(), &mut Trace::off(), "fire");
+        let g = (y.clone() * r.clone()).sum().backward();
+        let log = fast::profile::stop();
+        let inside = log.iter().any(|e| e.layer.starts_with("conv") && e.part == fast::profile::Part::NormGrad);
+        assert_eq!(inside, on, "fused {on}, but the log says otherwise");
+        let mut out = vec![vals(y), vals(x.grad(&g).unwrap())];
+        for conv in [&fire.squeeze, &fire.expand1, &fire.expand3] {
+            out.push(vals(conv.weight.val().grad(&g).unwrap()));
+            out.push(vals(conv.bias.as_ref().unwrap().val().grad(&g).unwrap()));
+        }
+        out.push(vals(fire.bn.gamma.val().grad(&g).unwrap()));
+        out.push(vals(fire.bn.beta.val().grad(&g).unwrap()));
+        let bn = fire.bn.clone().valid();
+        out.push(vals(bn.running_mean.value()));
+        out.push(vals(bn.running_var.value()));
+        out
+    };
+    let (fused, apart) = (run(true), run(false));
+    fast::set_fused(true);
+    for (k, (a, b)) in fused.iter().zip(&apart).enumerate() {
+        let differ = a.iter().zip(b).filter(|(x, y)| x.to_bits() != y.to_bits()).count();
+        assert!(a.len() == b.len() && differ == 0, "tensor {k} (output, dx, the three convolutions' dw and db, dgamma, dbeta, running mean, var): {differ} of {} values differ", a.len());
     }
 }
 

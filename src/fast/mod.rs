@@ -227,17 +227,58 @@ pub fn conv2d_act(x: Tensor<4>, conv: &Conv2d, act: Act) -> Result<Tensor<4>, Te
 /// training, another device, the stock path, the fusion turned off, a
 /// convolution the kernels do not cover), for the two operations apart.
 pub fn conv_act_bn(x: Tensor<4>, conv: &Conv2d, act: Act, bn: &BatchNorm) -> Result<Tensor<4>, Tensor<4>> {
-    let (Some((stride, pad)), Some(bias)) = (conv_geometry(conv), conv.bias.as_ref()) else { return Err(x) };
-    let device = x.device();
-    if !(fused() && device.is_autodiff() && bn.training.is_enabled() && enabled(&device)) {
+    let Some(geometry) = conv_geometry(conv) else { return Err(x) };
+    if !fusable(&x, bn) {
         return Err(x);
     }
     // Parameters in the order the two operations first touch them (burn initialises them lazily).
-    let (w, b) = (conv.weight.val().into_dispatch(), bias.val().into_dispatch());
-    let (g, beta) = (bn.gamma.val().into_dispatch(), bn.beta.val().into_dispatch());
-    let (y, _z, mean, var) = Dispatch::drive_conv_bn(x.into_dispatch(), w, b, g, beta, stride, pad, act_code(act), bn.epsilon);
-    update_running(bn, Tensor::from_dispatch(mean), Tensor::from_dispatch(var));
-    Ok(Tensor::from_dispatch(y))
+    let (w, b) = conv_params(conv);
+    let (y, mean, var) = conv_bn(x, w, b, geometry, act, bn.gamma.val(), bn.beta.val(), bn.epsilon);
+    update_running(bn, mean, var);
+    Ok(y)
+}
+
+/// Fire's expand branches and the BatchNorm over their concatenation,
+/// `bn(cat(act(e1(s)), act(e3(s))))`, as two fused operations, one per
+/// branch, each with its slice of the BatchNorm's parameters: BatchNorm
+/// is per channel, so the halves' statistics and gradients are the whole
+/// one's. `Err(s)` back where [`conv_act_bn`] would not apply.
+pub fn expand_cat_bn(s: Tensor<4>, e1: &Conv2d, e3: &Conv2d, act: Act, bn: &BatchNorm) -> Result<Tensor<4>, Tensor<4>> {
+    let (Some(g1), Some(g3)) = (conv_geometry(e1), conv_geometry(e3)) else { return Err(s) };
+    if !fusable(&s, bn) {
+        return Err(s);
+    }
+    // Both convolutions' parameters before the BatchNorm's, as apart.
+    let ((w1, b1), (w3, b3)) = (conv_params(e1), conv_params(e3));
+    let (gamma, beta) = (bn.gamma.val(), bn.beta.val());
+    let (c1, c3) = (w1.dims()[0], w3.dims()[0]);
+    let half = |t: &Tensor<1>, first: bool| if first { t.clone().slice([0..c1]) } else { t.clone().slice([c1..c1 + c3]) };
+    let (y1, m1, v1) = conv_bn(s.clone(), w1, b1, g1, act, half(&gamma, true), half(&beta, true), bn.epsilon);
+    let (y3, m3, v3) = conv_bn(s, w3, b3, g3, act, half(&gamma, false), half(&beta, false), bn.epsilon);
+    update_running(bn, Tensor::cat(vec![m1, m3], 0), Tensor::cat(vec![v1, v3], 0));
+    Ok(Tensor::cat(vec![y1, y3], 1))
+}
+
+/// Whether [`conv_act_bn`]'s fusion applies to `x` and `bn`.
+fn fusable(x: &Tensor<4>, bn: &BatchNorm) -> bool {
+    let device = x.device();
+    fused() && device.is_autodiff() && bn.training.is_enabled() && enabled(&device)
+}
+
+/// A convolution's weight and bias, touched in that order (the bias is
+/// there: [`conv_geometry`] checked).
+fn conv_params(conv: &Conv2d) -> (Tensor<4>, Tensor<1>) {
+    let w = conv.weight.val();
+    let b = conv.bias.as_ref().map(|b| b.val()).expect("conv_geometry checked the bias");
+    (w, b)
+}
+
+/// [`DriveOps::drive_conv_bn`]: `(output, batch mean, batch variance)`.
+#[allow(clippy::too_many_arguments)]
+fn conv_bn(x: Tensor<4>, w: Tensor<4>, b: Tensor<1>, (stride, pad): (usize, usize), act: Act, gamma: Tensor<1>, beta: Tensor<1>, eps: f64) -> (Tensor<4>, Tensor<1>, Tensor<1>) {
+    let (x, w, b, g, beta) = (x.into_dispatch(), w.into_dispatch(), b.into_dispatch(), gamma.into_dispatch(), beta.into_dispatch());
+    let (y, _z, mean, var) = Dispatch::drive_conv_bn(x, w, b, g, beta, stride, pad, act_code(act), eps);
+    (Tensor::from_dispatch(y), Tensor::from_dispatch(mean), Tensor::from_dispatch(var))
 }
 
 /// A ceil-mode pool on drive's kernels, or `Err(x)` back where they do not apply.

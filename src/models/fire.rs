@@ -35,11 +35,15 @@ impl Fire {
         let [b, cin, h, w] = x.dims();
         let s = conv_act(&self.squeeze, Act::Elu, x);
         let [_, cs, _, _] = s.dims();
-        let a = conv_act(&self.expand1, Act::Elu, s.clone());
-        let c = conv_act(&self.expand3, Act::Elu, s);
-        let [_, e1, _, _] = a.dims();
-        let [_, e3, _, _] = c.dims();
-        let y = crate::fast::batch_norm(&self.bn, Tensor::cat(vec![a, c], 1));
+        let (e1, e3) = (self.expand1.weight.lazy_shape()[0], self.expand3.weight.lazy_shape()[0]);
+        let y = match crate::fast::expand_cat_bn(s, &self.expand1, &self.expand3, Act::Elu.kernel(), &self.bn) {
+            Ok(y) => y,
+            Err(s) => {
+                let a = conv_act(&self.expand1, Act::Elu, s.clone());
+                let c = conv_act(&self.expand3, Act::Elu, s);
+                crate::fast::batch_norm(&self.bn, Tensor::cat(vec![a, c], 1))
+            }
+        };
         t.record(name, &[e1 + e3, h, w], (b * h * w * (cin * cs + cs * e1 + cs * e3 * 9)) as u64);
         y
     }
