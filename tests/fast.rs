@@ -97,6 +97,15 @@ fn fused_convolution_matches_burn_in_values_and_gradients() {
     }
 }
 
+/// Every tensor of `a` the same bits as `b`'s; `what` names them in order.
+fn assert_same_bits(a: &[Vec<f32>], b: &[Vec<f32>], what: &str) {
+    assert_eq!(a.len(), b.len(), "{what}: as many tensors");
+    for (k, (a, b)) in a.iter().zip(b).enumerate() {
+        let differ = a.iter().zip(b).filter(|(x, y)| x.to_bits() != y.to_bits()).count();
+        assert!(a.len() == b.len() && differ == 0, "{what} #{k}: {differ} of {} values differ", a.len());
+    }
+}
+
 /// The fused convolution + BatchNorm (`fast::conv_act_bn`) is the two
 /// operations in one: it takes BatchNorm's statistics and input gradient
 /// inside the convolution's image loop but does the same arithmetic, so
@@ -150,11 +159,7 @@ fn convolution_and_batch_norm_fused_give_the_two_operations_bits() {
         };
         let (fused, apart) = (fused_ran(true), fused_ran(false));
         fast::set_fused(true);
-        assert_eq!(fused.len(), apart.len());
-        for (k, (a, b)) in fused.iter().zip(&apart).enumerate() {
-            let differ = a.iter().zip(b).filter(|(x, y)| x.to_bits() != y.to_bits()).count();
-            assert!(a.len() == b.len() && differ == 0, "case {i}: tensor {k} (output, [dx,] dw, db, dgamma, dbeta, running mean, var): {differ} of {} values differ", a.len());
-        }
+        assert_same_bits(&fused, &apart, &format!("case {i}: tensor (output, [dx,] dw, db, dgamma, dbeta, running mean, var)"));
     }
 }
 
@@ -193,10 +198,7 @@ fn fires_expand_branches_fused_give_one_batch_norms_bits() {
     };
     let (fused, apart) = (run(true), run(false));
     fast::set_fused(true);
-    for (k, (a, b)) in fused.iter().zip(&apart).enumerate() {
-        let differ = a.iter().zip(b).filter(|(x, y)| x.to_bits() != y.to_bits()).count();
-        assert!(a.len() == b.len() && differ == 0, "tensor {k} (output, dx, the three convolutions' dw and db, dgamma, dbeta, running mean, var): {differ} of {} values differ", a.len());
-    }
+    assert_same_bits(&fused, &apart, "tensor (output, dx, the three convolutions' dw and db, dgamma, dbeta, running mean, var)");
 }
 
 #[test]

@@ -289,8 +289,10 @@ fn conv_forward(x: &FlexTensor, weight: &FlexTensor, bias: &FlexTensor, stride: 
     let p = prof.as_ref();
     // Written whole by `to_nchw_uninit`: not zeroed first.
     let mut out: Vec<f32> = Vec::with_capacity(n * img_y);
-    let mut stats_out = vec![(0f64, 0f64); n * cout];
-    out.spare_capacity_mut()[..n * img_y].par_chunks_mut(img_y).zip(stats_out.par_chunks_mut(cout)).enumerate().for_each_init(
+    // One slot per image when no statistics are wanted (the zip needs a chunk each).
+    let per_image = if stats { cout } else { 1 };
+    let mut stats_out = vec![(0f64, 0f64); n * per_image];
+    out.spare_capacity_mut()[..n * img_y].par_chunks_mut(img_y).zip(stats_out.par_chunks_mut(per_image)).enumerate().for_each_init(
         || (vec![0f32; xl.len()], vec![0f32; yl.len()]),
         |(xb, yb), (i, (o, st))| {
             Op::time(p, Part::Layout, || xl.from_nchw(&xs[i * cin * h * w..(i + 1) * cin * h * w], xb));
@@ -451,11 +453,28 @@ fn grad_through_act(act: u8, y: &[f32], dy: &[f32], out: &mut [f32]) {
     // load inside the branch kept ReLU's scalar and branchy: 14% of an FCN
     // training step).
     match act {
-        1 => map2(y, dy, out, |y, d| if y > 0.0 { d } else { 0.0 }),
-        2 => map2(y, dy, out, |y, d| d * if y > 0.0 { 1.0 } else { y + 1.0 }),
-        3 => map2(y, dy, out, |y, d| d * y * (1.0 - y)),
+        1 => map2(y, dy, out, relu_grad),
+        2 => map2(y, dy, out, elu_grad),
+        3 => map2(y, dy, out, sigmoid_grad),
         _ => out.copy_from_slice(dy),
     }
+}
+
+// Each derivative written once, for both loops: the fused BatchNorm path
+// gives the same bits as the two operations apart only while they agree.
+#[inline(always)]
+fn relu_grad(y: f32, d: f32) -> f32 {
+    if y > 0.0 { d } else { 0.0 }
+}
+
+#[inline(always)]
+fn elu_grad(y: f32, d: f32) -> f32 {
+    d * if y > 0.0 { 1.0 } else { y + 1.0 }
+}
+
+#[inline(always)]
+fn sigmoid_grad(y: f32, d: f32) -> f32 {
+    d * y * (1.0 - y)
 }
 
 /// [`grad_through_act`] with the gradient in `d` replaced by its value
@@ -463,9 +482,9 @@ fn grad_through_act(act: u8, y: &[f32], dy: &[f32], out: &mut [f32]) {
 fn grad_through_act_in_place(act: u8, y: &[f32], d: &mut [f32]) {
     assert_eq!(y.len(), d.len());
     match act {
-        1 => map_in_place(y, d, |y, d| if y > 0.0 { d } else { 0.0 }),
-        2 => map_in_place(y, d, |y, d| d * if y > 0.0 { 1.0 } else { y + 1.0 }),
-        3 => map_in_place(y, d, |y, d| d * y * (1.0 - y)),
+        1 => map_in_place(y, d, relu_grad),
+        2 => map_in_place(y, d, elu_grad),
+        3 => map_in_place(y, d, sigmoid_grad),
         _ => {}
     }
 }
