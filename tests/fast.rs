@@ -21,6 +21,8 @@ use burn::optim::{AdamConfig, GradientsParams};
 use burn::tensor::Gradients;
 use burn::tensor::{Device, Distribution, Tensor};
 use drive::fast;
+use drive::kernels::ConvShape;
+use drive::kernels::winograd::{self, Tiling};
 use drive::models::{Act, ModelConfig, ModelKind, Net};
 use drive::models::Trace;
 use drive::models::blocks::{ConvAct, Dropout2d, Pool, conv_act};
@@ -72,6 +74,10 @@ fn fused_convolution_matches_burn_in_values_and_gradients() {
         (3, 20, 5, 5, 12, 3, 2, 1, Act::Sigmoid),
         (4, 16, 6, 9, 4, 1, 1, 0, Act::Elu),
         (32, 16, 7, 10, 24, 3, 1, 1, Act::Elu),
+        // Big enough for Winograd F(2x2, 3x3) forward and in the input gradient.
+        (8, 12, 19, 26, 16, 3, 1, 1, Act::Elu),
+        (4, 16, 20, 23, 24, 3, 1, 1, Act::Relu),
+        (4, 24, 11, 20, 32, 3, 1, 1, Act::Relu),
     ];
     for (i, (n, cin, h, w, cout, k, s, p, act)) in cases.into_iter().enumerate() {
         dev.seed(i as u64);
@@ -89,7 +95,15 @@ fn fused_convolution_matches_burn_in_values_and_gradients() {
             let grad = |t: Tensor<4>| vals(t.grad(&g).unwrap());
             (vals(y), grad(x), vals(conv.weight.val().grad(&g).unwrap()), vals(conv.bias.as_ref().unwrap().val().grad(&g).unwrap()))
         };
+        let before = winograd::f2_runs();
         let (f, st) = both(run);
+        // F(2x2, 3x3) ran once per image in the forward pass where the
+        // layer is 3x3 stride-1 pad-1, big enough, and not ReLU, and once per
+        // image in the input gradient where its transpose is big enough.
+        let shape = ConvShape { cin, cout, kh: k, kw: k, stride: s, pad: p };
+        let forward = winograd::wins_in_training(Tiling::F2, &shape, oh, ow) && act != Act::Relu;
+        let input_grad = s == 1 && p == 1 && winograd::wins_in_training(Tiling::F2, &ConvShape { cin: cout, cout: cin, ..shape }, h, w);
+        assert_eq!(winograd::f2_runs() - before, n * (forward as usize + input_grad as usize), "case {i}: F(2x2, 3x3) runs");
         for (what, a, b) in [("output", &f.0, &st.0), ("dx", &f.1, &st.1), ("dweight", &f.2, &st.2), ("dbias", &f.3, &st.3)] {
             let e = rel(a, b);
             assert!(e < 1e-4, "case {i} ({n}x{cin}x{h}x{w} -> {cout}, k{k} s{s} p{p} {act:?}): {what} off by {e:e}");

@@ -16,7 +16,7 @@
 use std::ops::Range;
 
 use super::conv::{Act, ConvIo, ConvShape, PackedConv};
-use super::winograd::{self, WinoConv};
+use super::winograd::{self, Tiling, WinoConv};
 use super::layout::Layout;
 use super::simd::{Isa, Portable, Simd};
 
@@ -60,8 +60,9 @@ impl InputGrad {
     /// weights, `dz` the layout of the output gradient (cout channels), and
     /// `(h, w)` the input size. The output gradient's halo must be at least
     /// [`InputGrad::halo_needed`]. With `winograd`, a 3x3 stride-1 pad-1
-    /// convolution's gradient runs as Winograd where [`winograd::wins`].
-    pub fn new(shape: &ConvShape, weight: &[f32], dz: &Layout, lanes: usize, h: usize, w: usize, winograd: bool) -> Self {
+    /// convolution's gradient runs as that Winograd transform where
+    /// [`winograd::wins_in_training`].
+    pub fn new(shape: &ConvShape, weight: &[f32], dz: &Layout, lanes: usize, h: usize, w: usize, winograd: Option<Tiling>) -> Self {
         let ConvShape { cin, cout, kh, kw, stride: s, pad } = *shape;
         let mut phases = Vec::new();
         for a in 0..s {
@@ -86,8 +87,8 @@ impl InputGrad {
                 let conv = PackedConv::new(sh, &wt, None, Act::None, None, dz, lanes, tile);
                 // Stride 1, pad 1: one phase, a pad-1 3x3 convolution of dz (its halo is the padding).
                 let padded = ConvShape { pad: 1, ..sh };
-                let wino = (winograd && s == 1 && pad == 1 && winograd::wins(&padded, h, w)).then(|| {
-                    WinoConv::new(padded, &wt, None, Act::None, None, dz, lanes, winograd::default_tile(lanes, conv.out_blocks), conv.out_blocks)
+                let wino = winograd.filter(|&t| s == 1 && pad == 1 && winograd::wins_in_training(t, &padded, h, w)).map(|t| {
+                    WinoConv::new(t, padded, &wt, None, Act::None, None, dz, lanes, winograd::default_tile(lanes, conv.out_blocks), conv.out_blocks)
                 });
                 phases.push(Phase {
                     conv,
@@ -479,18 +480,19 @@ mod tests {
         let gl = Layout::blocked(s.cout, lanes, oh, ow, halo);
         let mut gb = vec![0f32; gl.len()];
         gl.from_nchw(&g, &mut gb);
-        for winograd in [false, true] {
+        for winograd in [None, Some(Tiling::F4), Some(Tiling::F2)] {
             let ig = InputGrad::new(&s, &wt, &gl, lanes, h, w, winograd);
             let dxl = Layout::blocked(s.cin, lanes, h, w, 1);
             let mut dxb = vec![0f32; dxl.len()];
             unsafe { ig.run(isa, &gb, &gl, &mut dxb, &dxl) };
             let dx = dxl.to_nchw(&dxb);
             for (i, (a, b)) in dx.iter().zip(&rdx).enumerate() {
-                assert!((*a as f64 - b).abs() < 1e-4 * (1.0 + b.abs()), "{isa:?} {s:?} winograd {winograd}: dx[{i}] {a} vs {b}");
+                assert!((*a as f64 - b).abs() < 1e-4 * (1.0 + b.abs()), "{isa:?} {s:?} winograd {winograd:?}: dx[{i}] {a} vs {b}");
             }
             let used = ig.phases.iter().any(|p| p.wino.is_some());
             let (oh, ow) = s.out(h, w);
-            assert_eq!(used, winograd && winograd::wins(&ConvShape { cin: s.cout, cout: s.cin, ..s }, oh, ow), "{s:?}");
+            let wins = |t| winograd::wins_in_training(t, &ConvShape { cin: s.cout, cout: s.cin, ..s }, oh, ow);
+            assert_eq!(used, winograd.is_some_and(wins), "{s:?} {winograd:?}");
         }
         // Weight and bias gradients, from the input with a pixel's channels together.
         let _ = nhwc;

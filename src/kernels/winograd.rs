@@ -1,5 +1,6 @@
 //! Winograd F(4x4, 3x3) for the 3x3 stride-1 convolutions of the
-//! inference plan (Lavin and Gray, 2016): each 4x4 tile of output pixels
+//! inference plan, and F(2x2, 3x3) for training's ([`Tiling`]; Lavin and
+//! Gray, 2016). F(4x4, 3x3): each 4x4 tile of output pixels
 //! comes from a 6x6 patch of input, transformed once per input channel,
 //! multiplied per transform position by pre-transformed weights (36
 //! small matrix products instead of the direct method's 144 multiply-adds
@@ -9,10 +10,14 @@
 //! convolution, on the same [`Layout`] buffers, with the same fused bias,
 //! activation and BatchNorm affine on the store.
 //!
-//! It is not exact: the results differ from the direct convolution's by
-//! rounding (about 1e-6 relative on the nets' activations; the tests hold
-//! it to 1e-4). The plan times it against the direct kernel per layer and
-//! keeps whichever is faster on this CPU (`crate::plan`).
+//! F(2x2, 3x3) does the same with 4x4 patches, 16 products and 4
+//! multiply-adds per pixel, and transform coefficients of 0, +-1 and 1/2.
+//!
+//! Neither is exact: the results differ from the direct convolution's by
+//! rounding (F(4x4, 3x3) about 1e-6 relative on the nets' activations,
+//! F(2x2, 3x3) no more than the direct kernel's own; the tests hold both
+//! to 1e-4). Which layers take which is decided by shape, not the clock
+//! ([`ConvAlgo`]).
 
 #![allow(unsafe_op_in_unsafe_fn)]
 
@@ -55,20 +60,61 @@ impl ConvAlgo {
         }
     }
 
-    /// Whether training's convolutions take Winograd where [`wins`] says:
-    /// only when forced (`DRIVE_CONV=winograd`), read once per process.
-    pub fn in_training() -> bool {
-        static ON: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
-        *ON.get_or_init(|| ConvAlgo::from_env().ok() == Some(ConvAlgo::Winograd))
+    /// The Winograd transform the input gradients of training's 3x3
+    /// stride-1 convolutions take where [`wins_in_training`] says, read
+    /// once per process: F(2x2, 3x3) by default (as accurate as the direct
+    /// kernel: 2.1e-7 of the largest output against f64 where the direct
+    /// kernel is at 3.1e-7, docs/speed.md); F(4x4, 3x3) when forced
+    /// (`DRIVE_CONV=winograd`); none with `DRIVE_CONV=direct`.
+    pub fn in_training_input_grads() -> Option<Tiling> {
+        static ON: std::sync::OnceLock<Option<Tiling>> = std::sync::OnceLock::new();
+        *ON.get_or_init(|| match ConvAlgo::from_env() {
+            Ok(ConvAlgo::Direct) => None,
+            Ok(ConvAlgo::Winograd) => Some(Tiling::F4),
+            _ => Some(Tiling::F2),
+        })
+    }
+
+    /// The same for a forward convolution in training, whose activation
+    /// is `smooth` (not ReLU): F(2x2, 3x3) by default only then. In a ReLU
+    /// layer a forward value that rounds differently can cross zero and
+    /// switch a unit's gradient on or off: either transform moved a fresh
+    /// FCN's gradients (ReLU, max pooling) by 1.3e-3 relative to burn's
+    /// stock ops where the direct kernel stays under 1e-4
+    /// (tests/fast.rs), and 1e-6 of noise on FCN's input alone moves one
+    /// by 1%, while F-RFCN and SqueezeFCN (ELU) moved by 4e-4 under ten
+    /// times that noise (docs/speed.md). The input gradients change no
+    /// forward value, so they take it everywhere.
+    pub fn in_training_forward(smooth: bool) -> Option<Tiling> {
+        Self::in_training_input_grads().filter(|&t| t == Tiling::F4 || smooth)
     }
 }
 
-/// Output pixels per tile side.
-const M: usize = 4;
-/// Input pixels per tile side (M + 3 - 1).
-const T: usize = 6;
-/// Transform positions per tile.
-const POS: usize = T * T;
+/// Which Winograd transform: output tiles of 4x4 (F(4x4, 3x3), 2.25
+/// multiply-adds per output pixel and channel pair, the inference plan's)
+/// or of 2x2 (F(2x2, 3x3), 4 of them: every transform coefficient is 0,
+/// +-1 or 1/2, so it rounds about as the direct sum does, which is what
+/// lets training use it, `crate::fast`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Tiling {
+    F4,
+    F2,
+}
+
+impl Tiling {
+    /// Output pixels per tile side.
+    pub fn m(self) -> usize {
+        match self {
+            Tiling::F4 => 4,
+            Tiling::F2 => 2,
+        }
+    }
+
+    /// Transform positions per tile ((m + 2)^2).
+    pub fn positions(self) -> usize {
+        (self.m() + 2) * (self.m() + 2)
+    }
+}
 
 /// Whether a convolution can run as Winograd F(4x4, 3x3).
 pub fn eligible(s: &ConvShape) -> bool {
@@ -83,6 +129,16 @@ pub fn eligible(s: &ConvShape) -> bool {
 /// for the transforms.
 pub fn wins(shape: &ConvShape, oh: usize, ow: usize) -> bool {
     eligible(shape) && oh.min(ow) >= 8 && shape.cin >= 8
+}
+
+/// Where training takes `tiling` for a convolution (forward, or the
+/// input gradient's as a convolution of the output gradient), for either
+/// transform the same rule as [`wins`]: timed alone on one thread, F(2x2,
+/// 3x3) ran F-RFCN's 12->16 layer at 94x168 1.75x faster than the direct
+/// kernel and its 16->12 input gradient 1.2-1.5x, but its 6-channel first
+/// layer 0.85x (docs/speed.md).
+pub fn wins_in_training(_tiling: Tiling, shape: &ConvShape, oh: usize, ow: usize) -> bool {
+    wins(shape, oh, ow)
 }
 
 /// A tile shape for callers that do not time them (training), for kernels
@@ -135,6 +191,7 @@ struct Group {
 #[derive(Clone, Debug)]
 pub struct WinoConv {
     pub shape: ConvShape,
+    pub tiling: Tiling,
     pub act: Act,
     pub lanes: usize,
     /// Output blocks per matrix product and tiles per product (what the plan tunes).
@@ -154,9 +211,9 @@ pub struct WinoConv {
     shift: Vec<f32>,
 }
 
-/// G g G^T for one 3x3 kernel, as 36 values, position `i * 6 + j`.
-fn transform_kernel(g: &[f64; 9]) -> [f64; POS] {
-    const G: [[f64; 3]; T] = [
+/// G g G^T for one 3x3 kernel, as (m + 2)^2 values, position `i * (m + 2) + j`.
+fn transform_kernel(tiling: Tiling, g: &[f64; 9]) -> Vec<f64> {
+    const G4: [[f64; 3]; 6] = [
         [0.25, 0.0, 0.0],
         [-1.0 / 6.0, -1.0 / 6.0, -1.0 / 6.0],
         [-1.0 / 6.0, 1.0 / 6.0, -1.0 / 6.0],
@@ -164,16 +221,17 @@ fn transform_kernel(g: &[f64; 9]) -> [f64; POS] {
         [1.0 / 24.0, -1.0 / 12.0, 1.0 / 6.0],
         [0.0, 0.0, 1.0],
     ];
-    let mut gg = [[0f64; 3]; T];
-    for (i, row) in gg.iter_mut().enumerate() {
-        for (c, v) in row.iter_mut().enumerate() {
-            *v = (0..3).map(|k| G[i][k] * g[k * 3 + c]).sum();
-        }
-    }
-    let mut u = [0f64; POS];
-    for i in 0..T {
-        for j in 0..T {
-            u[i * T + j] = (0..3).map(|k| gg[i][k] * G[j][k]).sum();
+    const G2: [[f64; 3]; 4] = [[1.0, 0.0, 0.0], [0.5, 0.5, 0.5], [0.5, -0.5, 0.5], [0.0, 0.0, 1.0]];
+    let gm: &[[f64; 3]] = match tiling {
+        Tiling::F4 => &G4,
+        Tiling::F2 => &G2,
+    };
+    let t = gm.len();
+    let gg: Vec<[f64; 3]> = gm.iter().map(|gi| std::array::from_fn(|c| (0..3).map(|k| gi[k] * g[k * 3 + c]).sum())).collect();
+    let mut u = vec![0f64; t * t];
+    for i in 0..t {
+        for j in 0..t {
+            u[i * t + j] = (0..3).map(|k| gg[i][k] * gm[j][k]).sum();
         }
     }
     u
@@ -186,6 +244,7 @@ impl WinoConv {
     // Matrix indices, as in the transforms they implement.
     #[allow(clippy::needless_range_loop)]
     pub fn new(
+        tiling: Tiling,
         shape: ConvShape,
         weight: &[f32],
         bias: Option<&[f32]>,
@@ -197,7 +256,7 @@ impl WinoConv {
         out_blocks: usize,
     ) -> Self {
         let ConvShape { cin, cout, .. } = shape;
-        assert!(eligible(&shape), "Winograd F(4x4, 3x3) is for 3x3 stride-1 pad-1 convolutions, not {shape:?}");
+        assert!(eligible(&shape), "Winograd {tiling:?} is for 3x3 stride-1 pad-1 convolutions, not {shape:?}");
         assert_eq!(weight.len(), cout * cin * 9, "weight size");
         assert_eq!(input.channels(), cin, "input channels");
         assert!(out_blocks.is_multiple_of(nb) && out_blocks * lanes >= cout, "{out_blocks} output blocks for {cout} channels in tiles of {nb}");
@@ -215,19 +274,20 @@ impl WinoConv {
         let depth: usize = groups.iter().map(|g| g.valid).sum();
         let ct = nb * lanes;
         // Every (output, input) channel pair's transformed kernel, once.
-        let mut u = vec![[0f64; POS]; cout * cin];
+        let pos_n = tiling.positions();
+        let mut u = vec![Vec::new(); cout * cin];
         for co in 0..cout {
             for ci in 0..cin {
                 let mut g = [0f64; 9];
                 for (k, v) in g.iter_mut().enumerate() {
                     *v = weight[(co * cin + ci) * 9 + k] as f64;
                 }
-                u[co * cin + ci] = transform_kernel(&g);
+                u[co * cin + ci] = transform_kernel(tiling, &g);
             }
         }
-        let mut weights = Vec::with_capacity(out_blocks * lanes * POS * depth);
+        let mut weights = Vec::with_capacity(out_blocks * lanes * pos_n * depth);
         for t in 0..out_blocks / nb {
-            for pos in 0..POS {
+            for pos in 0..pos_n {
                 for g in &groups {
                     for ci in g.first..g.first + g.valid {
                         for j in 0..ct {
@@ -245,14 +305,14 @@ impl WinoConv {
             Some((s, h)) => (per(Some(s), 1.0), per(Some(h), 0.0)),
             None => (per(None, 1.0), per(None, 0.0)),
         };
-        Self { shape, act, lanes, nb, p, k: 1, out_blocks, groups, depth, weights, bias: per(bias, 0.0), scale, shift }
+        Self { shape, tiling, act, lanes, nb, p, k: 1, out_blocks, groups, depth, weights, bias: per(bias, 0.0), scale, shift }
     }
 
     /// The same with runs of `p` tiles enough for [`TILES_PER_ITEM`] per
     /// work item (one run is the default), where that can pay: None when the
     /// weights a run of output blocks reads fit in L2, or one run is as long.
     pub fn long_items(&self) -> Option<Self> {
-        let weights = POS * self.depth * self.nb * self.lanes * 4;
+        let weights = self.tiling.positions() * self.depth * self.nb * self.lanes * 4;
         let k = TILES_PER_ITEM / self.p;
         (weights > LONG_ITEMS_FROM && k > 1).then(|| Self { k, ..self.clone() })
     }
@@ -264,16 +324,16 @@ impl WinoConv {
             return None;
         }
         let (w, b, aff) = conv.source();
-        Some(Self::new(conv.shape, w, b, conv.act, aff, input, conv.lanes, tile, conv.out_blocks))
+        Some(Self::new(Tiling::F4, conv.shape, w, b, conv.act, aff, input, conv.lanes, tile, conv.out_blocks))
     }
 
     fn tiles_x(&self, ow: usize) -> usize {
-        ow.div_ceil(M)
+        ow.div_ceil(self.tiling.m())
     }
 
     /// Work items: (tile row, `k` runs of `p` tiles along it) pairs.
     pub fn items(&self, oh: usize, ow: usize) -> usize {
-        oh.div_ceil(M) * self.tiles_x(ow).div_ceil(self.k * self.p)
+        oh.div_ceil(self.tiling.m()) * self.tiles_x(ow).div_ceil(self.k * self.p)
     }
 
     /// Runs work items `items` on `isa`.
@@ -282,8 +342,20 @@ impl WinoConv {
     /// As [`super::PackedConv::run`]: `io` describes live buffers of the
     /// layouts this convolution was packed for, and `isa` is this CPU's.
     pub unsafe fn run(&self, isa: Isa, io: &ConvIo, items: Range<usize>) {
+        if self.tiling == Tiling::F2 {
+            F2_RUNS.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        }
         wino_tiles!(run_tile { isa, (self.nb, self.p), with_scratch(c: &WinoConv = self, io: &ConvIo = io, items: Range<usize> = items), })
     }
+}
+
+/// Calls of [`WinoConv::run`] with F(2x2, 3x3) in this process: training
+/// is its only user, so tests can see which convolutions took it.
+static F2_RUNS: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
+
+/// How many times an F(2x2, 3x3) convolution has run in this process.
+pub fn f2_runs() -> usize {
+    F2_RUNS.load(std::sync::atomic::Ordering::Relaxed)
 }
 
 thread_local! {
@@ -309,18 +381,56 @@ fn scratch(len: usize) -> *mut f32 {
 /// entry point's target features.
 #[inline(always)]
 unsafe fn with_scratch<V: Simd, const NB: usize, const P: usize>(c: &WinoConv, io: &ConvIo, items: Range<usize>) {
+    match c.tiling {
+        Tiling::F4 => tiled::<V, NB, P, 4, 6>(c, io, items),
+        Tiling::F2 => tiled::<V, NB, P, 2, 4>(c, io, items),
+    }
+}
+
+/// [`with_scratch`] for output tiles of `M`x`M` from `T`x`T` patches (T = M + 2).
+#[inline(always)]
+unsafe fn tiled<V: Simd, const NB: usize, const P: usize, const M: usize, const T: usize>(c: &WinoConv, io: &ConvIo, items: Range<usize>) {
     debug_assert_eq!(V::L, c.lanes);
-    let vlen = POS * c.k * P * c.groups.len() * V::L;
-    let mlen = c.k * P * POS * NB * V::L;
+    debug_assert_eq!((M, T), (c.tiling.m(), c.tiling.m() + 2));
+    let pos = T * T;
+    let vlen = pos * c.k * P * c.groups.len() * V::L;
+    let mlen = c.k * P * pos * NB * V::L;
     let v = scratch(vlen + mlen);
     for item in items {
-        run_item::<V, NB, P>(c, io, item, v, v.add(vlen));
+        run_item::<V, NB, P, M, T>(c, io, item, v, v.add(vlen));
     }
+}
+
+/// B^T d for one column or row of a patch (`T` = 6 or 4 vectors).
+#[inline(always)]
+unsafe fn input_1d<V: Simd, const T: usize>(d: [V; T]) -> [V; T] {
+    // A slice, so the branch for the other size indexes nothing at compile time.
+    let d: &[V] = &d;
+    if T == 4 {
+        // B^T = [1 0 -1 0; 0 1 1 0; 0 -1 1 0; 0 1 0 -1]
+        let r = [V::sub(d[0], d[2]), V::add(d[1], d[2]), V::sub(d[2], d[1]), V::sub(d[1], d[3])];
+        return std::array::from_fn(|i| r[i]);
+    }
+    let r = input_6(std::array::from_fn(|i| d[i]));
+    std::array::from_fn(|i| r[i])
+}
+
+/// A^T m for one column or row of products (`T` = 6 or 4 vectors, `M` = T - 2 out).
+#[inline(always)]
+unsafe fn output_1d<V: Simd, const T: usize, const M: usize>(m: [V; T]) -> [V; M] {
+    let m: &[V] = &m;
+    if T == 4 {
+        // A^T = [1 1 1 0; 0 1 -1 -1]
+        let r = [V::add(V::add(m[0], m[1]), m[2]), V::sub(V::sub(m[1], m[2]), m[3])];
+        return std::array::from_fn(|i| r[i]);
+    }
+    let r = output_6(std::array::from_fn(|i| m[i]));
+    std::array::from_fn(|i| r[i])
 }
 
 /// B^T d for six vectors (one column or row of a 6x6 patch).
 #[inline(always)]
-unsafe fn input_1d<V: Simd>(d: [V; T]) -> [V; T] {
+unsafe fn input_6<V: Simd>(d: [V; 6]) -> [V; 6] {
     let (four, m4, m5, two) = (V::splat(4.0), V::splat(-4.0), V::splat(-5.0), V::splat(2.0));
     let t0 = V::fma(d[2], m4, d[4]);
     let t1 = V::fma(d[1], m4, d[3]);
@@ -338,7 +448,7 @@ unsafe fn input_1d<V: Simd>(d: [V; T]) -> [V; T] {
 
 /// A^T m for six vectors.
 #[inline(always)]
-unsafe fn output_1d<V: Simd>(m: [V; T]) -> [V; M] {
+unsafe fn output_6<V: Simd>(m: [V; 6]) -> [V; 4] {
     let a = V::add(m[1], m[2]);
     let b = V::sub(m[1], m[2]);
     let c = V::add(m[3], m[4]);
@@ -348,15 +458,15 @@ unsafe fn output_1d<V: Simd>(m: [V; T]) -> [V; M] {
 
 /// One work item: `P` tiles of one tile row, every output block.
 #[inline(always)]
-unsafe fn run_item<V: Simd, const NB: usize, const P: usize>(c: &WinoConv, io: &ConvIo, item: usize, v: *mut f32, m: *mut f32) {
+unsafe fn run_item<V: Simd, const NB: usize, const P: usize, const M: usize, const T: usize>(c: &WinoConv, io: &ConvIo, item: usize, v: *mut f32, m: *mut f32) {
     let tiles_x = c.tiles_x(io.ow);
     let per = c.k * P;
     let runs = tiles_x.div_ceil(per);
     let (ty, tx0) = (item / runs, (item % runs) * per);
-    transform_inputs::<V>(c, io, ty, tx0, per, v);
+    transform_inputs::<V, M, T>(c, io, ty, tx0, per, v);
     for ct in 0..c.out_blocks / NB {
-        products::<V, NB, P>(c, ct, (tiles_x - tx0).div_ceil(P).min(c.k), per, v, m);
-        store_outputs::<V, NB>(c, io, ct, ty, tx0, per.min(tiles_x - tx0), m);
+        products::<V, NB, P>(c, T * T, ct, (tiles_x - tx0).div_ceil(P).min(c.k), per, v, m);
+        store_outputs::<V, NB, M, T>(c, io, ct, ty, tx0, per.min(tiles_x - tx0), m);
     }
 }
 
@@ -364,7 +474,7 @@ unsafe fn run_item<V: Simd, const NB: usize, const P: usize>(c: &WinoConv, io: &
 /// (position-major, so each of the 36 products reads one run).
 #[inline(always)]
 #[allow(clippy::needless_range_loop)]
-unsafe fn transform_inputs<V: Simd>(c: &WinoConv, io: &ConvIo, ty: usize, tx0: usize, per: usize, v: *mut f32) {
+unsafe fn transform_inputs<V: Simd, const M: usize, const T: usize>(c: &WinoConv, io: &ConvIo, ty: usize, tx0: usize, per: usize, v: *mut f32) {
     let tiles_x = c.tiles_x(io.ow);
     let ng = c.groups.len();
     // The padded input: rows and columns 0..oh + 2, 0..ow + 2 from `io.x`.
@@ -391,13 +501,13 @@ unsafe fn transform_inputs<V: Simd>(c: &WinoConv, io: &ConvIo, ty: usize, tx0: u
             // Columns, then rows.
             let mut e = [[V::zero(); T]; T];
             for j in 0..T {
-                let col = input_1d([d[0][j], d[1][j], d[2][j], d[3][j], d[4][j], d[5][j]]);
+                let col = input_1d::<V, T>(std::array::from_fn(|i| d[i][j]));
                 for i in 0..T {
                     e[i][j] = col[i];
                 }
             }
             for (i, row) in e.iter().enumerate() {
-                let r = input_1d(*row);
+                let r = input_1d::<V, T>(*row);
                 for (j, x) in r.iter().enumerate() {
                     x.store(v.add(((i * T + j) * per + t) * ng * V::L + gi * V::L));
                 }
@@ -410,11 +520,11 @@ unsafe fn transform_inputs<V: Simd>(c: &WinoConv, io: &ConvIo, ty: usize, tx0: u
 /// [depth] x [NB vectors], for each run of P tiles while the position's
 /// weights are in L1, into `m`.
 #[inline(always)]
-unsafe fn products<V: Simd, const NB: usize, const P: usize>(c: &WinoConv, ct: usize, runs_here: usize, per: usize, v: *const f32, m: *mut f32) {
+unsafe fn products<V: Simd, const NB: usize, const P: usize>(c: &WinoConv, npos: usize, ct: usize, runs_here: usize, per: usize, v: *const f32, m: *mut f32) {
     let ng = c.groups.len();
     let lanes_ct = NB * V::L;
-    for pos in 0..POS {
-        let w0 = c.weights.as_ptr().add((ct * POS + pos) * c.depth * lanes_ct);
+    for pos in 0..npos {
+        let w0 = c.weights.as_ptr().add((ct * npos + pos) * c.depth * lanes_ct);
         for run in 0..runs_here {
             let mut acc = [[V::zero(); NB]; P];
             let mut wp = w0;
@@ -436,7 +546,7 @@ unsafe fn products<V: Simd, const NB: usize, const P: usize>(c: &WinoConv, ct: u
             }
             for (p, a) in acc.iter().enumerate() {
                 for (b, x) in a.iter().enumerate() {
-                    x.store(m.add((((run * P + p) * POS + pos) * NB + b) * V::L));
+                    x.store(m.add((((run * P + p) * npos + pos) * NB + b) * V::L));
                 }
             }
         }
@@ -447,17 +557,17 @@ unsafe fn products<V: Simd, const NB: usize, const P: usize>(c: &WinoConv, ct: u
 /// activation and affine on the store.
 #[inline(always)]
 #[allow(clippy::needless_range_loop, clippy::too_many_arguments)]
-unsafe fn store_outputs<V: Simd, const NB: usize>(c: &WinoConv, io: &ConvIo, ct: usize, ty: usize, tx0: usize, tiles: usize, m: *const f32) {
+unsafe fn store_outputs<V: Simd, const NB: usize, const M: usize, const T: usize>(c: &WinoConv, io: &ConvIo, ct: usize, ty: usize, tx0: usize, tiles: usize, m: *const f32) {
     let ch = ct * NB * V::L;
     for t in 0..tiles {
         let tx = tx0 + t;
         for b in 0..NB {
             let cb = ch + b * V::L;
             let (bias, scale, shift) = (V::load(c.bias.as_ptr().add(cb)), V::load(c.scale.as_ptr().add(cb)), V::load(c.shift.as_ptr().add(cb)));
-            let mt = m.add((t * POS * NB + b) * V::L);
+            let mt = m.add((t * T * T * NB + b) * V::L);
             let mut f = [[V::zero(); T]; M];
             for j in 0..T {
-                let col = output_1d(std::array::from_fn(|i| V::load(mt.add((i * T + j) * NB * V::L))));
+                let col = output_1d::<V, T, M>(std::array::from_fn(|i| V::load(mt.add((i * T + j) * NB * V::L))));
                 for i in 0..M {
                     f[i][j] = col[i];
                 }
@@ -468,7 +578,7 @@ unsafe fn store_outputs<V: Simd, const NB: usize>(c: &WinoConv, io: &ConvIo, ct:
                 if oy >= io.oh {
                     break;
                 }
-                let out = output_1d(*row);
+                let out = output_1d::<V, T, M>(*row);
                 for (k, o) in out.iter().enumerate() {
                     let ox = tx * M + k;
                     if ox >= io.ow {
@@ -492,6 +602,13 @@ mod tests {
     /// shape, sizes that are not multiples of 4, the net's one-block input,
     /// concatenated blocks with unused lanes, and a write at a later block.
     fn check(isa: Isa, cin: usize, cout: usize, h: usize, w: usize, act: Act, input: &str) {
+        for tiling in [Tiling::F4, Tiling::F2] {
+            check_tiling(isa, tiling, cin, cout, h, w, act, input);
+        }
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn check_tiling(isa: Isa, tiling: Tiling, cin: usize, cout: usize, h: usize, w: usize, act: Act, input: &str) {
         let lanes = isa.lanes();
         let s = ConvShape { cin, cout, kh: 3, kw: 3, stride: 1, pad: 1 };
         let val = |i: usize, m: usize| ((i * 7919 + m) % 1013) as f32 / 1013.0 - 0.5;
@@ -524,7 +641,7 @@ mod tests {
             while yl.blocks.len() < 1 + out_blocks {
                 yl.blocks.push(Block { first: lanes + cout, valid: 0 });
             }
-            let short = WinoConv::new(s, &wt, Some(&bias), act, Some((&sc, &sh)), &xl, lanes, shape, out_blocks);
+            let short = WinoConv::new(tiling, s, &wt, Some(&bias), act, Some((&sc, &sh)), &xl, lanes, shape, out_blocks);
             // Work items of one run of tiles and of several: the same sums, the same bits.
             let mut first: Option<Vec<f32>> = None;
             for k in [1, 2, 5] {
@@ -539,7 +656,7 @@ mod tests {
                 }
                 match &first {
                     None => first = Some(got.clone()),
-                    Some(f) => assert!(f == &got, "{isa:?} {s:?} {input} tile {shape:?}: {k} runs per item changed the bits"),
+                    Some(f) => assert!(f == &got, "{isa:?} {tiling:?} {s:?} {input} tile {shape:?}: {k} runs per item changed the bits"),
                 }
                 for bi in 0..one.blocks.len() {
                     for y in 0..h {
@@ -547,7 +664,7 @@ mod tests {
                             for l in 0..lanes {
                                 let i = yl.at(1 + bi, y, xx) + l;
                                 let (g, e) = (got[i], want[i]);
-                                assert!((g - e).abs() <= 1e-4 * (1.0 + e.abs()), "{isa:?} {s:?} {input} tile {shape:?} at block {bi} ({y}, {xx}) lane {l}: {g} vs {e}");
+                                assert!((g - e).abs() <= 1e-4 * (1.0 + e.abs()), "{isa:?} {tiling:?} {s:?} {input} tile {shape:?} at block {bi} ({y}, {xx}) lane {l}: {g} vs {e}");
                             }
                         }
                     }
@@ -582,7 +699,7 @@ mod tests {
         let make = |cin: usize, cout: usize| {
             let s = ConvShape { cin, cout, kh: 3, kw: 3, stride: 1, pad: 1 };
             let xl = Layout::blocked(cin, cin, 16, 16, 1);
-            WinoConv::new(s, &vec![0.1; cin * cout * 9], None, Act::None, None, &xl, 8, (3, 3), cout.div_ceil(8))
+            WinoConv::new(Tiling::F4, s, &vec![0.1; cin * cout * 9], None, Act::None, None, &xl, 8, (3, 3), cout.div_ceil(8))
         };
         // Nvidia*'s first layer, space-to-depth: 36 x 144 x 24 floats of weights.
         let long = make(144, 24).long_items().expect("498 KB of weights");
@@ -593,9 +710,12 @@ mod tests {
     #[test]
     fn the_kernel_transform_is_exact_on_a_delta() {
         // A delta at the centre tap: the 4x4 output equals the 6x6 patch's centre.
+        const M: usize = 4;
+        const T: usize = 6;
+        const POS: usize = T * T;
         let mut g = [0f64; 9];
         g[4] = 1.0;
-        let u = transform_kernel(&g);
+        let u = transform_kernel(Tiling::F4, &g);
         let d: Vec<f64> = (0..POS).map(|i| (i * 37 % 11) as f64).collect();
         let bt = |v: [f64; T]| -> [f64; T] {
             [4.0 * v[0] - 5.0 * v[2] + v[4], -4.0 * v[1] - 4.0 * v[2] + v[3] + v[4], 4.0 * v[1] - 4.0 * v[2] - v[3] + v[4], -2.0 * v[1] - v[2] + 2.0 * v[3] + v[4], 2.0 * v[1] - v[2] - 2.0 * v[3] + v[4], 4.0 * v[1] - 5.0 * v[3] + v[5]]
@@ -621,6 +741,45 @@ mod tests {
             let y = at(f[i]);
             for j in 0..M {
                 assert!((y[j] - d[(i + 1) * T + j + 1]).abs() < 1e-9, "({i}, {j}): {} vs {}", y[j], d[(i + 1) * T + j + 1]);
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod f2_tests {
+    use super::*;
+
+    /// F(2x2, 3x3) against the direct 3x3 correlation in f64 on one 4x4
+    /// patch, for a random kernel: the transforms are exact in exact arithmetic.
+    #[test]
+    fn f2_transforms_compute_the_correlation() {
+        let g: [f64; 9] = std::array::from_fn(|i| ((i * 13 + 5) % 7) as f64 - 3.0);
+        let d: [f64; 16] = std::array::from_fn(|i| ((i * 37 + 3) % 11) as f64 - 5.0);
+        let u = transform_kernel(Tiling::F2, &g);
+        let bt = |v: [f64; 4]| [v[0] - v[2], v[1] + v[2], v[2] - v[1], v[1] - v[3]];
+        let at = |v: [f64; 4]| [v[0] + v[1] + v[2], v[1] - v[2] - v[3]];
+        let mut e = [[0f64; 4]; 4];
+        for j in 0..4 {
+            let c = bt(std::array::from_fn(|i| d[i * 4 + j]));
+            for i in 0..4 {
+                e[i][j] = c[i];
+            }
+        }
+        let vv: Vec<[f64; 4]> = e.iter().map(|r| bt(*r)).collect();
+        let mm: Vec<[f64; 4]> = (0..4).map(|i| std::array::from_fn(|j| vv[i][j] * u[i * 4 + j])).collect();
+        let mut f = [[0f64; 4]; 2];
+        for j in 0..4 {
+            let c = at(std::array::from_fn(|i| mm[i][j]));
+            for i in 0..2 {
+                f[i][j] = c[i];
+            }
+        }
+        for (i, row) in f.iter().enumerate() {
+            let y = at(*row);
+            for (j, got) in y.iter().enumerate() {
+                let want: f64 = (0..3).flat_map(|ky| (0..3).map(move |kx| (ky, kx))).map(|(ky, kx)| g[ky * 3 + kx] * d[(i + ky) * 4 + j + kx]).sum();
+                assert!((got - want).abs() < 1e-9, "({i}, {j}): {got} vs {want}");
             }
         }
     }
