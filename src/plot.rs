@@ -56,6 +56,10 @@ where
                 PathElement::new(vec![(x, y), (x + 18, y)], color)
             });
         } else {
+            // A one-epoch run's curve is a single point, which a line never draws.
+            if let [p] = pts[..] {
+                chart.draw_series(std::iter::once(Circle::new(p, 4, color.filled()))).map_err(err)?;
+            }
             chart.draw_series(LineSeries::new(pts, style)).map_err(err)?.label(c.name).legend(move |(x, y)| {
                 PathElement::new(vec![(x, y), (x + 18, y)], color)
             });
@@ -206,6 +210,25 @@ where
 
 #[cfg(test)]
 mod tests {
+    use super::*;
+
+    #[test]
+    fn a_one_epoch_runs_losses_show_as_points() {
+        let (w, h) = (900usize, 560usize);
+        let mut buf = vec![0u8; w * h * 3];
+        let curves = [
+            Curve { name: "validation", points: vec![(1.0, 2.3e-3)], dashed: false },
+            Curve { name: "training", points: vec![(1.0, 5.7e-3)], dashed: false },
+        ];
+        draw(BitMapBackend::with_buffer(&mut buf, (w as u32, h as u32)).into_drawing_area(), "t", &curves).unwrap();
+        // Pixels of each curve's colour left of the legend (which sits at the right edge).
+        for (i, c) in curves.iter().enumerate() {
+            let RGBAColor(r, g, b, _) = Palette99::pick(i).to_rgba();
+            let n = (0..h).flat_map(|y| (0..w * 6 / 10).map(move |x| (y * w + x) * 3)).filter(|&o| buf[o..o + 3] == [r, g, b]).count();
+            assert!(n >= 20, "{}: {n} pixels of its colour in the plot area", c.name);
+        }
+    }
+
     #[test]
     fn whole_epochs_are_labelled_without_a_decimal() {
         assert_eq!(super::epoch_label(5.0), "5");
