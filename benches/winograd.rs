@@ -2,7 +2,7 @@
 //! kernel against Winograd F(2x2, 3x3) and F(4x4, 3x3), per image, on the
 //! layer shapes where they differ most (F-RFCN's per-frame CNN at 94x168,
 //! its first 6-channel layer, and a Fire expand at 23x41). Training takes
-//! F(2x2, 3x3) where `kernels::winograd::wins_in_training` says
+//! F(2x2, 3x3) where `kernels::winograd::wins` says
 //! (docs/speed.md). `cargo bench --bench winograd`.
 
 use std::time::Duration;

@@ -22,7 +22,7 @@ use burn::tensor::Gradients;
 use burn::tensor::{Device, Distribution, Tensor};
 use drive::fast;
 use drive::kernels::ConvShape;
-use drive::kernels::winograd::{self, Tiling};
+use drive::kernels::winograd;
 use drive::models::{Act, ModelConfig, ModelKind, Net};
 use drive::models::Trace;
 use drive::models::blocks::{ConvAct, Dropout2d, Pool, conv_act};
@@ -101,8 +101,8 @@ fn fused_convolution_matches_burn_in_values_and_gradients() {
         // layer is 3x3 stride-1 pad-1, big enough, and not ReLU, and once per
         // image in the input gradient where its transpose is big enough.
         let shape = ConvShape { cin, cout, kh: k, kw: k, stride: s, pad: p };
-        let forward = winograd::wins_in_training(Tiling::F2, &shape, oh, ow) && act != Act::Relu;
-        let input_grad = s == 1 && p == 1 && winograd::wins_in_training(Tiling::F2, &ConvShape { cin: cout, cout: cin, ..shape }, h, w);
+        let forward = winograd::wins(&shape, oh, ow) && act != Act::Relu;
+        let input_grad = s == 1 && p == 1 && winograd::wins(&ConvShape { cin: cout, cout: cin, ..shape }, h, w);
         assert_eq!(winograd::f2_runs() - before, n * (forward as usize + input_grad as usize), "case {i}: F(2x2, 3x3) runs");
         for (what, a, b) in [("output", &f.0, &st.0), ("dx", &f.1, &st.1), ("dweight", &f.2, &st.2), ("dbias", &f.3, &st.3)] {
             let e = rel(a, b);

@@ -18,15 +18,12 @@ fn isa() -> Isa {
     Isa::detected()
 }
 
-/// Which Winograd transform, if any, training's 3x3 stride-1 convolutions
-/// take where [`winograd::wins_in_training`]: F(2x2, 3x3) by default, in
-/// the forward pass only where the activation is not ReLU (see the two functions).
+/// Which Winograd transform, if any, a forward convolution with
+/// activation `act` takes in training where [`winograd::wins`]: F(2x2,
+/// 3x3) by default where the activation is not ReLU
+/// ([`winograd::ConvAlgo::in_training_forward`]).
 fn winograd_forward(act: u8) -> Option<winograd::Tiling> {
     winograd::ConvAlgo::in_training_forward(kernel_act(act) != crate::kernels::Act::Relu)
-}
-
-fn winograd_input_grads() -> Option<winograd::Tiling> {
-    winograd::ConvAlgo::in_training_input_grads()
 }
 
 const F32: usize = std::mem::size_of::<f32>();
@@ -281,7 +278,7 @@ fn conv_forward(x: &FlexTensor, weight: &FlexTensor, bias: &FlexTensor, stride: 
     let xl = input_layout(cin, h, w, pad);
     let conv = PackedConv::new(shape, &ws, Some(&bs), kernel_act(act), None, &xl, lanes, tile(cout, lanes));
     let yl = conv.out_layout(h, w, 0);
-    let wino = winograd_forward(act).filter(|&t| winograd::wins_in_training(t, &shape, oh, ow)).map(|t| {
+    let wino = winograd_forward(act).filter(|_| winograd::wins(&shape, oh, ow)).map(|t| {
         WinoConv::new(t, shape, &ws, Some(&bs), kernel_act(act), None, &xl, lanes, winograd::default_tile(lanes, conv.out_blocks), conv.out_blocks)
     });
     let img_y = cout * oh * ow;
@@ -348,7 +345,7 @@ fn conv_backward(x: &FlexTensor, weight: &FlexTensor, ys: &[f32], gs: &[f32], st
     let zl = Layout::blocked(cout, lanes, oh, ow, InputGrad::halo_needed(&shape, h, w));
     let xl = input_layout(cin, h, w, pad);
     let dxl = Layout::blocked(cin, lanes, h, w, 0);
-    let ig = need_dx.then(|| InputGrad::new(&shape, &ws, &zl, lanes, h, w, winograd_input_grads()));
+    let ig = need_dx.then(|| InputGrad::new(&shape, &ws, &zl, lanes, h, w, winograd::ConvAlgo::in_training_input_grads()));
     let wg = WeightGrad::new(isa, &shape, &xl);
     let (img_x, img_y) = (cin * h * w, cout * oh * ow);
     // Written whole by `to_nchw_uninit`: not zeroed first.

@@ -61,7 +61,7 @@ impl InputGrad {
     /// `(h, w)` the input size. The output gradient's halo must be at least
     /// [`InputGrad::halo_needed`]. With `winograd`, a 3x3 stride-1 pad-1
     /// convolution's gradient runs as that Winograd transform where
-    /// [`winograd::wins_in_training`].
+    /// [`winograd::wins`].
     pub fn new(shape: &ConvShape, weight: &[f32], dz: &Layout, lanes: usize, h: usize, w: usize, winograd: Option<Tiling>) -> Self {
         let ConvShape { cin, cout, kh, kw, stride: s, pad } = *shape;
         let mut phases = Vec::new();
@@ -87,7 +87,7 @@ impl InputGrad {
                 let conv = PackedConv::new(sh, &wt, None, Act::None, None, dz, lanes, tile);
                 // Stride 1, pad 1: one phase, a pad-1 3x3 convolution of dz (its halo is the padding).
                 let padded = ConvShape { pad: 1, ..sh };
-                let wino = winograd.filter(|&t| s == 1 && pad == 1 && winograd::wins_in_training(t, &padded, h, w)).map(|t| {
+                let wino = winograd.filter(|_| s == 1 && pad == 1 && winograd::wins(&padded, h, w)).map(|t| {
                     WinoConv::new(t, padded, &wt, None, Act::None, None, dz, lanes, winograd::default_tile(lanes, conv.out_blocks), conv.out_blocks)
                 });
                 phases.push(Phase {
@@ -491,8 +491,8 @@ mod tests {
             }
             let used = ig.phases.iter().any(|p| p.wino.is_some());
             let (oh, ow) = s.out(h, w);
-            let wins = |t| winograd::wins_in_training(t, &ConvShape { cin: s.cout, cout: s.cin, ..s }, oh, ow);
-            assert_eq!(used, winograd.is_some_and(wins), "{s:?} {winograd:?}");
+            let wins = winograd::wins(&ConvShape { cin: s.cout, cout: s.cin, ..s }, oh, ow);
+            assert_eq!(used, winograd.is_some() && wins, "{s:?} {winograd:?}");
         }
         // Weight and bias gradients, from the input with a pixel's channels together.
         let _ = nhwc;

@@ -61,7 +61,7 @@ impl ConvAlgo {
     }
 
     /// The Winograd transform the input gradients of training's 3x3
-    /// stride-1 convolutions take where [`wins_in_training`] says, read
+    /// stride-1 convolutions take where [`wins`] says, read
     /// once per process: F(2x2, 3x3) by default (as accurate as the direct
     /// kernel: 2.1e-7 of the largest output against f64 where the direct
     /// kernel is at 3.1e-7, docs/speed.md); F(4x4, 3x3) when forced
@@ -116,7 +116,7 @@ impl Tiling {
     }
 }
 
-/// Whether a convolution can run as Winograd F(4x4, 3x3).
+/// Whether a convolution can run as Winograd (either [`Tiling`]).
 pub fn eligible(s: &ConvShape) -> bool {
     s.kh == 3 && s.kw == 3 && s.stride == 1 && s.pad == 1
 }
@@ -126,19 +126,13 @@ pub fn eligible(s: &ConvShape) -> bool {
 /// wherever the output is at least 8 pixels on each side and there are at
 /// least 8 input channels. On 5x10 outputs half of each 4x4 tile is
 /// padding, and 4-6 input channels leave the products too shallow to pay
-/// for the transforms.
+/// for the transforms. Training's F(2x2, 3x3) follows the same rule
+/// (forward, or an input gradient as a convolution of the output
+/// gradient): timed alone on one thread it ran F-RFCN's 12->16 layer at
+/// 94x168 and its 16->12 input gradient faster than the direct kernel,
+/// its 6-channel first layer slower (docs/speed.md).
 pub fn wins(shape: &ConvShape, oh: usize, ow: usize) -> bool {
     eligible(shape) && oh.min(ow) >= 8 && shape.cin >= 8
-}
-
-/// Where training takes `tiling` for a convolution (forward, or the
-/// input gradient's as a convolution of the output gradient), for either
-/// transform the same rule as [`wins`]: timed alone on one thread, F(2x2,
-/// 3x3) ran F-RFCN's 12->16 layer at 94x168 1.75x faster than the direct
-/// kernel and its 16->12 input gradient 1.2-1.5x, but its 6-channel first
-/// layer 0.85x (docs/speed.md).
-pub fn wins_in_training(_tiling: Tiling, shape: &ConvShape, oh: usize, ow: usize) -> bool {
-    wins(shape, oh, ow)
 }
 
 /// A tile shape for callers that do not time them (training), for kernels
@@ -211,8 +205,9 @@ pub struct WinoConv {
     shift: Vec<f32>,
 }
 
-/// G g G^T for one 3x3 kernel, as (m + 2)^2 values, position `i * (m + 2) + j`.
-fn transform_kernel(tiling: Tiling, g: &[f64; 9]) -> Vec<f64> {
+/// G g G^T for one 3x3 kernel: (m + 2)^2 values, position `i * (m + 2) + j`
+/// (F(2x2, 3x3) fills the first 16).
+fn transform_kernel(tiling: Tiling, g: &[f64; 9]) -> [f64; 36] {
     const G4: [[f64; 3]; 6] = [
         [0.25, 0.0, 0.0],
         [-1.0 / 6.0, -1.0 / 6.0, -1.0 / 6.0],
@@ -227,8 +222,8 @@ fn transform_kernel(tiling: Tiling, g: &[f64; 9]) -> Vec<f64> {
         Tiling::F2 => &G2,
     };
     let t = gm.len();
-    let gg: Vec<[f64; 3]> = gm.iter().map(|gi| std::array::from_fn(|c| (0..3).map(|k| gi[k] * g[k * 3 + c]).sum())).collect();
-    let mut u = vec![0f64; t * t];
+    let gg: [[f64; 3]; 6] = std::array::from_fn(|i| std::array::from_fn(|c| gm.get(i).map_or(0.0, |gi| (0..3).map(|k| gi[k] * g[k * 3 + c]).sum())));
+    let mut u = [0f64; 36];
     for i in 0..t {
         for j in 0..t {
             u[i * t + j] = (0..3).map(|k| gg[i][k] * gm[j][k]).sum();
@@ -275,7 +270,7 @@ impl WinoConv {
         let ct = nb * lanes;
         // Every (output, input) channel pair's transformed kernel, once.
         let pos_n = tiling.positions();
-        let mut u = vec![Vec::new(); cout * cin];
+        let mut u = vec![[0f64; 36]; cout * cin];
         for co in 0..cout {
             for ci in 0..cin {
                 let mut g = [0f64; 9];
