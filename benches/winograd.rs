@@ -9,6 +9,7 @@ use std::time::Duration;
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use drive::kernels::conv::{tile_shapes_for_lanes, untimed_blocks};
+use drive::kernels::conv_grad::ConvWeightGrad;
 use drive::kernels::winograd::{self, Tiling, WinoConv};
 use drive::kernels::{Act, ConvIo, ConvShape, Isa, Layout, PackedConv};
 
@@ -40,6 +41,27 @@ fn kernels(c: &mut Criterion) {
         for tiling in [Tiling::F2, Tiling::F4] {
             let wc = WinoConv::new(tiling, s, &wt, Some(&bias), Act::Elu, None, &xl, lanes, winograd::default_tile(lanes, direct.out_blocks), direct.out_blocks);
             g.bench_function(format!("{name}_{tiling:?}"), |b| b.iter(|| unsafe { wc.run(isa, &io, 0..wc.items(h, w)) }));
+        }
+    }
+    // Weight gradients: the direct kernel (input with a pixel's channels
+    // together, gradient plain) against F(2x2, 3x3) (both blocked).
+    for (name, cin, cout, h, w) in [("frfcn_12to16_94x168_weight_grad", 12, 16, 94, 168), ("frfcn_6to12_94x168_weight_grad", 6, 12, 94, 168), ("fire_16to16_23x41_weight_grad", 16, 16, 23, 41)] {
+        let s = ConvShape { cin, cout, kh: 3, kw: 3, stride: 1, pad: 1 };
+        let val = |i: usize| ((i * 104729) % 997) as f32 / 997.0 - 0.5;
+        let dz: Vec<f32> = (0..cout * h * w).map(val).collect();
+        let x: Vec<f32> = (0..cin * h * w).map(|i| val(i + 7)).collect();
+        let zl = Layout::blocked(cout, lanes, h, w, 1);
+        let mut zb = vec![0f32; zl.len()];
+        zl.from_nchw(&dz, &mut zb);
+        let mut db = vec![0f32; cout];
+        let direct_xl = Layout::blocked(cin, cin, h, w, 1);
+        for (kind, wino) in [("direct", false), ("F2", true)] {
+            let wg = ConvWeightGrad::new(isa, &s, h, w, &zl, &direct_xl, wino);
+            let xl = wg.input_layout();
+            let mut xb = vec![0f32; xl.len()];
+            xl.from_nchw(&x, &mut xb);
+            let mut totals = vec![0f32; wg.scratch_len()];
+            g.bench_function(format!("{name}_{kind}"), |b| b.iter(|| unsafe { wg.add_image(&xb, &zb, &dz, &mut db, &mut totals) }));
         }
     }
     g.finish();

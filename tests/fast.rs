@@ -22,7 +22,7 @@ use burn::tensor::Gradients;
 use burn::tensor::{Device, Distribution, Tensor};
 use drive::fast;
 use drive::kernels::ConvShape;
-use drive::kernels::winograd;
+use drive::kernels::{winograd, winograd_wgrad};
 use drive::models::{Act, ModelConfig, ModelKind, Net};
 use drive::models::Trace;
 use drive::models::blocks::{ConvAct, Dropout2d, Pool, conv_act};
@@ -74,7 +74,7 @@ fn fused_convolution_matches_burn_in_values_and_gradients() {
         (3, 20, 5, 5, 12, 3, 2, 1, Act::Sigmoid),
         (4, 16, 6, 9, 4, 1, 1, 0, Act::Elu),
         (32, 16, 7, 10, 24, 3, 1, 1, Act::Elu),
-        // Big enough for Winograd F(2x2, 3x3) forward and in the input gradient.
+        // Big enough for Winograd F(2x2, 3x3) forward, in the input gradient and the weight gradient.
         (8, 12, 19, 26, 16, 3, 1, 1, Act::Elu),
         (4, 16, 20, 23, 24, 3, 1, 1, Act::Relu),
         (4, 24, 11, 20, 32, 3, 1, 1, Act::Relu),
@@ -95,7 +95,7 @@ fn fused_convolution_matches_burn_in_values_and_gradients() {
             let grad = |t: Tensor<4>| vals(t.grad(&g).unwrap());
             (vals(y), grad(x), vals(conv.weight.val().grad(&g).unwrap()), vals(conv.bias.as_ref().unwrap().val().grad(&g).unwrap()))
         };
-        let before = winograd::f2_runs();
+        let (before, before_wgrad) = (winograd::f2_runs(), winograd_wgrad::images());
         let (f, st) = both(run);
         // F(2x2, 3x3) ran once per image in the forward pass where the
         // layer is 3x3 stride-1 pad-1, big enough, and not ReLU, and once per
@@ -104,6 +104,8 @@ fn fused_convolution_matches_burn_in_values_and_gradients() {
         let forward = winograd::wins(&shape, oh, ow) && act != Act::Relu;
         let input_grad = s == 1 && p == 1 && winograd::wins(&ConvShape { cin: cout, cout: cin, ..shape }, h, w);
         assert_eq!(winograd::f2_runs() - before, n * (forward as usize + input_grad as usize), "case {i}: F(2x2, 3x3) runs");
+        // And its weight gradient once per image wherever the layer itself is big enough.
+        assert_eq!(winograd_wgrad::images() - before_wgrad, n * winograd::wins(&shape, oh, ow) as usize, "case {i}: F(2x2, 3x3) weight gradients");
         for (what, a, b) in [("output", &f.0, &st.0), ("dx", &f.1, &st.1), ("dweight", &f.2, &st.2), ("dbias", &f.3, &st.3)] {
             let e = rel(a, b);
             assert!(e < 1e-4, "case {i} ({n}x{cin}x{h}x{w} -> {cout}, k{k} s{s} p{p} {act:?}): {what} off by {e:e}");

@@ -10,7 +10,7 @@ use rayon::prelude::*;
 
 use super::profile::{Op, Part};
 use super::{DriveOps, kernel_act};
-use crate::kernels::conv_grad::{InputGrad, WeightGrad};
+use crate::kernels::conv_grad::{ConvWeightGrad, InputGrad};
 use crate::kernels::pool::{pool_planes, pool_planes_backward};
 use crate::kernels::{ConvIo, ConvShape, Isa, Layout, PackedConv, Pool, PoolKind, WinoConv, lstm, norm, winograd};
 
@@ -346,7 +346,10 @@ fn conv_backward(x: &FlexTensor, weight: &FlexTensor, ys: &[f32], gs: &[f32], st
     let xl = input_layout(cin, h, w, pad);
     let dxl = Layout::blocked(cin, lanes, h, w, 0);
     let ig = need_dx.then(|| InputGrad::new(&shape, &ws, &zl, lanes, h, w, winograd::ConvAlgo::in_training_input_grads()));
-    let wg = WeightGrad::new(isa, &shape, &xl);
+    let wg = ConvWeightGrad::new(isa, &shape, h, w, &zl, &xl, winograd::ConvAlgo::in_training_weight_grads());
+    // Winograd's weight gradient reads the output gradient blocked, as the input gradient does.
+    let need_z = need_dx || wg.reads_blocked();
+    let xl = wg.input_layout().clone();
     let (img_x, img_y) = (cin * h * w, cout * oh * ow);
     // Written whole by `to_nchw_uninit`: not zeroed first.
     let mut dx: Vec<f32> = Vec::with_capacity(if need_dx { n * img_x } else { 0 });
@@ -371,16 +374,18 @@ fn conv_backward(x: &FlexTensor, weight: &FlexTensor, ys: &[f32], gs: &[f32], st
             }
         }
         Op::time(p, Part::Layout, || xl.from_nchw(&xs[i * img_x..(i + 1) * img_x], xb));
-        // SAFETY: buffers of the layouts the kernels were built for; ISA detected.
-        Op::time(p, Part::WeightGrad, || unsafe { wg.add_image(xb, dzn, &mut acc.1, totals) });
-        if let (Some(ig), Some(o)) = (&ig, dx_out) {
+        if need_z {
             Op::time(p, Part::Layout, || zl.from_nchw(dzn, zb));
+        }
+        // SAFETY: buffers of the layouts the kernels were built for; ISA detected.
+        Op::time(p, Part::WeightGrad, || unsafe { wg.add_image(xb, zb, dzn, &mut acc.1, totals) });
+        if let (Some(ig), Some(o)) = (&ig, dx_out) {
             Op::time(p, Part::InputGrad, || unsafe { ig.run(isa, zb, &zl, dxb, &dxl) });
             Op::time(p, Part::Layout, || dxl.to_nchw_uninit(dxb, o));
         }
     };
     let scratch = || {
-        let bufs = (vec![0f32; if need_dx { zl.len() } else { 0 }], vec![0f32; xl.len()], vec![0f32; if need_dx { dxl.len() } else { 0 }], vec![0f32; img_y], vec![0f32; wg.scratch_len()]);
+        let bufs = (vec![0f32; if need_z { zl.len() } else { 0 }], vec![0f32; xl.len()], vec![0f32; if need_dx { dxl.len() } else { 0 }], vec![0f32; img_y], vec![0f32; wg.scratch_len()]);
         (bufs, (vec![0f32; nw], vec![0f32; cout]))
     };
     let leaf = |images: std::ops::Range<usize>, mut out: Option<&mut [std::mem::MaybeUninit<f32>]>| {

@@ -17,6 +17,7 @@ use std::ops::Range;
 
 use super::conv::{Act, ConvIo, ConvShape, PackedConv};
 use super::winograd::{self, Tiling, WinoConv};
+use super::winograd_wgrad::WinoWeightGrad;
 use super::layout::Layout;
 use super::simd::{Isa, Portable, Simd};
 
@@ -153,6 +154,71 @@ impl InputGrad {
                 Some(w) => w.run(isa, &io, 0..w.items(p.n_y, p.n_x)),
                 None => p.conv.run(isa, &io, 0..p.conv.items(p.n_y)),
             }
+        }
+    }
+}
+
+/// A convolution's weight and bias gradients by the kernel its shape
+/// takes: Winograd F(2x2, 3x3) for the 3x3 stride-1 pad-1 layers where
+/// [`winograd::wins`] (2.25x fewer multiply-adds), else the direct one.
+#[derive(Clone, Debug)]
+pub enum ConvWeightGrad {
+    Direct(WeightGrad),
+    Winograd(WinoWeightGrad),
+}
+
+impl ConvWeightGrad {
+    /// `zl` is the output gradient's blocked layout, `direct_xl` the input
+    /// layout the direct kernel would read ([`WeightGrad::new`]); with
+    /// `winograd`, eligible shapes take Winograd, which reads its own
+    /// ([`ConvWeightGrad::input_layout`]).
+    pub fn new(isa: Isa, shape: &ConvShape, h: usize, w: usize, zl: &Layout, direct_xl: &Layout, winograd: bool) -> Self {
+        let (oh, ow) = shape.out(h, w);
+        if winograd && winograd::wins(shape, oh, ow) {
+            ConvWeightGrad::Winograd(WinoWeightGrad::new(isa, shape, h, w, zl))
+        } else {
+            ConvWeightGrad::Direct(WeightGrad::new(isa, shape, direct_xl))
+        }
+    }
+
+    /// The layout the input must be in.
+    pub fn input_layout(&self) -> &Layout {
+        match self {
+            ConvWeightGrad::Direct(g) => &g.xl,
+            ConvWeightGrad::Winograd(g) => g.input_layout(),
+        }
+    }
+
+    /// Whether [`ConvWeightGrad::add_image`] reads the blocked output gradient.
+    pub fn reads_blocked(&self) -> bool {
+        matches!(self, ConvWeightGrad::Winograd(_))
+    }
+
+    pub fn scratch_len(&self) -> usize {
+        match self {
+            ConvWeightGrad::Direct(g) => g.scratch_len(),
+            ConvWeightGrad::Winograd(g) => g.scratch_len(),
+        }
+    }
+
+    /// One image's gradients into `db` and the totals: `x` in
+    /// [`ConvWeightGrad::input_layout`], the output gradient blocked as `z`
+    /// (read only where [`ConvWeightGrad::reads_blocked`]) and plain as `dz`.
+    ///
+    /// # Safety
+    /// As [`WeightGrad::add_image`].
+    pub unsafe fn add_image(&self, x: &[f32], z: &[f32], dz: &[f32], db: &mut [f32], totals: &mut [f32]) {
+        match self {
+            ConvWeightGrad::Direct(g) => g.add_image(x, dz, db, totals),
+            ConvWeightGrad::Winograd(g) => g.add_image(x, z, dz, db, totals),
+        }
+    }
+
+    /// The totals into `dw`, zeroed for the next run of images.
+    pub fn finish(&self, totals: &mut [f32], dw: &mut [f32]) {
+        match self {
+            ConvWeightGrad::Direct(g) => g.finish(totals, dw),
+            ConvWeightGrad::Winograd(g) => g.finish(totals, dw),
         }
     }
 }

@@ -46,6 +46,7 @@ pub mod peak;
 pub mod pool;
 pub mod simd;
 pub mod winograd;
+pub mod winograd_wgrad;
 
 pub use conv::{Act, ConvIo, ConvShape, PackedConv};
 pub use layout::{Block, Layout};

@@ -75,6 +75,18 @@ impl ConvAlgo {
         })
     }
 
+    /// Whether training's 3x3 stride-1 convolutions take their weight
+    /// gradients as Winograd F(2x2, 3x3) where [`wins`] says
+    /// (`super::winograd_wgrad`): unless `DRIVE_CONV=direct`, or
+    /// `DRIVE_WINOGRAD_WGRAD=0` (this one alone off, for A/B runs). A
+    /// weight gradient changes no forward value either; there is no
+    /// F(4x4, 3x3) weight gradient, so `DRIVE_CONV=winograd` keeps F(2x2, 3x3) there.
+    pub fn in_training_weight_grads() -> bool {
+        static OFF: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+        let off = *OFF.get_or_init(|| std::env::var_os("DRIVE_WINOGRAD_WGRAD").is_some_and(|v| v == "0"));
+        Self::in_training_input_grads().is_some() && !off
+    }
+
     /// The same for a forward convolution in training, whose activation
     /// is `smooth` (not ReLU): F(2x2, 3x3) by default only then. In a ReLU
     /// layer a forward value that rounds differently can cross zero and
@@ -360,8 +372,9 @@ thread_local! {
 }
 
 /// This thread's scratch, at least `len` floats. The pointer is valid
-/// until the next call on this thread (the kernels never nest).
-fn scratch(len: usize) -> *mut f32 {
+/// until the next call on this thread (the kernels never nest; the
+/// Winograd weight gradient, `super::winograd_wgrad`, shares it).
+pub(super) fn scratch(len: usize) -> *mut f32 {
     SCRATCH.with(|s| {
         let mut s = s.borrow_mut();
         if s.len() < len {
@@ -398,7 +411,7 @@ unsafe fn tiled<V: Simd, const NB: usize, const P: usize, const M: usize, const 
 
 /// B^T d for one column or row of a patch (`T` = 6 or 4 vectors).
 #[inline(always)]
-unsafe fn input_1d<V: Simd, const T: usize>(d: [V; T]) -> [V; T] {
+pub(super) unsafe fn input_1d<V: Simd, const T: usize>(d: [V; T]) -> [V; T] {
     // A slice, so the branch for the other size indexes nothing at compile time.
     let d: &[V] = &d;
     if T == 4 {
