@@ -142,7 +142,9 @@ pub fn eligible(s: &ConvShape) -> bool {
 /// (forward, or an input gradient as a convolution of the output
 /// gradient): timed alone on one thread it ran F-RFCN's 12->16 layer at
 /// 94x168 and its 16->12 input gradient faster than the direct kernel,
-/// its 6-channel first layer slower (docs/speed.md).
+/// its 6-channel first layer slower (docs/speed.md). Its weight gradient
+/// (`super::winograd_wgrad`) the same: 1.6x on that 12->16 layer, slower
+/// on the 6-channel one.
 pub fn wins(shape: &ConvShape, oh: usize, ow: usize) -> bool {
     eligible(shape) && oh.min(ow) >= 8 && shape.cin >= 8
 }
