@@ -343,13 +343,12 @@ fn conv_backward(x: &FlexTensor, weight: &FlexTensor, ys: &[f32], gs: &[f32], st
     let isa = isa();
     let lanes = isa.lanes();
     let zl = Layout::blocked(cout, lanes, oh, ow, InputGrad::halo_needed(&shape, h, w));
-    let xl = input_layout(cin, h, w, pad);
     let dxl = Layout::blocked(cin, lanes, h, w, 0);
     let ig = need_dx.then(|| InputGrad::new(&shape, &ws, &zl, lanes, h, w, winograd::ConvAlgo::in_training_input_grads()));
-    let wg = ConvWeightGrad::new(isa, &shape, h, w, &zl, &xl, winograd::ConvAlgo::in_training_weight_grads());
+    let wg = ConvWeightGrad::new(isa, &shape, h, w, &zl, &input_layout(cin, h, w, pad), winograd::ConvAlgo::in_training_weight_grads());
     // Winograd's weight gradient reads the output gradient blocked, as the input gradient does.
     let need_z = need_dx || wg.reads_blocked();
-    let xl = wg.input_layout().clone();
+    let xl = wg.input_layout();
     let (img_x, img_y) = (cin * h * w, cout * oh * ow);
     // Written whole by `to_nchw_uninit`: not zeroed first.
     let mut dx: Vec<f32> = Vec::with_capacity(if need_dx { n * img_x } else { 0 });

@@ -330,9 +330,7 @@ impl WeightGrad {
         assert_eq!(dz.len(), s.cout * oh * ow, "dz is [cout][OH][OW]");
         assert_eq!(db.len(), s.cout);
         assert_eq!(totals.len(), self.scratch_len(), "the totals of this layer's tiles");
-        for (co, d) in db.iter_mut().enumerate() {
-            *d += super::norm::sum(&dz[co * oh * ow..(co + 1) * oh * ow]) as f32;
-        }
+        add_bias_grad(dz, oh * ow, db);
         match self.isa {
             #[cfg(target_arch = "x86_64")]
             Isa::Avx512 => wgrad_avx512(self, x, dz, totals),
@@ -365,6 +363,14 @@ impl WeightGrad {
                 }
             }
         }
+    }
+}
+
+/// Each output channel's plane of `dz` (`plane` floats) summed into its
+/// bias gradient, the same order whichever weight-gradient kernel runs.
+pub(super) fn add_bias_grad(dz: &[f32], plane: usize, db: &mut [f32]) {
+    for (co, d) in db.iter_mut().enumerate() {
+        *d += super::norm::sum(&dz[co * plane..(co + 1) * plane]) as f32;
     }
 }
 

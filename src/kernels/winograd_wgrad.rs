@@ -54,8 +54,7 @@ const BAND_TILES: usize = 64;
 pub struct WinoWeightGrad {
     isa: Isa,
     shape: ConvShape,
-    h: usize,
-    w: usize,
+    /// The input's layout; its size is the layer's.
     xl: Layout,
     zl: Layout,
     /// Input and output channels rounded up to whole vectors.
@@ -75,7 +74,7 @@ impl WinoWeightGrad {
             "the output gradient in blocks of {lanes} lanes with a halo"
         );
         let (ci_pad, co_pad) = (shape.cin.div_ceil(lanes) * lanes, shape.cout.div_ceil(lanes) * lanes);
-        Self { isa, shape: *shape, h, w, xl: Layout::blocked(shape.cin, lanes, h, w, 2), zl: zl.clone(), ci_pad, co_pad }
+        Self { isa, shape: *shape, xl: Layout::blocked(shape.cin, lanes, h, w, 2), zl: zl.clone(), ci_pad, co_pad }
     }
 
     /// The layout [`WinoWeightGrad::add_image`] takes the input in: blocks
@@ -100,14 +99,12 @@ impl WinoWeightGrad {
     /// # Safety
     /// The ISA given to [`WinoWeightGrad::new`] must be supported by this CPU.
     pub unsafe fn add_image(&self, x: &[f32], z: &[f32], dz: &[f32], db: &mut [f32], totals: &mut [f32]) {
-        let plane = self.h * self.w;
+        let plane = self.xl.h * self.xl.w;
         assert!(x.len() >= self.xl.len() && z.len() >= self.zl.len(), "x and z hold their layouts");
         assert_eq!(dz.len(), self.shape.cout * plane, "dz is [cout][H][W]");
         assert_eq!(db.len(), self.shape.cout);
         assert_eq!(totals.len(), self.scratch_len(), "the totals of this layer");
-        for (co, d) in db.iter_mut().enumerate() {
-            *d += super::norm::sum(&dz[co * plane..(co + 1) * plane]) as f32;
-        }
+        super::conv_grad::add_bias_grad(dz, plane, db);
         IMAGES.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
         match self.isa {
             #[cfg(target_arch = "x86_64")]
@@ -177,14 +174,13 @@ unsafe fn image_avx2(g: &WinoWeightGrad, x: &[f32], z: &[f32], totals: &mut [f32
 #[inline(always)]
 unsafe fn image<V: Simd, const NI: usize>(g: &WinoWeightGrad, x: &[f32], z: &[f32], totals: &mut [f32]) {
     debug_assert_eq!(V::L, g.isa.lanes());
-    let (tiles_y, tiles_x) = (g.h.div_ceil(2), g.w.div_ceil(2));
-    let k_max = BAND_TILES;
+    let (tiles_y, tiles_x) = (g.xl.h.div_ceil(2), g.xl.w.div_ceil(2));
     let (ci_pad, co_pad, cin) = (g.ci_pad, g.co_pad, g.shape.cin);
     // The vector code stays out of closures: one compiles without the
     // entry point's target features. The forward kernels' scratch: the
     // kernels never nest.
-    let vb = scratch(POS * (k_max * (ci_pad + co_pad) + 2 * SKEW));
-    let mb = vb.add(POS * (k_max * ci_pad + SKEW));
+    let vb = scratch(POS * (BAND_TILES * (ci_pad + co_pad) + 2 * SKEW));
+    let mb = vb.add(POS * (BAND_TILES * ci_pad + SKEW));
     let n_tiles = tiles_y * tiles_x;
     let mut t0 = 0;
     while t0 < n_tiles {
