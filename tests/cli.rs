@@ -297,5 +297,17 @@ fn bench_train_layers_takes_a_step_apart_at_one_thread_and_at_two() {
         // At the peak itself the counted multiply-adds take the floor's time.
         let want = r["mmacs_per_sample"].as_f64().unwrap() * 4.0 / r["peak_gmacs"].as_f64().unwrap();
         assert!((compute - want).abs() < 1e-6 * want, "{name}: {compute} vs {want}");
+        // The kernels' own time is the sum of their parts' rows, and with
+        // nothing else in the step its share can only be higher.
+        let kernel_ms = r["kernel_ms"].as_f64().unwrap();
+        let rows: f64 = ["forward kernels", "input gradient kernels", "weight gradient kernels", "LSTMs, forward", "LSTMs, backward"]
+            .iter()
+            .filter_map(|w| parts.iter().find(|p| p["part"].as_str().unwrap().contains(w)))
+            .map(|p| p["ms"].as_f64().unwrap())
+            .sum();
+        assert!((kernel_ms - rows).abs() < 1e-6 * kernel_ms.max(1.0), "{name}: kernels {kernel_ms} ms vs rows {rows}");
+        let bound = r["kernel_bound_share"].as_f64().unwrap();
+        let want = counted * 4.0 / kernel_ms / r["peak_gmacs"].as_f64().unwrap();
+        assert!((bound - want).abs() < 1e-6 * want && bound > r["peak_share"].as_f64().unwrap(), "{name}: bound {bound} vs {want}, {r}");
     }
 }

@@ -217,6 +217,79 @@ fn fires_expand_branches_fused_give_one_batch_norms_bits() {
     assert_same_bits(&fused, &apart, "tensor (output, dx, the three convolutions' dw and db, dgamma, dbeta, running mean, var)");
 }
 
+/// A chain of convolutions whose BatchNorms stay pending (each applied
+/// as the next convolution loads it, `fast::conv_act_pending`) gives the
+/// values, gradients and running statistics of the same layers one by one
+/// (`ConvAct::forward`), to rounding: F-RFCN's and SqueezeFCN's first
+/// three layers at a small size, a stride-2 layer last as theirs is,
+/// ReLU and ELU, and one chain whose first layer has no BatchNorm.
+#[test]
+fn batch_norms_left_pending_between_convolutions_give_the_layers_values_and_gradients() {
+    let _serial = serial();
+    let dev = Device::flex().autodiff();
+    // (batch, channels in, h, w, [(cout, k, stride, pad, act, bn)])
+    type Layer = (usize, usize, usize, usize, Act, bool);
+    let cases: [(usize, usize, usize, usize, [Layer; 3]); 3] = [
+        (6, 6, 19, 33, [(12, 3, 1, 1, Act::Elu, true), (16, 3, 1, 1, Act::Elu, true), (16, 3, 2, 0, Act::Elu, true)]),
+        (4, 5, 17, 16, [(8, 3, 1, 1, Act::Relu, true), (9, 1, 1, 0, Act::Relu, true), (7, 3, 2, 1, Act::Relu, true)]),
+        (3, 4, 12, 14, [(8, 3, 1, 1, Act::Elu, false), (8, 3, 1, 1, Act::Elu, true), (6, 3, 1, 1, Act::Elu, true)]),
+    ];
+    for (i, (n, cin, h, w, layers)) in cases.into_iter().enumerate() {
+        dev.seed(70 + i as u64);
+        let x0 = Tensor::<4>::random([n, cin, h, w], Distribution::Uniform(-1.0, 1.0), &dev);
+        let run = |pending: bool| {
+            dev.seed(80 + i as u64);
+            let mut c = cin;
+            let net: Vec<ConvAct> = layers
+                .iter()
+                .map(|&(cout, k, s, p, act, bn)| {
+                    let l = if bn { ConvAct::new(c, cout, k, s, p, act, &dev) } else { ConvAct::without_bn(c, cout, k, s, p, act, &dev) };
+                    c = cout;
+                    l
+                })
+                .collect();
+            let x = x0.clone().detach().require_grad();
+            fast::profile::start();
+            let y = if pending {
+                let mut f = fast::Feature::Plain(x.clone());
+                for l in &net {
+                    f = l.forward_feature(f, &mut Trace::off(), "c");
+                }
+                f.into_tensor()
+            } else {
+                net.iter().fold(x.clone(), |t, l| l.forward(t, &mut Trace::off(), "c"))
+            };
+            dev.seed(90 + i as u64);
+            let r = Tensor::<4>::random(y.dims(), Distribution::Uniform(-1.0, 1.0), &dev);
+            let g = (y.clone() * r).sum().backward();
+            let log = fast::profile::stop();
+            let mut out = vec![vals(y), vals(x.grad(&g).unwrap())];
+            for l in &net {
+                out.push(vals(l.conv.weight.val().grad(&g).unwrap()));
+                out.push(vals(l.conv.bias.as_ref().unwrap().val().grad(&g).unwrap()));
+                if let Some(bn) = &l.bn {
+                    out.push(vals(bn.gamma.val().grad(&g).unwrap()));
+                    out.push(vals(bn.beta.val().grad(&g).unwrap()));
+                    let bn = bn.clone().valid();
+                    out.push(vals(bn.running_mean.value()));
+                    out.push(vals(bn.running_var.value()));
+                }
+            }
+            // BatchNorm operations of their own: one per BatchNorm apart, only the last one's normalisation pending.
+            let norms = log.iter().filter(|e| e.layer.starts_with("batchnorm") && e.part == fast::profile::Part::Norm).count();
+            (out, norms)
+        };
+        let ((pending, norms_pending), (apart, norms_apart)) = (run(true), run(false));
+        let bns = layers.iter().filter(|l| l.5).count();
+        assert_eq!((norms_pending, norms_apart), (1, bns), "case {i}: BatchNorm passes, pending and apart");
+        assert_eq!(pending.len(), apart.len());
+        for (k, (a, b)) in pending.iter().zip(&apart).enumerate() {
+            let e = rel(a, b);
+            assert!(e < 1e-4, "case {i}: tensor {k} (output, dx, then per layer dw, db[, dgamma, dbeta, running mean, var]) off by {e:e}");
+        }
+    }
+}
+
 #[test]
 fn batch_norm_matches_burn_in_values_gradients_and_running_statistics() {
     let _serial = serial();

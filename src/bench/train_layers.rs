@@ -90,6 +90,15 @@ pub struct TrainLayersReport {
     pub compute_floor_ms: f64,
     #[serde(default)]
     pub memory_floor_ms: f64,
+    /// Mean ms per step in drive's multiply-add kernels alone (the
+    /// convolutions' three passes and the LSTMs), and the share of the peak
+    /// the step would reach were every other pass free: the counted
+    /// multiply-adds over that time. A bound on what fusing the passes
+    /// between kernels can give without the kernels themselves running faster.
+    #[serde(default)]
+    pub kernel_ms: f64,
+    #[serde(default)]
+    pub kernel_bound_share: f64,
     pub layers: Vec<LayerRow>,
     pub parts: Vec<PartRow>,
 }
@@ -184,6 +193,7 @@ fn report(kind: ModelKind, batch: usize, peak_gmacs: f64, bandwidth_gbs: f64, is
     let mmacs_per_sample = (3.0 * crate::models::ModelInfo::of(kind, &Device::flex()).macs as f64 - first_conv) / 1e6;
     let gmacs = mmacs_per_sample * batch as f64 / median_step;
     let bytes_per_step = log.iter().map(|e| e.bytes).sum::<u64>() as f64 / n;
+    let kernel_ms = per_step(log.iter().filter(|e| e.part.is_kernel()).map(|e| e.secs).sum());
     TrainLayersReport {
         model: kind.name().to_string(),
         isa: isa.to_string(),
@@ -201,6 +211,8 @@ fn report(kind: ModelKind, batch: usize, peak_gmacs: f64, bandwidth_gbs: f64, is
         mean_step_ms: mean_step,
         compute_floor_ms: mmacs_per_sample * batch as f64 / peak_gmacs.max(1e-9),
         memory_floor_ms: bytes_per_step / (bandwidth_gbs.max(1e-9) * 1e9) * 1e3,
+        kernel_ms,
+        kernel_bound_share: mmacs_per_sample * batch as f64 / kernel_ms.max(1e-9) / peak_gmacs.max(1e-9),
         layers,
         parts,
     }

@@ -244,8 +244,15 @@ fn print_train_layers(r: &bench::train_layers::TrainLayersReport, out: &mut impl
         r.compute_floor_ms + r.memory_floor_ms,
         r.median_step_ms
     )?;
+    writeln!(
+        out,
+        "  kernels alone: {:.1} ms a step at their measured rates; with every other pass free the step would be at {:.0}% of the peak",
+        r.kernel_ms,
+        r.kernel_bound_share * 100.0
+    )?;
     writeln!(out, "  (BatchNorm, pooling, dropout and LSTM rows: their whole backward op under dinput; other: layout conversions and the activation's derivative,")?;
     writeln!(out, "   and in a convolution with its BatchNorm fused, that BatchNorm's statistics and input gradient; the batchnorm row below it: the rest of that BatchNorm;")?;
+    writeln!(out, "   a BatchNorm left pending between two convolutions has no row: the next one normalises as it loads and takes its backward sums on its dx conversion;")?;
     writeln!(out, "   a layer's GMAC/s: its kernels' multiply-adds over their time; the step's: 3 x the net's forward pass less its first convolution, over the median step;")?;
     writeln!(out, "   GB/s: the bytes a part's passes over whole tensors move to or from memory, over its time, and its share of the measured bandwidth)")?;
     Ok(())

@@ -57,6 +57,48 @@ impl<B: Backend + DriveOps> Backward<B, 5> for ConvBnBackward {
     }
 }
 
+/// `(n, h, w, stride, pad, act, in_norm, stats, in_eps)` of a packed convolution.
+type PackedArgs = (usize, usize, usize, usize, usize, u8, bool, bool, f64);
+
+#[derive(Debug)]
+struct ConvPackedBackward;
+
+impl<B: Backend + DriveOps> Backward<B, 5> for ConvPackedBackward {
+    type State = ([NodeId; 4], B::FloatTensorPrimitive, PackedArgs);
+
+    fn backward(self, ops: Ops<Self::State, 5>, grads: &mut Gradients, checkpointer: &mut Checkpointer) {
+        let dout = grads.consume::<B>(&ops.node);
+        let (ids, out, (n, h, w, stride, pad, act, in_norm, stats, in_eps)) = ops.state;
+        let [x, in_gamma, in_beta, weight] = ids.map(|id| checkpointer.retrieve_node_output::<B::FloatTensorPrimitive>(id));
+        let need_dx = ops.parents[0].is_some();
+        let (dx, dw, db, dg, dbeta) = B::drive_conv_packed_backward(x, in_gamma, in_beta, weight, out, dout, n, h, w, stride, pad, act, in_norm, stats, in_eps, need_dx);
+        for (node, g) in ops.parents.into_iter().zip([dx, dg, dbeta, dw, db]) {
+            if let Some(node) = node {
+                grads.register::<B>(node.id, g);
+            }
+        }
+    }
+}
+
+#[derive(Debug)]
+struct BnApplyBackward;
+
+impl<B: Backend + DriveOps> Backward<B, 3> for BnApplyBackward {
+    type State = ([NodeId; 2], (usize, usize, usize, f64));
+
+    fn backward(self, ops: Ops<Self::State, 3>, grads: &mut Gradients, checkpointer: &mut Checkpointer) {
+        let dy = grads.consume::<B>(&ops.node);
+        let (ids, (n, h, w, eps)) = ops.state;
+        let [packed, gamma] = ids.map(|id| checkpointer.retrieve_node_output::<B::FloatTensorPrimitive>(id));
+        let (dp, dg, db) = B::drive_bn_apply_backward(packed, gamma, dy, n, h, w, eps);
+        for (node, g) in ops.parents.into_iter().zip([dp, dg, db]) {
+            if let Some(node) = node {
+                grads.register::<B>(node.id, g);
+            }
+        }
+    }
+}
+
 #[derive(Debug)]
 struct BatchNormBackward;
 
@@ -282,6 +324,88 @@ impl<B: Backend + DriveOps, C: CheckpointStrategy> DriveOps for Autodiff<B, C> {
         _need_dx: bool,
     ) -> (FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>) {
         unreachable!("drive's convolution + BatchNorm has no second derivative; only its own backward pass calls this, below autodiff")
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn drive_conv_packed(
+        x: FloatTensor<Self>,
+        in_gamma: FloatTensor<Self>,
+        in_beta: FloatTensor<Self>,
+        weight: FloatTensor<Self>,
+        bias: FloatTensor<Self>,
+        n: usize,
+        h: usize,
+        w: usize,
+        stride: usize,
+        pad: usize,
+        act: u8,
+        in_norm: bool,
+        stats: bool,
+        in_eps: f64,
+    ) -> (FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>) {
+        let wrap = <Autodiff<B, C> as AutodiffBackend>::from_inner;
+        let nodes = [x.node(), in_gamma.node(), in_beta.node(), weight.node(), bias.node()];
+        let args = (n, h, w, stride, pad, act, in_norm, stats, in_eps);
+        let run = |x: FloatTensor<Self>, g: FloatTensor<Self>, b: FloatTensor<Self>, weight: FloatTensor<Self>, bias: FloatTensor<Self>| {
+            B::drive_conv_packed(x.into_primitive(), g.into_primitive(), b.into_primitive(), weight.into_primitive(), bias.into_primitive(), n, h, w, stride, pad, act, in_norm, stats, in_eps)
+        };
+        match ConvPackedBackward.prepare::<C>(nodes).compute_bound().stateful() {
+            OpsKind::Tracked(mut prep) => {
+                let ids = [prep.checkpoint(&x), prep.checkpoint(&in_gamma), prep.checkpoint(&in_beta), prep.checkpoint(&weight)];
+                let (out, mean, var) = run(x, in_gamma, in_beta, weight, bias);
+                let out = prep.finish((ids, out.clone(), args), out);
+                (out, wrap(mean), wrap(var))
+            }
+            OpsKind::UnTracked(prep) => {
+                let (out, mean, var) = run(x, in_gamma, in_beta, weight, bias);
+                (prep.finish(out), wrap(mean), wrap(var))
+            }
+        }
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn drive_conv_packed_backward(
+        _x: FloatTensor<Self>,
+        _in_gamma: FloatTensor<Self>,
+        _in_beta: FloatTensor<Self>,
+        _weight: FloatTensor<Self>,
+        _out: FloatTensor<Self>,
+        _dout: FloatTensor<Self>,
+        _n: usize,
+        _h: usize,
+        _w: usize,
+        _stride: usize,
+        _pad: usize,
+        _act: u8,
+        _in_norm: bool,
+        _stats: bool,
+        _in_eps: f64,
+        _need_dx: bool,
+    ) -> (FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>) {
+        unreachable!("drive's packed convolution has no second derivative; only its own backward pass calls this, below autodiff")
+    }
+
+    fn drive_bn_apply(packed: FloatTensor<Self>, gamma: FloatTensor<Self>, beta: FloatTensor<Self>, n: usize, h: usize, w: usize, eps: f64) -> FloatTensor<Self> {
+        match BnApplyBackward.prepare::<C>([packed.node(), gamma.node(), beta.node()]).compute_bound().stateful() {
+            OpsKind::Tracked(mut prep) => {
+                let ids = [prep.checkpoint(&packed), prep.checkpoint(&gamma)];
+                let y = B::drive_bn_apply(packed.into_primitive(), gamma.into_primitive(), beta.into_primitive(), n, h, w, eps);
+                prep.finish((ids, (n, h, w, eps)), y)
+            }
+            OpsKind::UnTracked(prep) => prep.finish(B::drive_bn_apply(packed.into_primitive(), gamma.into_primitive(), beta.into_primitive(), n, h, w, eps)),
+        }
+    }
+
+    fn drive_bn_apply_backward(
+        _packed: FloatTensor<Self>,
+        _gamma: FloatTensor<Self>,
+        _dy: FloatTensor<Self>,
+        _n: usize,
+        _h: usize,
+        _w: usize,
+        _eps: f64,
+    ) -> (FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>) {
+        unreachable!("drive's BatchNorm has no second derivative; only its own backward pass calls this, below autodiff")
     }
 
     fn drive_batch_norm(x: FloatTensor<Self>, gamma: FloatTensor<Self>, beta: FloatTensor<Self>, epsilon: f64) -> (FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>) {

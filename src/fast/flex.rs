@@ -118,6 +118,101 @@ impl DriveOps for Flex {
         (dx, dw, db, tensor(grad.dgamma(), [c]), tensor(grad.dbeta(), [c]))
     }
 
+    #[allow(clippy::too_many_arguments)]
+    fn drive_conv_packed(
+        x: FlexTensor,
+        in_gamma: FlexTensor,
+        in_beta: FlexTensor,
+        weight: FlexTensor,
+        bias: FlexTensor,
+        n: usize,
+        h: usize,
+        w: usize,
+        stride: usize,
+        pad: usize,
+        act: u8,
+        in_norm: bool,
+        stats: bool,
+        in_eps: f64,
+    ) -> (FlexTensor, FlexTensor, FlexTensor) {
+        let xv = values(&x);
+        let (c, split) = packed_input(&xv, &in_gamma, &in_beta, n, h, w, in_norm, in_eps);
+        let cout = dims4(&weight)[0];
+        let (out, dims, parts) = conv_forward_on(&xv[..n * c * h * w], [n, c, h, w], split.as_ref(), &weight, &bias, stride, pad, act, stats, 2 * cout);
+        if !stats {
+            return (tensor(out, dims), tensor(Vec::new(), [0]), tensor(Vec::new(), [0]));
+        }
+        let hw = dims[2] * dims[3];
+        let (mean, var): (Vec<f32>, Vec<f32>) = (0..cout).map(|ch| norm::combine_stats(&(0..n).map(|i| parts[i * cout + ch]).collect::<Vec<_>>(), hw)).unzip();
+        (pack_bn(out, &mean, &var), tensor(mean, [cout]), tensor(var, [cout]))
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn drive_conv_packed_backward(
+        x: FlexTensor,
+        in_gamma: FlexTensor,
+        in_beta: FlexTensor,
+        weight: FlexTensor,
+        out: FlexTensor,
+        dout: FlexTensor,
+        n: usize,
+        h: usize,
+        w: usize,
+        stride: usize,
+        pad: usize,
+        act: u8,
+        in_norm: bool,
+        stats: bool,
+        in_eps: f64,
+        need_dx: bool,
+    ) -> (FlexTensor, FlexTensor, FlexTensor, FlexTensor, FlexTensor) {
+        let xv = values(&x);
+        let (c, split) = packed_input(&xv, &in_gamma, &in_beta, n, h, w, in_norm, in_eps);
+        let [cout, _, k, _] = dims4(&weight);
+        let (oh, ow) = ConvShape { cin: c, cout, kh: k, kw: k, stride, pad }.out(h, w);
+        let (ov, dv) = (values(&out), values(&dout));
+        let (ys, gs, grad) = if stats {
+            // A packed output's gradient: at the values, then at the means and the variances.
+            let ((ys, mean, _), (gs, dmean, dvar)) = (unpack_bn(&ov, cout), unpack_bn(&dv, cout));
+            (ys, gs, Some(norm::Grad::from_split(mean, dmean, dvar, n, oh * ow)))
+        } else {
+            (&ov[..], &dv[..], None)
+        };
+        let (dx, dw, db, sums) = conv_backward_on(&xv[..n * c * h * w], [n, c, h, w], split.as_ref(), &weight, ys, gs, stride, pad, act, need_dx || in_norm, grad.as_ref());
+        let empty = || tensor(Vec::new(), [0]);
+        match split {
+            Some(sp) => {
+                let [dmean, dvar, dgamma, dbeta] = sp.finish(&sums);
+                (pack_bn(dx, &dmean, &dvar), dw, db, tensor(dgamma, [c]), tensor(dbeta, [c]))
+            }
+            None if need_dx => (tensor(dx, [n, c, h, w]), dw, db, empty(), empty()),
+            None => (empty(), dw, db, empty(), empty()),
+        }
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn drive_bn_apply(packed: FlexTensor, gamma: FlexTensor, beta: FlexTensor, n: usize, h: usize, w: usize, eps: f64) -> FlexTensor {
+        let (pv, g) = (values(&packed), values(&gamma));
+        let (c, hw) = (g.len(), h * w);
+        let (z, mean, var) = unpack_bn(&pv, c);
+        let prof = Op::begin(false);
+        let y = norm::normalize(z, n, c, hw, mean, var, &g, &values(&beta), eps);
+        end_whole(prof, || format!("batchnorm {c} at {h}x{w}"), Part::Norm, 2 * z.len() * F32);
+        tensor(y, [n, c, h, w])
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn drive_bn_apply_backward(packed: FlexTensor, gamma: FlexTensor, dy: FlexTensor, n: usize, h: usize, w: usize, eps: f64) -> (FlexTensor, FlexTensor, FlexTensor) {
+        let (pv, g) = (values(&packed), values(&gamma));
+        let (c, hw) = (g.len(), h * w);
+        let (z, mean, var) = unpack_bn(&pv, c);
+        let prof = Op::begin(true);
+        let (dx, [dmean, dvar, dgamma, dbeta]) = norm::backward_split(z, &values(&dy), n, c, hw, mean, var, &g, eps);
+        // dy and x read, dx written, image by image.
+        end_whole(prof, || format!("batchnorm {c} at {h}x{w}"), Part::NormGrad, 3 * z.len() * F32);
+        (pack_bn(dx, &dmean, &dvar), tensor(dgamma, [c]), tensor(dbeta, [c]))
+    }
+
     fn drive_conv2d_backward(
         x: FlexTensor,
         weight: FlexTensor,
@@ -264,16 +359,63 @@ impl DriveOps for Flex {
     }
 }
 
+/// The channels of a [`DriveOps::drive_conv_packed`] input of `n` images
+/// of `h` x `w`, and, when `in_norm`, the BatchNorm its loads apply.
+#[allow(clippy::too_many_arguments)]
+fn packed_input(xv: &[f32], gamma: &FlexTensor, beta: &FlexTensor, n: usize, h: usize, w: usize, in_norm: bool, eps: f64) -> (usize, Option<norm::Split>) {
+    if !in_norm {
+        return (xv.len() / (n * h * w).max(1), None);
+    }
+    let g = values(gamma);
+    let c = g.len();
+    assert_eq!(xv.len(), (n * h * w + 2) * c, "a packed input: values, means, variances");
+    let (_, mean, var) = unpack_bn(xv, c);
+    (c, Some(norm::Split::new(mean, var, &g, &values(beta), eps)))
+}
+
+/// A packed tensor's values, means and variances ([`DriveOps::drive_conv_packed`]), `c` channels.
+fn unpack_bn(v: &[f32], c: usize) -> (&[f32], &[f32], &[f32]) {
+    let len = v.len() - 2 * c;
+    (&v[..len], &v[len..len + c], &v[len + c..])
+}
+
+/// `values` with the per-channel `a` and `b` after them, as one packed tensor.
+fn pack_bn(mut values: Vec<f32>, a: &[f32], b: &[f32]) -> FlexTensor {
+    values.extend_from_slice(a);
+    values.extend_from_slice(b);
+    let len = values.len();
+    tensor(values, [len])
+}
+
 /// `act(conv(x) + bias)` as NCHW values and their dimensions, with each
 /// output plane's [`norm::plane_stats`] (`[N][C]`) when `stats`: taken
 /// image by image right after the output is written, while it is still in
 /// cache, which saves the BatchNorm that follows one read of it.
 fn conv_forward(x: &FlexTensor, weight: &FlexTensor, bias: &FlexTensor, stride: usize, pad: usize, act: u8, stats: bool) -> (Vec<f32>, [usize; 4], Vec<(f64, f64)>) {
-    let [n, cin, h, w] = dims4(x);
+    conv_forward_on(&values(x), dims4(x), None, weight, bias, stride, pad, act, stats, 0)
+}
+
+/// [`conv_forward`] on an input of dimensions `[n, cin, h, w]` given as
+/// values, normalised image by image as it is loaded where `input` says
+/// (a BatchNorm whose output was never written, [`norm::Split`]), the
+/// output vector with room for `spare` more floats after it.
+#[allow(clippy::too_many_arguments)]
+fn conv_forward_on(
+    xs: &[f32],
+    [n, cin, h, w]: [usize; 4],
+    input: Option<&norm::Split>,
+    weight: &FlexTensor,
+    bias: &FlexTensor,
+    stride: usize,
+    pad: usize,
+    act: u8,
+    stats: bool,
+    spare: usize,
+) -> (Vec<f32>, [usize; 4], Vec<(f64, f64)>) {
     let [cout, _, kh, kw] = dims4(weight);
     let shape = ConvShape { cin, cout, kh, kw, stride, pad };
     let (oh, ow) = shape.out(h, w);
-    let (xs, ws, bs) = (values(x), values(weight), values(bias));
+    let (ws, bs) = (values(weight), values(bias));
     let lanes = isa().lanes();
     let xl = input_layout(cin, h, w, pad);
     let conv = PackedConv::new(shape, &ws, Some(&bs), kernel_act(act), None, &xl, lanes, tile(cout, lanes));
@@ -285,14 +427,19 @@ fn conv_forward(x: &FlexTensor, weight: &FlexTensor, bias: &FlexTensor, stride: 
     let prof = Op::begin(false);
     let p = prof.as_ref();
     // Written whole by `to_nchw_uninit`: not zeroed first.
-    let mut out: Vec<f32> = Vec::with_capacity(n * img_y);
+    let mut out: Vec<f32> = Vec::with_capacity(n * img_y + spare);
     // One slot per image when no statistics are wanted (the zip needs a chunk each).
     let per_image = if stats { cout } else { 1 };
     let mut stats_out = vec![(0f64, 0f64); n * per_image];
+    let img_x = cin * h * w;
     out.spare_capacity_mut()[..n * img_y].par_chunks_mut(img_y).zip(stats_out.par_chunks_mut(per_image)).enumerate().for_each_init(
         || (vec![0f32; xl.len()], vec![0f32; yl.len()]),
         |(xb, yb), (i, (o, st))| {
-            Op::time(p, Part::Layout, || xl.from_nchw(&xs[i * cin * h * w..(i + 1) * cin * h * w], xb));
+            let xi = &xs[i * img_x..(i + 1) * img_x];
+            Op::time(p, Part::Layout, || match input {
+                Some(sp) => xl.from_nchw_affine(xi, xb, &sp.s, &sp.t),
+                None => xl.from_nchw(xi, xb),
+            });
             let io = ConvIo::new(&shape, xb, &xl, yb, &yl, 0);
             // SAFETY: buffers of the layouts the conv was packed for; ISA detected.
             Op::time(p, Part::Forward, || unsafe {
@@ -335,11 +482,35 @@ fn conv_forward(x: &FlexTensor, weight: &FlexTensor, bias: &FlexTensor, stride: 
 /// works in, instead of a whole tensor written and read back.
 #[allow(clippy::too_many_arguments)]
 fn conv_backward(x: &FlexTensor, weight: &FlexTensor, ys: &[f32], gs: &[f32], stride: usize, pad: usize, act: u8, need_dx: bool, bn: Option<&norm::Grad>) -> (FlexTensor, FlexTensor, FlexTensor) {
-    let [n, cin, h, w] = dims4(x);
+    let dims = dims4(x);
+    let (dx, dw, db, _) = conv_backward_on(&values(x), dims, None, weight, ys, gs, stride, pad, act, need_dx, bn);
+    let [n, cin, h, w] = dims;
+    (if need_dx { tensor(dx, [n, cin, h, w]) } else { tensor(dx, [0, cin, h, w]) }, dw, db)
+}
+
+/// [`conv_backward`] on an input given as values of dimensions `[n, cin,
+/// h, w]`, normalised as it is loaded where `input` says (as
+/// [`conv_forward_on`] took it): then `dx` is handed back split, as
+/// [`norm::Split::row`] leaves it, with each image's sums. `dx` is empty
+/// unless `need_dx`.
+#[allow(clippy::too_many_arguments, clippy::type_complexity)]
+fn conv_backward_on(
+    xs: &[f32],
+    [n, cin, h, w]: [usize; 4],
+    input: Option<&norm::Split>,
+    weight: &FlexTensor,
+    ys: &[f32],
+    gs: &[f32],
+    stride: usize,
+    pad: usize,
+    act: u8,
+    need_dx: bool,
+    bn: Option<&norm::Grad>,
+) -> (Vec<f32>, FlexTensor, FlexTensor, Vec<Vec<(f64, f64)>>) {
     let [cout, _, kh, kw] = dims4(weight);
     let shape = ConvShape { cin, cout, kh, kw, stride, pad };
     let (oh, ow) = shape.out(h, w);
-    let (xs, ws) = (values(x), values(weight));
+    let ws = values(weight);
     let isa = isa();
     let lanes = isa.lanes();
     let zl = Layout::blocked(cout, lanes, oh, ow, InputGrad::halo_needed(&shape, h, w));
@@ -355,6 +526,8 @@ fn conv_backward(x: &FlexTensor, weight: &FlexTensor, ys: &[f32], gs: &[f32], st
     let nw = cout * cin * kh * kw;
     let prof = Op::begin(true);
     let p = prof.as_ref();
+    // Each image's sums for a BatchNorm before the input, in its own slot: added in image order after.
+    let input_sums: Vec<std::sync::OnceLock<Vec<(f64, f64)>>> = (0..if input.is_some() && need_dx { n } else { 0 }).map(|_| std::sync::OnceLock::new()).collect();
     let per_image = |i: usize, (zb, xb, dxb, dzn, totals): &mut (Vec<f32>, Vec<f32>, Vec<f32>, Vec<f32>, Vec<f32>), acc: &mut (Vec<f32>, Vec<f32>), dx_out: Option<&mut [std::mem::MaybeUninit<f32>]>| {
         // dz = dy * act'(y), then the weight gradient from it and, blocked, the input gradient.
         let (yi, gi) = (&ys[i * img_y..(i + 1) * img_y], &gs[i * img_y..(i + 1) * img_y]);
@@ -372,7 +545,11 @@ fn conv_backward(x: &FlexTensor, weight: &FlexTensor, ys: &[f32], gs: &[f32], st
                 Op::time(p, Part::ActGrad, || grad_through_act_in_place(act, yi, dzn));
             }
         }
-        Op::time(p, Part::Layout, || xl.from_nchw(&xs[i * img_x..(i + 1) * img_x], xb));
+        let xi = &xs[i * img_x..(i + 1) * img_x];
+        Op::time(p, Part::Layout, || match input {
+            Some(sp) => xl.from_nchw_affine(xi, xb, &sp.s, &sp.t),
+            None => xl.from_nchw(xi, xb),
+        });
         if need_z {
             Op::time(p, Part::Layout, || zl.from_nchw(dzn, zb));
         }
@@ -380,7 +557,15 @@ fn conv_backward(x: &FlexTensor, weight: &FlexTensor, ys: &[f32], gs: &[f32], st
         Op::time(p, Part::WeightGrad, || unsafe { wg.add_image(xb, zb, dzn, &mut acc.1, totals) });
         if let (Some(ig), Some(o)) = (&ig, dx_out) {
             Op::time(p, Part::InputGrad, || unsafe { ig.run(isa, zb, &zl, dxb, &dxl) });
-            Op::time(p, Part::Layout, || dxl.to_nchw_uninit(dxb, o));
+            match input {
+                None => Op::time(p, Part::Layout, || dxl.to_nchw_uninit(dxb, o)),
+                Some(sp) => {
+                    // The BatchNorm's sums on each row as it leaves the blocks, in L1.
+                    let mut acc = norm::RowSums::new(cin);
+                    Op::time(p, Part::Layout, || dxl.to_nchw_rows(dxb, o, |c, y, row| sp.row(&mut acc, c, row, &xi[(c * h + y) * w..(c * h + y + 1) * w])));
+                    input_sums[i].set(acc.finish()).expect("each image once");
+                }
+            }
         }
     };
     let scratch = || {
@@ -403,7 +588,8 @@ fn conv_backward(x: &FlexTensor, weight: &FlexTensor, ys: &[f32], gs: &[f32], st
         // From memory: y and dy into the derivative, x (and dx out) through the conversions.
         // With a BatchNorm after it, its input gradient reads them and the derivative works in cache.
         let act_bytes = (2 * n * img_y * F32) as u64;
-        let layout_bytes = ((1 + need_dx as usize) * n * img_x * F32) as u64;
+        // A pending BatchNorm's sums on dx read x once more.
+        let layout_bytes = ((1 + need_dx as usize + input.is_some() as usize) * n * img_x * F32) as u64;
         op.end(conv_label(&shape, h, w), Part::WeightGrad, |part| match part {
             Part::WeightGrad | Part::InputGrad => (macs, 0),
             Part::ActGrad if bn.is_none() => (0, act_bytes),
@@ -412,14 +598,12 @@ fn conv_backward(x: &FlexTensor, weight: &FlexTensor, ys: &[f32], gs: &[f32], st
             _ => (0, 0),
         });
     }
-    let dx = if need_dx {
+    if need_dx {
         // SAFETY: `to_nchw_uninit` wrote every image's chunk whole.
         unsafe { dx.set_len(n * img_x) };
-        tensor(dx, [n, cin, h, w])
-    } else {
-        tensor(vec![0f32; 0], [0, cin, h, w])
-    };
-    (dx, tensor(dw, [cout, cin, kh, kw]), tensor(db, [cout]))
+    }
+    let sums = input_sums.into_iter().map(|s| s.into_inner().expect("every image ran")).collect();
+    (dx, tensor(dw, [cout, cin, kh, kw]), tensor(db, [cout]), sums)
 }
 
 /// A layer named by its geometry, the same in its forward and backward rows.

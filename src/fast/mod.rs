@@ -91,6 +91,73 @@ pub trait DriveOps: Backend {
         need_dx: bool,
     ) -> (FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>);
 
+    /// [`DriveOps::drive_conv2d`] on `[n, c, h, w]` values held, when
+    /// `in_norm`, as a BatchNorm's input with its batch statistics after
+    /// them (the packed form: the `n * c * h * w` values, then `c` means,
+    /// then `c` biased variances), normalised with `in_gamma`, `in_beta`
+    /// and `in_eps` as each image is loaded, so that BatchNorm's output is
+    /// never written. With `stats`, the output is packed the same way
+    /// (its batch statistics after it), for the next layer to normalise.
+    /// Returns `(output, mean, variance)`, the last two empty without `stats`.
+    #[allow(clippy::too_many_arguments)]
+    fn drive_conv_packed(
+        x: FloatTensor<Self>,
+        in_gamma: FloatTensor<Self>,
+        in_beta: FloatTensor<Self>,
+        weight: FloatTensor<Self>,
+        bias: FloatTensor<Self>,
+        n: usize,
+        h: usize,
+        w: usize,
+        stride: usize,
+        pad: usize,
+        act: u8,
+        in_norm: bool,
+        stats: bool,
+        in_eps: f64,
+    ) -> (FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>);
+
+    /// Gradients `(dx, dweight, dbias, din_gamma, din_beta)` of
+    /// [`DriveOps::drive_conv_packed`] from its output and the gradient
+    /// there; packed gradients (of a packed input or output) are the
+    /// gradient at the values through the affine map, then those of the
+    /// means and the variances. `dx` is empty unless `need_dx` or `in_norm`.
+    #[allow(clippy::too_many_arguments)]
+    fn drive_conv_packed_backward(
+        x: FloatTensor<Self>,
+        in_gamma: FloatTensor<Self>,
+        in_beta: FloatTensor<Self>,
+        weight: FloatTensor<Self>,
+        out: FloatTensor<Self>,
+        dout: FloatTensor<Self>,
+        n: usize,
+        h: usize,
+        w: usize,
+        stride: usize,
+        pad: usize,
+        act: u8,
+        in_norm: bool,
+        stats: bool,
+        in_eps: f64,
+        need_dx: bool,
+    ) -> (FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>);
+
+    /// A packed BatchNorm input ([`DriveOps::drive_conv_packed`]) normalised: `[n, c, h, w]`.
+    #[allow(clippy::too_many_arguments)]
+    fn drive_bn_apply(packed: FloatTensor<Self>, gamma: FloatTensor<Self>, beta: FloatTensor<Self>, n: usize, h: usize, w: usize, eps: f64) -> FloatTensor<Self>;
+
+    /// Gradients `(dpacked, dgamma, dbeta)` of [`DriveOps::drive_bn_apply`].
+    #[allow(clippy::too_many_arguments)]
+    fn drive_bn_apply_backward(
+        packed: FloatTensor<Self>,
+        gamma: FloatTensor<Self>,
+        dy: FloatTensor<Self>,
+        n: usize,
+        h: usize,
+        w: usize,
+        eps: f64,
+    ) -> (FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>);
+
     /// BatchNorm with the batch's statistics: `(output, mean, biased variance)`.
     fn drive_batch_norm(x: FloatTensor<Self>, gamma: FloatTensor<Self>, beta: FloatTensor<Self>, epsilon: f64) -> (FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>);
 
@@ -165,6 +232,14 @@ fn fused() -> bool {
     !env_off && FUSED.load(Ordering::SeqCst)
 }
 
+/// Whether BatchNorms between convolutions stay [`Pending`]: with the
+/// fusion, unless `DRIVE_PENDING_BN=0` (this one alone off, for A/B runs).
+fn pending() -> bool {
+    static ENV: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+    let env_off = *ENV.get_or_init(|| std::env::var_os("DRIVE_PENDING_BN").is_some_and(|v| v == "0"));
+    !env_off && fused()
+}
+
 /// Turns drive's fast operations on or off for the whole process (tests
 /// compare the two paths on the same weights). `DRIVE_STOCK_OPS=1` starts
 /// with them off.
@@ -236,6 +311,102 @@ pub fn conv_act_bn(x: Tensor<4>, conv: &Conv2d, act: Act, bn: &BatchNorm) -> Res
     let (y, mean, var) = conv_bn(x, w, b, geometry, act, bn.gamma.val(), bn.beta.val(), bn.epsilon);
     update_running(bn, mean, var);
     Ok(y)
+}
+
+/// A BatchNorm's output not yet computed, in training on drive's kernels:
+/// its input and batch statistics packed in one tensor
+/// ([`DriveOps::drive_conv_packed`]) with the parameters to apply. A
+/// convolution that takes it normalises each image as it loads it
+/// ([`conv_act_pending`]), so the normalised tensor is never written and
+/// the BatchNorm's backward pass needs no sums over the batch of its own.
+pub struct Pending {
+    packed: Tensor<1>,
+    dims: [usize; 4],
+    gamma: Tensor<1>,
+    beta: Tensor<1>,
+    eps: f64,
+}
+
+/// A layer's output: a tensor, or a BatchNorm's [`Pending`] one.
+// One at a time through a forward pass, moved, never stored in bulk: boxing a variant buys nothing.
+#[allow(clippy::large_enum_variant)]
+pub enum Feature {
+    Plain(Tensor<4>),
+    Pending(Pending),
+}
+
+impl Feature {
+    /// The tensor, normalised if it is pending.
+    pub fn into_tensor(self) -> Tensor<4> {
+        match self {
+            Feature::Plain(t) => t,
+            Feature::Pending(p) => {
+                let [n, _, h, w] = p.dims;
+                let y = Dispatch::drive_bn_apply(p.packed.into_dispatch(), p.gamma.into_dispatch(), p.beta.into_dispatch(), n, h, w, p.eps);
+                Tensor::from_dispatch(y)
+            }
+        }
+    }
+
+    pub fn dims(&self) -> [usize; 4] {
+        match self {
+            Feature::Plain(t) => t.dims(),
+            Feature::Pending(p) => p.dims,
+        }
+    }
+}
+
+/// `act(conv(x))`, then `bn` if given, on drive's kernels with `bn`'s
+/// output left [`Pending`] and a pending input normalised as it is
+/// loaded; `Err(x)` back where that does not apply: nothing pending in or
+/// out, or where [`conv_act_bn`]'s fusion would not apply.
+pub fn conv_act_pending(x: Feature, conv: &Conv2d, act: Act, bn: Option<&BatchNorm>) -> Result<Feature, Feature> {
+    let Some((stride, pad)) = conv_geometry(conv) else { return Err(x) };
+    let device = match &x {
+        Feature::Plain(t) => t.device(),
+        Feature::Pending(p) => p.packed.device(),
+    };
+    let training = |bn: &BatchNorm| pending() && device.is_autodiff() && bn.training.is_enabled() && enabled(&device);
+    match (&x, bn) {
+        (Feature::Plain(_), None) => return Err(x),
+        (_, Some(bn)) if !training(bn) => return Err(x),
+        _ => {}
+    }
+    let [n, cin, h, w] = x.dims();
+    // Parameters in the order the two operations apart first touch them (burn initialises them lazily).
+    let (cw, cb) = conv_params(conv);
+    let out_bn = bn.map(|bn| (bn, bn.gamma.val(), bn.beta.val()));
+    let (input, in_gamma, in_beta, in_norm, in_eps) = match x {
+        Feature::Plain(t) => (t.into_dispatch(), Tensor::<1>::zeros([1], &device), Tensor::<1>::zeros([1], &device), false, 0.0),
+        Feature::Pending(p) => (p.packed.into_dispatch(), p.gamma, p.beta, true, p.eps),
+    };
+    let stats = out_bn.is_some();
+    let (out, mean, var) = Dispatch::drive_conv_packed(
+        input,
+        in_gamma.into_dispatch(),
+        in_beta.into_dispatch(),
+        cw.into_dispatch(),
+        cb.into_dispatch(),
+        n,
+        h,
+        w,
+        stride,
+        pad,
+        act_code(act),
+        in_norm,
+        stats,
+        in_eps,
+    );
+    Ok(match out_bn {
+        Some((bn, gamma, beta)) => {
+            update_running(bn, Tensor::from_dispatch(mean), Tensor::from_dispatch(var));
+            let [kh, kw] = conv.kernel_size;
+            let cout = conv.weight.lazy_shape()[0];
+            let (oh, ow) = crate::kernels::ConvShape { cin, cout, kh, kw, stride, pad }.out(h, w);
+            Feature::Pending(Pending { packed: Tensor::from_dispatch(out), dims: [n, cout, oh, ow], gamma, beta, eps: bn.epsilon })
+        }
+        None => Feature::Plain(Tensor::from_dispatch(out)),
+    })
 }
 
 /// Fire's expand branches and the BatchNorm over their concatenation,

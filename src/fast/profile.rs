@@ -45,6 +45,12 @@ pub enum Part {
 pub const PARTS: usize = 13;
 
 impl Part {
+    /// Work done by drive's multiply-add kernels, as opposed to the
+    /// passes over memory between them.
+    pub fn is_kernel(self) -> bool {
+        matches!(self, Part::Forward | Part::InputGrad | Part::WeightGrad | Part::Lstm | Part::LstmGrad)
+    }
+
     fn index(self) -> usize {
         self as usize
     }

@@ -21,10 +21,29 @@ pub unsafe fn interleave(isa: Isa, planes: &[&[f32]], first: usize, n: usize, ds
     #[cfg(target_arch = "x86_64")]
     if isa != Isa::Portable {
         // Every CPU with AVX-512F the kernels run on has AVX2 as well.
-        return avx2(planes.len(), src, n, dst, stride);
+        return avx2::<false>(planes.len(), src, n, dst, stride, &[], &[]);
     }
     let _ = isa;
-    scalar(planes.len(), src, 0, 0, n, dst, stride);
+    scalar::<false>(planes.len(), src, 0, 0, n, dst, stride, &[], &[]);
+}
+
+/// [`interleave`] of `plane_c * s[c] + t[c]` (multiplied, then added, as
+/// a plain loop rounds it): a BatchNorm applied in the transposes'
+/// registers as a convolution loads its input.
+///
+/// # Safety
+/// As [`interleave`].
+#[allow(clippy::too_many_arguments)]
+pub unsafe fn interleave_affine(isa: Isa, planes: &[&[f32]], first: usize, n: usize, dst: *mut f32, stride: usize, s: &[f32], t: &[f32]) {
+    assert!(planes.iter().all(|p| p.len() >= first + n), "every plane holds pixels {first}..{}", first + n);
+    assert!(s.len() >= planes.len() && t.len() >= planes.len(), "a scale and shift per plane");
+    let src = |c: usize| planes[c].as_ptr().add(first);
+    #[cfg(target_arch = "x86_64")]
+    if isa != Isa::Portable {
+        return avx2::<true>(planes.len(), src, n, dst, stride, s, t);
+    }
+    let _ = isa;
+    scalar::<true>(planes.len(), src, 0, 0, n, dst, stride, s, t);
 }
 
 /// [`interleave`] from planes stored one after another in `block`, `plane`
@@ -38,10 +57,10 @@ pub unsafe fn interleave_block(isa: Isa, block: &[f32], plane: usize, channels: 
     let src = |c: usize| block.as_ptr().add(c * plane);
     #[cfg(target_arch = "x86_64")]
     if isa != Isa::Portable {
-        return avx2(channels, src, n, dst, stride);
+        return avx2::<false>(channels, src, n, dst, stride, &[], &[]);
     }
     let _ = isa;
-    scalar(channels, src, 0, 0, n, dst, stride);
+    scalar::<false>(channels, src, 0, 0, n, dst, stride, &[], &[]);
 }
 
 /// `src`'s even cells into `even`, its odd cells into `odd` (a pixel row
@@ -103,34 +122,52 @@ pub fn merge_phases(even: &[f32], odd: &[f32], dst: &mut [f32]) {
     }
 }
 
-/// Channels from `c0`, and of the channels below it the pixels from `p0`.
-unsafe fn scalar(channels: usize, src: impl Fn(usize) -> *const f32, c0: usize, p0: usize, n: usize, dst: *mut f32, stride: usize) {
+/// Channels from `c0`, and of the channels below it the pixels from `p0`;
+/// with `AFFINE`, each value times `sc[c]` plus `tc[c]`.
+#[allow(clippy::too_many_arguments)]
+unsafe fn scalar<const AFFINE: bool>(channels: usize, src: impl Fn(usize) -> *const f32, c0: usize, p0: usize, n: usize, dst: *mut f32, stride: usize, sc: &[f32], tc: &[f32]) {
     for c in 0..channels {
         let s = src(c);
         let from = if c < c0 { p0 } else { 0 };
         for px in from..n {
-            *dst.add(px * stride + c) = *s.add(px);
+            let v = *s.add(px);
+            *dst.add(px * stride + c) = if AFFINE { v * sc[c] + tc[c] } else { v };
         }
     }
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-unsafe fn avx2(channels: usize, src: impl Fn(usize) -> *const f32, n: usize, dst: *mut f32, stride: usize) {
+#[allow(clippy::too_many_arguments)]
+unsafe fn avx2<const AFFINE: bool>(channels: usize, src: impl Fn(usize) -> *const f32, n: usize, dst: *mut f32, stride: usize, sc: &[f32], tc: &[f32]) {
     use std::arch::x86_64::*;
     let (c8, n8) = (channels / 8 * 8, n / 8 * 8);
     for c0 in (0..c8).step_by(8) {
         let s: [*const f32; 8] = std::array::from_fn(|i| src(c0 + i));
+        let mut scale = [_mm256_setzero_ps(); 8];
+        let mut shift = [_mm256_setzero_ps(); 8];
+        if AFFINE {
+            for i in 0..8 {
+                scale[i] = _mm256_set1_ps(sc[c0 + i]);
+                shift[i] = _mm256_set1_ps(tc[c0 + i]);
+            }
+        }
         for p0 in (0..n8).step_by(8) {
             // Rows are channels, columns pixels; the transpose makes rows pixels.
-            let r: [__m256; 8] = std::array::from_fn(|i| _mm256_loadu_ps(s[i].add(p0)));
+            let mut r = [_mm256_setzero_ps(); 8];
+            for i in 0..8 {
+                r[i] = _mm256_loadu_ps(s[i].add(p0));
+                if AFFINE {
+                    r[i] = _mm256_add_ps(_mm256_mul_ps(r[i], scale[i]), shift[i]);
+                }
+            }
             let out = transpose8(r);
             for (i, v) in out.into_iter().enumerate() {
                 _mm256_storeu_ps(dst.add((p0 + i) * stride + c0), v);
             }
         }
     }
-    scalar(channels, src, c8, n8, n, dst, stride);
+    scalar::<AFFINE>(channels, src, c8, n8, n, dst, stride, sc, tc);
 }
 
 /// The 8x8 transpose of `r` (row i, lane j to row j, lane i).
@@ -236,6 +273,15 @@ mod tests {
                 let mut from_block = vec![-1f32; n * stride];
                 unsafe { interleave_block(isa, &block[first..], first + n, channels, n, from_block.as_mut_ptr(), stride) };
                 assert_eq!(from_block, got, "{isa:?} {channels} channels, {n} pixels: from a block");
+                // With a scale and shift per channel: the plain loop's `v * s + t`, to the bit.
+                let (sc, tc): (Vec<f32>, Vec<f32>) = (0..channels).map(|c| (0.3 + c as f32 * 0.01, -1.7 + c as f32 * 0.1)).unzip();
+                let mut moved = vec![-1f32; n * stride];
+                unsafe { interleave_affine(isa, &refs, first, n, moved.as_mut_ptr(), stride, &sc, &tc) };
+                for (i, (m, g)) in moved.iter().zip(&got).enumerate() {
+                    let l = i % stride;
+                    let want = if l < channels { g * sc[l] + tc[l] } else { -1.0 };
+                    assert_eq!(m.to_bits(), want.to_bits(), "{isa:?} {channels} channels, {n} pixels: affine at {i}");
+                }
             }
         }
     }

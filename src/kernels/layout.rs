@@ -109,6 +109,14 @@ impl Layout {
     /// every one of `out`'s `C * H * W` floats, so an output vector's spare
     /// capacity can be handed here without being zeroed first.
     pub fn to_nchw_uninit(&self, buf: &[f32], out: &mut [std::mem::MaybeUninit<f32>]) {
+        self.to_nchw_rows(buf, out, |_, _, _| {});
+    }
+
+    /// [`Layout::to_nchw_uninit`] that hands each channel's row to `f`
+    /// (channel, row, its values) right after writing it, while it is in
+    /// L1: a BatchNorm's backward sums ride on the conversion
+    /// (`super::norm::Split::row`).
+    pub fn to_nchw_rows(&self, buf: &[f32], out: &mut [std::mem::MaybeUninit<f32>], mut f: impl FnMut(usize, usize, &mut [f32])) {
         let (h, w) = (self.h, self.w);
         assert_eq!(out.len(), self.channels() * h * w, "output size");
         assert_eq!(self.nchw_len(), out.len(), "channels are not 0..C");
@@ -118,10 +126,14 @@ impl Layout {
             for y in 0..h {
                 // SAFETY: the row's reads end at `at(b, y, w-1) + valid <= len()`
                 // (checked above); channel `first + l`'s row `y` lies in `out`
-                // (C * H * W floats, channels 0..C); `Isa::detected()` is this CPU's.
+                // (C * H * W floats, channels 0..C), and each row handed to `f`
+                // was just written whole; `Isa::detected()` is this CPU's.
                 unsafe {
                     let planes = |l: usize| out.add(((blk.first + l) * h + y) * w);
                     super::interleave::deinterleave(super::simd::Isa::detected(), buf.as_ptr().add(self.at(b, y, 0)), self.lanes, blk.valid, w, planes);
+                    for l in 0..blk.valid {
+                        f(blk.first + l, y, std::slice::from_raw_parts_mut(planes(l), w));
+                    }
                 }
             }
         }
@@ -143,6 +155,24 @@ impl Layout {
                 // buffer (`at(b, y, w - 1) + lanes <= len()`, checked above),
                 // and `valid <= lanes`; `isa` was detected on this CPU.
                 unsafe { super::interleave::interleave(isa, &planes, y * w, w, buf.as_mut_ptr().add(self.at(b, y, 0)), self.lanes) };
+            }
+        }
+    }
+
+    /// [`Layout::from_nchw`] of `src * s[c] + t[c]` per channel `c` (a
+    /// BatchNorm applied as its next layer loads it, `super::norm::Split`),
+    /// in the transposes' registers: the normalised tensor is never written.
+    pub fn from_nchw_affine(&self, src: &[f32], buf: &mut [f32], s: &[f32], t: &[f32]) {
+        let isa = super::simd::Isa::detected();
+        assert!(src.len() >= self.nchw_len(), "source smaller than [C][H][W]");
+        assert!(buf.len() >= self.len(), "buffer smaller than its layout");
+        let (h, w, hw) = (self.h, self.w, self.h * self.w);
+        for (b, blk) in self.blocks.iter().enumerate() {
+            let planes: Vec<&[f32]> = (blk.first..blk.first + blk.valid).map(|c| &src[c * hw..(c + 1) * hw]).collect();
+            let (sb, tb) = (&s[blk.first..blk.first + blk.valid], &t[blk.first..blk.first + blk.valid]);
+            for y in 0..h {
+                // SAFETY: as in `from_nchw`.
+                unsafe { super::interleave::interleave_affine(isa, &planes, y * w, w, buf.as_mut_ptr().add(self.at(b, y, 0)), self.lanes, sb, tb) };
             }
         }
     }
@@ -175,6 +205,39 @@ mod tests {
         let mut raw = vec![std::mem::MaybeUninit::new(f32::NAN); src.len()];
         c.to_nchw_uninit(&buf, &mut raw);
         assert!(raw.iter().zip(&src).all(|(a, b)| unsafe { a.assume_init() }.to_bits() == b.to_bits()));
+    }
+
+    #[test]
+    fn to_nchw_rows_writes_what_to_nchw_does_and_hands_over_every_row_once() {
+        let l = Layout::concat(&Layout::blocked(12, 8, 3, 5, 1), &Layout::blocked(5, 8, 3, 5, 1));
+        let src: Vec<f32> = (0..17 * 15).map(|v| v as f32).collect();
+        let mut buf = vec![0f32; l.len()];
+        l.from_nchw(&src, &mut buf);
+        let mut raw = vec![std::mem::MaybeUninit::new(f32::NAN); src.len()];
+        let mut seen = vec![0; 17 * 3];
+        l.to_nchw_rows(&buf, &mut raw, |c, y, row| {
+            assert_eq!(row, &src[(c * 3 + y) * 5..(c * 3 + y + 1) * 5]);
+            seen[c * 3 + y] += 1;
+            row[0] = -1.0;
+        });
+        assert!(seen.iter().all(|&k| k == 1), "{seen:?}");
+        let got: Vec<f32> = raw.iter().map(|v| unsafe { v.assume_init() }).collect();
+        assert!(got.iter().zip(&src).enumerate().all(|(i, (g, s))| if i % 5 == 0 { *g == -1.0 } else { g == s }), "the rows as f left them");
+    }
+
+    #[test]
+    fn from_nchw_affine_is_from_nchw_of_the_affine_values() {
+        for (channels, lanes, h, w) in [(12, 12, 3, 19), (20, 8, 2, 17), (3, 16, 4, 9)] {
+            let l = Layout::blocked(channels, lanes, h, w, 1);
+            let src: Vec<f32> = (0..channels * h * w).map(|v| (v % 37) as f32 * 0.25 - 3.0).collect();
+            let s: Vec<f32> = (0..channels).map(|c| 0.5 + c as f32 * 0.125).collect();
+            let t: Vec<f32> = (0..channels).map(|c| c as f32 * -0.75).collect();
+            let moved: Vec<f32> = src.iter().enumerate().map(|(i, v)| v * s[i / (h * w)] + t[i / (h * w)]).collect();
+            let (mut want, mut got) = (vec![-1f32; l.len()], vec![-1f32; l.len()]);
+            l.from_nchw(&moved, &mut want);
+            l.from_nchw_affine(&src, &mut got, &s, &t);
+            assert!(want.iter().zip(&got).all(|(a, b)| a.to_bits() == b.to_bits()), "{channels} channels in blocks of {lanes}, {h}x{w}");
+        }
     }
 
     #[test]

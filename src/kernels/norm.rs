@@ -63,6 +63,49 @@ fn affine(y: &mut [MaybeUninit<f32>], x: &[f32], s: f32, t: f32) {
 }
 
 widened! {
+/// `sum(dy)` and `sum(dy (x - mean))` added into `acc`'s lanes, then
+/// `dy *= s`, in one pass (a row's last cells into the first lanes).
+fn sums_then_scale(acc: &mut [[f32; 16]; 2], dy: &mut [f32], x: &[f32], mean: f32, s: f32) {
+    let [a, b] = acc;
+    let (dc, xc) = (dy.chunks_exact_mut(16), x.chunks_exact(16));
+    let rest = dc.len() * 16;
+    for (d, v) in dc.zip(xc) {
+        for (((d, v), a), b) in d.iter_mut().zip(v).zip(a.iter_mut()).zip(b.iter_mut()) {
+            *a += *d;
+            *b += *d * (v - mean);
+            *d *= s;
+        }
+    }
+    for (((d, v), a), b) in dy[rest..].iter_mut().zip(&x[rest..]).zip(a.iter_mut()).zip(b.iter_mut()) {
+        *a += *d;
+        *b += *d * (v - mean);
+        *d *= s;
+    }
+}
+}
+
+widened! {
+/// [`sums_then_scale`] from `dy` into `out`, leaving `dy` as it is.
+fn sums_scale_into(acc: &mut [[f32; 16]; 2], out: &mut [MaybeUninit<f32>], dy: &[f32], x: &[f32], mean: f32, s: f32) {
+    let [a, b] = acc;
+    let (oc, dc, xc) = (out.chunks_exact_mut(16), dy.chunks_exact(16), x.chunks_exact(16));
+    let rest = dc.len() * 16;
+    for ((o, d), v) in oc.zip(dc).zip(xc) {
+        for ((((o, d), v), a), b) in o.iter_mut().zip(d).zip(v).zip(a.iter_mut()).zip(b.iter_mut()) {
+            *a += *d;
+            *b += *d * (v - mean);
+            o.write(*d * s);
+        }
+    }
+    for ((((o, d), v), a), b) in out[rest..].iter_mut().zip(&dy[rest..]).zip(&x[rest..]).zip(a.iter_mut()).zip(b.iter_mut()) {
+        *a += *d;
+        *b += *d * (v - mean);
+        o.write(*d * s);
+    }
+}
+}
+
+widened! {
 /// BatchNorm's input gradient of one plane: `k * (dy - mean_dy - (x - mu) * proj)`.
 fn input_grad(dx: &mut [MaybeUninit<f32>], dy: &[f32], x: &[f32], k: f32, mean_dy: f32, mu: f32, proj: f32) {
     for ((o, g), xv) in dx.iter_mut().zip(dy).zip(x) {
@@ -148,12 +191,10 @@ pub fn backward(x: &[f32], dy: &[f32], n: usize, c: usize, hw: usize, mean: &[f3
 /// convolution's backward pass computes image by image into its scratch,
 /// so the gradient never makes a round trip through memory.
 pub struct Grad {
-    /// Per channel: sum(dy) and sum(dy * (x - mean)).
-    sums: Vec<(f64, f64)>,
-    inv: Vec<f64>,
-    gamma: Vec<f32>,
-    mean: Vec<f32>,
-    m: f64,
+    /// Per channel: `dx = k * (dy - mean_dy - (x - mu) * proj)`.
+    coef: Vec<[f32; 4]>,
+    dgamma: Vec<f32>,
+    dbeta: Vec<f32>,
 }
 
 impl Grad {
@@ -168,32 +209,175 @@ impl Grad {
                 (sd, sdx)
             })
             .collect();
-        let inv = var.iter().map(|v| 1.0 / (*v as f64 + eps).sqrt()).collect();
-        Grad { sums, inv, gamma: gamma.to_vec(), mean: mean.to_vec(), m: (n * hw) as f64 }
+        let m = (n * hw) as f64;
+        let inv: Vec<f64> = var.iter().map(|v| 1.0 / (*v as f64 + eps).sqrt()).collect();
+        // dx = gamma * inv / m * (m dy - sum(dy) - xhat * sum(dy xhat)).
+        let coef = (0..c)
+            .map(|ch| {
+                let k = (gamma[ch] as f64 * inv[ch]) as f32;
+                let mean_dy = (sums[ch].0 / m) as f32;
+                let proj = (sums[ch].1 * inv[ch] * inv[ch] / m) as f32; // mean(dy xhat) / std
+                [k, mean_dy, mean[ch], proj]
+            })
+            .collect();
+        Grad { coef, dbeta: sums.iter().map(|s| s.0 as f32).collect(), dgamma: sums.iter().zip(&inv).map(|(s, i)| (s.1 * i) as f32).collect() }
+    }
+
+    /// The gradient at a BatchNorm's input `x` (`[n][c][hw]`, mean `mean`)
+    /// when its output's gradient arrives split ([`Split`]): `dx` there, plus
+    /// the gradients of the batch mean and variance, which reach each
+    /// element as `dmean / m + dvar * 2 (x - mean) / m`.
+    pub fn from_split(mean: &[f32], dmean: &[f32], dvar: &[f32], n: usize, hw: usize) -> Grad {
+        let m = (n * hw) as f64;
+        let coef = mean.iter().zip(dmean.iter().zip(dvar)).map(|(&mu, (&dm, &dv))| [1.0, (-dm as f64 / m) as f32, mu, (-2.0 * dv as f64 / m) as f32]).collect();
+        Grad { coef, dgamma: Vec::new(), dbeta: Vec::new() }
     }
 
     pub fn dbeta(&self) -> Vec<f32> {
-        self.sums.iter().map(|s| s.0 as f32).collect()
+        self.dbeta.clone()
     }
 
     pub fn dgamma(&self) -> Vec<f32> {
-        self.sums.iter().zip(&self.inv).map(|(s, i)| (s.1 * i) as f32).collect()
+        self.dgamma.clone()
     }
 
-    /// Channel `ch`'s input gradient over one plane, from its `dy` and `x`:
-    /// dx = gamma * inv / m * (m dy - sum(dy) - xhat * sum(dy xhat)).
+    /// Channel `ch`'s input gradient over one plane, from its `dy` and `x`.
     pub fn plane(&self, ch: usize, dx: &mut [MaybeUninit<f32>], dy: &[f32], x: &[f32]) {
-        let inv = self.inv[ch];
-        let k = (self.gamma[ch] as f64 * inv) as f32;
-        let mean_dy = (self.sums[ch].0 / self.m) as f32;
-        let proj = (self.sums[ch].1 * inv * inv / self.m) as f32; // mean(dy xhat) / std
-        input_grad(dx, dy, x, k, mean_dy, self.mean[ch], proj);
+        let [k, mean_dy, mu, proj] = self.coef[ch];
+        input_grad(dx, dy, x, k, mean_dy, mu, proj);
     }
+}
+
+/// A BatchNorm whose output is never written: the next layer applies
+/// `x * s + t` where it loads its input (`Split::affine`), and its backward
+/// pass hands the gradient back split, as the gradient at the input
+/// through that affine map (`s * dy`) and the gradients of the batch
+/// statistics, from two sums it takes over each image's `dy` while that
+/// is in cache ([`Split::row`], [`Split::finish`]). The producing
+/// convolution then takes the rest ([`Grad::from_split`]): BatchNorm's
+/// normalisation pass and its backward pass's sums over the batch are gone.
+pub struct Split {
+    pub s: Vec<f32>,
+    pub t: Vec<f32>,
+    mean: Vec<f32>,
+    gamma: Vec<f32>,
+    inv: Vec<f64>,
+}
+
+impl Split {
+    pub fn new(mean: &[f32], var: &[f32], gamma: &[f32], beta: &[f32], eps: f64) -> Split {
+        let inv: Vec<f64> = var.iter().map(|v| 1.0 / (*v as f64 + eps).sqrt()).collect();
+        // As `normalize` computes them, so the values are its bits.
+        let s: Vec<f32> = gamma.iter().zip(var).map(|(g, v)| g / (*v as f64 + eps).sqrt() as f32).collect();
+        let t = beta.iter().zip(mean.iter().zip(&s)).map(|(b, (m, s))| b - m * s).collect();
+        Split { s, t, mean: mean.to_vec(), gamma: gamma.to_vec(), inv }
+    }
+
+    /// One row of channel `ch`'s output gradient `dy` (at the normalised
+    /// values) with the same row of the input `x`: `sum(dy)` and `sum(dy
+    /// (x - mean))` added into one image's `acc`, then `dy` made the
+    /// gradient at `x` through the affine map, `s * dy`. Image by image,
+    /// so the totals do not depend on how images are spread over threads.
+    pub fn row(&self, acc: &mut RowSums, ch: usize, dy: &mut [f32], x: &[f32]) {
+        sums_then_scale(&mut acc.lanes[ch], dy, x, self.mean[ch], self.s[ch]);
+    }
+
+
+    /// `(dmean, dvar, dgamma, dbeta)` from every image's [`Split::row`] sums in image order.
+    pub fn finish(&self, images: &[Vec<(f64, f64)>]) -> [Vec<f32>; 4] {
+        let c = self.s.len();
+        let (mut dmean, mut dvar, mut dgamma, mut dbeta) = (Vec::with_capacity(c), Vec::with_capacity(c), Vec::with_capacity(c), Vec::with_capacity(c));
+        for ch in 0..c {
+            let (sd, sdx) = images.iter().fold((0f64, 0f64), |(a, b), im| (a + im[ch].0, b + im[ch].1));
+            let (inv, g) = (self.inv[ch], self.gamma[ch] as f64);
+            // y = (x - mean) * gamma * inv + beta, inv = (var + eps)^-1/2.
+            dmean.push((-g * inv * sd) as f32);
+            dvar.push((-0.5 * g * inv * inv * inv * sdx) as f32);
+            dgamma.push((sdx * inv) as f32);
+            dbeta.push(sd as f32);
+        }
+        [dmean, dvar, dgamma, dbeta]
+    }
+}
+
+
+/// One image's [`Split::row`] sums per channel, in 16 f32 lanes each for
+/// both sums across its rows (as [`sum`] keeps a plane's), combined in
+/// f64 at the end.
+pub struct RowSums {
+    lanes: Vec<[[f32; 16]; 2]>,
+}
+
+impl RowSums {
+    pub fn new(channels: usize) -> RowSums {
+        RowSums { lanes: vec![[[0f32; 16]; 2]; channels] }
+    }
+
+    pub fn finish(&self) -> Vec<(f64, f64)> {
+        let total = |l: &[f32; 16]| l.iter().map(|&v| v as f64).sum::<f64>();
+        self.lanes.iter().map(|[a, b]| (total(a), total(b))).collect()
+    }
+}
+
+/// Gradients of [`normalize`] (batch statistics `mean`, `var`) handed back
+/// split, as [`Split`] describes: `(s * dy, dmean, dvar, dgamma, dbeta)`.
+#[allow(clippy::too_many_arguments)]
+pub fn backward_split(x: &[f32], dy: &[f32], n: usize, c: usize, hw: usize, mean: &[f32], var: &[f32], gamma: &[f32], eps: f64) -> (Vec<f32>, [Vec<f32>; 4]) {
+    assert!(x.len() == n * c * hw && dy.len() == x.len());
+    let sp = Split::new(mean, var, gamma, &vec![0.0; c], eps);
+    let img = c * hw;
+    let mut dx: Vec<f32> = Vec::with_capacity(dy.len());
+    // Image by image, in one pass over each: the sums and `s * dy` written.
+    let sums: Vec<Vec<(f64, f64)>> = dx.spare_capacity_mut()[..dy.len()]
+        .par_chunks_mut(img)
+        .zip(dy.par_chunks(img).zip(x.par_chunks(img)))
+        .map(|(o, (d, v))| {
+            let mut acc = RowSums::new(c);
+            for (ch, ((o, d), v)) in o.chunks_exact_mut(hw).zip(d.chunks_exact(hw)).zip(v.chunks_exact(hw)).enumerate() {
+                sums_scale_into(&mut acc.lanes[ch], o, d, v, sp.mean[ch], sp.s[ch]);
+            }
+            acc.finish()
+        })
+        .collect();
+    // SAFETY: the images cover the output, each written whole above.
+    unsafe { dx.set_len(dy.len()) };
+    (dx, sp.finish(&sums))
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The split backward pass ([`backward_split`] at the output, then
+    /// [`Grad::from_split`] at the input) is the whole one ([`backward`]).
+    #[test]
+    fn the_split_backward_pass_is_the_whole_one() {
+        let (n, c, hw) = (4, 3, 53);
+        let x: Vec<f32> = (0..n * c * hw).map(|i| ((i * 7919) % 1009) as f32 / 200.0 - 2.0).collect();
+        let dy: Vec<f32> = (0..n * c * hw).map(|i| ((i * 104729) % 997) as f32 / 997.0 - 0.5).collect();
+        let (gamma, beta) = (vec![0.7f32, 1.3, -0.4], vec![0.1f32, -0.2, 0.3]);
+        let eps = 1e-5;
+        let (mean, var) = batch_stats(&x, n, c, hw);
+        let (dx, dg, db) = backward(&x, &dy, n, c, hw, &mean, &var, &gamma, eps);
+        let (direct, [dmean, dvar, dg2, db2]) = backward_split(&x, &dy, n, c, hw, &mean, &var, &gamma, eps);
+        let g = Grad::from_split(&mean, &dmean, &dvar, n, hw);
+        let mut dx2 = vec![MaybeUninit::new(0f32); x.len()];
+        for (i, (o, (d, v))) in dx2.chunks_exact_mut(hw).zip(direct.chunks_exact(hw).zip(x.chunks_exact(hw))).enumerate() {
+            g.plane(i % c, o, d, v);
+        }
+        let scale = dx.iter().fold(0f32, |m, v| m.max(v.abs()));
+        for (i, (a, b)) in dx.iter().zip(&dx2).enumerate() {
+            let b = unsafe { b.assume_init() };
+            assert!((a - b).abs() < 1e-5 * scale, "dx[{i}]: {a} vs {b}");
+        }
+        for ch in 0..c {
+            assert!((dg[ch] - dg2[ch]).abs() < 1e-4 * dg[ch].abs().max(1.0) && (db[ch] - db2[ch]).abs() < 1e-4 * db[ch].abs().max(1.0), "channel {ch}");
+        }
+        // The normalised values a convolution loads are `normalize`'s bits.
+        let sp = Split::new(&mean, &var, &gamma, &beta, eps);
+        let y = normalize(&x, n, c, hw, &mean, &var, &gamma, &beta, eps);
+        assert!(x.iter().zip(&y).enumerate().all(|(i, (v, y))| (v * sp.s[(i / hw) % c] + sp.t[(i / hw) % c]).to_bits() == y.to_bits()));
+    }
 
     #[test]
     fn statistics_normalisation_and_gradients_match_plain_formulas() {

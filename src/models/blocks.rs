@@ -11,6 +11,7 @@ use burn::tensor::{Device, Tensor};
 use serde::{Deserialize, Serialize};
 
 use super::trace::Trace;
+pub use crate::fast::Feature;
 
 /// ELU written so that its gradient stays finite: burn's `nn::Elu` computes
 /// `exp(x)` on the whole input and its backward pass turns NaN above ~88.
@@ -109,12 +110,31 @@ impl ConvAct {
                 }
             }
         };
+        self.record(trace, name, cin, y.dims());
+        y
+    }
+
+    /// [`ConvAct::forward`] on a layer's output that may be a pending
+    /// BatchNorm's, leaving this layer's BatchNorm pending in turn where
+    /// drive's kernels train ([`crate::fast::conv_act_pending`]): a chain
+    /// of these never writes its BatchNorms' outputs. The values are those
+    /// of [`ConvAct::forward`] on [`Feature::into_tensor`].
+    pub fn forward_feature(&self, x: Feature, trace: &mut Trace, name: &str) -> Feature {
+        let [_, cin, _, _] = x.dims();
+        match crate::fast::conv_act_pending(x, &self.conv, self.act.kernel(), self.bn.as_ref()) {
+            Ok(y) => {
+                self.record(trace, name, cin, y.dims());
+                y
+            }
+            Err(x) => Feature::Plain(self.forward(x.into_tensor(), trace, name)),
+        }
+    }
+
+    fn record(&self, trace: &mut Trace, name: &str, cin: usize, [b, cout, h, w]: [usize; 4]) {
         if trace.enabled() {
-            let [b, cout, h, w] = y.dims();
             let [k0, k1] = self.conv.kernel_size;
             trace.record(name, &[cout, h, w], (b * cout * h * w * cin * k0 * k1) as u64);
         }
-        y
     }
 }
 

@@ -5,7 +5,7 @@
 use burn::module::Module;
 use burn::tensor::{Device, Tensor};
 
-use super::blocks::{Act, ConvAct, Dropout2d, Pool};
+use super::blocks::{Act, ConvAct, Dropout2d, Feature, Pool};
 use super::fire::Fire;
 use super::trace::Trace;
 
@@ -29,10 +29,11 @@ impl SqueezeHead {
     }
 
     pub fn forward(&self, x: Tensor<4>, t: &mut Trace) -> Tensor<4> {
-        let x = self.h1.forward(x, t, "head1"); // 12 x 94 x 168
-        let x = self.h2.forward(x, t, "head2"); // 16 x 94 x 168
-        let x = self.h3.forward(x, t, "head3"); // 16 x 46 x 83
-        self.pool.forward(x, t, "head_pool") // 16 x 23 x 41
+        // The BatchNorms between the three stay pending: each is applied as the next convolution loads it.
+        let x = self.h1.forward_feature(Feature::Plain(x), t, "head1"); // 12 x 94 x 168
+        let x = self.h2.forward_feature(x, t, "head2"); // 16 x 94 x 168
+        let x = self.h3.forward_feature(x, t, "head3"); // 16 x 46 x 83
+        self.pool.forward(x.into_tensor(), t, "head_pool") // 16 x 23 x 41
     }
 }
 
