@@ -4,7 +4,10 @@
 //! hand-written backward pass. Registered through burn's backend extension
 //! (`#[backend_extension(Flex, Autodiff)]`); the nets call [`conv2d_act`],
 //! [`batch_norm`] and, for a convolution followed by a BatchNorm in
-//! training, [`conv_act_bn`] (the two in one pass over each image), which
+//! training, [`conv_act_bn`] (the two in one pass over each image) or,
+//! where another convolution takes that BatchNorm's output,
+//! [`conv_act_pending`] (the BatchNorm applied as the next convolution
+//! loads its input, never written), which
 //! fall back to burn's stock ops on any other
 //! device (`--device ndarray` is the cross-check) or when
 //! [`set_enabled(false)`](set_enabled) (the tests' stock path).
