@@ -249,7 +249,7 @@ impl Grad {
 }
 
 /// A BatchNorm whose output is never written: the next layer applies
-/// `x * s + t` where it loads its input (`Split::affine`), and its backward
+/// `x * s + t` where it loads its input (`Layout::from_nchw_affine`), and its backward
 /// pass hands the gradient back split, as the gradient at the input
 /// through that affine map (`s * dy`) and the gradients of the batch
 /// statistics, from two sums it takes over each image's `dy` while that
@@ -282,7 +282,6 @@ impl Split {
         sums_then_scale(&mut acc.lanes[ch], dy, x, self.mean[ch], self.s[ch]);
     }
 
-
     /// `(dmean, dvar, dgamma, dbeta)` from every image's [`Split::row`] sums in image order.
     pub fn finish(&self, images: &[Vec<(f64, f64)>]) -> [Vec<f32>; 4] {
         let c = self.s.len();
@@ -299,7 +298,6 @@ impl Split {
         [dmean, dvar, dgamma, dbeta]
     }
 }
-
 
 /// One image's [`Split::row`] sums per channel, in 16 f32 lanes each for
 /// both sums across its rows (as [`sum`] keeps a plane's), combined in
