@@ -144,35 +144,35 @@ impl Layout {
     /// interleaved, by 8x8 register transposes where the CPU has them: the
     /// element-wise gather was a tenth of an FCN training step on AVX2.
     pub fn from_nchw(&self, src: &[f32], buf: &mut [f32]) {
-        let isa = super::simd::Isa::detected();
-        assert!(src.len() >= self.nchw_len(), "source smaller than [C][H][W]");
-        assert!(buf.len() >= self.len(), "buffer smaller than its layout");
-        let (h, w, hw) = (self.h, self.w, self.h * self.w);
-        for (b, blk) in self.blocks.iter().enumerate() {
-            let planes: Vec<&[f32]> = (blk.first..blk.first + blk.valid).map(|c| &src[c * hw..(c + 1) * hw]).collect();
-            for y in 0..h {
-                // SAFETY: the row's `w` pixels of `lanes` floats lie in the
-                // buffer (`at(b, y, w - 1) + lanes <= len()`, checked above),
-                // and `valid <= lanes`; `isa` was detected on this CPU.
-                unsafe { super::interleave::interleave(isa, &planes, y * w, w, buf.as_mut_ptr().add(self.at(b, y, 0)), self.lanes) };
-            }
-        }
+        self.from_nchw_with(src, buf, None);
     }
 
     /// [`Layout::from_nchw`] of `src * s[c] + t[c]` per channel `c` (a
     /// BatchNorm applied as its next layer loads it, `super::norm::Split`),
     /// in the transposes' registers: the normalised tensor is never written.
     pub fn from_nchw_affine(&self, src: &[f32], buf: &mut [f32], s: &[f32], t: &[f32]) {
+        self.from_nchw_with(src, buf, Some((s, t)));
+    }
+
+    fn from_nchw_with(&self, src: &[f32], buf: &mut [f32], affine: Option<(&[f32], &[f32])>) {
         let isa = super::simd::Isa::detected();
         assert!(src.len() >= self.nchw_len(), "source smaller than [C][H][W]");
         assert!(buf.len() >= self.len(), "buffer smaller than its layout");
         let (h, w, hw) = (self.h, self.w, self.h * self.w);
         for (b, blk) in self.blocks.iter().enumerate() {
-            let planes: Vec<&[f32]> = (blk.first..blk.first + blk.valid).map(|c| &src[c * hw..(c + 1) * hw]).collect();
-            let (sb, tb) = (&s[blk.first..blk.first + blk.valid], &t[blk.first..blk.first + blk.valid]);
+            let chans = blk.first..blk.first + blk.valid;
+            let planes: Vec<&[f32]> = chans.clone().map(|c| &src[c * hw..(c + 1) * hw]).collect();
             for y in 0..h {
-                // SAFETY: as in `from_nchw`.
-                unsafe { super::interleave::interleave_affine(isa, &planes, y * w, w, buf.as_mut_ptr().add(self.at(b, y, 0)), self.lanes, sb, tb) };
+                let dst = buf.as_mut_ptr().wrapping_add(self.at(b, y, 0));
+                // SAFETY: the row's `w` pixels of `lanes` floats lie in the
+                // buffer (`at(b, y, w - 1) + lanes <= len()`, checked above),
+                // and `valid <= lanes`; `isa` was detected on this CPU.
+                unsafe {
+                    match affine {
+                        None => super::interleave::interleave(isa, &planes, y * w, w, dst, self.lanes),
+                        Some((s, t)) => super::interleave::interleave_affine(isa, &planes, y * w, w, dst, self.lanes, &s[chans.clone()], &t[chans.clone()]),
+                    }
+                }
             }
         }
     }
